@@ -1,0 +1,251 @@
+"""Compiled sweeps over the padded ``(S, A, K)`` arrays (numba).
+
+Every sweep is synchronous (Jacobi): it reads ``q_in``/``v_in`` and writes ``q_out``/``v_out``,
+so states are independent and the result does not depend on the number of threads.
+Each kernel comes as a serial row function (``*_rows``) and a parallel wrapper that
+splits the states into chunks; the iterate functions pick one by ``nchunks``.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+#: Below this many slots a sweep runs on one thread (parallel launch costs more than it saves).
+PARALLEL_SLOTS = 200_000
+
+
+def chunks_for(S: int, A: int, K: int) -> int:
+    """Number of state chunks for the parallel sweeps (1 means serial)."""
+    if S * A * K < PARALLEL_SLOTS:
+        return 1
+    return int(min(S, 8 * numba.get_num_threads()))
+
+
+# --------------------------------------------------------------------------------------
+# Expectation backups: value iteration (greedy) and policy evaluation (given weights)
+# --------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_policy,
+                 q_in, v_in, q_out, v_out):
+    A = next_state.shape[1]
+    K = next_state.shape[2]
+    change = 0.0
+    for s in range(lo, hi):
+        if terminal[s]:
+            for a in range(A):
+                q_out[s, a] = 0.0
+            v_out[s] = 0.0
+            continue
+        best = -np.inf
+        acc = 0.0
+        for a in range(A):
+            q = 0.0
+            for k in range(K):
+                p = prob[s, a, k]
+                if p != 0.0:
+                    q += p * (reward[s, a, k] + gamma * v_in[next_state[s, a, k]])
+            d = abs(q - q_in[s, a])
+            if d > change:
+                change = d
+            q_out[s, a] = q
+            if use_policy:
+                acc += policy[s, a] * q
+            elif q > best:
+                best = q
+        v_out[s] = acc if use_policy else best
+    return change
+
+
+@njit(cache=True, parallel=True)
+def _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_policy,
+                q_in, v_in, q_out, v_out):
+    S = next_state.shape[0]
+    changes = np.zeros(nchunks)
+    for c in prange(nchunks):
+        changes[c] = _expect_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, prob, reward,
+                                  terminal, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
+    return changes.max()
+
+
+@njit(cache=True)
+def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol,
+                   max_sweeps, nchunks):
+    """Iterate the expectation backup from ``q0`` until the sup-norm change is ``<= tol``.
+
+    Returns ``(q, v, sweeps, last_change)``.
+    """
+    S, A = q0.shape
+    q_in = q0.copy()
+    v_in = np.zeros(S)
+    for s in range(S):
+        if terminal[s]:
+            for a in range(A):
+                q_in[s, a] = 0.0
+        elif use_policy:
+            acc = 0.0
+            for a in range(A):
+                acc += policy[s, a] * q_in[s, a]
+            v_in[s] = acc
+        else:
+            v_in[s] = q_in[s].max()
+    q_out = np.empty_like(q_in)
+    v_out = np.empty_like(v_in)
+    change = np.inf
+    sweeps = 0
+    while sweeps < max_sweeps:
+        if nchunks == 1:
+            change = _expect_rows(0, S, next_state, prob, reward, terminal, gamma, policy, use_policy,
+                                  q_in, v_in, q_out, v_out)
+        else:
+            change = _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_policy,
+                                 q_in, v_in, q_out, v_out)
+        sweeps += 1
+        q_in, q_out = q_out, q_in
+        v_in, v_out = v_out, v_in
+        if change <= tol:
+            break
+    return q_in, v_in, sweeps, change
+
+
+# --------------------------------------------------------------------------------------
+# Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
+# --------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True)
+def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
+                ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out):
+    A = next_state.shape[1]
+    K = next_state.shape[2]
+    change = 0.0
+    for s in range(lo, hi):
+        if terminal[s]:
+            for a in range(A):
+                ub_out[s, a] = 0.0
+                lb_out[s, a] = 0.0
+            vub_out[s] = 0.0
+            vlb_out[s] = 0.0
+            continue
+        vu = -np.inf
+        vl = -np.inf
+        for a in range(A):
+            u = -np.inf
+            l = np.inf
+            for k in range(K):
+                if reach[s, a, k]:
+                    j = next_state[s, a, k]
+                    r = reward[s, a, k]
+                    bu = r + ub_shift + gamma * vub_in[j]
+                    bl = r + lb_shift + gamma * vlb_in[j]
+                    if bu > u:
+                        u = bu
+                    if bl < l:
+                        l = bl
+            if monotone:
+                if ub_in[s, a] < u:
+                    u = ub_in[s, a]
+                if lb_in[s, a] > l:
+                    l = lb_in[s, a]
+            d = max(abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
+            if d > change:
+                change = d
+            ub_out[s, a] = u
+            lb_out[s, a] = l
+            if u > vu:
+                vu = u
+            if l > vl:
+                vl = l
+        vub_out[s] = vu
+        vlb_out[s] = vl
+    return change
+
+
+@njit(cache=True, parallel=True)
+def _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
+               ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out):
+    S = next_state.shape[0]
+    changes = np.zeros(nchunks)
+    for c in prange(nchunks):
+        changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, reach, reward,
+                                 terminal, gamma, ub_shift, lb_shift, monotone, ub_in, lb_in,
+                                 vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+    return changes.max()
+
+
+@njit(cache=True)
+def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
+                  ub0, lb0, tol, max_sweeps, nchunks, trace):
+    """Iterate the Q-M (``monotone=False``) or M-Q-M (``monotone=True``) operators.
+
+    UB backs up ``max_k [R + ub_shift + gamma V_UB(s')]`` and LB
+    ``min_k [R + lb_shift + gamma V_LB(s')]`` over reachable slots; M-Q-M also clamps
+    by the previous iterate. Stops when the sup-norm change is ``<= tol``. ``trace``
+    (length ``max_sweeps`` or 0) receives the change of every sweep.
+    Returns ``(ub, lb, sweeps, last_change)``.
+    """
+    S, A = ub0.shape
+    ub_in = ub0.copy()
+    lb_in = lb0.copy()
+    vub_in = np.zeros(S)
+    vlb_in = np.zeros(S)
+    for s in range(S):
+        if terminal[s]:
+            for a in range(A):
+                ub_in[s, a] = 0.0
+                lb_in[s, a] = 0.0
+        else:
+            vub_in[s] = ub_in[s].max()
+            vlb_in[s] = lb_in[s].max()
+    ub_out = np.empty_like(ub_in)
+    lb_out = np.empty_like(lb_in)
+    vub_out = np.empty_like(vub_in)
+    vlb_out = np.empty_like(vlb_in)
+    change = np.inf
+    sweeps = 0
+    while sweeps < max_sweeps:
+        if nchunks == 1:
+            change = _bound_rows(0, S, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
+                                 monotone, ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+        else:
+            change = _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
+                                monotone, ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+        if trace.shape[0] > sweeps:
+            trace[sweeps] = change
+        sweeps += 1
+        ub_in, ub_out = ub_out, ub_in
+        lb_in, lb_out = lb_out, lb_in
+        vub_in, vub_out = vub_out, vub_in
+        vlb_in, vlb_out = vlb_out, vlb_in
+        if change <= tol:
+            break
+    return ub_in, lb_in, sweeps, change
+
+
+@njit(cache=True)
+def reachable_states(next_state, reach, terminal, start, policy):
+    """States reachable from ``start`` (bool ``(S,)``) following ``policy`` (``(S,)`` ints, or
+    ``-1`` everywhere for all actions) through reachable slots; terminal states end paths."""
+    S, A, K = next_state.shape
+    seen = start.copy()
+    stack = np.empty(S, dtype=np.int64)
+    top = 0
+    for s in range(S):
+        if seen[s]:
+            stack[top] = s
+            top += 1
+    while top > 0:
+        top -= 1
+        s = stack[top]
+        if terminal[s]:
+            continue
+        for a in range(A):
+            if policy[s] >= 0 and a != policy[s]:
+                continue
+            for k in range(K):
+                if reach[s, a, k]:
+                    j = next_state[s, a, k]
+                    if not seen[j]:
+                        seen[j] = True
+                        stack[top] = j
+                        top += 1
+    return seen

@@ -1,0 +1,249 @@
+"""Q-M and M-Q-M bounds on the target Q*, with proven soundness margins.
+
+Both iterate over the lite model only (reachable slots, no probabilities). With
+``B(s,a,k) = R(s,a,k) + gamma V(s'_k)`` and ``V(s) = max_a Q(s, a)`` (0 at terminals):
+
+- **Q-M** (paper, "Q-M Bellman Operators"): ``UB <- max_k B_UB``, ``LB <- min_k B_LB``.
+  A gamma-contraction with a unique fixed point that bounds Q*; stopped at change ``eps``
+  the iterate is within ``gamma eps / (1 - gamma)`` of it, and is widened by that.
+- **M-Q-M** (paper, "M-Q-M Bellman Operators"): ``UB <- min(UB, max_k B_UB)``,
+  ``LB <- max(LB, min_k B_LB)`` from a *valid* start; every iterate is a valid bound, so
+  only the start's own error (from the source value iterations) is added as a margin.
+
+Noisy combinations ``f + N, N in [low, high]`` back up ``R + high`` for UB and ``R + low``
+for LB (paper, "Noisy Combination Function").
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels
+from .combine import Linear, Noisy
+from .errors import ApproximateBoundsWarning
+from .problem import Problem
+from .solve import DEFAULT_TOL, Variants, rounding_allowance, source_variants
+
+__all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts", "METHODS"]
+
+METHODS = ("qm", "mqm")
+
+
+@dataclass(frozen=True, eq=False)
+class Bounds:
+    """Upper and lower bounds of the target Q*.
+
+    ``ub``, ``lb``: float64 ``(S, A)``, already widened by ``margin``. ``iterations``: sweeps
+    run; ``residual``: sup-norm change of the last sweep; ``margin``: total widening applied
+    (proven error of the computation plus a float-rounding allowance); ``sound``: whether
+    ``lb <= Q* <= ub`` is proven (False for the approximate nonlinear initialisation);
+    ``seconds``: wall time including the source value iterations.
+    """
+
+    ub: np.ndarray
+    lb: np.ndarray
+    method: str
+    iterations: int
+    residual: float
+    margin: float
+    sound: bool
+    seconds: float
+
+    @property
+    def gap(self) -> np.ndarray:
+        return self.ub - self.lb
+
+
+def _lite(problem: Problem, lite_model) -> np.ndarray:
+    if lite_model is None:
+        return problem.lite_model
+    m = np.asarray(lite_model)
+    if m.shape != problem.next_state.shape or m.dtype != np.bool_:
+        raise ValueError(f"lite_model: expected bool array of shape {problem.next_state.shape}, got {m.dtype} {m.shape}")
+    empty = ~m.any(axis=2) & ~problem.terminal[:, None]
+    if empty.any():
+        s, a = np.argwhere(empty)[0]
+        raise ValueError(f"lite_model[{s}, {a}]: no reachable successor for a non-terminal state-action")
+    return m
+
+
+def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
+    try:
+        ub0, lb0 = start
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{field}: expected a pair (ub0, lb0)") from exc
+    shape = (problem.S, problem.A)
+    out = []
+    for name, x in (("ub0", ub0), ("lb0", lb0)):
+        x = np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), shape))
+        if not np.isfinite(x).all():
+            raise ValueError(f"{field}.{name}: contains non-finite values")
+        out.append(x)
+    return out[0], out[1]
+
+
+def noise_shifts(problem: Problem) -> tuple[float, float]:
+    """``(high, low)`` added to the reward in the UB and LB backups (0, 0 without noise)."""
+    c = problem.combination
+    return (c.high, c.low) if isinstance(c, Noisy) else (0.0, 0.0)
+
+
+def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float, bool]:
+    """Multipliers ``(h_high, h_low)`` of ``high`` and ``low`` in the start, and soundness."""
+    g = problem.gamma
+    if noise_horizon == "episode":  # the paper's (1 - gamma^T) / (1 - gamma)
+        h = (1 - g ** problem.max_steps) / (1 - g)
+        return h, h, False
+    if noise_horizon == "infinite":
+        # Q* includes the first reward and then up to 1/(1-gamma) discounted steps: the
+        # extreme noise contribution is h * N with h in [1, 1/(1-gamma)].
+        high, low = noise_shifts(problem)
+        return (1 / (1 - g) if high > 0 else 1.0), (1 / (1 - g) if low < 0 else 1.0), True
+    raise ValueError(f"noise_horizon: expected 'infinite' or 'episode', got {noise_horizon!r}")
+
+
+def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: float = DEFAULT_TOL,
+                   noise_horizon: str = "infinite") -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """M-Q-M start from the sources' Q-variants (paper, "Initializing the Bounds").
+
+    Linear ``sum_i c_i R_i``: ``UB0 = sum_i c_i X_i`` and
+    ``LB0 = max_i [c_i X_i + sum_{j != i} c_j Y_j]`` with ``X = Q*, Y = Q^mu`` where
+    ``c >= 0`` and ``X = Q^mu, Y = Q*`` where ``c < 0`` (``c Q*_R = |c| Q^mu_{-R}``, Lemma 1).
+    Monotone nonlinear ``f``: ``UB0 = f(Q*_{|R_1|}, ...)``, ``LB0 = -UB0`` (approximate).
+    Noisy: shifted by ``high * h`` and ``low * h``.
+
+    Returns ``(ub0, lb0, margin, sound)``; ``margin`` (already applied) bounds the error
+    of the start that comes from the source value iterations.
+    """
+    comb = problem.combination
+    base = comb.base if isinstance(comb, Noisy) else comb
+    linear = isinstance(base, Linear)
+    if variants is None:
+        variants = source_variants(problem, tol=tol, absolute=not linear)
+    n = problem.n_sources
+    if variants.q_star.shape != (n, problem.S, problem.A):
+        raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
+    if linear:
+        c = np.asarray(base.weights)[:, None, None]
+        best = np.where(c >= 0, c * variants.q_star, c * variants.q_mu)   # each >= c_i Q*_{R_i}-part
+        worst = np.where(c >= 0, c * variants.q_mu, c * variants.q_star)
+        ub0 = best.sum(axis=0)
+        lb0 = (best - worst + worst.sum(axis=0)).max(axis=0)
+        err = np.maximum(variants.error_star, variants.error_mu)
+        margin = float((np.abs(c.ravel()) * err).sum())
+        sound = True
+    else:
+        if variants.q_abs is None:
+            raise ValueError("variants: a nonlinear combination needs Q*_|R_i| (source_variants(..., absolute=True))")
+        ub0 = np.asarray(base(np.maximum(variants.q_abs, 0.0)), dtype=np.float64)
+        lb0 = -ub0
+        margin = 0.0
+        sound = False
+    high, low = noise_shifts(problem)
+    h_hi, h_lo, noise_sound = _noise_horizons(problem, noise_horizon)
+    ub0 = ub0 + high * h_hi
+    lb0 = lb0 + low * h_lo
+    sound = sound and (noise_sound or not isinstance(comb, Noisy))
+    margin += rounding_allowance(max(np.abs(ub0).max(), np.abs(lb0).max()), n, problem.gamma)
+    ub0 = ub0 + margin
+    lb0 = lb0 - margin
+    ub0[problem.terminal] = 0.0
+    lb0[problem.terminal] = 0.0
+    return ub0, lb0, margin, sound
+
+
+def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace):
+    high, low = noise_shifts(problem)
+    S, A, K = problem.next_state.shape
+    tr = np.zeros(max_sweeps if trace else 0)
+    ub, lb, sweeps, change = _kernels.bound_iterate(
+        problem.next_state, lite, problem.target_reward, problem.terminal, problem.gamma,
+        float(high), float(low), bool(monotone), ub0, lb0, float(tol), int(max_sweeps),
+        _kernels.chunks_for(S, A, K), tr)
+    return ub, lb, int(sweeps), float(change), tr[:sweeps]
+
+
+def _check(tol, max_sweeps):
+    tol = float(tol)
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a finite number > 0, got {tol!r}")
+    if int(max_sweeps) < 1:
+        raise ValueError(f"max_sweeps: expected an integer >= 1, got {max_sweeps!r}")
+    return tol, int(max_sweeps)
+
+
+def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
+              lite_model: np.ndarray | None = None) -> Bounds:
+    """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
+
+    ``start`` ``(ub0, lb0)`` may be anything finite (default ``R_max/(1-gamma)`` and
+    ``R_min/(1-gamma)`` of the target reward over reachable slots, noise included).
+    Sound for every combination, since Q-M reads only the target reward.
+    """
+    t0 = time.perf_counter()
+    tol, max_sweeps = _check(tol, max_sweeps)
+    lite = _lite(problem, lite_model)
+    g = problem.gamma
+    high, low = noise_shifts(problem)
+    if start is None:
+        r = problem.target_reward[lite]
+        ub0 = np.full((problem.S, problem.A), (r.max() + high) / (1 - g))
+        lb0 = np.full((problem.S, problem.A), (r.min() + low) / (1 - g))
+    else:
+        ub0, lb0 = _start(problem, start)
+    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False)
+    scale = max(np.abs(ub).max(), np.abs(lb).max())
+    margin = g * change / (1 - g) + rounding_allowance(scale, 2, g)
+    live = ~problem.terminal
+    ub[live] += margin
+    lb[live] -= margin
+    return Bounds(ub=ub, lb=lb, method="qm", iterations=sweeps, residual=change, margin=float(margin),
+                  sound=True, seconds=time.perf_counter() - t0)
+
+
+def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
+               max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
+               lite_model: np.ndarray | None = None, trace: bool = False) -> Bounds | tuple[Bounds, np.ndarray]:
+    """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
+
+    A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
+    ``noise_horizon="episode"`` uses the paper's ``(1 - gamma^T)/(1 - gamma)`` noise
+    factor, which does not bound the infinite-horizon Q* (``sound=False``).
+    With ``trace=True`` also returns the change of every sweep.
+    """
+    t0 = time.perf_counter()
+    tol, max_sweeps = _check(tol, max_sweeps)
+    lite = _lite(problem, lite_model)
+    if start is not None:
+        ub0, lb0 = _start(problem, start)
+        margin0, sound = 0.0, True
+    else:
+        ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon)
+        if not sound:
+            why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
+                   if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
+                   else "the episode noise horizon does not bound the infinite-horizon Q*")
+            warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
+                          ApproximateBoundsWarning, stacklevel=2)
+    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace)
+    rounding = rounding_allowance(max(np.abs(ub).max(), np.abs(lb).max()), 2, problem.gamma)
+    live = ~problem.terminal
+    ub[live] += rounding
+    lb[live] -= rounding
+    out = Bounds(ub=ub, lb=lb, method="mqm", iterations=sweeps, residual=change,
+                 margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
+    return (out, tr) if trace else out
+
+
+def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:
+    """Dispatch to :func:`qm_bounds` (``"qm"``) or :func:`mqm_bounds` (``"mqm"``)."""
+    if method == "qm":
+        return qm_bounds(problem, **kw)
+    if method == "mqm":
+        return mqm_bounds(problem, **kw)
+    raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+

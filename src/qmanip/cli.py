@@ -1,0 +1,211 @@
+"""The ``qmanip`` command line.
+
+Every command validates its inputs before any work starts; a bad file or option exits
+with status 2 and one line on stderr naming the problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .bounds import METHODS, compute_bounds
+from .errors import ApproximateBoundsWarning, ProblemError
+from .problem import Problem
+from .prune import prune
+from .solve import DEFAULT_TOL, source_variants, value_iteration
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A bad command-line input (exit status 2)."""
+
+
+def _write_npz(path: str, **arrays) -> None:
+    """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+    out = Path(path)
+    if not out.parent.exists():
+        raise UsageError(f"--out: folder {out.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, out)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _positive(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(x) and x > 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return x
+
+
+def _nonnegative(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (np.isfinite(x) and x >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return x
+
+
+# ---------------------------------------------------------------------------------------
+def cmd_solve(args) -> int:
+    problem = Problem.load(args.problem)
+    target = value_iteration(problem, tol=args.tol)
+    var = source_variants(problem, tol=args.tol)
+    error = max(target.error, float(var.error_star.max()), float(var.error_mu.max()))
+    if args.out:
+        _write_npz(args.out, q=target.q, q_star=var.q_star, q_mu=var.q_mu, error=np.float64(error),
+                   error_target=np.float64(target.error), sweeps=np.int64(target.sweeps))
+    summary = {"problem": problem.name, "states": problem.S, "actions": problem.A,
+               "sources": problem.n_sources, "sweeps": target.sweeps, "error": error,
+               "start_value": float(problem.initial @ target.v), "out": args.out}
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{problem.name}: S={problem.S} A={problem.A} K={problem.K} sources={problem.n_sources}")
+        print(f"target Q* in {target.sweeps} sweeps, proven error <= {error:.3g}; "
+              f"value at the start {summary['start_value']:.6g}")
+        if args.out:
+            print(f"wrote q, q_star, q_mu, error to {args.out}")
+    return 0
+
+
+def _bounds_summary(problem, b, pr) -> dict:
+    return {"problem": problem.name, "method": b.method, "states": problem.S, "actions": problem.A,
+            "kept": pr.kept, "total": pr.total, "pruned_fraction": pr.pruned_fraction,
+            "zero_shot": pr.zero_shot, "iterations": b.iterations, "residual": b.residual,
+            "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
+
+
+def cmd_bounds(args) -> int:
+    problem = Problem.load(args.problem)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ApproximateBoundsWarning)
+        b = compute_bounds(problem, args.method, tol=args.tol)
+    for w in caught:
+        print(f"qmanip: warning: {w.message}", file=sys.stderr)
+    pr = prune(problem, b, args.delta)
+    if args.out:
+        _write_npz(args.out, ub=b.ub, lb=b.lb, keep=pr.keep, iterations=np.int64(b.iterations),
+                   margin=np.float64(b.margin), sound=np.bool_(b.sound), residual=np.float64(b.residual),
+                   seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
+                   method=np.array(b.method), delta=np.float64(pr.delta))
+    summary = _bounds_summary(problem, b, pr)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(_format_bounds(problem, b, pr))
+        if args.out:
+            print(f"wrote ub, lb, keep, iterations, margin, sound to {args.out}")
+    return 0
+
+
+def _format_bounds(problem, b, pr) -> str:
+    name = {"qm": "Q-M", "mqm": "M-Q-M"}[b.method]
+    lines = [
+        f"{name} on {problem.name} (S={problem.S}, A={problem.A}, K={problem.K}, gamma={problem.gamma})",
+        f"  {b.iterations} sweeps in {b.seconds:.3f} s, last change {b.residual:.2g}, margin {b.margin:.2g}, "
+        f"{'sound' if b.sound else 'NOT proven sound'}",
+        f"  kept {pr.kept} of {pr.total} actions ({100 * pr.pruned_fraction:.1f}% pruned)",
+        f"  zero-shot: {'yes, the greedy policy of the bounds is optimal' if pr.zero_shot else 'no'}",
+    ]
+    return "\n".join(lines)
+
+
+def cmd_demo(args) -> int:
+    from .domains import demo_problem
+
+    problem = demo_problem(seed=args.seed)
+    print(f"qmanip {__version__} demo: {problem.name}, S={problem.S} states, A={problem.A} actions, "
+          f"{problem.n_sources} sources, target {problem.combination.to_dict()}")
+    opt = value_iteration(problem)
+    print(f"  (for reference, exact Q* of the target: start value {problem.initial @ opt.v:.4f})")
+    for method in METHODS:
+        b = compute_bounds(problem, method)
+        pr = prune(problem, b)
+        contains = bool((b.ub >= opt.q).all() and (b.lb <= opt.q).all())
+        print(_format_bounds(problem, b, pr))
+        print(f"  bounds contain the exact Q*: {'yes' if contains else 'NO'}")
+    return 0
+
+
+# ---------------------------------------------------------------------------------------
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qmanip",
+        description="Reward adaptation by Q-Manipulation: sound bounds of a target Q* from source "
+                    "behaviours and a lite model, action pruning, and learning on what is left.",
+        epilog="Run 'qmanip COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"qmanip {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    p = sub.add_parser("solve", help="exact Q* of the target and Q*, Q^mu of every source",
+                       description="Value iteration on the true dynamics: the target's Q* and every source's "
+                                   "Q* and Q^mu, with a proven sup-norm error bound.")
+    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file (Problem.save / qmanip make)")
+    p.add_argument("--out", metavar="Q.npz", help="write q (S, A), q_star and q_mu (n, S, A), error")
+    p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stop when a sweep changes Q by <= TOL (default %(default)g)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=cmd_solve)
+
+    p = sub.add_parser("bounds", help="Q-M or M-Q-M bounds of the target Q* and the pruned actions",
+                       description="Sound upper and lower bounds of the target Q* from the lite model "
+                                   "(Q-M) or from the sources' Q-variants (M-Q-M), then action pruning.")
+    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file")
+    p.add_argument("--method", choices=METHODS, default="mqm", help="bound operators (default %(default)s)")
+    p.add_argument("--delta", type=_nonnegative, default=0.0,
+                   help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
+    p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stopping tolerance of the sweeps (default %(default)g)")
+    p.add_argument("--out", metavar="RESULT.npz", help="write ub, lb, keep, iterations, margin, sound, policy")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=cmd_bounds)
+
+    p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
+                       description="Build a small built-in reward-adaptation problem, compute Q-M and M-Q-M "
+                                   "bounds, prune, and print a summary.")
+    p.add_argument("--seed", type=int, default=0, help="seed of the built-in problem (default %(default)s)")
+    p.set_defaults(func=cmd_demo)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ProblemError, UsageError) as exc:
+        print(f"qmanip: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except ValueError as exc:
+        print(f"qmanip: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"qmanip: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("qmanip: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,11 @@
+"""Errors and warnings raised by qmanip."""
+
+__all__ = ["ProblemError", "ApproximateBoundsWarning"]
+
+
+class ProblemError(ValueError):
+    """Invalid reward-adaptation problem: the message names the field and the first bad index."""
+
+
+class ApproximateBoundsWarning(UserWarning):
+    """Bounds come from an approximate initialisation (nonlinear combination): not proven sound."""

@@ -1,0 +1,381 @@
+"""The reward-adaptation Problem: padded sparse transitions, source rewards, combination.
+
+A Problem is the data model and the on-disk interchange format (``.npz``). With ``S``
+states, ``A`` actions, at most ``K`` successors per state-action and ``n`` sources:
+
+==================  ====================  ==================================================
+field               dtype, shape          meaning
+==================  ====================  ==================================================
+``next_state``      int64 ``(S, A, K)``   successor indices; padded slots hold any valid index
+``prob``            float64 ``(S, A, K)`` probabilities; 0 in padded slots; rows sum to 1
+``source_rewards``  float64 ``(n,S,A,K)`` ``R_i(s, a, s')`` per slot
+``terminal``        bool ``(S,)``         absorbing states: value 0, never updated
+``initial``         float64 ``(S,)``      start-state distribution
+``gamma``           float in (0, 1)       discount
+``combination``     JSON / Combination    ``{"kind": "linear", "weights": [1, 1]}`` ...
+``max_steps``       int >= 1              episode cap (learning, evaluation, noise margin)
+``name``            str                   for reports
+==================  ====================  ==================================================
+
+The *lite model* is ``prob > 0`` over slots: which successors are reachable, without
+their probabilities. Bounds only read the lite model and the rewards.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import math
+import os
+import tempfile
+import zipfile
+import zlib
+from dataclasses import dataclass, field
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from .combine import Combination, Linear, combination_from_spec
+from .errors import ProblemError
+
+__all__ = ["Problem", "ROW_SUM_TOL"]
+
+#: Non-terminal probability rows and the start distribution must sum to 1 within this.
+ROW_SUM_TOL = 1e-9
+
+_FIELDS = (
+    "next_state",
+    "prob",
+    "source_rewards",
+    "terminal",
+    "initial",
+    "gamma",
+    "combination",
+    "max_steps",
+    "name",
+)
+
+
+def _first(mask: np.ndarray) -> str:
+    """Index of the first True entry of ``mask``, formatted as ``[i, j, ...]``."""
+    idx = np.unravel_index(int(np.flatnonzero(mask.ravel())[0]), mask.shape)
+    return "[" + ", ".join(str(int(i)) for i in idx) + "]"
+
+
+def _array(value: Any, name: str, kinds: str, dtype, ndim: int) -> np.ndarray:
+    if isinstance(value, np.ndarray):
+        arr = value
+    else:
+        try:
+            arr = np.asarray(value)
+        except (ValueError, TypeError) as exc:
+            raise ProblemError(f"{name}: cannot be read as an array ({exc})") from exc
+    if arr.dtype.kind not in kinds:
+        raise ProblemError(f"{name}: dtype {arr.dtype} is not allowed (expected {np.dtype(dtype).name})")
+    if arr.ndim != ndim:
+        raise ProblemError(f"{name}: expected {ndim} dimensions, got shape {arr.shape}")
+    out = np.asarray(arr, dtype=dtype)
+    out = out.view()
+    out.flags.writeable = False
+    return out
+
+
+def _finite(arr: np.ndarray, name: str) -> None:
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        where = _first(bad)
+        raise ProblemError(f"{name}{where}: {arr[np.unravel_index(np.flatnonzero(bad.ravel())[0], arr.shape)]} is not finite")
+
+
+def _scalar(value: Any, name: str) -> Any:
+    if isinstance(value, np.ndarray):
+        if value.ndim != 0:
+            raise ProblemError(f"{name}: expected a scalar, got an array of shape {value.shape}")
+        value = value.item()
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class Problem:
+    """A validated reward-adaptation problem (see the module docstring for the fields).
+
+    Construction validates every field and raises :class:`ProblemError` naming the field
+    and the first offending index. Arrays are stored as read-only views.
+    """
+
+    next_state: np.ndarray
+    prob: np.ndarray
+    source_rewards: np.ndarray
+    terminal: np.ndarray
+    initial: np.ndarray
+    gamma: float
+    combination: Combination = field(default=None)  # type: ignore[assignment]
+    max_steps: int = 100
+    name: str = "problem"
+
+    def __post_init__(self):
+        set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
+        ns = _array(self.next_state, "next_state", "iu", np.int64, 3)
+        S, A, K = ns.shape
+        if min(S, A, K) < 1:
+            raise ProblemError(f"next_state: every dimension must be >= 1, got shape {ns.shape}")
+        prob = _array(self.prob, "prob", "fiu", np.float64, 3)
+        if prob.shape != ns.shape:
+            raise ProblemError(f"prob: shape {prob.shape} differs from next_state's {ns.shape}")
+        rew = _array(self.source_rewards, "source_rewards", "fiu", np.float64, 4)
+        if rew.shape[0] < 1 or rew.shape[1:] != ns.shape:
+            raise ProblemError(f"source_rewards: expected shape (n >= 1, {S}, {A}, {K}), got {rew.shape}")
+        term = _array(self.terminal, "terminal", "biu", np.int64, 1)
+        if term.shape != (S,):
+            raise ProblemError(f"terminal: expected shape ({S},), got {term.shape}")
+        if ((term != 0) & (term != 1)).any():
+            raise ProblemError(f"terminal{_first((term != 0) & (term != 1))}: expected booleans")
+        term = _array(term.astype(bool), "terminal", "b", np.bool_, 1)
+        init = _array(self.initial, "initial", "fiu", np.float64, 1)
+        if init.shape != (S,):
+            raise ProblemError(f"initial: expected shape ({S},), got {init.shape}")
+
+        bad = (ns < 0) | (ns >= S)
+        if bad.any():
+            i = np.unravel_index(int(np.flatnonzero(bad.ravel())[0]), bad.shape)
+            raise ProblemError(f"next_state{_first(bad)}: {ns[i]} is out of range 0..{S - 1}")
+        _finite(prob, "prob")
+        if (prob < 0).any():
+            raise ProblemError(f"prob{_first(prob < 0)}: negative probability")
+        sums = prob.sum(axis=2)
+        off = (np.abs(sums - 1.0) > ROW_SUM_TOL) & ~term[:, None]
+        if off.any():
+            i = np.unravel_index(int(np.flatnonzero(off.ravel())[0]), off.shape)
+            raise ProblemError(f"prob{_first(off)}: row sums to {sums[i]!r}, expected 1 (non-terminal state)")
+        _finite(rew, "source_rewards")
+        _finite(init, "initial")
+        if (init < 0).any():
+            raise ProblemError(f"initial{_first(init < 0)}: negative probability")
+        if abs(init.sum() - 1.0) > ROW_SUM_TOL:
+            raise ProblemError(f"initial: sums to {init.sum()!r}, expected 1")
+        if not (init[~term] > 0).any():
+            raise ProblemError("initial: no probability on a non-terminal state")
+
+        gamma = _scalar(self.gamma, "gamma")
+        if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.integer, np.floating)):
+            raise ProblemError(f"gamma: expected a number in (0, 1), got {gamma!r}")
+        gamma = float(gamma)
+        if not (0.0 < gamma < 1.0):
+            raise ProblemError(f"gamma: {gamma!r} is not in the open interval (0, 1)")
+        steps = _scalar(self.max_steps, "max_steps")
+        if isinstance(steps, (float, np.floating)) and math.isfinite(steps) and float(steps).is_integer():
+            steps = int(steps)
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
+            raise ProblemError(f"max_steps: expected an integer >= 1, got {steps!r}")
+        name = _scalar(self.name, "name")
+        if not isinstance(name, str):
+            raise ProblemError(f"name: expected a string, got {type(name).__name__}")
+        comb = self.combination
+        comb = Linear([1.0] * rew.shape[0]) if comb is None else combination_from_spec(comb)
+        comb.check_sources(rew.shape[0])
+
+        for k, v in dict(next_state=ns, prob=prob, source_rewards=rew, terminal=term, initial=init,
+                         gamma=gamma, combination=comb, max_steps=int(steps), name=name).items():
+            set_(k, v)
+
+    # ---- shape -------------------------------------------------------------------------
+    @property
+    def S(self) -> int:
+        return self.next_state.shape[0]
+
+    @property
+    def A(self) -> int:
+        return self.next_state.shape[1]
+
+    @property
+    def K(self) -> int:
+        return self.next_state.shape[2]
+
+    @property
+    def n_sources(self) -> int:
+        return self.source_rewards.shape[0]
+
+    # ---- derived arrays ----------------------------------------------------------------
+    @cached_property
+    def lite_model(self) -> np.ndarray:
+        """Reachable slots, bool ``(S, A, K)``: ``prob > 0`` (successor sets, no probabilities)."""
+        out = self.prob > 0
+        out.flags.writeable = False
+        return out
+
+    @cached_property
+    def target_reward(self) -> np.ndarray:
+        """Noise-free target reward ``f(R_1..R_n)`` per slot, float64 ``(S, A, K)``."""
+        out = np.ascontiguousarray(self.combination(self.source_rewards), dtype=np.float64)
+        if out.shape != self.next_state.shape:
+            raise ProblemError(f"combination: produced shape {out.shape}, expected {self.next_state.shape}")
+        _finite(out, "combination(source_rewards)")
+        out.flags.writeable = False
+        return out
+
+    def replace(self, **changes) -> "Problem":
+        """A new, re-validated Problem with some fields changed."""
+        return dataclasses.replace(self, **changes)
+
+    def __repr__(self):
+        return (f"Problem(name={self.name!r}, S={self.S}, A={self.A}, K={self.K}, "
+                f"sources={self.n_sources}, gamma={self.gamma}, combination={self.combination!r})")
+
+    # ---- I/O ---------------------------------------------------------------------------
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        """The fields as the arrays written to ``.npz`` (scalars and strings as 0-d arrays)."""
+        if not self.combination.serialisable:
+            raise ProblemError(f"combination: {self.combination!r} holds code and cannot be saved")
+        return {
+            "next_state": np.asarray(self.next_state),
+            "prob": np.asarray(self.prob),
+            "source_rewards": np.asarray(self.source_rewards),
+            "terminal": np.asarray(self.terminal),
+            "initial": np.asarray(self.initial),
+            "gamma": np.array(self.gamma, dtype=np.float64),
+            "combination": np.array(self.combination.to_json()),
+            "max_steps": np.array(self.max_steps, dtype=np.int64),
+            "name": np.array(self.name),
+        }
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write to ``path`` (``.npz``, no pickles) atomically: a reader never sees half a file."""
+        path = Path(path)
+        arrays = self.to_arrays()
+        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Problem":
+        """Read a file written by :meth:`save` (``allow_pickle=False``) and validate it whole."""
+        path = Path(path)
+        if not path.is_file():
+            raise ProblemError(f"{path}: no such file")
+        try:
+            data = path.read_bytes()
+        except OSError as exc:
+            raise ProblemError(f"{path}: cannot be read ({exc.strerror})") from exc
+        return cls.from_npz_bytes(data, source=str(path))
+
+    @classmethod
+    def from_npz_bytes(cls, data: bytes, source: str = "<bytes>") -> "Problem":
+        """Parse the bytes of a ``.npz`` Problem file (what :meth:`load` does after reading)."""
+        if not data.startswith(b"PK"):
+            raise ProblemError(f"{source}: not an .npz archive")
+        fields: dict[str, Any] = {}
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as z:
+                present = set(z.files)
+                for name in _FIELDS:
+                    if name not in present:
+                        raise ProblemError(f"{name}: missing from {source}")
+                    try:
+                        fields[name] = z[name]
+                    except ValueError as exc:
+                        if "pickle" in str(exc).lower() or "object" in str(exc).lower():
+                            raise ProblemError(f"{name}: holds a pickled object; refused") from exc
+                        raise ProblemError(f"{name}: unreadable in {source} ({exc})") from exc
+        except ProblemError:
+            raise
+        except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error,
+                UnicodeDecodeError, NotImplementedError, RuntimeError) as exc:
+            raise ProblemError(f"{source}: not a readable .npz Problem file ({type(exc).__name__}: {exc})") from exc
+        for name in ("gamma", "max_steps", "name", "combination"):
+            if fields[name].ndim != 0:
+                raise ProblemError(f"{name}: expected a 0-d array, got shape {fields[name].shape}")
+        for name in ("name", "combination"):
+            if fields[name].dtype.kind != "U":
+                raise ProblemError(f"{name}: expected a unicode string, got dtype {fields[name].dtype}")
+        for name in ("gamma", "max_steps"):
+            if fields[name].dtype.kind not in "fiu":
+                raise ProblemError(f"{name}: expected a number, got dtype {fields[name].dtype}")
+        fields["combination"] = str(fields["combination"])
+        return cls(**fields)
+
+    # ---- converters --------------------------------------------------------------------
+    @classmethod
+    def from_dense(
+        cls,
+        transitions: np.ndarray,
+        source_rewards: np.ndarray | Sequence[np.ndarray],
+        *,
+        gamma: float,
+        terminal: np.ndarray | None = None,
+        initial: np.ndarray | None = None,
+        combination: Combination | dict | str | None = None,
+        max_steps: int = 100,
+        name: str = "dense",
+    ) -> "Problem":
+        """From dense ``T[s, a, s']`` ``(S, A, S)`` and rewards ``(n, S, A, S)`` or ``(n, S, A)``.
+
+        ``K`` becomes the largest support size; successors are stored most probable first.
+        ``terminal`` defaults to none, ``initial`` to state 0, ``combination`` to the sum.
+        """
+        T = _array(transitions, "transitions", "fiu", np.float64, 3)
+        S, A, S2 = T.shape
+        if S2 != S:
+            raise ProblemError(f"transitions: expected shape (S, A, S), got {T.shape}")
+        R = np.asarray(source_rewards, dtype=np.float64) if not isinstance(source_rewards, np.ndarray) \
+            else source_rewards
+        if R.ndim == 3 and R.shape == (len(R), S, A):
+            R = np.broadcast_to(R[..., None], (R.shape[0], S, A, S))
+        if R.ndim != 4 or R.shape[1:] != (S, A, S):
+            raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}) or (n, {S}, {A}), got {R.shape}")
+        _finite(T, "transitions")
+        K = max(1, int((T > 0).sum(axis=2).max()))
+        order = np.argsort(-T, axis=2, kind="stable")[:, :, :K]
+        prob = np.take_along_axis(T, order, axis=2)
+        nxt = np.where(prob > 0, order, order[:, :, :1])
+        rew = np.take_along_axis(R, np.broadcast_to(order, (R.shape[0],) + order.shape), axis=3)
+        rew = np.where(prob > 0, rew, 0.0)
+        if terminal is None:
+            terminal = np.zeros(S, dtype=bool)
+        if initial is None:
+            initial = np.eye(S)[0]
+        return cls(next_state=nxt, prob=prob, source_rewards=rew, terminal=terminal, initial=initial,
+                   gamma=gamma, combination=combination, max_steps=max_steps, name=name)
+
+    @classmethod
+    def from_mdptoolbox(
+        cls,
+        P: np.ndarray | Sequence[np.ndarray],
+        R: Sequence[np.ndarray],
+        *,
+        gamma: float,
+        **kwargs,
+    ) -> "Problem":
+        """From pymdptoolbox-style ``P`` ``(A, S, S)`` and one reward per source.
+
+        Each source reward uses a pymdptoolbox shape: ``(S,)`` (per state), ``(S, A)``
+        or ``(A, S, S)`` (per transition). Other keywords as :meth:`from_dense`.
+        """
+        mats = [np.asarray(p.toarray() if hasattr(p, "toarray") else p, dtype=np.float64) for p in P]
+        Pa = np.stack(mats)
+        if Pa.ndim != 3 or Pa.shape[1] != Pa.shape[2]:
+            raise ProblemError(f"P: expected shape (A, S, S), got {Pa.shape}")
+        A, S, _ = Pa.shape
+        if isinstance(R, np.ndarray) and R.ndim in (1, 2) or (isinstance(R, np.ndarray) and R.shape == (A, S, S)):
+            R = [R]
+        rewards = []
+        for i, r in enumerate(R):
+            r = np.asarray(r.toarray() if hasattr(r, "toarray") else r, dtype=np.float64)
+            if r.shape == (S,):
+                r = np.broadcast_to(r[:, None, None], (S, A, S))
+            elif r.shape == (S, A):
+                r = np.broadcast_to(r[:, :, None], (S, A, S))
+            elif r.shape == (A, S, S):
+                r = r.transpose(1, 0, 2)
+            else:
+                raise ProblemError(f"R[{i}]: expected shape ({S},), ({S}, {A}) or ({A}, {S}, {S}), got {r.shape}")
+            rewards.append(r)
+        return cls.from_dense(Pa.transpose(1, 0, 2), np.stack(rewards), gamma=gamma, **kwargs)

@@ -1,0 +1,95 @@
+"""Action pruning from bounds (paper, "Action Pruning in Q-M") and zero-shot detection.
+
+Action ``a`` is pruned at ``s`` when some ``a'`` has ``LB(s, a') - UB(s, a) > delta``.
+With sound bounds an optimal action is never pruned (paper, Theorem "Optimality"), and at
+least one action always survives. The bounds already carry their proven error margins,
+so ``delta = 0`` is safe; ``delta > 0`` prunes less.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels
+from .bounds import Bounds
+from .problem import Problem
+
+__all__ = ["Pruning", "action_mask", "prune", "zero_shot"]
+
+
+def action_mask(ub: np.ndarray, lb: np.ndarray, delta: float = 0.0) -> np.ndarray:
+    """Kept actions, bool ``(S, A)``: ``ub(s, a) >= max_a' lb(s, a') - delta``.
+
+    The action with the largest ``ub`` is always kept, so no state is left without one
+    even when (unsound) bounds cross.
+    """
+    ub = np.asarray(ub, dtype=np.float64)
+    lb = np.asarray(lb, dtype=np.float64)
+    if ub.shape != lb.shape or ub.ndim != 2:
+        raise ValueError(f"ub, lb: expected equal (S, A) shapes, got {ub.shape} and {lb.shape}")
+    delta = float(delta)
+    if not (np.isfinite(delta) and delta >= 0):
+        raise ValueError(f"delta: expected a finite number >= 0, got {delta!r}")
+    keep = ub >= lb.max(axis=1, keepdims=True) - delta
+    keep[np.arange(ub.shape[0]), ub.argmax(axis=1)] = True
+    return keep
+
+
+@dataclass(frozen=True, eq=False)
+class Pruning:
+    """A pruning result.
+
+    ``keep``: bool ``(S, A)`` (all actions kept at terminal states); ``kept`` and
+    ``total``: kept and all actions over non-terminal states; ``pruned_fraction``:
+    ``1 - kept / total``; ``policy``: greedy policy of ``lb`` over kept actions, int64 ``(S,)``;
+    ``zero_shot``: the bounds meet (within ``zero_shot_tol``) at every state the policy
+    reaches from the start, so the policy is optimal up to ``zero_shot_tol / (1 - gamma)``.
+    """
+
+    keep: np.ndarray
+    kept: int
+    total: int
+    pruned_fraction: float
+    zero_shot: bool
+    zero_shot_tol: float
+    policy: np.ndarray
+    delta: float
+
+    @property
+    def kept_per_state(self) -> np.ndarray:
+        return self.keep.sum(axis=1)
+
+
+def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
+              lite_model: np.ndarray | None = None) -> tuple[bool, np.ndarray, float]:
+    """Whether the bounds solve the problem outright: ``(zero_shot, policy, tol)``.
+
+    ``policy(s) = argmax_a lb(s, a)`` over kept actions; zero-shot when
+    ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state reachable from the start
+    under ``policy`` (through the lite model), with ``tol = 2 margin + 1e-9 max(1, |Q|)``.
+    Then ``Q*(s, policy(s)) >= V*(s) - tol`` there, so ``policy`` is ``tol/(1-gamma)``-optimal.
+    """
+    ub, lb = bounds.ub, bounds.lb
+    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
+    policy = np.argmax(lbk, axis=1).astype(np.int64)
+    scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
+    tol = 2.0 * bounds.margin + 1e-9 * scale
+    lite = problem.lite_model if lite_model is None else lite_model
+    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
+    live = seen & ~problem.terminal
+    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
+    return bool((gap[live] <= tol).all()), policy, tol
+
+
+def prune(problem: Problem, bounds: Bounds, delta: float = 0.0) -> Pruning:
+    """Prune with ``bounds`` (see :func:`action_mask`) and test for zero-shot."""
+    keep = action_mask(bounds.ub, bounds.lb, delta)
+    keep[problem.terminal] = True
+    live = ~problem.terminal
+    kept = int(keep[live].sum())
+    total = int(live.sum()) * problem.A
+    zs, policy, tol = zero_shot(problem, bounds, keep)
+    return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,
+                   zero_shot=zs, zero_shot_tol=tol, policy=policy, delta=float(delta))

@@ -1,0 +1,203 @@
+"""Exact solvers on the padded arrays: value iteration, Q-variants, policy evaluation.
+
+All results carry a proven sup-norm error bound ``error`` on Q: synchronous value
+iteration stopped when ``||Q_{k+1} - Q_k|| <= eps`` is within ``gamma eps / (1 - gamma)``
+of its fixed point, plus an allowance for float rounding (:func:`rounding_allowance`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _kernels
+from .problem import Problem
+
+__all__ = [
+    "Solution",
+    "Variants",
+    "value_iteration",
+    "q_star",
+    "q_mu",
+    "source_variants",
+    "evaluate_policy",
+    "greedy_policy",
+    "rounding_allowance",
+    "DEFAULT_TOL",
+]
+
+#: Default stopping tolerance (sup-norm change of Q between sweeps).
+DEFAULT_TOL = 1e-10
+_EPS = np.finfo(np.float64).eps
+_NO_POLICY = np.zeros((1, 1))
+
+
+def rounding_allowance(scale: float, K: int, gamma: float) -> float:
+    """A bound on accumulated float64 rounding in iterated backups of magnitude ``<= scale``.
+
+    One backup sums ``K`` terms of size ``<= scale`` (error ``<= (K + 2) eps scale``); the
+    error is contracted by ``gamma`` each sweep, so it stays below ``(K + 2) eps scale / (1 - gamma)``.
+    Doubled for safety.
+    """
+    return 2.0 * (K + 2) * _EPS * max(float(scale), 1.0) / (1.0 - gamma)
+
+
+@dataclass(frozen=True, eq=False)
+class Solution:
+    """``q`` ``(S, A)``, ``v`` ``(S,)``, ``sweeps`` run and ``error``: proven ``||q - Q_exact||_inf`` bound."""
+
+    q: np.ndarray
+    v: np.ndarray
+    sweeps: int
+    error: float
+
+
+def _reward(problem: Problem, reward) -> np.ndarray:
+    if reward is None:
+        return problem.target_reward
+    r = np.ascontiguousarray(reward, dtype=np.float64)
+    if r.shape == (problem.S, problem.A):
+        r = np.ascontiguousarray(np.broadcast_to(r[..., None], problem.next_state.shape))
+    if r.shape != problem.next_state.shape:
+        raise ValueError(f"reward: expected shape {problem.next_state.shape} or {(problem.S, problem.A)}, got {r.shape}")
+    if not np.isfinite(r).all():
+        raise ValueError("reward: contains non-finite values")
+    return r
+
+
+def _check_tol(tol: float) -> float:
+    tol = float(tol)
+    if not (tol > 0 and np.isfinite(tol)):
+        raise ValueError(f"tol: expected a finite number > 0, got {tol!r}")
+    return tol
+
+
+def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: float = DEFAULT_TOL,
+                    max_sweeps: int = 1_000_000, q0: np.ndarray | None = None) -> Solution:
+    """Q* of ``reward`` ``(S, A, K)`` (default: the target reward) under the true dynamics.
+
+    Synchronous sweeps ``Q(s,a) <- sum_k p_k [R_k + gamma max_a' Q(s'_k, a')]`` from ``q0``
+    (default 0) until the change is ``<= tol``.
+    """
+    r = _reward(problem, reward)
+    tol = _check_tol(tol)
+    S, A, K = problem.next_state.shape
+    q0 = np.zeros((S, A)) if q0 is None else np.array(q0, dtype=np.float64)
+    q, v, sweeps, change = _kernels.expect_iterate(
+        problem.next_state, problem.prob, r, problem.terminal, problem.gamma, _NO_POLICY, False,
+        q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
+    g = problem.gamma
+    scale = np.abs(r).max() / (1 - g) if r.size else 0.0
+    err = g * change / (1 - g) + rounding_allowance(scale, K, g)
+    return Solution(q=q, v=v, sweeps=int(sweeps), error=float(err))
+
+
+def q_star(problem: Problem, reward: np.ndarray | None = None, **kw) -> Solution:
+    """Optimal Q of ``reward`` (alias of :func:`value_iteration`)."""
+    return value_iteration(problem, reward, **kw)
+
+
+def q_mu(problem: Problem, reward: np.ndarray | None = None, **kw) -> Solution:
+    """Q of the *worst* policy, ``Q^mu_R = -Q*_{-R}`` (paper, Lemma 1)."""
+    r = _reward(problem, reward)
+    sol = value_iteration(problem, -r, **kw)
+    return Solution(q=-sol.q, v=-sol.v, sweeps=sol.sweeps, error=sol.error)
+
+
+@dataclass(frozen=True, eq=False)
+class Variants:
+    """Per-source Q-variants, each ``(n, S, A)``, with their proven errors ``(n,)``.
+
+    ``q_abs`` (``Q*_{|R_i|}``) is filled only when requested (nonlinear initialisation).
+    """
+
+    q_star: np.ndarray
+    q_mu: np.ndarray
+    error_star: np.ndarray
+    error_mu: np.ndarray
+    q_abs: np.ndarray | None = None
+    error_abs: np.ndarray | None = None
+
+
+def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False) -> Variants:
+    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward."""
+    stars, mus, absq = [], [], []
+    for R in problem.source_rewards:
+        stars.append(value_iteration(problem, R, tol=tol))
+        mus.append(q_mu(problem, R, tol=tol))
+        if absolute:
+            absq.append(value_iteration(problem, np.abs(R), tol=tol))
+    stack = lambda sols: np.stack([x.q for x in sols])  # noqa: E731
+    errs = lambda sols: np.array([x.error for x in sols])  # noqa: E731
+    return Variants(
+        q_star=stack(stars), q_mu=stack(mus), error_star=errs(stars), error_mu=errs(mus),
+        q_abs=stack(absq) if absolute else None, error_abs=errs(absq) if absolute else None,
+    )
+
+
+def _policy_weights(problem: Problem, policy) -> np.ndarray:
+    pol = np.asarray(policy)
+    S, A = problem.S, problem.A
+    if pol.shape == (S,):
+        if pol.dtype.kind not in "iu" or (pol < 0).any() or (pol >= A).any():
+            raise ValueError(f"policy: expected action indices in 0..{A - 1}, shape ({S},)")
+        w = np.zeros((S, A))
+        w[np.arange(S), pol] = 1.0
+        return w
+    if pol.shape == (S, A):
+        w = np.asarray(pol, dtype=np.float64)
+        if not np.isfinite(w).all() or (w < 0).any() or (np.abs(w.sum(1) - 1) > 1e-9).any():
+            raise ValueError("policy: each row of an (S, A) policy must be a probability distribution")
+        return w
+    raise ValueError(f"policy: expected shape ({S},) or ({S}, {A}), got {pol.shape}")
+
+
+#: Up to this many states :func:`evaluate_policy` solves the linear system directly.
+DENSE_STATES = 3000
+
+
+def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, *,
+                    method: str = "auto", tol: float = DEFAULT_TOL) -> Solution:
+    """Q^pi of a policy (``(S,)`` actions or ``(S, A)`` probabilities) on ``reward``.
+
+    ``method="linear"`` solves ``(I - gamma P_pi) V = R_pi`` (dense; ``error`` 0 up to
+    rounding); ``"iterative"`` runs synchronous policy evaluation with the proven bound
+    ``gamma eps / (1 - gamma)``; ``"auto"`` is linear up to :data:`DENSE_STATES` states.
+    """
+    w = _policy_weights(problem, policy)
+    r = _reward(problem, reward)
+    S, A, K = problem.next_state.shape
+    g = problem.gamma
+    if method == "auto":
+        method = "linear" if S <= DENSE_STATES else "iterative"
+    if method == "linear":
+        live = ~problem.terminal
+        coef = (w[:, :, None] * problem.prob) * live[:, None, None]  # (S, A, K)
+        rows = np.broadcast_to(np.arange(S)[:, None, None], coef.shape)
+        P = np.zeros((S, S))
+        np.add.at(P, (rows.ravel(), problem.next_state.ravel()), coef.ravel())
+        R_pi = (coef * r).sum(axis=(1, 2))
+        V = np.linalg.solve(np.eye(S) - g * P, R_pi)
+        V[problem.terminal] = 0.0
+        q = (problem.prob * (r + g * V[problem.next_state])).sum(axis=2)
+        q[problem.terminal] = 0.0
+        scale = np.abs(r).max() / (1 - g) if r.size else 0.0
+        return Solution(q=q, v=V, sweeps=0, error=rounding_allowance(scale * S, K, g))
+    if method == "iterative":
+        tol = _check_tol(tol)
+        q, v, sweeps, change = _kernels.expect_iterate(
+            problem.next_state, problem.prob, r, problem.terminal, g, w, True,
+            np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K))
+        scale = np.abs(r).max() / (1 - g) if r.size else 0.0
+        return Solution(q=q, v=v, sweeps=int(sweeps),
+                        error=float(g * change / (1 - g) + rounding_allowance(scale, K, g)))
+    raise ValueError(f"method: expected 'auto', 'linear' or 'iterative', got {method!r}")
+
+
+def greedy_policy(q: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+    """``argmax_a q(s, a)`` over kept actions (first on ties), int64 ``(S,)``."""
+    q = np.asarray(q, dtype=np.float64)
+    if keep is not None:
+        q = np.where(keep, q, -np.inf)
+    return np.argmax(q, axis=1).astype(np.int64)

@@ -26,9 +26,10 @@ def chunks_for(S: int, A: int, K: int) -> int:
 # --------------------------------------------------------------------------------------
 # Expectation backups: value iteration (greedy) and policy evaluation (given weights)
 # --------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_policy,
                  q_in, v_in, q_out, v_out):
+    # v_in / v_out hold gamma * V (one multiply per state instead of one per slot)
     A = next_state.shape[1]
     K = next_state.shape[2]
     change = 0.0
@@ -40,12 +41,15 @@ def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_
             continue
         best = -np.inf
         acc = 0.0
+        ns = next_state[s]
+        pr = prob[s]
+        rw = reward[s]
         for a in range(A):
             q = 0.0
             for k in range(K):
-                p = prob[s, a, k]
+                p = pr[a, k]
                 if p != 0.0:
-                    q += p * (reward[s, a, k] + gamma * v_in[next_state[s, a, k]])
+                    q += p * (rw[a, k] + v_in[ns[a, k]])
             d = abs(q - q_in[s, a])
             if d > change:
                 change = d
@@ -54,7 +58,7 @@ def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_
                 acc += policy[s, a] * q
             elif q > best:
                 best = q
-        v_out[s] = acc if use_policy else best
+        v_out[s] = gamma * (acc if use_policy else best)
     return change
 
 
@@ -74,7 +78,7 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
                    max_sweeps, nchunks):
     """Iterate the expectation backup from ``q0`` until the sup-norm change is ``<= tol``.
 
-    Returns ``(q, v, sweeps, last_change)``.
+    Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
     q_in = q0.copy()
@@ -87,9 +91,9 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
             acc = 0.0
             for a in range(A):
                 acc += policy[s, a] * q_in[s, a]
-            v_in[s] = acc
+            v_in[s] = gamma * acc
         else:
-            v_in[s] = q_in[s].max()
+            v_in[s] = gamma * q_in[s].max()
     q_out = np.empty_like(q_in)
     v_out = np.empty_like(v_in)
     change = np.inf
@@ -112,9 +116,10 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
 # --------------------------------------------------------------------------------------
 # Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
 # --------------------------------------------------------------------------------------
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
                 ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out):
+    # vub_* / vlb_* hold gamma * V of the bounds
     A = next_state.shape[1]
     K = next_state.shape[2]
     change = 0.0
@@ -128,15 +133,18 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
             continue
         vu = -np.inf
         vl = -np.inf
+        ns = next_state[s]
+        rm = reach[s]
+        rw = reward[s]
         for a in range(A):
             u = -np.inf
             l = np.inf
             for k in range(K):
-                if reach[s, a, k]:
-                    j = next_state[s, a, k]
-                    r = reward[s, a, k]
-                    bu = r + ub_shift + gamma * vub_in[j]
-                    bl = r + lb_shift + gamma * vlb_in[j]
+                if rm[a, k]:
+                    j = ns[a, k]
+                    r = rw[a, k]
+                    bu = (r + ub_shift) + vub_in[j]
+                    bl = (r + lb_shift) + vlb_in[j]
                     if bu > u:
                         u = bu
                     if bl < l:
@@ -155,8 +163,8 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
                 vu = u
             if l > vl:
                 vl = l
-        vub_out[s] = vu
-        vlb_out[s] = vl
+        vub_out[s] = gamma * vu
+        vlb_out[s] = gamma * vl
     return change
 
 
@@ -194,8 +202,8 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
                 ub_in[s, a] = 0.0
                 lb_in[s, a] = 0.0
         else:
-            vub_in[s] = ub_in[s].max()
-            vlb_in[s] = lb_in[s].max()
+            vub_in[s] = gamma * ub_in[s].max()
+            vlb_in[s] = gamma * lb_in[s].max()
     ub_out = np.empty_like(ub_in)
     lb_out = np.empty_like(lb_in)
     vub_out = np.empty_like(vub_in)

@@ -148,13 +148,13 @@ class Problem:
         off = (np.abs(sums - 1.0) > ROW_SUM_TOL) & ~term[:, None]
         if off.any():
             i = np.unravel_index(int(np.flatnonzero(off.ravel())[0]), off.shape)
-            raise ProblemError(f"prob{_first(off)}: row sums to {sums[i]!r}, expected 1 (non-terminal state)")
+            raise ProblemError(f"prob{_first(off)}: row sums to {float(sums[i])!r}, expected 1 (non-terminal state)")
         _finite(rew, "source_rewards")
         _finite(init, "initial")
         if (init < 0).any():
             raise ProblemError(f"initial{_first(init < 0)}: negative probability")
         if abs(init.sum() - 1.0) > ROW_SUM_TOL:
-            raise ProblemError(f"initial: sums to {init.sum()!r}, expected 1")
+            raise ProblemError(f"initial: sums to {float(init.sum())!r}, expected 1")
         if not (init[~term] > 0).any():
             raise ProblemError("initial: no probability on a non-terminal state")
 

@@ -68,14 +68,16 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
 
     ``policy(s) = argmax_a lb(s, a)`` over kept actions; zero-shot when
     ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state reachable from the start
-    under ``policy`` (through the lite model), with ``tol = 2 margin + 1e-9 max(1, |Q|)``.
+    under ``policy`` (through the lite model), with ``tol = 4 margin + 2 gamma residual / (1 - gamma) + 1e-9 max(1, |Q|)``
+    (each bound is widened by ``margin`` and may itself sit short of its fixed point).
     Then ``Q*(s, policy(s)) >= V*(s) - tol`` there, so ``policy`` is ``tol/(1-gamma)``-optimal.
     """
     ub, lb = bounds.ub, bounds.lb
     lbk = lb if keep is None else np.where(keep, lb, -np.inf)
     policy = np.argmax(lbk, axis=1).astype(np.int64)
     scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
-    tol = 2.0 * bounds.margin + 1e-9 * scale
+    g = problem.gamma
+    tol = 4.0 * bounds.margin + 2.0 * g * bounds.residual / (1.0 - g) + 1e-9 * scale
     lite = problem.lite_model if lite_model is None else lite_model
     seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
     live = seen & ~problem.terminal

@@ -84,10 +84,11 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
     tol = _check_tol(tol)
     S, A, K = problem.next_state.shape
     q0 = np.zeros((S, A)) if q0 is None else np.array(q0, dtype=np.float64)
-    q, v, sweeps, change = _kernels.expect_iterate(
+    q, gv, sweeps, change = _kernels.expect_iterate(
         problem.next_state, problem.prob, r, problem.terminal, problem.gamma, _NO_POLICY, False,
         q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
     g = problem.gamma
+    v = np.where(problem.terminal, 0.0, q.max(axis=1))
     scale = np.abs(r).max() / (1 - g) if r.size else 0.0
     err = g * change / (1 - g) + rounding_allowance(scale, K, g)
     return Solution(q=q, v=v, sweeps=int(sweeps), error=float(err))
@@ -186,9 +187,10 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         return Solution(q=q, v=V, sweeps=0, error=rounding_allowance(scale * S, K, g))
     if method == "iterative":
         tol = _check_tol(tol)
-        q, v, sweeps, change = _kernels.expect_iterate(
+        q, _, sweeps, change = _kernels.expect_iterate(
             problem.next_state, problem.prob, r, problem.terminal, g, w, True,
             np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K))
+        v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
         scale = np.abs(r).max() / (1 - g) if r.size else 0.0
         return Solution(q=q, v=v, sweeps=int(sweeps),
                         error=float(g * change / (1 - g) + rounding_allowance(scale, K, g)))

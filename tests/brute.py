@@ -1,0 +1,103 @@
+"""Brute-force references for the tests: dense arrays, plain NumPy, no qmanip kernels.
+
+Random problems are drawn by hypothesis strategies; each reference works on the dense
+``(S, A, S)`` transition matrix rebuilt here from the slots.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import strategies as st
+
+from qmanip import Problem
+
+GAMMAS = [0.5, 0.7, 0.9, 0.95]
+
+
+def make_problem(rng: np.random.Generator, S: int, A: int, K: int, n: int, gamma: float, n_term: int,
+                 deterministic: bool = False, signed: bool = True, combination=None, repeats: bool = True):
+    """A random Problem in slot form, with possibly repeated successors and zero slots."""
+    nxt = rng.integers(0, S, size=(S, A, K)) if repeats else \
+        np.stack([[rng.permutation(S)[:K] for _ in range(A)] for _ in range(S)])
+    if deterministic:
+        prob = np.zeros((S, A, K))
+        prob[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, K, size=(S, A))] = 1.0
+    else:
+        prob = rng.dirichlet(np.ones(K), size=(S, A))
+        zero = rng.random((S, A, K)) < 0.3
+        zero[..., 0] &= ~zero.all(axis=2)  # keep one slot alive
+        prob = np.where(zero, 0.0, prob)
+        prob /= prob.sum(axis=2, keepdims=True)
+    rew = rng.normal(size=(n, S, A, K)) if signed else rng.random(size=(n, S, A, K))
+    term = np.zeros(S, bool)
+    term[rng.permutation(S)[:n_term]] = True
+    init = np.zeros(S)
+    starts = np.flatnonzero(~term)
+    init[rng.choice(starts)] = 1.0
+    return Problem(next_state=nxt, prob=prob, source_rewards=rew, terminal=term, initial=init, gamma=gamma,
+                   combination=combination, max_steps=50, name="hyp")
+
+
+@st.composite
+def problems(draw, deterministic=None, signed=True, max_states=7, combination=None, sources=None):
+    S = draw(st.integers(2, max_states))
+    A = draw(st.integers(1, 4))
+    K = draw(st.integers(1, S))
+    n = sources if sources is not None else draw(st.integers(1, 3))
+    gamma = draw(st.sampled_from(GAMMAS))
+    n_term = draw(st.integers(0, S - 1))
+    det = draw(st.booleans()) if deterministic is None else deterministic
+    seed = draw(st.integers(0, 2**32 - 1))
+    comb = combination(draw, n) if callable(combination) else combination
+    return make_problem(np.random.default_rng(seed), S, A, K, n, gamma, n_term, det, signed, comb)
+
+
+def dense(p: Problem):
+    """``T`` ``(S, A, S)`` and expected reward per (s, a) function ``r(R) -> (S, A)``."""
+    S, A, K = p.next_state.shape
+    T = np.zeros((S, A, S))
+    s_idx = np.broadcast_to(np.arange(S)[:, None, None], (S, A, K))
+    a_idx = np.broadcast_to(np.arange(A)[None, :, None], (S, A, K))
+    np.add.at(T, (s_idx, a_idx, p.next_state), p.prob)
+    T[p.terminal] = 0.0
+    return T
+
+
+def expected_reward(p: Problem, R: np.ndarray) -> np.ndarray:
+    r = (p.prob * R).sum(axis=2)
+    r[p.terminal] = 0.0
+    return r
+
+
+def brute_vi(p: Problem, R: np.ndarray, mode: str = "max", tol: float = 1e-14, max_iter: int = 100_000):
+    """Dense value iteration: Q* (``mode="max"``) or Q^mu (``"min"``) of slot reward ``R``."""
+    T = dense(p)
+    r = expected_reward(p, R)
+    agg = np.max if mode == "max" else np.min
+    Q = np.zeros_like(r)
+    for _ in range(max_iter):
+        V = agg(Q, axis=1)
+        V[p.terminal] = 0.0
+        Qn = r + p.gamma * T @ V
+        Qn[p.terminal] = 0.0
+        if np.abs(Qn - Q).max() < tol:
+            return Qn
+        Q = Qn
+    return Q
+
+
+def linear_solve(p: Problem, R: np.ndarray, policy: np.ndarray):
+    """Q^pi by solving ``(I - gamma P_pi) V = R_pi`` densely."""
+    T = dense(p)
+    r = expected_reward(p, R)
+    S = p.S
+    P = T[np.arange(S), policy]
+    V = np.linalg.solve(np.eye(S) - p.gamma * P, r[np.arange(S), policy])
+    V[p.terminal] = 0.0
+    Q = r + p.gamma * T @ V
+    Q[p.terminal] = 0.0
+    return Q
+
+
+def optimal_actions(Q: np.ndarray, tol: float = 1e-10) -> np.ndarray:
+    return Q >= Q.max(axis=1, keepdims=True) - tol

@@ -1,0 +1,190 @@
+import io
+import json
+import pickle
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import given
+
+import qmanip as qm
+from brute import dense, make_problem, problems
+
+
+def _fields(p):
+    return dict(next_state=np.array(p.next_state), prob=np.array(p.prob),
+                source_rewards=np.array(p.source_rewards), terminal=np.array(p.terminal),
+                initial=np.array(p.initial), gamma=p.gamma, combination=p.combination.to_json(),
+                max_steps=p.max_steps, name=p.name)
+
+
+@pytest.fixture
+def base():
+    return make_problem(np.random.default_rng(0), 5, 3, 2, 2, 0.9, 1)
+
+
+def _bad(base, field, value, match):
+    f = _fields(base)
+    f[field] = value
+    with pytest.raises(qm.ProblemError, match=match):
+        qm.Problem(**f)
+
+
+def test_shapes_must_agree(base):
+    _bad(base, "prob", np.ones((5, 3, 3)) / 3, r"prob: shape")
+    _bad(base, "source_rewards", np.zeros((2, 5, 3, 3)), r"source_rewards: expected shape")
+    _bad(base, "source_rewards", np.zeros((5, 3, 2)), r"source_rewards: expected 4 dimensions")
+    _bad(base, "terminal", np.zeros(4, bool), r"terminal: expected shape \(5,\)")
+    _bad(base, "initial", np.ones(6) / 6, r"initial: expected shape \(5,\)")
+    _bad(base, "next_state", np.zeros((5, 3), int), r"next_state: expected 3 dimensions")
+
+
+def test_indices_in_range(base):
+    ns = np.array(base.next_state)
+    ns[2, 1, 1] = 5
+    _bad(base, "next_state", ns, r"next_state\[2, 1, 1\]: 5 is out of range 0..4")
+    ns[2, 1, 1] = -1
+    _bad(base, "next_state", ns, r"next_state\[2, 1, 1\]: -1")
+    _bad(base, "next_state", ns.astype(float), r"next_state: dtype float64")
+
+
+def test_probabilities(base):
+    live = int(np.flatnonzero(~base.terminal)[0])
+    pr = np.array(base.prob)
+    pr[live, 2, 0] = np.nan
+    _bad(base, "prob", pr, rf"prob\[{live}, 2, 0\]: nan is not finite")
+    pr = np.array(base.prob)
+    pr[live, 1] = [1.5, -0.5]
+    _bad(base, "prob", pr, rf"prob\[{live}, 1, 1\]: negative")
+    pr = np.array(base.prob)
+    pr[live, 0] = [0.5, 0.4]
+    _bad(base, "prob", pr, rf"prob\[{live}, 0\]: row sums to 0.9")
+    pr = np.array(base.prob)
+    pr[live, 0] *= 1 + 1e-12  # within tolerance
+    qm.Problem(**{**_fields(base), "prob": pr})
+
+
+def test_rewards_initial_gamma_steps(base):
+    r = np.array(base.source_rewards)
+    r[1, 3, 2, 1] = np.inf
+    _bad(base, "source_rewards", r, r"source_rewards\[1, 3, 2, 1\]: inf is not finite")
+    for g in (0.0, 1.0, -0.5, 1.5, np.nan, "0.9", True):
+        _bad(base, "gamma", g, r"gamma")
+    _bad(base, "initial", np.full(5, 0.3), r"initial: sums to")
+    init = np.zeros(5)
+    init[np.flatnonzero(base.terminal)[0]] = 1.0
+    _bad(base, "initial", init, r"initial: no probability on a non-terminal state")
+    _bad(base, "max_steps", 0, r"max_steps")
+    _bad(base, "max_steps", 2.5, r"max_steps")
+    _bad(base, "terminal", np.array([0, 2, 0, 0, 0]), r"terminal\[1\]: expected booleans")
+    _bad(base, "combination", {"kind": "linear", "weights": [1, 1, 1]}, r"combination: 3 weights for 2")
+    _bad(base, "combination", "{not json", r"combination: not valid JSON")
+    _bad(base, "name", 7, r"name: expected a string")
+    _bad(base, "prob", np.array(base.prob, dtype=object), r"prob: dtype object")
+
+
+def test_arrays_are_read_only(base):
+    with pytest.raises(ValueError):
+        base.prob[0, 0, 0] = 1.0
+    with pytest.raises(Exception):
+        base.gamma = 0.5
+
+
+@given(problems())
+def test_save_load_round_trip_exactly(tmp_path_factory, p):
+    path = tmp_path_factory.mktemp("rt") / "p.npz"
+    p.save(path)
+    q = qm.Problem.load(path)
+    for k in ("next_state", "prob", "source_rewards", "terminal", "initial"):
+        a, b = getattr(p, k), getattr(q, k)
+        assert a.dtype == b.dtype and a.shape == b.shape and np.array_equal(a, b)
+    assert (q.gamma, q.max_steps, q.name) == (p.gamma, p.max_steps, p.name)
+    assert q.combination == p.combination
+
+
+def test_file_layout_is_the_design_table(tmp_path, base):
+    path = base.save(tmp_path / "p.npz")
+    with np.load(path, allow_pickle=False) as z:
+        assert set(z.files) == {"next_state", "prob", "source_rewards", "terminal", "initial", "gamma",
+                                "combination", "max_steps", "name"}
+        assert z["combination"].dtype.kind == "U" and z["combination"].ndim == 0
+        assert json.loads(str(z["combination"])) == {"kind": "linear", "weights": [1.0, 1.0]}
+        assert z["name"].ndim == 0 and z["gamma"].ndim == 0
+
+
+def _write(path, **arrays):
+    with open(path, "wb") as fh:
+        np.savez(fh, **arrays)
+
+
+def test_load_refuses_pickles_missing_fields_and_garbage(tmp_path, base):
+    arrays = base.to_arrays()
+    p = tmp_path / "obj.npz"
+    _write(p, **{**arrays, "name": np.array([{"evil": 1}], dtype=object)})
+    with pytest.raises(qm.ProblemError, match="name: holds a pickled object"):
+        qm.Problem.load(p)
+    p = tmp_path / "pickle.npz"
+    p.write_bytes(pickle.dumps(arrays))
+    with pytest.raises(qm.ProblemError, match="not an .npz archive"):
+        qm.Problem.load(p)
+    p = tmp_path / "missing.npz"
+    _write(p, **{k: v for k, v in arrays.items() if k != "terminal"})
+    with pytest.raises(qm.ProblemError, match="terminal: missing"):
+        qm.Problem.load(p)
+    good = tmp_path / "good.npz"
+    base.save(good)
+    data = good.read_bytes()
+    for cut in (10, len(data) // 2, len(data) - 5):
+        t = tmp_path / f"trunc{cut}.npz"
+        t.write_bytes(data[:cut])
+        with pytest.raises(qm.ProblemError):
+            qm.Problem.load(t)
+    with pytest.raises(qm.ProblemError, match="no such file"):
+        qm.Problem.load(tmp_path / "nope.npz")
+    p = tmp_path / "shape.npz"
+    _write(p, **{**arrays, "gamma": np.array([0.9, 0.9])})
+    with pytest.raises(qm.ProblemError, match="gamma: expected a 0-d array"):
+        qm.Problem.load(p)
+
+
+def test_monotone_problem_cannot_be_saved(tmp_path, base):
+    p = base.replace(combination=qm.Monotone(lambda r: r.sum(0), 2))
+    with pytest.raises(qm.ProblemError, match="cannot be saved"):
+        p.save(tmp_path / "m.npz")
+    assert not (tmp_path / "m.npz").exists()
+
+
+@given(problems())
+def test_from_dense_and_mdptoolbox_round_trip(p):
+    T = dense(p)
+    S, A = p.S, p.A
+    live = ~p.terminal
+    T[~live, :, 0] = 1.0  # any row for terminal states
+    # rewards per (s, a) so the dense form is exact even with repeated successors
+    R = (p.prob * p.source_rewards).sum(axis=3)
+    q = qm.Problem.from_dense(T, R, gamma=p.gamma, terminal=p.terminal, initial=p.initial, max_steps=p.max_steps)
+    assert q.K <= S
+    np.testing.assert_allclose(dense(q), dense(p) * live[:, None, None], atol=1e-15)
+    v1 = qm.value_iteration(p, (p.prob * p.target_reward).sum(2)).q
+    v2 = qm.value_iteration(q).q
+    assert np.abs(v1 - v2).max() < 1e-8
+    m = qm.Problem.from_mdptoolbox(T.transpose(1, 0, 2), [r for r in R], gamma=p.gamma, terminal=p.terminal,
+                                   initial=p.initial)
+    np.testing.assert_array_equal(m.prob, q.prob)
+    np.testing.assert_array_equal(m.source_rewards, q.source_rewards)
+
+
+def test_mdptoolbox_reward_shapes():
+    T = np.zeros((2, 3, 3))
+    T[:, :, 0] = 1.0
+    for R in (np.arange(3.0), np.ones((3, 2)), np.ones((2, 3, 3))):
+        p = qm.Problem.from_mdptoolbox(T, [R], gamma=0.9)
+        assert p.source_rewards.shape == (1, 3, 2, 1)
+    with pytest.raises(qm.ProblemError, match=r"R\[0\]"):
+        qm.Problem.from_mdptoolbox(T, [np.ones(4)], gamma=0.9)
+
+
+def test_lite_model_and_target_reward(base):
+    assert base.lite_model.dtype == bool
+    np.testing.assert_array_equal(base.lite_model, base.prob > 0)
+    np.testing.assert_allclose(base.target_reward, base.source_rewards.sum(0))

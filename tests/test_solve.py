@@ -1,0 +1,73 @@
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+import qmanip as qm
+from brute import brute_vi, linear_solve, make_problem, problems
+
+
+@given(problems())
+def test_value_iteration_matches_dense_and_linear_solve(p):
+    R = p.target_reward
+    sol = qm.value_iteration(p)
+    ref = brute_vi(p, R)
+    assert sol.error > 0
+    assert np.abs(sol.q - ref).max() <= sol.error + 1e-12
+    # the greedy policy's linear solve reproduces Q* (policy from the brute-force Q*)
+    lin = linear_solve(p, R, np.argmax(ref, axis=1))
+    assert np.abs(sol.q - lin).max() <= sol.error + 1e-9
+
+
+@given(problems())
+def test_q_mu_is_minus_q_star_of_minus_r(p):
+    R = p.source_rewards[0]
+    mu = qm.q_mu(p, R)
+    assert np.abs(mu.q - brute_vi(p, R, mode="min")).max() <= mu.error + 1e-12
+    neg = qm.value_iteration(p, -R)
+    np.testing.assert_array_equal(mu.q, -neg.q)
+
+
+@given(problems(), st.integers(0, 2**31))
+def test_policy_evaluation_linear_and_iterative(p, seed):
+    rng = np.random.default_rng(seed)
+    pol = rng.integers(0, p.A, size=p.S)
+    R = p.target_reward
+    ref = linear_solve(p, R, pol)
+    lin = qm.evaluate_policy(p, pol, method="linear")
+    it = qm.evaluate_policy(p, pol, method="iterative")
+    assert np.abs(lin.q - ref).max() <= 1e-9
+    assert np.abs(it.q - ref).max() <= it.error + 1e-12
+    # a stochastic policy equals the mixture of linear solves only through its own equations
+    w = rng.dirichlet(np.ones(p.A), size=p.S)
+    a = qm.evaluate_policy(p, w, method="linear").q
+    b = qm.evaluate_policy(p, w, method="iterative")
+    assert np.abs(a - b.q).max() <= b.error + 1e-9
+
+
+def test_source_variants_shapes_and_abs():
+    p = make_problem(np.random.default_rng(3), 6, 3, 2, 2, 0.9, 1)
+    v = qm.source_variants(p, absolute=True)
+    assert v.q_star.shape == v.q_mu.shape == v.q_abs.shape == (2, 6, 3)
+    assert (v.q_star >= v.q_mu - 1e-9).all()
+    assert (v.q_abs >= np.abs(v.q_star) - 1e-9).all()
+
+
+def test_error_bound_is_honest_when_stopped_early():
+    p = make_problem(np.random.default_rng(5), 7, 3, 3, 1, 0.95, 1)
+    ref = brute_vi(p, p.target_reward)
+    for sweeps in (1, 3, 10, 40):
+        sol = qm.value_iteration(p, max_sweeps=sweeps)
+        assert sol.sweeps == sweeps
+        assert np.abs(sol.q - ref).max() <= sol.error
+
+
+def test_bad_arguments():
+    p = make_problem(np.random.default_rng(0), 4, 2, 2, 1, 0.9, 1)
+    with pytest.raises(ValueError, match="reward"):
+        qm.value_iteration(p, np.zeros((3, 3)))
+    with pytest.raises(ValueError, match="tol"):
+        qm.value_iteration(p, tol=0)
+    with pytest.raises(ValueError, match="policy"):
+        qm.evaluate_policy(p, np.full(4, 7))
+    with pytest.raises(ValueError, match="method"):
+        qm.evaluate_policy(p, np.zeros(4, int), method="magic")

@@ -14,6 +14,11 @@ from .solve import (Solution, Variants, evaluate_policy, greedy_policy, q_mu, q_
 
 __version__ = "0.1.0"
 
+from . import domains  # noqa: E402
+from .gym import register_envs as _register_envs  # noqa: E402
+
+_register_envs()
+
 __all__ = [
     "ApproximateBoundsWarning",
     "Bounds",

@@ -1,0 +1,251 @@
+"""Gymnasium adapters: toy-text environments in, Problems as environments out, pruning as masks.
+
+- :func:`from_gymnasium`: any env whose unwrapped object has the toy-text model
+  ``P[s][a] = [(prob, next_state, reward, terminated), ...]`` becomes a :class:`Problem`.
+- :class:`ProblemEnv`: a ``gymnasium.Env`` that simulates a Problem.
+- :class:`ActionPruning`: a wrapper exposing a ``keep`` mask as ``action_masks()``
+  (sb3-contrib's MaskablePPO) and ``info["action_mask"]`` (Gymnasium's Taxi convention).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from .combine import Combination, Linear
+from .errors import ProblemError
+from .problem import Problem
+
+__all__ = ["from_gymnasium", "ProblemEnv", "ActionPruning", "PrunedActionError", "register_envs"]
+
+
+def _max_episode_steps(env) -> int | None:
+    spec = getattr(env, "spec", None)
+    if spec is not None and getattr(spec, "max_episode_steps", None):
+        return int(spec.max_episode_steps)
+    e = env
+    while isinstance(e, gymnasium.Wrapper):
+        if getattr(e, "_max_episode_steps", None):
+            return int(e._max_episode_steps)
+        e = e.env
+    return None
+
+
+def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.99,
+                   initial: np.ndarray | None = None, combination: Combination | dict | str | None = None,
+                   max_steps: int | None = None, name: str | None = None) -> Problem:
+    """Convert a toy-text environment (``env.unwrapped.P``) into a Problem.
+
+    - Repeated ``(next_state)`` entries of one ``(s, a)`` are merged (probabilities summed,
+      rewards probability-weighted), so rewards may depend on the next state.
+    - States entered by a ``terminated`` transition become terminal (value 0), whether or
+      not ``P`` makes them absorbing (CliffWalking's goal is not); a state entered both
+      with and without ``terminated`` is an error unless ``terminal`` is given.
+    - ``source_rewards``: ``None`` (the env's own reward is the single source) or an array
+      ``(n, S, A, S)`` of ``R_i(s, a, s')``.
+    - ``initial`` defaults to ``env.unwrapped.initial_state_distrib``; ``max_steps`` to the
+      ``TimeLimit`` of a wrapped env (else 100); wrappers are looked through.
+    """
+    base = env.unwrapped
+    P = getattr(base, "P", None)
+    if not isinstance(P, dict):
+        raise ProblemError(f"env: {type(base).__name__} has no toy-text model P[s][a] = [(p, s', r, done), ...]")
+    obs, act = base.observation_space, base.action_space
+    if not (isinstance(obs, spaces.Discrete) and isinstance(act, spaces.Discrete)):
+        raise ProblemError(f"env: needs Discrete observation and action spaces, got {obs} and {act}")
+    S, A = int(obs.n), int(act.n)
+    T = np.zeros((S, A, S))
+    Rsum = np.zeros((S, A, S))
+    into_done = np.zeros(S, bool)
+    into_live = np.zeros(S, bool)
+    for s in range(S):
+        row = P.get(s)
+        if row is None:
+            raise ProblemError(f"env.P[{s}]: missing")
+        for a in range(A):
+            entries = row.get(a)
+            if entries is None:
+                raise ProblemError(f"env.P[{s}][{a}]: missing")
+            for i, entry in enumerate(entries):
+                try:
+                    p, s2, r, done = entry[:4]
+                except (TypeError, ValueError) as exc:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: expected (prob, next_state, reward, terminated)") from exc
+                s2 = int(s2)
+                if not 0 <= s2 < S:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: next state {s2} out of range 0..{S - 1}")
+                T[s, a, s2] += float(p)
+                Rsum[s, a, s2] += float(p) * float(r)
+                if p > 0:
+                    (into_done if done else into_live)[s2] = True
+    env_reward = np.divide(Rsum, T, out=np.zeros_like(Rsum), where=T > 0)
+    if terminal is None:
+        mixed = into_done & into_live
+        if mixed.any():
+            raise ProblemError(f"env: state {int(np.flatnonzero(mixed)[0])} is entered both with and without "
+                               f"terminated=True; pass terminal= explicitly")
+        terminal = into_done
+    terminal = np.asarray(terminal, dtype=bool)
+    if source_rewards is None:
+        rewards = env_reward[None]
+        combination = Linear([1.0]) if combination is None else combination
+    else:
+        rewards = np.asarray(source_rewards, dtype=np.float64)
+        if rewards.ndim != 4 or rewards.shape[1:] != (S, A, S):
+            raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {rewards.shape}")
+    if initial is None:
+        initial = getattr(base, "initial_state_distrib", None)
+        if initial is None:
+            raise ProblemError(f"initial: {type(base).__name__} has no initial_state_distrib; pass initial=")
+    T[terminal] = 0.0
+    ends = np.flatnonzero(terminal)
+    T[ends, :, ends] = 1.0  # terminal rows are never read: make them valid self-loops
+    if max_steps is None:
+        max_steps = _max_episode_steps(env) or 100
+    if name is None:
+        spec = getattr(env, "spec", None)
+        name = spec.id if spec is not None else type(base).__name__
+    return Problem.from_dense(T, rewards, gamma=gamma, terminal=terminal, initial=np.asarray(initial, float),
+                              combination=combination, max_steps=max_steps, name=name)
+
+
+class ProblemEnv(gymnasium.Env):
+    """A Gymnasium environment simulating a :class:`Problem`.
+
+    Observations and actions are ``Discrete(S)`` and ``Discrete(A)``. ``reset`` draws the
+    start from ``problem.initial``; ``step`` draws a successor slot by ``prob`` and pays
+    ``reward``: ``"target"`` (the target reward; for a noisy combination the noise-free
+    part), an integer ``i`` (source ``i``), or an ``(S, A, K)`` array. An episode
+    terminates on entering a terminal state and is truncated after ``problem.max_steps``.
+    ``info`` carries ``"prob"`` of the sampled transition.
+    """
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, problem: Problem, reward: str | int | np.ndarray = "target", seed: int | None = None):
+        if not isinstance(problem, Problem):
+            raise TypeError(f"problem: expected a qmanip.Problem, got {type(problem).__name__}")
+        self.problem = problem
+        if isinstance(reward, str):
+            if reward != "target":
+                raise ValueError(f"reward: expected 'target', a source index or an array, got {reward!r}")
+            table = problem.target_reward
+        elif isinstance(reward, (int, np.integer)):
+            if not 0 <= reward < problem.n_sources:
+                raise ValueError(f"reward: source index {reward} out of range 0..{problem.n_sources - 1}")
+            table = problem.source_rewards[reward]
+        else:
+            table = np.asarray(reward, dtype=np.float64)
+            if table.shape != problem.next_state.shape:
+                raise ValueError(f"reward: expected shape {problem.next_state.shape}, got {table.shape}")
+        self._reward = table
+        self._cum = np.cumsum(problem.prob, axis=2)
+        self._cum[..., -1] = 1.0
+        self._init_cum = np.cumsum(problem.initial)
+        self._init_cum[-1] = 1.0
+        self.observation_space = spaces.Discrete(problem.S)
+        self.action_space = spaces.Discrete(problem.A)
+        self._state = None
+        self._t = 0
+        if seed is not None:
+            self.reset(seed=seed)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self._state = int(np.searchsorted(self._init_cum, self.np_random.random(), side="right"))
+        self._t = 0
+        return self._state, {}
+
+    def step(self, action):
+        if self._state is None:
+            raise RuntimeError("step() called before reset()")
+        a = int(action)
+        if not 0 <= a < self.problem.A:
+            raise ValueError(f"action: {action!r} is not in 0..{self.problem.A - 1}")
+        s = self._state
+        k = int(np.searchsorted(self._cum[s, a], self.np_random.random(), side="right"))
+        k = min(k, self.problem.K - 1)
+        s2 = int(self.problem.next_state[s, a, k])
+        reward = float(self._reward[s, a, k])
+        self._state = s2
+        self._t += 1
+        terminated = bool(self.problem.terminal[s2])
+        truncated = (not terminated) and self._t >= self.problem.max_steps
+        return s2, reward, terminated, truncated, {"prob": float(self.problem.prob[s, a, k])}
+
+
+class PrunedActionError(RuntimeError):
+    """A pruned action was taken in a strict :class:`ActionPruning` environment."""
+
+
+class ActionPruning(gymnasium.Wrapper):
+    """Expose a pruning mask ``keep`` ``(S, A)`` to any agent.
+
+    ``action_masks()`` returns the bool mask of the current state (what sb3-contrib's
+    MaskablePPO reads); ``info["action_mask"]`` carries it as int8 on reset and step, so
+    ``env.action_space.sample(mask=info["action_mask"])`` samples kept actions only. With
+    ``strict=True`` a pruned action raises :class:`PrunedActionError`.
+    """
+
+    def __init__(self, env: gymnasium.Env, keep: np.ndarray, strict: bool = False):
+        super().__init__(env)
+        keep = np.asarray(keep, dtype=bool)
+        obs, act = env.observation_space, env.action_space
+        if not (isinstance(obs, spaces.Discrete) and isinstance(act, spaces.Discrete)):
+            raise ValueError("env: ActionPruning needs Discrete observation and action spaces")
+        if keep.shape != (obs.n, act.n):
+            raise ValueError(f"keep: expected shape ({obs.n}, {act.n}), got {keep.shape}")
+        if not keep.any(axis=1).all():
+            raise ValueError(f"keep[{int(np.flatnonzero(~keep.any(axis=1))[0])}]: no action kept")
+        self.keep = keep
+        self.strict = strict
+        self._state = None
+
+    def action_masks(self) -> np.ndarray:
+        if self._state is None:
+            raise RuntimeError("action_masks() called before reset()")
+        return self.keep[self._state].copy()
+
+    def _mask(self, info):
+        info = dict(info)
+        info["action_mask"] = self.keep[self._state].astype(np.int8)
+        return info
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        self._state = int(obs)
+        return obs, self._mask(info)
+
+    def step(self, action):
+        if self.strict and self._state is not None and not self.keep[self._state, int(action)]:
+            raise PrunedActionError(f"action {int(action)} is pruned at state {self._state}")
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        self._state = int(obs)
+        return obs, reward, terminated, truncated, self._mask(info)
+
+
+#: Gymnasium ids of the paper's domains (``gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2)``).
+ENV_IDS = {
+    "qmanip/DollarEuro-v0": "dollar-euro",
+    "qmanip/FrozenLake6x6-v0": "frozen-lake",
+    "qmanip/RaceTrack-v0": "race-track",
+    "qmanip/AutogenLinear-v0": "autogen-linear",
+    "qmanip/AutogenCubic-v0": "autogen-cubic",
+}
+
+
+def make_env(domain: str, sbf: int | None = None, seed: int = 0, reward="target", **overrides) -> ProblemEnv:
+    """Entry point of the registered ids: ``ProblemEnv(domains.make(domain, sbf, seed, ...))``."""
+    from . import domains
+
+    return ProblemEnv(domains.make(domain, sbf=sbf, seed=seed, **overrides), reward=reward)
+
+
+def register_envs() -> None:
+    """Register :data:`ENV_IDS` with Gymnasium (idempotent; done on ``import qmanip``)."""
+    for env_id, domain in ENV_IDS.items():
+        if env_id not in gymnasium.registry:
+            gymnasium.register(id=env_id, entry_point="qmanip.gym:make_env", kwargs={"domain": domain})

@@ -66,6 +66,18 @@ def _nonnegative(text: str) -> float:
     return x
 
 
+def _int_at_least(lo: int):
+    def parse(text: str) -> int:
+        try:
+            x = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+        if x < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {text!r}")
+        return x
+    return parse
+
+
 # ---------------------------------------------------------------------------------------
 def cmd_solve(args) -> int:
     problem = Problem.load(args.problem)
@@ -142,9 +154,40 @@ def cmd_demo(args) -> int:
     for method in METHODS:
         b = compute_bounds(problem, method)
         pr = prune(problem, b)
-        contains = bool((b.ub >= opt.q).all() and (b.lb <= opt.q).all())
+        contains = bool((b.ub >= opt.q - opt.error).all() and (b.lb <= opt.q + opt.error).all())
         print(_format_bounds(problem, b, pr))
         print(f"  bounds contain the exact Q*: {'yes' if contains else 'NO'}")
+    return 0
+
+
+def cmd_domains(args) -> int:
+    from . import domains
+
+    width = max(len(n) for n in domains.names())
+    for name in domains.names():
+        sbf = domains.PAPER_SBF.get(name)
+        extra = f"  [paper SBF {', '.join(map(str, sbf))}]" if sbf else ""
+        print(f"{name:<{width}}  {domains.describe(name)}{extra}")
+    return 0
+
+
+def cmd_make(args) -> int:
+    from . import domains
+
+    if args.domain not in domains.names():
+        raise UsageError(f"DOMAIN: unknown domain {args.domain!r}; run 'qmanip domains' for the list")
+    sizes = {k: getattr(args, k) for k in ("states", "actions", "successors", "terminals", "sources")
+             if getattr(args, k) is not None}
+    if sizes and args.domain != "random":
+        raise UsageError(f"--{next(iter(sizes))}: only for the 'random' domain")
+    names = {"states": "S", "actions": "A", "successors": "K", "terminals": "terminals", "sources": "sources"}
+    kw = {names[k]: v for k, v in sizes.items()}
+    if args.gamma is not None:
+        kw["gamma"] = args.gamma
+    problem = domains.make(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, **kw)
+    out = args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz"
+    problem.save(out)
+    print(f"wrote {problem!r} to {out}")
     return 0
 
 
@@ -180,10 +223,32 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_bounds)
 
+    p = sub.add_parser("domains", help="list the built-in domains",
+                       description="List the built-in domains with a one-line description each.")
+    p.set_defaults(func=cmd_domains)
+
+    p = sub.add_parser("make", help="write a built-in domain as a Problem file",
+                       description="Build a built-in domain (optionally with the SBF procedure) and write it "
+                                   "as a Problem file that 'qmanip solve' and 'qmanip bounds' read.")
+    p.add_argument("domain", metavar="DOMAIN", help="a name from 'qmanip domains'")
+    p.add_argument("--sbf", type=_int_at_least(1), help="stochastic branching factor (default: base dynamics)")
+    p.add_argument("--sbf-mode", choices=("paper", "top"), default="paper",
+                   help="per state-action rule of the paper (default) or the reference code's top-k per state")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default %(default)s)")
+    p.add_argument("--gamma", type=_positive, help="override the domain's discount")
+    p.add_argument("--out", metavar="FILE.npz", help="output file (default DOMAIN-sbfN-seedN.npz)")
+    g = p.add_argument_group("random domain only")
+    g.add_argument("--states", type=_int_at_least(2), help="S")
+    g.add_argument("--actions", type=_int_at_least(1), help="A")
+    g.add_argument("--successors", type=_int_at_least(1), help="K, successors per state-action")
+    g.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
+    g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
+    p.set_defaults(func=cmd_make)
+
     p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
-                       description="Build a small built-in reward-adaptation problem, compute Q-M and M-Q-M "
-                                   "bounds, prune, and print a summary.")
-    p.add_argument("--seed", type=int, default=0, help="seed of the built-in problem (default %(default)s)")
+                       description="Build a small built-in reward-adaptation problem (Dollar-Euro, SBF 2), "
+                                   "compute Q-M and M-Q-M bounds, prune, and print a summary.")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the built-in problem (default %(default)s)")
     p.set_defaults(func=cmd_demo)
     return parser
 

@@ -42,8 +42,9 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     - Repeated ``(next_state)`` entries of one ``(s, a)`` are merged (probabilities summed,
       rewards probability-weighted), so rewards may depend on the next state.
     - States entered by a ``terminated`` transition become terminal (value 0), whether or
-      not ``P`` makes them absorbing (CliffWalking's goal is not); a state entered both
-      with and without ``terminated`` is an error unless ``terminal`` is given.
+      not ``P`` makes them absorbing (CliffWalking's goal is not); a terminal state also
+      entered without ``terminated`` from a state reachable from the start is an error
+      unless ``terminal`` is given.
     - ``source_rewards``: ``None`` (the env's own reward is the single source) or an array
       ``(n, S, A, S)`` of ``R_i(s, a, s')``.
     - ``initial`` defaults to ``env.unwrapped.initial_state_distrib``; ``max_steps`` to the
@@ -60,7 +61,7 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     T = np.zeros((S, A, S))
     Rsum = np.zeros((S, A, S))
     into_done = np.zeros(S, bool)
-    into_live = np.zeros(S, bool)
+    live_edge = np.zeros((S, S), bool)  # s -> s' with terminated=False
     for s in range(S):
         row = P.get(s)
         if row is None:
@@ -80,13 +81,33 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
                 T[s, a, s2] += float(p)
                 Rsum[s, a, s2] += float(p) * float(r)
                 if p > 0:
-                    (into_done if done else into_live)[s2] = True
+                    if done:
+                        into_done[s2] = True
+                    else:
+                        live_edge[s, s2] = True
     env_reward = np.divide(Rsum, T, out=np.zeros_like(Rsum), where=T > 0)
+    if initial is None:
+        initial = getattr(base, "initial_state_distrib", None)
+        if initial is None:
+            raise ProblemError(f"initial: {type(base).__name__} has no initial_state_distrib; pass initial=")
+    initial = np.asarray(initial, dtype=np.float64)
+    if initial.shape != (S,):
+        raise ProblemError(f"initial: expected shape ({S},), got {initial.shape}")
     if terminal is None:
-        mixed = into_done & into_live
-        if mixed.any():
-            raise ProblemError(f"env: state {int(np.flatnonzero(mixed)[0])} is entered both with and without "
-                               f"terminated=True; pass terminal= explicitly")
+        # states entered by a terminated transition; a conflict only matters where a state
+        # reachable from the start enters one without terminated (Taxi's after-drop-off
+        # states enter each other, but no episode ever reaches them)
+        seen = (initial > 0) & ~into_done
+        stack = list(np.flatnonzero(seen))
+        while stack:
+            s = stack.pop()
+            for s2 in np.flatnonzero(live_edge[s]):
+                if into_done[s2]:
+                    raise ProblemError(f"env: state {int(s2)} is entered with terminated=True and also from "
+                                       f"reachable state {int(s)} without it; pass terminal= explicitly")
+                if not seen[s2]:
+                    seen[s2] = True
+                    stack.append(s2)
         terminal = into_done
     terminal = np.asarray(terminal, dtype=bool)
     if source_rewards is None:
@@ -96,10 +117,6 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
         rewards = np.asarray(source_rewards, dtype=np.float64)
         if rewards.ndim != 4 or rewards.shape[1:] != (S, A, S):
             raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {rewards.shape}")
-    if initial is None:
-        initial = getattr(base, "initial_state_distrib", None)
-        if initial is None:
-            raise ProblemError(f"initial: {type(base).__name__} has no initial_state_distrib; pass initial=")
     T[terminal] = 0.0
     ends = np.flatnonzero(terminal)
     T[ends, :, ends] = 1.0  # terminal rows are never read: make them valid self-loops
@@ -108,7 +125,7 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     if name is None:
         spec = getattr(env, "spec", None)
         name = spec.id if spec is not None else type(base).__name__
-    return Problem.from_dense(T, rewards, gamma=gamma, terminal=terminal, initial=np.asarray(initial, float),
+    return Problem.from_dense(T, rewards, gamma=gamma, terminal=terminal, initial=initial,
                               combination=combination, max_steps=max_steps, name=name)
 
 

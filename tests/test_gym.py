@@ -1,0 +1,173 @@
+import gymnasium
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import qmanip as qm
+from qmanip import domains
+from qmanip.gym import ActionPruning, ProblemEnv, PrunedActionError, from_gymnasium
+
+
+def direct_vi(P, S, A, gamma, iters=3000):
+    """Value iteration written directly over the toy-text dict ``P[s][a] = [(p, s', r, done)]``."""
+    Q = np.zeros((S, A))
+    for _ in range(iters):
+        V = Q.max(axis=1)
+        Qn = np.array([[sum(p * (r + (0.0 if d else gamma * V[s2])) for p, s2, r, d in P[s][a])
+                        for a in range(A)] for s in range(S)])
+        if np.abs(Qn - Q).max() < 1e-12:
+            return Qn
+        Q = Qn
+    return Q
+
+
+ENVS = [("FrozenLake-v1", {"is_slippery": True}), ("FrozenLake-v1", {"is_slippery": False}),
+        ("FrozenLake-v1", {"map_name": "8x8", "is_slippery": True, "success_rate": 0.6}),
+        ("CliffWalking-v1", {}), ("CliffWalking-v1", {"is_slippery": True}), ("Taxi-v4", {})]
+
+
+@pytest.mark.parametrize("env_id,kw", ENVS)
+def test_from_gymnasium_matches_direct_value_iteration(env_id, kw):
+    env = gymnasium.make(env_id, **kw)  # wrapped in TimeLimit and checkers
+    p = from_gymnasium(env, gamma=0.9)
+    u = env.unwrapped
+    assert p.max_steps == (env.spec.max_episode_steps or 100)
+    np.testing.assert_allclose(p.initial, u.initial_state_distrib)
+    Q = direct_vi(u.P, p.S, p.A, 0.9)
+    mine = qm.value_iteration(p, tol=1e-12)
+    live = _reachable(u.P, u.initial_state_distrib) & ~p.terminal  # Taxi's after-drop-off states are not
+    assert live.sum() > p.S // 2
+    assert np.abs(mine.q[live] - Q[live]).max() < 1e-8
+
+
+def _reachable(P, initial):
+    seen = set(np.flatnonzero(initial > 0).tolist())
+    stack = list(seen)
+    while stack:
+        s = stack.pop()
+        for entries in P[s].values():
+            for p, s2, r, done in entries:
+                if p > 0 and not done and s2 not in seen:
+                    seen.add(s2)
+                    stack.append(s2)
+    return np.isin(np.arange(len(P)), list(seen))
+
+
+def test_from_gymnasium_merges_duplicates_and_weights_rewards():
+    class Toy(gymnasium.Env):
+        observation_space = gymnasium.spaces.Discrete(3)
+        action_space = gymnasium.spaces.Discrete(1)
+        P = {0: {0: [(0.25, 1, 1.0, False), (0.25, 1, 3.0, False), (0.5, 2, 10.0, True)]},
+             1: {0: [(1.0, 0, 0.0, False)]}, 2: {0: [(1.0, 2, 0.0, True)]}}
+        initial_state_distrib = np.array([1.0, 0, 0])
+
+    p = from_gymnasium(Toy(), gamma=0.5)
+    assert p.terminal.tolist() == [False, False, True]
+    k = np.flatnonzero(p.next_state[0, 0] == 1)[0]
+    assert p.prob[0, 0, k] == 0.5 and p.source_rewards[0, 0, 0, k] == 2.0
+
+
+def test_from_gymnasium_errors():
+    with pytest.raises(qm.ProblemError, match="toy-text model"):
+        from_gymnasium(gymnasium.make("CartPole-v1"))
+
+    class Bad(gymnasium.Env):
+        observation_space = gymnasium.spaces.Discrete(2)
+        action_space = gymnasium.spaces.Discrete(1)
+        P = {0: {0: [(0.5, 1, 1.0, True), (0.5, 1, 0.0, False)]}, 1: {0: [(1.0, 0, 0.0, False)]}}
+        initial_state_distrib = np.array([1.0, 0.0])
+
+    with pytest.raises(qm.ProblemError, match="entered with terminated=True"):
+        from_gymnasium(Bad())
+    assert from_gymnasium(Bad(), terminal=np.array([False, False])).terminal.sum() == 0
+
+
+def test_problem_env_passes_check_env_and_is_seeded():
+    p = domains.make("race-track", sbf=3, seed=1)
+    env = ProblemEnv(p)
+    check_env(env, skip_render_check=True)
+
+    def rollout(seed):
+        e = ProblemEnv(p)
+        s, _ = e.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        out = [s]
+        for _ in range(200):
+            s, r, term, trunc, _ = e.step(int(rng.integers(p.A)))
+            out += [s, r, term, trunc]
+            if term or trunc:
+                s, _ = e.reset()
+                out.append(s)
+        return out
+
+    assert rollout(5) == rollout(5)
+    assert rollout(5) != rollout(6)
+
+
+def test_problem_env_transition_frequencies_match_prob():
+    p = domains.make("dollar-euro", seed=0)
+    env = ProblemEnv(p, seed=0)
+    counts = {}
+    for _ in range(4000):
+        env.reset()
+        env._state = 20
+        s2, *_ = env.step(3)
+        counts[s2] = counts.get(s2, 0) + 1
+    for k in range(p.K):
+        if p.prob[20, 3, k] > 0:
+            assert abs(counts.get(int(p.next_state[20, 3, k]), 0) / 4000 - p.prob[20, 3, k]) < 0.03
+
+
+def test_registered_domains():
+    env = gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2)
+    assert env.unwrapped.problem.name == "dollar-euro" and env.unwrapped.problem.K == 2
+    s, _ = env.reset(seed=0)
+    assert s == 4
+    for env_id in ("qmanip/RaceTrack-v0", "qmanip/FrozenLake6x6-v0", "qmanip/AutogenLinear-v0"):
+        check_env(gymnasium.make(env_id, sbf=3).unwrapped, skip_render_check=True)
+
+
+def test_action_pruning_masks_and_strict_mode():
+    p = domains.make("dollar-euro", sbf=2, seed=0)
+    pr = qm.prune(p, qm.mqm_bounds(p))
+    env = ActionPruning(ProblemEnv(p), pr.keep)
+    s, info = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(300):
+        assert info["action_mask"].dtype == np.int8
+        np.testing.assert_array_equal(env.action_masks(), pr.keep[s])
+        np.testing.assert_array_equal(info["action_mask"], pr.keep[s].astype(np.int8))
+        a = env.action_space.sample(mask=info["action_mask"])
+        assert pr.keep[s, a]
+        s, r, term, trunc, info = env.step(a)
+        if term or trunc:
+            s, info = env.reset()
+    keep = pr.keep.copy()
+    keep[4, 0] = False  # prune 'up' at the start
+    strict = ActionPruning(ProblemEnv(p), keep, strict=True)
+    s, _ = strict.reset(seed=0)
+    assert s == 4
+    with pytest.raises(PrunedActionError, match="action 0 is pruned at state 4"):
+        strict.step(0)
+    strict.step(1)
+    with pytest.raises(ValueError, match="keep"):
+        ActionPruning(ProblemEnv(p), pr.keep[:3])
+
+
+def test_maskable_ppo_never_takes_a_pruned_action():
+    sb3 = pytest.importorskip("sb3_contrib")
+    p = domains.make("dollar-euro", sbf=2, seed=0)
+    keep = qm.prune(p, qm.mqm_bounds(p)).keep
+    assert not keep.all()
+    taken = []
+
+    class Recorded(ActionPruning):
+        def step(self, action):
+            taken.append((self._state, int(action)))
+            return super().step(action)  # strict: a pruned action would raise
+
+    env = Recorded(ProblemEnv(p, seed=0), keep, strict=True)
+    model = sb3.MaskablePPO("MlpPolicy", env, n_steps=64, batch_size=32, n_epochs=1, seed=0, verbose=0)
+    model.learn(total_timesteps=256)
+    assert len(taken) >= 256
+    assert all(keep[s, a] for s, a in taken)

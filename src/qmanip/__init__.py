@@ -8,6 +8,7 @@ from .bounds import Bounds, compute_bounds, initial_bounds, mqm_bounds, qm_bound
 from .combine import Combination, Linear, Monotone, Noisy, Power, combination_from_spec
 from .errors import ApproximateBoundsWarning, ProblemError
 from .problem import Problem
+from .learn import METHODS as LEARN_METHODS, LearnResult, learn
 from .prune import Pruning, action_mask, prune, zero_shot
 from .solve import (Solution, Variants, evaluate_policy, greedy_policy, q_mu, q_star, source_variants,
                     value_iteration)
@@ -23,6 +24,8 @@ __all__ = [
     "ApproximateBoundsWarning",
     "Bounds",
     "Combination",
+    "LEARN_METHODS",
+    "LearnResult",
     "Linear",
     "Monotone",
     "Noisy",
@@ -38,6 +41,7 @@ __all__ = [
     "evaluate_policy",
     "greedy_policy",
     "initial_bounds",
+    "learn",
     "mqm_bounds",
     "prune",
     "q_mu",

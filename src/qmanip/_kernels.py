@@ -149,6 +149,9 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
                         u = bu
                     if bl < l:
                         l = bl
+            if u == -np.inf:  # no known successor (estimated lite models): keep the start
+                u = ub_in[s, a]
+                l = lb_in[s, a]
             if monotone:
                 if ub_in[s, a] < u:
                     u = ub_in[s, a]

@@ -58,14 +58,14 @@ class Bounds:
         return self.ub - self.lb
 
 
-def _lite(problem: Problem, lite_model) -> np.ndarray:
+def _lite(problem: Problem, lite_model, allow_unknown: bool = False) -> np.ndarray:
     if lite_model is None:
         return problem.lite_model
-    m = np.asarray(lite_model)
+    m = np.ascontiguousarray(lite_model)
     if m.shape != problem.next_state.shape or m.dtype != np.bool_:
         raise ValueError(f"lite_model: expected bool array of shape {problem.next_state.shape}, got {m.dtype} {m.shape}")
     empty = ~m.any(axis=2) & ~problem.terminal[:, None]
-    if empty.any():
+    if empty.any() and not allow_unknown:
         s, a = np.argwhere(empty)[0]
         raise ValueError(f"lite_model[{s}, {a}]: no reachable successor for a non-terminal state-action")
     return m
@@ -177,16 +177,18 @@ def _check(tol, max_sweeps):
 
 
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
-              lite_model: np.ndarray | None = None) -> Bounds:
+              lite_model: np.ndarray | None = None, allow_unknown: bool = False) -> Bounds:
     """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
 
     ``start`` ``(ub0, lb0)`` may be anything finite (default ``R_max/(1-gamma)`` and
     ``R_min/(1-gamma)`` of the target reward over reachable slots, noise included).
-    Sound for every combination, since Q-M reads only the target reward.
+    Sound for every combination, since Q-M reads only the target reward. A custom
+    ``lite_model`` (bool ``(S, A, K)``) replaces ``prob > 0``; with ``allow_unknown`` a pair
+    with no known successor keeps its start bounds.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
-    lite = _lite(problem, lite_model)
+    lite = _lite(problem, lite_model, allow_unknown)
     g = problem.gamma
     high, low = noise_shifts(problem)
     if start is None:
@@ -207,17 +209,19 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
 
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
-               lite_model: np.ndarray | None = None, trace: bool = False) -> Bounds | tuple[Bounds, np.ndarray]:
+               lite_model: np.ndarray | None = None, allow_unknown: bool = False,
+               trace: bool = False) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
     ``noise_horizon="episode"`` uses the paper's ``(1 - gamma^T)/(1 - gamma)`` noise
     factor, which does not bound the infinite-horizon Q* (``sound=False``).
-    With ``trace=True`` also returns the change of every sweep.
+    ``lite_model``/``allow_unknown`` as :func:`qm_bounds`. With ``trace=True`` also returns
+    the change of every sweep.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
-    lite = _lite(problem, lite_model)
+    lite = _lite(problem, lite_model, allow_unknown)
     if start is not None:
         ub0, lb0 = _start(problem, start)
         margin0, sound = 0.0, True

@@ -85,13 +85,14 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
     return bool((gap[live] <= tol).all()), policy, tol
 
 
-def prune(problem: Problem, bounds: Bounds, delta: float = 0.0) -> Pruning:
-    """Prune with ``bounds`` (see :func:`action_mask`) and test for zero-shot."""
+def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.ndarray | None = None) -> Pruning:
+    """Prune with ``bounds`` (see :func:`action_mask`) and test for zero-shot (reachability
+    through ``lite_model``, default the problem's)."""
     keep = action_mask(bounds.ub, bounds.lb, delta)
     keep[problem.terminal] = True
     live = ~problem.terminal
     kept = int(keep[live].sum())
     total = int(live.sum()) * problem.A
-    zs, policy, tol = zero_shot(problem, bounds, keep)
+    zs, policy, tol = zero_shot(problem, bounds, keep, lite_model)
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,
                    zero_shot=zs, zero_shot_tol=tol, policy=policy, delta=float(delta))

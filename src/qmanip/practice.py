@@ -1,0 +1,130 @@
+"""Practice mode (paper, appendix "Learning with Q-variant in Practice").
+
+Each source is learned by interaction with its own reward: one stream of transitions
+trains both ``Q*_i`` (Q-learning on ``R_i``) and ``Q^mu_i = -Q*_{-R_i}`` (Q-learning on
+``-R_i``, Lemma 1), the behaviour policy alternating per episode between the epsilon-greedy
+policies of the two tables. Every observed slot ``(s, a, s')`` and its reward ``R_i`` is
+memorised. The estimated lite model keeps the slots that *every* source observed, so each
+``R_i`` of a kept slot is a memorised value; pairs with no such slot keep wide start bounds.
+M-Q-M then runs on the estimates, and pruning uses a user ``delta`` (the estimates carry no
+proven error).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts
+from .learn.loop import _sample, _uniform, cumulative, rng_states
+from .problem import Problem
+from .prune import Pruning, prune
+from .solve import Variants
+
+__all__ = ["Estimate", "estimate", "practice_bounds"]
+
+
+@njit(cache=True)
+def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, alpha, eps_decay, eps_min, steps,
+                  horizon, rng):
+    S, A, K = next_state.shape
+    qmax = np.zeros((S, A))
+    qneg = np.zeros((S, A))
+    seen = np.zeros((S, A, K), dtype=np.bool_)
+    st = rng.copy()
+    eps = 1.0
+    s = _sample(init_cum, _uniform(st))
+    t_ep = 0
+    ep = 0
+    for _ in range(steps):
+        if _uniform(st) < eps:
+            a = int(_uniform(st) * A)
+        else:
+            tab = qmax if ep % 2 == 0 else qneg
+            a = 0
+            for b in range(1, A):
+                if tab[s, b] > tab[s, a]:
+                    a = b
+        k = _sample(cum[s, a], _uniform(st))
+        s2 = next_state[s, a, k]
+        r = reward[s, a, k]
+        seen[s, a, k] = True
+        vmax = 0.0
+        vneg = 0.0
+        if not terminal[s2]:
+            vmax = qmax[s2].max()
+            vneg = qneg[s2].max()
+        qmax[s, a] += alpha * (r + gamma * vmax - qmax[s, a])
+        qneg[s, a] += alpha * (-r + gamma * vneg - qneg[s, a])
+        t_ep += 1
+        if terminal[s2] or t_ep >= horizon:
+            ep += 1
+            eps = max(eps_min, eps * eps_decay)
+            s = _sample(init_cum, _uniform(st))
+            t_ep = 0
+        else:
+            s = s2
+    return qmax, -qneg, seen
+
+
+@dataclass(frozen=True, eq=False)
+class Estimate:
+    """What the sources learned: ``variants`` (estimated Q*_i, Q^mu_i, zero stated error),
+    ``observed`` bool ``(n, S, A, K)`` slots each source saw, ``lite_model`` bool ``(S, A, K)``
+    (seen by every source), ``rewards`` ``(n, S, A, K)`` memorised (0 where unseen),
+    ``steps`` environment steps used by all sources together."""
+
+    variants: Variants
+    observed: np.ndarray
+    lite_model: np.ndarray
+    rewards: np.ndarray
+    steps: int
+
+
+def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, alpha: float = 0.1, eps_decay: float = 0.997,
+             eps_min: float = 0.05, horizon: int | None = None) -> Estimate:
+    """Learn every source for ``steps`` environment steps (see module docstring)."""
+    if steps < 1:
+        raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
+    horizon = problem.max_steps if horizon is None else horizon
+    cum = cumulative(problem.prob)
+    init_cum = cumulative(problem.initial[None])[0]
+    stars, mus, seen = [], [], []
+    for i in range(problem.n_sources):
+        qs, qm_, obs = _learn_source(problem.next_state, cum, problem.source_rewards[i], problem.terminal, init_cum,
+                                     problem.gamma, alpha, eps_decay, eps_min, int(steps), int(horizon),
+                                     rng_states([seed], stream=100 + i)[0])
+        stars.append(qs)
+        mus.append(qm_)
+        seen.append(obs)
+    observed = np.stack(seen)
+    lite = observed.all(axis=0)
+    rewards = np.where(observed, problem.source_rewards, 0.0)
+    n = problem.n_sources
+    var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n))
+    return Estimate(variants=var, observed=observed, lite_model=lite, rewards=rewards, steps=int(steps) * n)
+
+
+def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, tol: float = 1e-10) -> tuple[Bounds, Pruning]:
+    """M-Q-M on the estimates and pruning with ``delta``: ``(bounds, pruning)``.
+
+    The bounds use only the memorised rewards, the estimated lite model and the estimated
+    Q-variants; they are not proven sound (``sound=False``).
+    """
+    guess = problem.replace(source_rewards=est.rewards)
+    ub0, lb0, _, _ = initial_bounds(guess, est.variants)
+    # pairs no source completed: the estimates there are untrained, so start them wide
+    unknown = ~est.lite_model.any(axis=2) & ~problem.terminal[:, None]
+    r = guess.target_reward[est.lite_model]
+    high, low = noise_shifts(problem)
+    g = problem.gamma
+    hi = (max(r.max(), 0.0) + high) / (1 - g) if r.size else 0.0
+    lo = (min(r.min(), 0.0) + low) / (1 - g) if r.size else 0.0
+    ub0[unknown] = hi
+    lb0[unknown] = lo
+    b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
+    b = Bounds(ub=b.ub, lb=b.lb, method="mqm-practice", iterations=b.iterations, residual=b.residual,
+               margin=b.margin, sound=False, seconds=b.seconds)
+    return b, prune(guess, b, delta, lite_model=est.lite_model)

@@ -191,6 +191,52 @@ def cmd_make(args) -> int:
     return 0
 
 
+def cmd_learn(args) -> int:
+    from . import domains
+    from .learn import METHODS, learn
+
+    if args.target.endswith(".npz"):
+        target = Problem.load(args.target)
+    elif args.target in domains.names():
+        target = args.target
+    else:
+        raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains') nor a .npz Problem file")
+    hyper = {k: v for k, v in (("steps", args.steps), ("eval_every", args.eval_every)) if v is not None}
+    seeds = range(args.seed, args.seed + args.seeds)
+    res = learn(target, args.method, seeds, sbf=args.sbf, delta=args.delta, **hyper)
+    base = res if args.method == args.baseline else learn(target, args.baseline, seeds, sbf=args.sbf, **hyper)
+    mine, theirs = res.steps_to_threshold.mean(), base.steps_to_threshold.mean()
+    summary = {
+        "domain": res.domain, "sbf": args.sbf, "seeds": args.seeds, "method": args.method, "baseline": args.baseline,
+        "steps_to_threshold": float(mine), "baseline_steps_to_threshold": float(theirs),
+        "ratio": float(mine / theirs) if theirs > 0 else None,
+        "censored": int(res.censored.sum()), "baseline_censored": int(base.censored.sum()),
+        "pruned_fraction": float(res.pruned_fraction.mean()), "zero_shot": float(res.zero_shot.mean()),
+        "final_score": float(res.score[:, -1].mean()), "budget": res.hyper.steps,
+        "source_steps": int(res.source_steps.mean()), "seconds": res.seconds + (0 if base is res else base.seconds),
+    }
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    ci = _t_interval(res.steps_to_threshold)
+    bci = _t_interval(base.steps_to_threshold)
+    print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each)")
+    print(f"  steps to threshold: {mine:.0f} (95% CI {ci[0]:.0f}-{ci[1]:.0f}), {res.censored.sum()} never reached it")
+    print(f"  {args.baseline}: {theirs:.0f} (95% CI {bci[0]:.0f}-{bci[1]:.0f}), {base.censored.sum()} never reached it")
+    if summary["ratio"] is not None:
+        print(f"  ratio to {args.baseline}: {summary['ratio']:.3f}")
+    print(f"  pruned {100 * summary['pruned_fraction']:.1f}% of actions; zero-shot in "
+          f"{100 * summary['zero_shot']:.0f}% of seeds; final score {summary['final_score']:.3f}")
+    print(f"  {summary['seconds']:.2f} s")
+    return 0
+
+
+def _t_interval(x: np.ndarray) -> tuple[float, float]:
+    from .stats import t_interval
+
+    return t_interval(x)
+
+
 # ---------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -244,6 +290,23 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
     g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
     p.set_defaults(func=cmd_make)
+
+    from .learn import METHODS as LEARN
+
+    p = sub.add_parser("learn", help="learn the target with a method and compare with a baseline",
+                       description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
+                                   "report steps to threshold against a baseline (default ql).")
+    p.add_argument("target", metavar="DOMAIN", help="a built-in domain, or a PROBLEM.npz file")
+    p.add_argument("--method", choices=LEARN, default="mqm", help="learner (default %(default)s)")
+    p.add_argument("--baseline", choices=LEARN, default="ql", help="compare with (default %(default)s)")
+    p.add_argument("--sbf", type=_int_at_least(1), help="stochastic branching factor (default: base dynamics)")
+    p.add_argument("--seeds", type=_int_at_least(1), default=30, help="number of seeds (default %(default)s)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help="first seed (default %(default)s)")
+    p.add_argument("--steps", type=_int_at_least(1), help="training steps per seed (default: the domain's)")
+    p.add_argument("--eval-every", type=_int_at_least(1), help="steps between evaluations (default: the domain's)")
+    p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default 0)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=cmd_learn)
 
     p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
                        description="Build a small built-in reward-adaptation problem (Dollar-Euro, SBF 2), "

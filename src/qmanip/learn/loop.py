@@ -96,19 +96,29 @@ def exact_return(next_state, prob, reward, terminal, init, policy, horizon, v0, 
     """Undiscounted expected return of ``policy`` over ``horizon`` steps from ``init`` (DP)."""
     S = next_state.shape[0]
     K = next_state.shape[2]
+    # the policy's rows, gathered once: (S, K) successor, probability and reward
+    js = np.empty((S, K), dtype=np.int64)
+    ps = np.zeros((S, K))
+    rs = np.zeros((S, K))
     for s in range(S):
         v0[s] = 0.0
+        if terminal[s]:
+            continue
+        a = policy[s]
+        for k in range(K):
+            js[s, k] = next_state[s, a, k]
+            ps[s, k] = prob[s, a, k]
+            rs[s, k] = prob[s, a, k] * reward[s, a, k]
     for _ in range(horizon):
         for s in range(S):
             if terminal[s]:
                 v1[s] = 0.0
                 continue
-            a = policy[s]
             acc = 0.0
             for k in range(K):
-                p = prob[s, a, k]
+                p = ps[s, k]
                 if p != 0.0:
-                    acc += p * (reward[s, a, k] + v0[next_state[s, a, k]])
+                    acc += rs[s, k] + p * v0[js[s, k]]
             v1[s] = acc
         for s in range(S):
             v0[s] = v1[s]
@@ -136,17 +146,26 @@ def _mc_return(next_state, cum, reward, terminal, init_cum, policy, horizon, rol
 
 
 @njit
-def _sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
-    """SQB's bounds from the Bellman residual of ``q`` on the empirical model (monotone)."""
+def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
+    """SQB's bounds (Adamczyk et al. 2024) from the Bellman residual of ``q``, in place.
+
+    The model is ``counts`` ``(S, A, K)`` (transition counts, or true probabilities):
+    with ``T q`` its backup on visited pairs and ``delta = T q - q``,
+    ``L = T q + gamma min(delta) / (1 - gamma)``, ``U = T q + gamma max(delta) / (1 - gamma)``;
+    ``lo``/``hi`` keep the tightest seen (max of L, min of U). Terminal states count with
+    residual 0. Unvisited pairs are untouched.
+    """
     S, A, K = next_state.shape
     dmin = np.inf
     dmax = -np.inf
     backup = np.full((S, A), np.nan)
     for s in range(S):
-        if terminal[s]:
+        if terminal[s]:  # value 0 and backup 0: residual 0
+            dmin = min(dmin, 0.0)
+            dmax = max(dmax, 0.0)
             continue
         for a in range(A):
-            n = 0
+            n = 0.0
             for k in range(K):
                 n += counts[s, a, k]
             if n == 0:
@@ -154,7 +173,7 @@ def _sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
             acc = 0.0
             for k in range(K):
                 c = counts[s, a, k]
-                if c:
+                if c != 0.0:
                     j = next_state[s, a, k]
                     v = 0.0
                     if not terminal[j]:
@@ -221,7 +240,7 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
             if term[s]:
                 for a in range(A):
                     q[s, a] = 0.0
-        counts = np.zeros((S, A, K), dtype=np.int64) if clip_mode == CLIP_SQB else np.zeros((1, 1, 1), dtype=np.int64)
+        counts = np.zeros((S, A, K)) if clip_mode == CLIP_SQB else np.zeros((1, 1, 1))
         policy = np.empty(S, dtype=np.int64)
         for s in range(S):
             policy[s] = _greedy(q[s], g[s], use_gpi, kp[s], nk[s])
@@ -263,9 +282,9 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
             new = q[s, a] + alpha * (target - q[s, a])
             if clip_mode != CLIP_NONE:
                 if clip_mode == CLIP_SQB:
-                    counts[s, a, k] += 1
+                    counts[s, a, k] += 1.0
                     if (t + 1) % refresh == 0:
-                        _sqb_refresh(ns, rw, term, counts, q, gamma, lo, hi)
+                        sqb_refresh(ns, rw, term, counts, q, gamma, lo, hi)
                 if new < lo[s, a]:
                     new = lo[s, a]
                 if new > hi[s, a]:

@@ -1,0 +1,176 @@
+import numba
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import qmanip as qm
+from qmanip import domains
+from qmanip.learn import loop, setup, hyperparameters, successor_features
+from qmanip.learn.metrics import normalised_score, steps_to_threshold
+from qmanip.practice import estimate, practice_bounds
+from brute import brute_vi, linear_solve, make_problem, problems
+
+
+def _covering(seed, S=5, A=2, K=2, det=False):
+    """A small problem whose every non-terminal state can start an episode."""
+    p = make_problem(np.random.default_rng(seed), S, A, K, 2, 0.8, 1, deterministic=det)
+    init = (~p.terminal).astype(float)
+    return p.replace(initial=init / init.sum(), max_steps=10)
+
+
+@pytest.mark.parametrize("det", [True, False])
+def test_loop_converges_to_value_iteration(det):
+    for seed in range(3):
+        p = _covering(seed, det=det)
+        Q = brute_vi(p, p.target_reward)
+        r = qm.learn(p, "ql", seeds=[seed], steps=300_000, eval_every=100_000, eps_min=1.0, eps_decay=1.0,
+                     alpha=0.02 if not det else 0.2)
+        err = np.abs(r.q[0] - Q)[~p.terminal].max()
+        assert err < (0.02 if det else 0.25) * max(1.0, np.abs(Q).max()), err
+
+
+@given(problems())
+@settings(max_examples=200)
+def test_kept_actions_keep_the_optimal_value(p):
+    b = qm.mqm_bounds(p)
+    keep = qm.prune(p, b).keep
+    T = np.zeros((p.S, p.A, p.S))
+    r = (p.prob * p.target_reward).sum(2)
+    # value iteration of the restricted MDP: max over kept actions only
+    from brute import dense
+    T = dense(p)
+    Q = np.zeros((p.S, p.A))
+    for _ in range(5000):
+        V = np.where(keep, Q, -np.inf).max(1)
+        V[p.terminal] = 0
+        Q = np.where(p.terminal[:, None], 0, r + p.gamma * T @ V)
+    full = brute_vi(p, p.target_reward).max(1)
+    assert np.allclose(np.where(keep, Q, -np.inf).max(1)[~p.terminal], full[~p.terminal], atol=1e-9)
+
+
+def test_same_seed_same_curve_alone_or_in_a_batch_and_any_threads():
+    kw = dict(sbf=2, steps=3000)
+    alone = qm.learn("dollar-euro", "mqm", seeds=[3], **kw)
+    batch = qm.learn("dollar-euro", "mqm", seeds=[1, 2, 3, 4, 5], **kw)
+    np.testing.assert_array_equal(alone.returns[0], batch.returns[2])
+    np.testing.assert_array_equal(alone.q[0], batch.q[2])
+    n = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        single = qm.learn("dollar-euro", "mqm", seeds=[1, 2, 3, 4, 5], **kw)
+    finally:
+        numba.set_num_threads(n)
+    np.testing.assert_array_equal(single.returns, batch.returns)
+    other = qm.learn("dollar-euro", "mqm", seeds=[4], **kw)
+    assert not np.array_equal(other.returns[0], alone.returns[0])
+
+
+def test_exact_evaluation_agrees_with_monte_carlo():
+    p = domains.make("frozen-lake", sbf=2, seed=1)
+    n = 4000
+    kw = dict(steps=2400, eval_every=400)
+    exact = qm.learn(p, "ql", seeds=[0, 1], **kw)
+    mc = qm.learn(p, "ql", seeds=[0, 1], mc_rollouts=n, **kw)
+    np.testing.assert_array_equal(exact.q, mc.q)  # evaluation draws from its own stream
+    r = p.target_reward[p.lite_model]
+    span = p.max_steps * (r.max() - r.min())
+    half = span * np.sqrt(np.log(2 / 1e-6) / (2 * n))  # Hoeffding, 1e-6 per point
+    assert (np.abs(exact.returns - mc.returns) <= half).all()
+    assert np.abs(exact.returns - mc.returns).max() > 0
+
+
+def test_gpi_start_is_max_of_exact_source_policy_evaluations():
+    p = domains.make("race-track", sbf=3, seed=2)
+    st_ = setup(p, "gpi", hyperparameters("race-track"))
+    evals = []
+    for R in p.source_rewards:
+        pol = np.argmax(brute_vi(p, R), axis=1)
+        evals.append(linear_solve(p, p.target_reward, pol))
+    np.testing.assert_allclose(st_.q0, np.max(evals, axis=0), atol=1e-8)
+
+
+def test_td_successor_features_converge_to_the_linear_solve():
+    p = _covering(4, S=5, A=2, K=2)
+    pol = np.array([0, 1, 0, 1, 0])
+    exact = successor_features(p, pol)
+    for i, R in enumerate(p.source_rewards):
+        np.testing.assert_allclose(exact[i], linear_solve(p, R, pol), atol=1e-9)
+    psi = loop.td_successor_features(p.next_state, loop.cumulative(p.prob), p.source_rewards, p.terminal,
+                                     loop.cumulative(p.initial), pol, p.gamma, 0.01, 400_000, 10,
+                                     loop.rng_states([0])[0])
+    live = ~p.terminal
+    assert np.abs(psi[:, live] - exact[:, live]).max() < 0.15 * max(1, np.abs(exact).max())
+
+
+def test_sfql_requires_a_linear_combination():
+    with pytest.raises(ValueError, match="sfql"):
+        qm.learn("autogen-cubic", "sfql", seeds=[0], steps=10)
+
+
+@given(problems(), st.integers(0, 2**31))
+def test_sqb_bounds_from_the_true_model_contain_q_star(p, seed):
+    Q = brute_vi(p, p.target_reward)
+    q = np.random.default_rng(seed).normal(scale=3, size=(p.S, p.A))
+    q[p.terminal] = 0
+    lo = np.full((p.S, p.A), -np.inf)
+    hi = np.full((p.S, p.A), np.inf)
+    loop.sqb_refresh(p.next_state, p.target_reward, p.terminal, np.array(p.prob), q, p.gamma, lo, hi)
+    live = ~p.terminal
+    assert (lo[live] <= Q[live] + 1e-9).all() and (hi[live] >= Q[live] - 1e-9).all()
+
+
+def test_mqm_clip_never_leaves_the_bounds():
+    r = qm.learn("dollar-euro", "mqm-clip", seeds=range(4), sbf=3, steps=4000)
+    for i, seed in enumerate(range(4)):
+        p = domains.make("dollar-euro", sbf=3, seed=seed)
+        b = qm.mqm_bounds(p)
+        assert (r.q[i] <= b.ub + 1e-12).all() and (r.q[i] >= b.lb - 1e-12).all()
+
+
+def test_practice_successors_are_a_subset_and_bounds_match_with_enough_steps():
+    p = _covering(5, S=6, A=3, K=1, det=True)
+    est = estimate(p, 100_000, seed=0, eps_min=1.0)
+    assert not (est.lite_model & ~(p.prob > 0)).any(), "estimated successors outside the true support"
+    assert est.steps == 100_000 * p.n_sources
+    b, pr = practice_bounds(p, est, delta=0.0)
+    exact = qm.mqm_bounds(p)
+    live = ~p.terminal
+    assert np.abs(b.ub - exact.ub)[live].max() < 1e-3 and np.abs(b.lb - exact.lb)[live].max() < 1e-3
+    few = estimate(p, 50, seed=0)
+    assert few.lite_model.sum() < est.lite_model.sum()
+
+
+def test_mqm_beats_ql_on_dollar_euro_sbf2():
+    mqm = qm.learn("dollar-euro", "mqm", seeds=range(10), sbf=2)
+    ql = qm.learn("dollar-euro", "ql", seeds=range(10), sbf=2)
+    assert mqm.steps_to_threshold.mean() < ql.steps_to_threshold.mean()
+    assert mqm.pruned_fraction.mean() > 0
+
+
+@pytest.mark.parametrize("method", qm.LEARN_METHODS)
+def test_every_method_runs_and_reports(method):
+    r = qm.learn("dollar-euro", method, seeds=range(2), sbf=2, steps=600)
+    assert r.returns.shape == (2, 600 // 12 + 1) and np.isfinite(r.returns).all()
+    t = r.curve_table()
+    assert set(t) == {"method", "seed", "step", "return", "score"} and len(t["step"]) == r.returns.size
+    s = r.summary()
+    assert s["method"] == method and 0 <= s["pruned_fraction"] <= 1
+
+
+def test_steps_to_threshold_definition():
+    score = np.array([[0, 1, 1, 1], [1, 0, 1, 1], [1, 1, 1, 0.5], [1, 1, 1, 1]])
+    stt, cens = steps_to_threshold(score, np.array([0, 10, 20, 30]), 40)
+    assert stt.tolist() == [10, 20, 40, 0] and cens.tolist() == [False, False, True, False]
+    s = normalised_score(np.array([[0.0, 5.0]]), np.array([5.0]), np.array([0.0]))
+    assert s.tolist() == [[0.0, 1.0]]
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError, match="method"):
+        qm.learn("dollar-euro", "dqn", seeds=[0])
+    with pytest.raises(ValueError, match="seeds"):
+        qm.learn("dollar-euro", "ql", seeds=[])
+    with pytest.raises(ValueError, match="hyperparameters: unknown option 'lr'"):
+        qm.learn("dollar-euro", "ql", seeds=[0], lr=0.1)
+    with pytest.raises(ValueError, match="alpha"):
+        qm.learn("dollar-euro", "ql", seeds=[0], alpha=0)

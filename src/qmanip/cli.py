@@ -18,7 +18,7 @@ import numpy as np
 
 from . import __version__
 from .bounds import METHODS, compute_bounds
-from .errors import ApproximateBoundsWarning, ProblemError
+from .errors import ApproximateBoundsWarning, ProblemError, StoreError
 from .problem import Problem
 from .prune import prune
 from .solve import DEFAULT_TOL, source_variants, value_iteration
@@ -237,6 +237,31 @@ def _t_interval(x: np.ndarray) -> tuple[float, float]:
     return t_interval(x)
 
 
+def cmd_reproduce(args) -> int:
+    from .experiments.runner import reproduce
+    from .experiments.specs import QUICK_SEEDS, spec_names
+
+    specs = args.specs or spec_names()
+    unknown = [s for s in specs if s not in spec_names()]
+    if unknown:
+        raise UsageError(f"SPEC: unknown spec {unknown[0]!r}; expected any of {', '.join(spec_names())}")
+    seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else 30)
+    res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
+                    ray_address=args.ray_address, out=args.out, progress=not args.no_progress)
+    print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored) in "
+          f"{res['seconds']:.1f} s on {res['workers']} {res['backend']} workers; results in {args.out}/")
+    print(f"next: qmanip report {args.out}")
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .experiments.report import write_report
+
+    path = write_report(args.dir)
+    print(f"wrote {path} and its figures in {Path(args.dir) / 'figures'}/")
+    return 0
+
+
 # ---------------------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
@@ -308,6 +333,29 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_learn)
 
+    from .experiments.runner import BACKENDS
+    from .experiments.specs import spec_names
+
+    p = sub.add_parser("reproduce", help="run the paper's evaluation (resumable) into a result store",
+                       description="Compute every unit of the named specs (default: all) into a Parquet store. "
+                                   "Finished units are kept, so a killed run resumes where it stopped. "
+                                   f"Specs: {', '.join(spec_names())}.")
+    p.add_argument("specs", nargs="*", metavar="SPEC", help="specs to run (default: all)")
+    p.add_argument("--seeds", type=_int_at_least(1), help="seeds per setting (default 30, 3 with --quick)")
+    p.add_argument("--quick", action="store_true", help="few seeds and a quarter of each step budget")
+    p.add_argument("--workers", type=_int_at_least(1), help="parallel workers (default: one per core)")
+    p.add_argument("--backend", choices=BACKENDS, default="loky", help="where units run (default %(default)s)")
+    p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")
+    p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_reproduce)
+
+    p = sub.add_parser("report", help="write DIR/REPORT.md with figures and tables from a result store",
+                       description="Draw every figure and table from the stored results only (nothing is "
+                                   "rerun) and write DIR/REPORT.md.")
+    p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
+    p.set_defaults(func=cmd_report)
+
     p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
                        description="Build a small built-in reward-adaptation problem (Dollar-Euro, SBF 2), "
                                    "compute Q-M and M-Q-M bounds, prune, and print a summary.")
@@ -321,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)
-    except (ProblemError, UsageError) as exc:
+    except (ProblemError, UsageError, StoreError) as exc:
         print(f"qmanip: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except ValueError as exc:

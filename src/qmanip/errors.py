@@ -1,6 +1,6 @@
 """Errors and warnings raised by qmanip."""
 
-__all__ = ["ProblemError", "ApproximateBoundsWarning"]
+__all__ = ["ProblemError", "ApproximateBoundsWarning", "StoreError"]
 
 
 class ProblemError(ValueError):
@@ -9,3 +9,7 @@ class ProblemError(ValueError):
 
 class ApproximateBoundsWarning(UserWarning):
     """Bounds come from an approximate initialisation (nonlinear combination): not proven sound."""
+
+
+class StoreError(RuntimeError):
+    """A file in a result store is not a qmanip result (the message names it)."""

@@ -1,0 +1,11 @@
+"""The paper's evaluation as data (specs), a resumable runner, a Parquet store, figures and a report.
+
+Dependencies point one way: this package uses the library; the library never imports it.
+"""
+
+from .report import summary_table, write_report
+from .runner import reproduce
+from .specs import SPECS, Spec, Unit, spec_names, units_for
+from .store import Store
+
+__all__ = ["SPECS", "Spec", "Unit", "Store", "reproduce", "spec_names", "summary_table", "units_for", "write_report"]

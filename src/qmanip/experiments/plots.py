@@ -1,0 +1,145 @@
+"""Figures drawn from stored tables only (matplotlib, Agg): never by rerunning anything."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+from scipy import stats  # noqa: E402
+
+from .. import domains  # noqa: E402
+
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "band"]
+
+COLORS = {"ql": "#7f7f7f", "gpi": "#9467bd", "sfql": "#8c564b", "sqb": "#e377c2", "qm": "#1f77b4",
+          "mqm": "#d62728", "mqm-clip": "#ff7f0e", "mqm-practice": "#2ca02c"}
+LABELS = {"ql": "QL", "gpi": "SFQL (GPI start)", "sfql": "SFQL (tabular SF)", "sqb": "SQB", "qm": "Q-M",
+          "mqm": "M-Q-M", "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M (practice)"}
+
+
+def band(values: np.ndarray, level: float = 0.95):
+    """Mean and Student-t interval over seeds (rows), per column."""
+    values = np.asarray(values, dtype=np.float64)
+    m = values.mean(axis=0)
+    n = values.shape[0]
+    if n < 2:
+        return m, m, m
+    half = stats.t.ppf(0.5 + level / 2, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
+    return m, m - half, m + half
+
+
+def _curves(df: pd.DataFrame):
+    """``{method: (steps, seeds x steps scores)}`` for one panel."""
+    out = {}
+    for method, g in df.groupby("method", sort=False):
+        piv = g.pivot_table(index="seed", columns="step", values="score", aggfunc="first")
+        out[method] = (piv.columns.to_numpy(), piv.to_numpy())
+    return out
+
+
+def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, methods=None) -> Path:
+    """One panel per (domain[, variant], SBF): normalised score, mean and 95% t band over seeds."""
+    if panels is None:
+        panels = sorted({(d, v) for d, v in zip(df["domain"], df["variant"])})
+    rows = []
+    for d, v in panels:
+        sbfs = sorted(df[(df.domain == d) & (df.variant == v)].sbf.unique())
+        rows.append(((d, v), sbfs))
+    ncol = max(len(s) for _, s in rows)
+    fig, axes = plt.subplots(len(rows), ncol, figsize=(3.2 * ncol, 2.6 * len(rows)), squeeze=False)
+    for r, ((d, v), sbfs) in enumerate(rows):
+        for c in range(ncol):
+            ax = axes[r, c]
+            if c >= len(sbfs):
+                ax.axis("off")
+                continue
+            sub = df[(df.domain == d) & (df.variant == v) & (df.sbf == sbfs[c])]
+            for method, (steps, scores) in _curves(sub).items():
+                if methods and method not in methods:
+                    continue
+                m, lo, hi = band(scores)
+                col = COLORS.get(method)
+                ax.plot(steps, m, color=col, lw=1.3, label=LABELS.get(method, method))
+                ax.fill_between(steps, lo, hi, color=col, alpha=0.2, lw=0)
+            ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbfs[c]}", fontsize=9)
+            ax.set_ylim(-0.1, 1.08)
+            ax.axhline(0.99, color="k", lw=0.5, ls=":")
+            ax.tick_params(labelsize=7)
+            if c == 0:
+                ax.set_ylabel("normalised return", fontsize=8)
+            if r == len(rows) - 1:
+                ax.set_xlabel("training steps", fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# arrows: dx, dy per action name (screen coordinates, y down)
+_ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
+
+
+def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: int = 0) -> Path:
+    """Kept-action count per cell (mean over seeds) with arrows for seed ``seed``'s kept actions;
+    one column per SBF, rows Q-M and M-Q-M; start (S) and terminals (T) marked."""
+    lay = domains.layout(domain)
+    sbfs = sorted(df.sbf.unique())
+    methods = [m for m in ("qm", "mqm") if m in set(df.method)]
+    fig, axes = plt.subplots(len(methods), len(sbfs), figsize=(3.6 * len(sbfs), 2.4 * len(methods)), squeeze=False)
+    for r, method in enumerate(methods):
+        for c, sbf in enumerate(sbfs):
+            ax = axes[r, c]
+            sub = df[(df.method == method) & (df.sbf == sbf)]
+            mean = sub.groupby("state").kept.mean().reindex(range(lay.rows * lay.cols)).to_numpy()
+            grid = mean.reshape(lay.rows, lay.cols)
+            term = sub.groupby("state").terminal.first().reindex(range(lay.rows * lay.cols)).to_numpy().astype(bool)
+            shown = np.where(term.reshape(grid.shape), np.nan, grid)
+            im = ax.imshow(shown, cmap="viridis", vmin=1, vmax=len(lay.actions))
+            one = sub[sub.seed == seed].set_index("state")
+            for s in range(lay.rows * lay.cols):
+                y, x = divmod(s, lay.cols)
+                if term[s]:
+                    ax.text(x, y, "T", ha="center", va="center", fontsize=8, color="k")
+                    continue
+                bits = int(one.kept_bits.get(s, 0)) if s in one.index else 0
+                for a, name in enumerate(lay.actions):
+                    if bits >> a & 1 and name in _ARROWS:
+                        dx, dy = _ARROWS[name]
+                        ax.arrow(x, y, 0.28 * dx, 0.28 * dy, head_width=0.12, head_length=0.1, fc="w", ec="w", lw=0.6)
+            sy, sx = lay.start
+            ax.text(sx, sy + 0.38, "S", ha="center", va="center", fontsize=7, color="orange", weight="bold")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            ax.set_title(f"{'Q-M' if method == 'qm' else 'M-Q-M'}, SBF {sbf}", fontsize=9)
+    fig.colorbar(im, ax=axes, shrink=0.7, label="kept actions (mean over seeds)")
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def noise_bars(df: pd.DataFrame, path: Path) -> Path:
+    """Percentage of actions pruned against the noise half-width, M-Q-M and Q-M."""
+    first = df[df.step == 0]
+    widths = sorted({float(v.split("=")[1]) for v in first.variant})
+    fig, ax = plt.subplots(figsize=(5, 3))
+    x = np.arange(len(widths))
+    for i, method in enumerate([m for m in ("mqm", "qm") if m in set(first.method)]):
+        vals = [100 * first[(first.method == method) & (first.variant == f"noise={w}")].pruned_fraction.mean()
+                for w in widths]
+        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, color=COLORS[method], label=LABELS[method])
+    ax.set_xticks(x, [str(w) for w in widths])
+    ax.set_xlabel("noise half-width (N uniform in [-w, w])")
+    ax.set_ylabel("actions pruned (%)")
+    ax.legend(frameon=False)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

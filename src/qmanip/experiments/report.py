@@ -1,0 +1,209 @@
+"""``qmanip report DIR``: figures, tables and a paragraph per spec, from the stored tables only."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from ..stats import t_interval
+from . import plots
+from .specs import PAPER_METHODS, SPECS, units_for
+from .store import Store, StoreError
+
+__all__ = ["write_report", "summary_table"]
+
+PAPER_RUNTIME = {"dollar-euro": (0.05, 0.04, 0.03), "race-track": (0.13, 0.12, 0.15),
+                 "frozen-lake": (0.04, 0.04, 0.04), "autogen-linear": (0.11, 0.11, 0.12),
+                 "autogen-cubic": (0.23, 1.2, 0.42)}
+
+
+def _per_seed(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per learn unit with its scalar metrics."""
+    cols = ["domain", "sbf", "method", "variant", "seed", "steps_to_threshold", "censored", "pruned_fraction",
+            "zero_shot", "source_steps", "budget", "sound"]
+    last = df.sort_values("step").groupby(["domain", "sbf", "method", "variant", "seed"], sort=False).tail(1)
+    out = df[df.step == 0][cols].merge(last[["domain", "sbf", "method", "variant", "seed", "score"]],
+                                       on=["domain", "sbf", "method", "variant", "seed"])
+    return out.rename(columns={"score": "final_score"})
+
+
+def summary_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Steps to threshold (mean, 95% t interval), ratio to QL, censored, pruned and zero-shot
+    per (domain, sbf, variant, method)."""
+    seeds = _per_seed(df)
+    rows = []
+    for (d, sbf, v, m), g in seeds.groupby(["domain", "sbf", "variant", "method"], sort=True):
+        lo, hi = t_interval(g.steps_to_threshold.to_numpy())
+        rows.append({"domain": d, "sbf": sbf, "variant": v, "method": m, "seeds": len(g),
+                     "steps": g.steps_to_threshold.mean(), "ci_low": lo, "ci_high": hi,
+                     "censored": int(g.censored.sum()), "pruned_pct": 100 * g.pruned_fraction.mean(),
+                     "zero_shot_pct": 100 * g.zero_shot.mean(), "final_score": g.final_score.mean(),
+                     "budget": int(g.budget.iloc[0]), "source_steps": g.source_steps.mean()})
+    t = pd.DataFrame(rows)
+    if t.empty:
+        return t
+    ql = t[t.method == "ql"].set_index(["domain", "sbf", "variant"]).steps
+    t["ratio_to_ql"] = [r.steps / ql.get((r.domain, r.sbf, r.variant), np.nan) if ql.get((r.domain, r.sbf, r.variant), 0)
+                        else np.nan for r in t.itertuples()]
+    return t
+
+
+def _md_summary(t: pd.DataFrame) -> str:
+    head = ("| domain | SBF | variant | method | seeds | steps to threshold (95% CI) | ratio to QL | censored "
+            "| pruned % | zero-shot % |\n|---|---|---|---|---|---|---|---|---|---|\n")
+    lines = []
+    for r in t.itertuples():
+        ratio = "" if np.isnan(r.ratio_to_ql) else f"{r.ratio_to_ql:.2f}"
+        lines.append(f"| {r.domain} | {r.sbf} | {r.variant or '-'} | {r.method} | {r.seeds} | {r.steps:.0f} "
+                     f"({r.ci_low:.0f}-{r.ci_high:.0f}) | {ratio} | {r.censored} | {r.pruned_pct:.1f} "
+                     f"| {r.zero_shot_pct:.0f} |")
+    return head + "\n".join(lines) + "\n"
+
+
+def _learn_paragraph(t: pd.DataFrame, main: str = "mqm") -> str:
+    """What the numbers show: zero-shot at SBF 1, steps against QL, pruning against SBF."""
+    out = []
+    for (d, v), g in t.groupby(["domain", "variant"], sort=False):
+        name = d + (f" ({v})" if v else "")
+        m = g[g.method == main].sort_values("sbf")
+        q = g[g.method == "ql"].set_index("sbf")
+        if m.empty:
+            continue
+        parts = []
+        one = m[m.sbf == 1]
+        if not one.empty:
+            zs = one.zero_shot_pct.iloc[0]
+            parts.append(f"M-Q-M is zero-shot at SBF 1 in {zs:.0f}% of seeds")
+        cmp_ = []
+        for r in m.itertuples():
+            if r.sbf in q.index:
+                cmp_.append(f"SBF {r.sbf}: {r.steps:.0f} vs {q.loc[r.sbf].steps:.0f}")
+        if cmp_:
+            parts.append("steps to threshold of M-Q-M vs QL " + ", ".join(cmp_))
+        prn = ", ".join(f"{r.pruned_pct:.0f}%" for r in m.itertuples())
+        parts.append(f"actions pruned by SBF ({', '.join(str(s) for s in m.sbf)}): {prn}")
+        better = [r for r in m.itertuples() if r.sbf in q.index and r.steps < q.loc[r.sbf].steps]
+        parts.append(f"M-Q-M needs fewer steps than QL in {len(better)} of {len(m)} settings")
+        out.append(f"- **{name}**: " + "; ".join(parts) + ".")
+    return "\n".join(out)
+
+
+def _runtime(df: pd.DataFrame) -> tuple[str, str]:
+    rows, notes = [], []
+    for (d, v), g in df.groupby(["domain", "variant"], sort=True):
+        sbfs = sorted(g.sbf.unique())
+        med = [g[g.sbf == s].seconds.median() for s in sbfs]
+        its = [g[g.sbf == s].iterations.median() for s in sbfs]
+        paper = PAPER_RUNTIME.get(d) if not v else (0.12, 0.12, 0.13)
+        rows.append(f"| {d}{' ' + v if v else ''} | " + " | ".join(f"{m * 1e3:.2f} ms ({i:.0f} sweeps, SBF {s})"
+                                                                     for m, i, s in zip(med, its, sbfs))
+                    + f" | {', '.join(f'{x:.2f}' for x in paper) if paper else '-'} |")
+        notes.append(max(med))
+    table = ("| domain | SBF min | SBF mid | SBF max | paper (s; min, mid, max) |\n|---|---|---|---|---|\n"
+             + "\n".join(rows) + "\n")
+    text = (f"Every bound computation (source value iterations, M-Q-M initialisation and sweeps) takes at most "
+            f"{1e3 * max(notes):.1f} ms here; the paper reports 0.03 to 1.2 s for the same domains.")
+    return table, text
+
+
+def write_report(root: str | Path) -> Path:
+    """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``."""
+    store = Store(root)
+    man = store.manifest()
+    if not man:
+        raise StoreError(f"{Path(root) / 'manifest.json'}: missing; run 'qmanip reproduce --out {root}' first")
+    cfg = man.get("config", {})
+    seeds, quick = int(cfg.get("seeds", 30)), bool(cfg.get("quick", False))
+    specs = []
+    for run in man.get("runs", []):
+        if bool(run.get("quick")) == quick and int(run.get("seeds", 0)) == seeds:
+            specs += [s for s in run.get("specs", []) if s in SPECS and s not in specs]
+    figs = Path(root) / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    for old in figs.glob("*.png"):
+        old.unlink()
+    keys = {u.key for u in units_for(specs, seeds, quick)} & store.done()
+    learn = store.read("learn", keys)
+    bounds = store.read("bounds", keys)
+    runtime = store.read("runtime", keys)
+    md = [f"# qmanip reproduction report\n",
+          f"{'Quick run' if quick else 'Full run'}: {seeds} seeds; qmanip {man['versions'].get('qmanip')}, "
+          f"git commit `{man.get('git_commit')}`, numpy {man['versions'].get('numpy')}, numba "
+          f"{man['versions'].get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} computed, "
+          f"{cfg.get('skipped')} already stored, {cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} "
+          f"{cfg.get('backend')} workers.\n",
+          "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy (exact "
+          "evaluation), mean and 95% Student-t band over seeds; steps to threshold is the first evaluation from "
+          "which it stays >= 0.99 (the budget, counted as censored, if never).\n"]
+    for name in specs:
+        spec = SPECS[name]
+        md.append(f"## {name}: {spec.title}\n")
+        if spec.figure == "heatmaps":
+            df = _select(bounds, spec.units(seeds, quick))
+            if df.empty:
+                md.append("No stored units.\n")
+                continue
+            f = plots.heatmaps(df, figs / f"{name}.png")
+            md.append(f"![{name}](figures/{f.name})\n")
+            s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
+            lines = [f"- {'Q-M' if m == 'qm' else 'M-Q-M'}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, "
+                     f"zero-shot in {100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
+            md.append("Arrows show the kept actions of seed 0; colour the mean number kept per cell.\n\n"
+                      + "\n".join(lines) + "\n")
+            continue
+        if name == "runtime":
+            if runtime.empty:
+                md.append("No stored units.\n")
+                continue
+            table, text = _runtime(runtime)
+            md.append(table + "\n" + text + " Times are wall-clock medians of three runs after loading the "
+                      "compiled kernels, so they vary between runs; every other number in this report is exact "
+                      "and reproducible from the seeds.\n")
+            continue
+        sub = _select(learn, spec.units(seeds, quick))
+        if sub.empty:
+            md.append("No stored units.\n")
+            continue
+        t = summary_table(sub)
+        if name == "summary":
+            md.append(_md_summary(t[t.method.isin(PAPER_METHODS)]))
+            continue
+        if name == "noise":
+            f = plots.noise_bars(sub, figs / "noise_pruned.png")
+            md.append(f"![noise pruned](figures/{f.name})\n")
+            panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
+            g = plots.convergence_grid(sub, figs / "noise_curves.png", spec.title, panels=panels)
+            md.append(f"![noise curves](figures/{g.name})\n")
+            pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
+            md.append("Actions pruned by noise half-width: " + "; ".join(
+                f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns)
+                for v in sorted(pr.index, key=lambda x: float(x.split('=')[1]))) + ".\n")
+            md.append(_learn_paragraph(t) + "\n")
+            continue
+        f = plots.convergence_grid(sub, figs / f"{name}.png", spec.title)
+        md.append(f"![{name}](figures/{f.name})\n")
+        md.append(_learn_paragraph(t) + "\n")
+        if name == "practice":
+            pp = t[t.method == "mqm-practice"]
+            md.append("Practice mode used " + ", ".join(
+                f"{r.source_steps:.0f} source steps on {r.domain} SBF {r.sbf} (target budget {r.budget})"
+                for r in pp.itertuples()) + "; its bounds are estimates, not proven sound.\n")
+        if name == "ours":
+            md.append(_md_summary(t))
+    out = Path(root) / "REPORT.md"
+    out.write_text("\n".join(md))
+    return out
+
+
+_GROUP = ["kind", "domain", "sbf", "method", "variant", "seed", "quick"]
+
+
+def _select(df: pd.DataFrame, units) -> pd.DataFrame:
+    """Rows of ``df`` that belong to ``units``."""
+    if df.empty:
+        return df
+    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.variant, u.seed, u.quick) for u in units],
+                        columns=_GROUP).astype(df[_GROUP].dtypes.to_dict())
+    return df.merge(want, on=_GROUP, how="inner")

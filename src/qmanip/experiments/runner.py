@@ -1,0 +1,154 @@
+"""Run the units of one or more specs into a store, resumably, on loky or Ray workers.
+
+Units are grouped by :attr:`Unit.group` and split into chunks of at most ``chunk`` seeds;
+each chunk is one task. Workers only compute; the driver writes every finished unit
+atomically, so the store never holds a partial unit and a rerun skips finished ones.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import defaultdict
+from itertools import islice
+
+from .specs import Unit, units_for
+from .store import Store
+from .tasks import run_group
+
+__all__ = ["reproduce", "plan", "BACKENDS"]
+
+BACKENDS = ("loky", "ray", "serial")
+
+
+def _init_worker():
+    import numba
+
+    numba.set_num_threads(1)  # one core per worker process
+
+
+def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
+    """Tasks: each a list of units of one group, at most ``chunk`` of them."""
+    groups: dict[tuple, list[Unit]] = defaultdict(list)
+    for u in units:
+        groups[u.group].append(u)
+    tasks = []
+    for g in sorted(groups):
+        it = iter(sorted(groups[g]))
+        while batch := list(islice(it, chunk)):
+            tasks.append(batch)
+    # the longest tasks first keeps the workers busy to the end
+    weight = {"learn": 3, "runtime": 2, "bounds": 1}
+    return sorted(tasks, key=lambda t: (-weight[t[0].kind] * len(t), t[0].key))
+
+
+def _serial(tasks):
+    for t in tasks:
+        yield run_group(t)
+
+
+def _loky(tasks, workers):
+    from loky import as_completed, get_reusable_executor
+
+    ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, timeout=60)
+    futures = [ex.submit(run_group, t) for t in tasks]
+    for f in as_completed(futures):
+        yield f.result()
+
+
+def _ray(tasks, workers, address):
+    try:
+        import ray
+    except ImportError as exc:
+        raise RuntimeError("--backend ray needs the ray extra: pip install 'qmanip[ray]'") from exc
+    started = not ray.is_initialized()
+    if started:
+        kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+        ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
+    try:
+        remote = ray.remote(num_cpus=1)(_ray_task)
+        pending = [remote.remote(t) for t in tasks]
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(ready[0])
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def _ray_task(task):
+    _init_worker()
+    return run_group(task)
+
+
+def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | None = None, backend: str = "loky",
+              ray_address: str | None = None, out: str | os.PathLike = "runs", chunk: int = 10,
+              progress: bool = True) -> dict:
+    """Compute every missing unit of ``specs`` into the store at ``out``; returns counts and time."""
+    if backend not in BACKENDS:
+        raise ValueError(f"--backend: expected one of {BACKENDS}, got {backend!r}")
+    if seeds < 1:
+        raise ValueError(f"--seeds: expected an integer >= 1, got {seeds}")
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise ValueError(f"--workers: expected an integer >= 1, got {workers}")
+    store = Store(out)
+    units = units_for(specs, seeds, quick)
+    store.root.mkdir(parents=True, exist_ok=True)
+    store.clean_temporaries()
+    done = store.done()
+    todo = [u for u in units if u.key not in done]
+    tasks = plan(todo, chunk)
+    t0 = time.perf_counter()
+    if not tasks:
+        results = iter(())
+    elif backend == "serial" or (backend == "loky" and workers == 1):
+        results = _serial(tasks)
+    elif backend == "loky":
+        results = _loky(tasks, workers)
+    else:
+        results = _ray(tasks, workers, ray_address)
+    computed = 0
+    bar = _progress(progress, len(units), len(units) - len(todo))
+    try:
+        for finished in results:
+            for unit, df in finished:
+                store.write(unit, df)
+                computed += 1
+            bar.advance(len(finished))
+    finally:
+        bar.stop()
+    seconds = time.perf_counter() - t0
+    config = {"specs": list(specs), "seeds": seeds, "quick": quick, "workers": workers, "backend": backend,
+              "units": len(units), "computed": computed, "skipped": len(units) - len(todo), "seconds": seconds}
+    store.record_run(config)
+    return config
+
+
+class _NoBar:
+    def advance(self, n):
+        pass
+
+    def stop(self):
+        pass
+
+
+class _Bar:
+    def __init__(self, total, done):
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        self.p = Progress(TextColumn("units"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                          TextColumn("ETA"), TimeRemainingColumn())
+        self.p.start()
+        self.task = self.p.add_task("units", total=total, completed=done)
+
+    def advance(self, n):
+        self.p.advance(self.task, n)
+
+    def stop(self):
+        self.p.stop()
+
+
+def _progress(enabled: bool, total: int, done: int):
+    return _Bar(total, done) if enabled else _NoBar()

@@ -27,12 +27,12 @@ __all__ = ["Estimate", "estimate", "practice_bounds"]
 
 
 @njit(cache=True)
-def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, alpha, eps_decay, eps_min, steps,
+def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps_decay, eps_min, steps,
                   horizon, rng):
     S, A, K = next_state.shape
     qmax = np.zeros((S, A))
     qneg = np.zeros((S, A))
-    seen = np.zeros((S, A, K), dtype=np.bool_)
+    seen = np.zeros((S, A, K), dtype=np.int64)
     st = rng.copy()
     eps = 1.0
     s = _sample(init_cum, _uniform(st))
@@ -50,7 +50,11 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, alpha, eps
         k = _sample(cum[s, a], _uniform(st))
         s2 = next_state[s, a, k]
         r = reward[s, a, k]
-        seen[s, a, k] = True
+        seen[s, a, k] += 1
+        n = 0
+        for j in range(K):
+            n += seen[s, a, j]
+        alpha = 1.0 / n ** power  # per-pair step size 1/n^power (Robbins-Monro for 0.5 < power <= 1)
         vmax = 0.0
         vneg = 0.0
         if not terminal[s2]:
@@ -72,20 +76,24 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, alpha, eps
 @dataclass(frozen=True, eq=False)
 class Estimate:
     """What the sources learned: ``variants`` (estimated Q*_i, Q^mu_i, zero stated error),
-    ``observed`` bool ``(n, S, A, K)`` slots each source saw, ``lite_model`` bool ``(S, A, K)``
-    (seen by every source), ``rewards`` ``(n, S, A, K)`` memorised (0 where unseen),
-    ``steps`` environment steps used by all sources together."""
+    ``counts`` int ``(n, S, A, K)`` of each source's transitions per slot, ``observed`` their
+    ``> 0``, ``lite_model`` bool ``(S, A, K)`` (seen by every source), ``rewards``
+    ``(n, S, A, K)`` memorised (0 where unseen), ``steps`` environment steps of all sources."""
 
     variants: Variants
+    counts: np.ndarray
     observed: np.ndarray
     lite_model: np.ndarray
     rewards: np.ndarray
     steps: int
 
 
-def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, alpha: float = 0.1, eps_decay: float = 0.997,
+def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: float = 0.7, eps_decay: float = 0.997,
              eps_min: float = 0.05, horizon: int | None = None) -> Estimate:
-    """Learn every source for ``steps`` environment steps (see module docstring)."""
+    """Learn every source for ``steps`` environment steps (see module docstring).
+
+    Q-learning uses the per-pair step size ``1 / n(s, a)^power``.
+    """
     if steps < 1:
         raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
     horizon = problem.max_steps if horizon is None else horizon
@@ -94,29 +102,35 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, alpha: floa
     stars, mus, seen = [], [], []
     for i in range(problem.n_sources):
         qs, qm_, obs = _learn_source(problem.next_state, cum, problem.source_rewards[i], problem.terminal, init_cum,
-                                     problem.gamma, alpha, eps_decay, eps_min, int(steps), int(horizon),
+                                     problem.gamma, float(power), eps_decay, eps_min, int(steps), int(horizon),
                                      rng_states([seed], stream=100 + i)[0])
         stars.append(qs)
         mus.append(qm_)
         seen.append(obs)
-    observed = np.stack(seen)
+    counts = np.stack(seen)
+    observed = counts > 0
     lite = observed.all(axis=0)
     rewards = np.where(observed, problem.source_rewards, 0.0)
     n = problem.n_sources
     var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n))
-    return Estimate(variants=var, observed=observed, lite_model=lite, rewards=rewards, steps=int(steps) * n)
+    return Estimate(variants=var, counts=counts, observed=observed, lite_model=lite, rewards=rewards,
+                    steps=int(steps) * n)
 
 
-def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, tol: float = 1e-10) -> tuple[Bounds, Pruning]:
+def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_visits: int = 20,
+                    tol: float = 1e-10) -> tuple[Bounds, Pruning]:
     """M-Q-M on the estimates and pruning with ``delta``: ``(bounds, pruning)``.
 
     The bounds use only the memorised rewards, the estimated lite model and the estimated
-    Q-variants; they are not proven sound (``sound=False``).
+    Q-variants; they are not proven sound (``sound=False``). A pair that some source tried
+    fewer than ``min_visits`` times starts with wide bounds, so its untrained estimate cannot
+    cause pruning (wider starts only ever prune less).
     """
     guess = problem.replace(source_rewards=est.rewards)
     ub0, lb0, _, _ = initial_bounds(guess, est.variants)
-    # pairs no source completed: the estimates there are untrained, so start them wide
-    unknown = ~est.lite_model.any(axis=2) & ~problem.terminal[:, None]
+    # pairs some source barely tried: their estimates are untrained, so start them wide
+    visits = est.counts.sum(axis=3).min(axis=0)
+    unknown = ((visits < min_visits) | ~est.lite_model.any(axis=2)) & ~problem.terminal[:, None]
     r = guess.target_reward[est.lite_model]
     high, low = noise_shifts(problem)
     g = problem.gamma

@@ -187,6 +187,13 @@ def write_report(root: str | Path) -> Path:
         md.append(_learn_paragraph(t) + "\n")
         if name == "practice":
             pp = t[t.method == "mqm-practice"]
+            ref = t.set_index(["domain", "sbf", "variant", "method"])
+            md.append("M-Q-M in practice against exact M-Q-M and QL (steps to threshold; censored seeds; "
+                      "pruned): " + "; ".join(
+                          f"{r.domain} SBF {r.sbf}: {r.steps:.0f} vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].steps:.0f}"
+                          f" vs {ref.loc[(r.domain, r.sbf, r.variant, 'ql')].steps:.0f} ({r.censored} censored, "
+                          f"{r.pruned_pct:.0f}% pruned vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].pruned_pct:.0f}%)"
+                          for r in pp.itertuples()) + ".\n")
             md.append("Practice mode used " + ", ".join(
                 f"{r.source_steps:.0f} source steps on {r.domain} SBF {r.sbf} (target budget {r.budget})"
                 for r in pp.itertuples()) + "; its bounds are estimates, not proven sound.\n")

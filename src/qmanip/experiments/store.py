@@ -90,11 +90,27 @@ class Store:
                 n += 1
         return n
 
-    def done(self) -> set[str]:
-        """Keys of the units whose files exist."""
+    def done(self, validate: bool = True) -> set[str]:
+        """Keys of the stored units. With ``validate`` each file's Parquet footer and unit tag
+        are checked (cheap), and a file that fails raises :class:`StoreError` naming it."""
         if not self.units_dir.exists():
             return set()
-        return {f.stem for f in self.units_dir.glob("*/*.parquet")}
+        keys = set()
+        for f in self.units_dir.glob("*/*"):
+            if f.name.startswith("."):
+                continue
+            if f.suffix != ".parquet":
+                raise StoreError(f"{f}: foreign file in the result store; remove it")
+            if validate:
+                try:
+                    meta = pq.read_schema(f).metadata or {}
+                except (pa.ArrowException, OSError, ValueError) as exc:
+                    raise StoreError(f"{f}: not a readable Parquet result ({type(exc).__name__}); "
+                                     f"delete it to recompute that unit") from exc
+                if meta.get(b"qmanip_unit", b"").decode() != f.stem:
+                    raise StoreError(f"{f}: not a qmanip unit file (no matching unit tag); remove it from the store")
+            keys.add(f.stem)
+        return keys
 
     def write(self, unit: Unit, df: pd.DataFrame) -> None:
         table = pa.Table.from_pandas(df, preserve_index=False)

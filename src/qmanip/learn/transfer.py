@@ -116,7 +116,7 @@ def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, *, delta: 
         return Setup(allk, var.q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
     if method == "mqm-practice":
         steps = hyper.steps if source_steps is None else int(source_steps)
-        est = estimate(problem, steps, seed=seed, alpha=hyper.alpha, horizon=hyper.horizon or problem.max_steps)
+        est = estimate(problem, steps, seed=seed, horizon=hyper.horizon or problem.max_steps)
         b, pr = practice_bounds(problem, est, practice_delta)
         return Setup(pr.keep, q_const, None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, False,
                      b.seconds, est.steps)

@@ -1,0 +1,120 @@
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from qmanip.cli import main
+from qmanip.experiments import SPECS, Spec, Store, reproduce, write_report
+from qmanip.experiments.specs import units_for
+
+TINY = Spec("tiny", "A tiny spec", grid=(
+    ("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),
+    ("learn", "autogen-linear", (1,), ("mqm", "sqb"), ("noise=0.01",)),
+    ("bounds", "dollar-euro", (2,), ("qm", "mqm"), ("",)),
+    ("runtime", "frozen-lake", (1,), ("mqm",), ("",)),
+))
+
+
+@pytest.fixture
+def tiny(monkeypatch):
+    monkeypatch.setitem(SPECS, "tiny", TINY)
+    return "tiny"
+
+
+def _tables(root):
+    s = Store(root)
+    out = {}
+    for kind in ("learn", "bounds"):
+        df = s.read(kind)
+        out[kind] = df.sort_values(list(df.columns[:8])).reset_index(drop=True)
+    return out
+
+
+def _same(a, b):
+    for kind in a:
+        pd.testing.assert_frame_equal(a[kind], b[kind])
+
+
+def test_tiny_spec_end_to_end_with_workers_and_report(tiny, tmp_path):
+    one = reproduce([tiny], seeds=3, quick=True, workers=1, out=tmp_path / "a", progress=False)
+    two = reproduce([tiny], seeds=3, quick=True, workers=2, backend="loky", out=tmp_path / "b", progress=False)
+    assert one["computed"] == two["computed"] == len(units_for([tiny], 3, True))
+    _same(_tables(tmp_path / "a"), _tables(tmp_path / "b"))
+    again = reproduce([tiny], seeds=3, quick=True, workers=2, out=tmp_path / "b", progress=False)
+    assert again["computed"] == 0 and again["skipped"] == one["computed"]
+    report = write_report(tmp_path / "b")
+    text = report.read_text()
+    assert "## tiny" in text
+    import re
+    refs = re.findall(r"\]\((figures/[^)]+)\)", text)
+    assert refs
+    for ref in refs:
+        f = tmp_path / "b" / ref
+        assert f.exists() and f.stat().st_size > 1000 and f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    man = Store(tmp_path / "b").manifest()
+    assert man["versions"]["qmanip"] and "git_commit" in man and man["config"]["seeds"] == 3
+
+
+def test_ray_backend_is_bit_identical(tiny, tmp_path):
+    pytest.importorskip("ray")
+    reproduce([tiny], seeds=2, quick=True, workers=1, out=tmp_path / "local", progress=False)
+    reproduce([tiny], seeds=2, quick=True, workers=2, backend="ray", out=tmp_path / "ray", progress=False)
+    _same(_tables(tmp_path / "local"), _tables(tmp_path / "ray"))
+
+
+def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
+    args = [sys.executable, "-m", "qmanip.cli", "reproduce", "gridworlds", "--quick", "--seeds", "3",
+            "--workers", "1", "--no-progress"]
+    proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], start_new_session=True,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    units = tmp_path / "killed" / "units" / "learn"
+    deadline = time.time() + 120
+    while time.time() < deadline and (not units.exists() or len(list(units.glob("*.parquet"))) < 12):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = len(list(units.glob("*.parquet")))
+    total = len(units_for(["gridworlds"], 3, True))
+    assert 0 < partial < total, "the kill must land mid-run"
+    assert subprocess.run(args + ["--out", str(tmp_path / "killed")]).returncode == 0
+    assert subprocess.run(args + ["--out", str(tmp_path / "whole")]).returncode == 0
+    assert len(list(units.glob("*.parquet"))) == total
+    assert not list((tmp_path / "killed").rglob("*.tmp"))
+    _same({"learn": _tables(tmp_path / "killed")["learn"]}, {"learn": _tables(tmp_path / "whole")["learn"]})
+    df = Store(tmp_path / "killed").read("learn")
+    assert not df.duplicated(["domain", "sbf", "method", "variant", "seed", "step"]).any()
+
+
+def test_corrupted_or_foreign_files_are_named_and_nothing_else_is_lost(tiny, tmp_path, capsys):
+    root = tmp_path / "s"
+    reproduce([tiny], seeds=2, quick=True, workers=1, out=root, progress=False)
+    files = sorted((root / "units" / "learn").glob("*.parquet"))
+    before = {f: f.read_bytes() for f in files[1:]}
+    files[0].write_bytes(b"not parquet at all")
+    with pytest.raises(Exception, match=files[0].name):
+        Store(root).read("learn")
+    assert main(["report", str(root)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and files[0].name in err[0]
+    assert main(["reproduce", "tiny", "--quick", "--seeds", "2", "--out", str(root), "--no-progress"]) == 2
+    assert files[0].name in capsys.readouterr().err
+    assert all(f.read_bytes() == b for f, b in before.items())
+    files[0].unlink()
+    (root / "units" / "learn" / "notes.txt").write_text("mine")
+    with pytest.raises(Exception, match="notes.txt"):
+        Store(root).read("learn")
+    (root / "units" / "learn" / "notes.txt").unlink()
+    assert main(["reproduce", "tiny", "--quick", "--seeds", "2", "--out", str(root), "--no-progress"]) == 0
+    assert len(list((root / "units" / "learn").glob("*.parquet"))) == len(files)
+
+
+def test_cli_reproduce_errors(tmp_path, capsys):
+    assert main(["reproduce", "nonsense", "--out", str(tmp_path)]) == 2
+    assert "unknown spec" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "empty")]) == 2
+    assert "manifest.json" in capsys.readouterr().err

@@ -97,6 +97,47 @@ def _scalar(value: Any, name: str) -> Any:
     return value
 
 
+def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, source: str) -> np.ndarray:
+    """One ``.npy`` member, checked before any allocation: no pickles, sizes that add up."""
+    with zf.open(info) as fh:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version in ((2, 0), (3, 0)):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise ProblemError(f"{name}: unsupported .npy version {version} in {source}")
+        if dtype.hasobject:
+            raise ProblemError(f"{name}: holds a pickled object; refused")
+        count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+        expect = count * dtype.itemsize
+        left = info.file_size - fh.tell()
+        if count < 0 or expect != left:
+            raise ProblemError(f"{name}: header says shape {shape} {dtype} ({expect} bytes) but the member holds "
+                               f"{left} bytes in {source}")
+        buf = fh.read(expect)
+    if len(buf) != expect:
+        raise ProblemError(f"{name}: truncated in {source}")
+    arr = np.frombuffer(buf, dtype=dtype, count=count)
+    return arr.reshape(shape, order="F" if fortran else "C")
+
+
+def _read_npz(data: bytes, source: str) -> dict[str, np.ndarray]:
+    fields: dict[str, np.ndarray] = {}
+    try:
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            members = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
+            for name in _FIELDS:
+                if name not in members:
+                    raise ProblemError(f"{name}: missing from {source}")
+                fields[name] = _read_member(zf, members[name], name, source)
+    except ProblemError:
+        raise
+    except Exception as exc:  # any damage to the archive: zip, zlib, CRC, header parsing
+        raise ProblemError(f"{source}: not a readable .npz Problem file ({type(exc).__name__}: {exc})") from exc
+    return fields
+
+
 @dataclass(frozen=True, eq=False)
 class Problem:
     """A validated reward-adaptation problem (see the module docstring for the fields).
@@ -272,24 +313,7 @@ class Problem:
         """Parse the bytes of a ``.npz`` Problem file (what :meth:`load` does after reading)."""
         if not data.startswith(b"PK"):
             raise ProblemError(f"{source}: not an .npz archive")
-        fields: dict[str, Any] = {}
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as z:
-                present = set(z.files)
-                for name in _FIELDS:
-                    if name not in present:
-                        raise ProblemError(f"{name}: missing from {source}")
-                    try:
-                        fields[name] = z[name]
-                    except ValueError as exc:
-                        if "pickle" in str(exc).lower() or "object" in str(exc).lower():
-                            raise ProblemError(f"{name}: holds a pickled object; refused") from exc
-                        raise ProblemError(f"{name}: unreadable in {source} ({exc})") from exc
-        except ProblemError:
-            raise
-        except (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.error,
-                UnicodeDecodeError, NotImplementedError, RuntimeError) as exc:
-            raise ProblemError(f"{source}: not a readable .npz Problem file ({type(exc).__name__}: {exc})") from exc
+        fields = _read_npz(data, source)
         for name in ("gamma", "max_steps", "name", "combination"):
             if fields[name].ndim != 0:
                 raise ProblemError(f"{name}: expected a 0-d array, got shape {fields[name].shape}")

@@ -50,14 +50,12 @@ def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_
                 p = pr[a, k]
                 if p != 0.0:
                     q += p * (rw[a, k] + v_in[ns[a, k]])
-            d = abs(q - q_in[s, a])
-            if d > change:
-                change = d
+            change = max(change, abs(q - q_in[s, a]))
             q_out[s, a] = q
             if use_policy:
                 acc += policy[s, a] * q
-            elif q > best:
-                best = q
+            else:
+                best = max(best, q)
         v_out[s] = gamma * (acc if use_policy else best)
     return change
 
@@ -118,8 +116,9 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
 def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-                ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out):
-    # vub_* / vlb_* hold gamma * V of the bounds
+                ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    # v_in / v_out: (S, 2) gamma * V of the upper and lower bound, interleaved so that one
+    # successor's two values share a cache line (one gather instead of two)
     A = next_state.shape[1]
     K = next_state.shape[2]
     change = 0.0
@@ -128,8 +127,8 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
             for a in range(A):
                 ub_out[s, a] = 0.0
                 lb_out[s, a] = 0.0
-            vub_out[s] = 0.0
-            vlb_out[s] = 0.0
+            v_out[s, 0] = 0.0
+            v_out[s, 1] = 0.0
             continue
         vu = -np.inf
         vl = -np.inf
@@ -143,43 +142,33 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
                 if rm[a, k]:
                     j = ns[a, k]
                     r = rw[a, k]
-                    bu = (r + ub_shift) + vub_in[j]
-                    bl = (r + lb_shift) + vlb_in[j]
-                    if bu > u:
-                        u = bu
-                    if bl < l:
-                        l = bl
+                    u = max(u, (r + ub_shift) + v_in[j, 0])
+                    l = min(l, (r + lb_shift) + v_in[j, 1])
             if u == -np.inf:  # no known successor (estimated lite models): keep the start
                 u = ub_in[s, a]
                 l = lb_in[s, a]
             if monotone:
-                if ub_in[s, a] < u:
-                    u = ub_in[s, a]
-                if lb_in[s, a] > l:
-                    l = lb_in[s, a]
-            d = max(abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
-            if d > change:
-                change = d
+                u = min(u, ub_in[s, a])
+                l = max(l, lb_in[s, a])
+            change = max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
             ub_out[s, a] = u
             lb_out[s, a] = l
-            if u > vu:
-                vu = u
-            if l > vl:
-                vl = l
-        vub_out[s] = gamma * vu
-        vlb_out[s] = gamma * vl
+            vu = max(vu, u)
+            vl = max(vl, l)
+        v_out[s, 0] = gamma * vu
+        v_out[s, 1] = gamma * vl
     return change
 
 
 @njit(cache=True, parallel=True)
 def _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-               ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out):
+               ub_in, lb_in, v_in, ub_out, lb_out, v_out):
     S = next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
         changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, reach, reward,
-                                 terminal, gamma, ub_shift, lb_shift, monotone, ub_in, lb_in,
-                                 vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+                                 terminal, gamma, ub_shift, lb_shift, monotone, ub_in, lb_in, v_in,
+                                 ub_out, lb_out, v_out)
     return changes.max()
 
 
@@ -197,36 +186,33 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     S, A = ub0.shape
     ub_in = ub0.copy()
     lb_in = lb0.copy()
-    vub_in = np.zeros(S)
-    vlb_in = np.zeros(S)
+    v_in = np.zeros((S, 2))
     for s in range(S):
         if terminal[s]:
             for a in range(A):
                 ub_in[s, a] = 0.0
                 lb_in[s, a] = 0.0
         else:
-            vub_in[s] = gamma * ub_in[s].max()
-            vlb_in[s] = gamma * lb_in[s].max()
+            v_in[s, 0] = gamma * ub_in[s].max()
+            v_in[s, 1] = gamma * lb_in[s].max()
     ub_out = np.empty_like(ub_in)
     lb_out = np.empty_like(lb_in)
-    vub_out = np.empty_like(vub_in)
-    vlb_out = np.empty_like(vlb_in)
+    v_out = np.empty_like(v_in)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
             change = _bound_rows(0, S, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
-                                 monotone, ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+                                 monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         else:
             change = _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
-                                monotone, ub_in, lb_in, vub_in, vlb_in, ub_out, lb_out, vub_out, vlb_out)
+                                monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         if trace.shape[0] > sweeps:
             trace[sweeps] = change
         sweeps += 1
         ub_in, ub_out = ub_out, ub_in
         lb_in, lb_out = lb_out, lb_in
-        vub_in, vub_out = vub_out, vub_in
-        vlb_in, vlb_out = vlb_out, vlb_in
+        v_in, v_out = v_out, v_in
         if change <= tol:
             break
     return ub_in, lb_in, sweeps, change

@@ -6,7 +6,7 @@ states, ``A`` actions, at most ``K`` successors per state-action and ``n`` sourc
 ==================  ====================  ==================================================
 field               dtype, shape          meaning
 ==================  ====================  ==================================================
-``next_state``      int64 ``(S, A, K)``   successor indices; padded slots hold any valid index
+``next_state``      int64 ``(S, A, K)``   successor indices (int32 kept as given); padded slots any valid index
 ``prob``            float64 ``(S, A, K)`` probabilities; 0 in padded slots; rows sum to 1
 ``source_rewards``  float64 ``(n,S,A,K)`` ``R_i(s, a, s')`` per slot
 ``terminal``        bool ``(S,)``         absorbing states: value 0, never updated
@@ -158,7 +158,10 @@ class Problem:
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
-        ns = _array(self.next_state, "next_state", "iu", np.int64, 3)
+        raw = self.next_state
+        # int32 indices are kept as given (half the memory traffic of int64); others become int64
+        keep32 = isinstance(raw, np.ndarray) and raw.dtype == np.int32 and raw.ndim == 3
+        ns = _array(raw, "next_state", "iu", np.int32 if keep32 else np.int64, 3)
         S, A, K = ns.shape
         if min(S, A, K) < 1:
             raise ProblemError(f"next_state: every dimension must be >= 1, got shape {ns.shape}")

@@ -61,9 +61,14 @@ def _reward(problem: Problem, reward) -> np.ndarray:
         r = np.ascontiguousarray(np.broadcast_to(r[..., None], problem.next_state.shape))
     if r.shape != problem.next_state.shape:
         raise ValueError(f"reward: expected shape {problem.next_state.shape} or {(problem.S, problem.A)}, got {r.shape}")
-    if not np.isfinite(r).all():
+    if reward is not None and not np.isfinite(r.min() + r.max()):
         raise ValueError("reward: contains non-finite values")
     return r
+
+
+def _abs_max(r: np.ndarray) -> float:
+    """``max |r|`` without an ``|r|`` temporary of the whole array."""
+    return float(max(r.max(), -r.min())) if r.size else 0.0
 
 
 def _check_tol(tol: float) -> float:
@@ -89,8 +94,7 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
         q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
     g = problem.gamma
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
-    scale = np.abs(r).max() / (1 - g) if r.size else 0.0
-    err = g * change / (1 - g) + rounding_allowance(scale, K, g)
+    err = g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)
     return Solution(q=q, v=v, sweeps=int(sweeps), error=float(err))
 
 
@@ -183,17 +187,15 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         V[problem.terminal] = 0.0
         q = (problem.prob * (r + g * V[problem.next_state])).sum(axis=2)
         q[problem.terminal] = 0.0
-        scale = np.abs(r).max() / (1 - g) if r.size else 0.0
-        return Solution(q=q, v=V, sweeps=0, error=rounding_allowance(scale * S, K, g))
+        return Solution(q=q, v=V, sweeps=0, error=rounding_allowance(_abs_max(r) / (1 - g) * S, K, g))
     if method == "iterative":
         tol = _check_tol(tol)
         q, _, sweeps, change = _kernels.expect_iterate(
             problem.next_state, problem.prob, r, problem.terminal, g, w, True,
             np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K))
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
-        scale = np.abs(r).max() / (1 - g) if r.size else 0.0
         return Solution(q=q, v=v, sweeps=int(sweeps),
-                        error=float(g * change / (1 - g) + rounding_allowance(scale, K, g)))
+                        error=float(g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)))
     raise ValueError(f"method: expected 'auto', 'linear' or 'iterative', got {method!r}")
 
 

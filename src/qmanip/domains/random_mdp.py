@@ -25,13 +25,13 @@ def random_problem(S: int = 60, A: int = 9, K: int = 9, *, sources: int = 2, ter
     if not 0 <= terminals < S:
         raise ValueError(f"terminals: expected 0..{S - 1}, got {terminals}")
     rng = np.random.default_rng(seed)
-    idx = np.int64
+    idx = np.int32 if S < 2**31 else np.int64  # int32 halves the index traffic of every sweep
     nxt = rng.integers(0, S, size=(S, A, K), dtype=idx)
     if deterministic:
         prob = np.zeros((S, A, K))
         prob[..., 0] = 1.0
     else:
-        prob = rng.gamma(1.0, size=(S, A, K))
+        prob = rng.standard_exponential(size=(S, A, K))  # Dirichlet(1) rows, normalised in place
         prob /= prob.sum(axis=2, keepdims=True)
     rew = rng.standard_normal(size=(sources, S, A, K))
     if not signed:

@@ -208,7 +208,8 @@ def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
 def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_kept, q0, gpi, use_gpi,
               clip_lo, clip_hi, clip_mode, refresh, gamma, alpha, eps_decay, eps_min, steps, eval_every,
               horizon, mc_rollouts, rng, eval_rng):
-    """Run ``B`` seeds. Arrays carry a leading batch axis ``B``:
+    """Run ``B`` seeds. Arrays carry a leading batch axis of length ``B``, or 1 when shared by
+    every seed (one Problem for all seeds: no per-seed copies of the ``(S, A, K)`` arrays):
 
     ``next_state, prob, cum, reward`` ``(B, S, A, K)``; ``terminal`` ``(B, S)``; ``init``,
     ``init_cum`` ``(B, S)``; ``kept`` ``(B, S, A)`` kept action indices first, ``n_kept``
@@ -216,26 +217,32 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
     Returns ``(curves (B, E), q (B, S, A), episodes (B,), evaluations_computed (B,))`` with
     evaluations at steps ``0, eval_every, 2 eval_every, ... <= steps``.
     """
-    B, S, A, K = next_state.shape
+    B = rng.shape[0]
+    S, A, K = next_state.shape[1:]
     n_eval = steps // eval_every + 1
     curves = np.zeros((B, n_eval))
     q_out = np.empty((B, S, A))
     episodes = np.zeros(B, dtype=np.int64)
     computed = np.zeros(B, dtype=np.int64)
     for b in prange(B):
-        ns = next_state[b]
-        pr = prob[b]
-        cm = cum[b]
-        rw = reward[b]
-        term = terminal[b]
-        kp = kept[b]
-        nk = n_kept[b]
-        g = gpi[b]
+        bb = np.int64(b)
+        m = bb if next_state.shape[0] > 1 else np.int64(0)   # the MDP of seed b
+        u = bb if kept.shape[0] > 1 else np.int64(0)         # its set-up
+        ns = next_state[m]
+        pr = prob[m]
+        cm = cum[m]
+        rw = reward[m]
+        term = terminal[m]
+        ini = init[m]
+        ini_cum = init_cum[m]
+        kp = kept[u]
+        nk = n_kept[u]
+        g = gpi[u]
         st = rng[b].copy()
         est = eval_rng[b].copy()
-        q = q0[b].copy()
-        lo = clip_lo[b].copy()
-        hi = clip_hi[b].copy()
+        q = q0[u].copy()
+        lo = clip_lo[u].copy()
+        hi = clip_hi[u].copy()
         for s in range(S):
             if term[s]:
                 for a in range(A):
@@ -249,17 +256,17 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
         last = 0.0
         dirty = True
         eps = 1.0
-        s = _sample(init_cum[b], _uniform(st))
+        s = _sample(ini_cum, _uniform(st))
         t_ep = 0
         n_ep = 0
         e = 0
         for t in range(steps + 1):
             if t % eval_every == 0:
                 if mc_rollouts > 0:
-                    last = _mc_return(ns, cm, rw, term, init_cum[b], policy, horizon, mc_rollouts, est)
+                    last = _mc_return(ns, cm, rw, term, ini_cum, policy, horizon, mc_rollouts, est)
                     computed[b] += 1
                 elif dirty:
-                    last = exact_return(ns, pr, rw, term, init[b], policy, horizon, v0, v1)
+                    last = exact_return(ns, pr, rw, term, ini, policy, horizon, v0, v1)
                     computed[b] += 1
                     dirty = False
                 curves[b, e] = last
@@ -299,7 +306,7 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
             if term[s2] or t_ep >= horizon:
                 n_ep += 1
                 eps = max(eps_min, eps * eps_decay)
-                s = _sample(init_cum[b], _uniform(st))
+                s = _sample(ini_cum, _uniform(st))
                 t_ep = 0
             else:
                 s = s2

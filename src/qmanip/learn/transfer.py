@@ -208,22 +208,27 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     domain = probs[0].name
     hyper = hyperparameters(domain, **hyper_overrides)
     H = int(hyper.horizon or probs[0].max_steps)
-    setups = [setup(p, method, hyper, int(s), delta=delta, source_steps=source_steps, practice_delta=practice_delta)
-              for p, s in zip(probs, seeds)]
+    shared = all(p is probs[0] for p in probs)          # one MDP for every seed: no per-seed copies
+    noisy = isinstance(probs[0].combination, Noisy)
+    per_seed_setup = not shared or method in ("sqb", "mqm-practice")
+    kw = dict(delta=delta, source_steps=source_steps, practice_delta=practice_delta)
+    setups = [setup(p, method, hyper, int(s), **kw) for p, s in zip(probs, seeds)] if per_seed_setup \
+        else [setup(probs[0], method, hyper, int(seeds[0]), **kw)]
     rewards = [true_reward(p, int(s)) for p, s in zip(probs, seeds)]
-    B, (S, A, K) = len(seeds), probs[0].next_state.shape
-    stack = lambda xs: np.ascontiguousarray(np.stack(xs))  # noqa: E731
+    mdps = probs if not shared or noisy else probs[:1]
+    S, A, K = probs[0].next_state.shape
+    stack = lambda xs: np.ascontiguousarray(np.stack(xs)) if len(xs) > 1 else np.ascontiguousarray(xs[0][None])  # noqa: E731
     keep = stack([st.keep for st in setups])
-    order = np.argsort(~keep, axis=2, kind="stable")            # kept actions first, in index order
+    order = np.argsort(~keep, axis=2, kind="stable").astype(np.int64)   # kept actions first, in index order
     n_kept = keep.sum(axis=2).astype(np.int64)
     inf = np.full((S, A), np.inf)
     t_setup = time.perf_counter() - t0
     t1 = time.perf_counter()
     curves, q, episodes, evaluations = loop.run_batch(
-        stack([p.next_state for p in probs]), stack([p.prob for p in probs]),
-        stack([loop.cumulative(p.prob) for p in probs]), stack(rewards), stack([p.terminal for p in probs]),
-        stack([p.initial for p in probs]), stack([loop.cumulative(p.initial) for p in probs]),
-        order.astype(np.int64), n_kept, stack([st.q0 for st in setups]),
+        stack([p.next_state for p in mdps]), stack([p.prob for p in mdps]),
+        stack([loop.cumulative(p.prob) for p in mdps]), stack(rewards[:len(mdps)]), stack([p.terminal for p in mdps]),
+        stack([p.initial for p in mdps]), stack([loop.cumulative(p.initial) for p in mdps]),
+        order, n_kept, stack([st.q0 for st in setups]),
         stack([st.gpi if st.gpi is not None else np.full((S, A), -np.inf) for st in setups]),
         setups[0].gpi is not None,
         stack([st.clip[0] if st.clip is not None else -inf for st in setups]),
@@ -232,7 +237,11 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
         float(hyper.eps_min), int(hyper.steps), int(hyper.eval_every), H, int(hyper.mc_rollouts),
         loop.rng_states(seeds, stream=0), loop.rng_states(seeds, stream=1))
     t_loop = time.perf_counter() - t1
-    v_opt, v_rand = _reference_returns(probs, rewards, H)
+    v_opt, v_rand = _reference_returns(mdps, rewards[:len(mdps)], H)
+    if len(mdps) == 1 and len(seeds) > 1:
+        v_opt, v_rand = np.repeat(v_opt, len(seeds)), np.repeat(v_rand, len(seeds))
+    if len(setups) == 1 and len(seeds) > 1:
+        setups = setups * len(seeds)
     eval_steps = np.arange(curves.shape[1], dtype=np.int64) * hyper.eval_every
     score = normalised_score(curves, v_opt, v_rand)
     stt, cens = steps_to_threshold(score, eval_steps, hyper.steps, THRESHOLD)

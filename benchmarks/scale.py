@@ -1,0 +1,137 @@
+"""Million-state sweeps against this machine's memory bandwidth, and learning at scale.
+
+Run:  python benchmarks/scale.py [--states 1000000] [--repeats 3]
+
+1. Copy bandwidth: a 2-thread numba copy and numpy's copy of a 1 GiB float64 array
+   (bytes read + bytes written per second; the faster of the two is the reference).
+2. ``domains.make("random", S, A=9, K=9)``: one sweep of value iteration, of Q-M and of
+   M-Q-M (median over repeats of a few sweeps each). The bytes a sweep must move are counted
+   from the arrays it streams: per slot the successor index, the probability (VI) or the
+   reachability flag (Q-M / M-Q-M) and the reward; per state-action the values read and
+   written; per state the (gamma-scaled) values read and written. Achieved GB/s is that
+   count over the sweep time, reported as a fraction of the copy bandwidth.
+3. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP,
+   no evaluation during the run).
+4. Peak resident memory of the process (``resource.getrusage``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import statistics
+import time
+
+import numba
+import numpy as np
+from numba import njit, prange
+
+import qmanip as qm
+from qmanip import _kernels, domains
+
+GB = 1e9
+
+
+@njit(parallel=True, cache=True)
+def _par_copy(src, dst):
+    n = src.shape[0]
+    chunks = 64
+    for c in prange(chunks):
+        for i in range(c * n // chunks, (c + 1) * n // chunks):
+            dst[i] = src[i]
+
+
+def copy_bandwidth(repeats):
+    n = (1 << 30) // 8
+    src = np.random.default_rng(0).random(n)
+    dst = np.empty_like(src)
+    _par_copy(src[:1000], dst[:1000])
+    res = {}
+    for name, fn in (("numba 2-thread copy", lambda: _par_copy(src, dst)), ("numpy copy", lambda: np.copyto(dst, src))):
+        times = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            fn()
+            times.append(time.perf_counter() - t)
+        res[name] = 2 * src.nbytes / statistics.median(times) / GB
+    return res
+
+
+def sweep_time(fn, sweeps, repeats):
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn(sweeps)
+        times.append((time.perf_counter() - t) / sweeps)
+    return statistics.median(times)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=1_000_000)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--sweeps", type=int, default=5)
+    args = ap.parse_args()
+    bw = copy_bandwidth(args.repeats)
+    ref = max(bw.values())
+    print("| copy | GB/s |\n|---|---|")
+    for k, v in bw.items():
+        print(f"| {k} | {v:.1f} |")
+
+    S, A, K = args.states, 9, 9
+    t = time.perf_counter()
+    p = domains.make("random", S=S, A=A, K=K, seed=0)
+    t_make = time.perf_counter() - t
+    r = p.target_reward
+    lite = p.lite_model
+    qm.value_iteration(domains.make("random", S=50, A=A, K=K, seed=1), max_sweeps=2)  # load kernels
+    idx = p.next_state.dtype.itemsize
+    slots, pairs = S * A * K, S * A
+    nch = _kernels.chunks_for(S, A, K)
+
+    def vi(n):
+        qm.value_iteration(p, max_sweeps=n)
+
+    def bound(monotone):
+        z = np.zeros((S, A))
+        ub0, lb0 = z + 50.0, z - 50.0
+        tr = np.zeros(0)
+
+        def run(n):
+            _kernels.bound_iterate(p.next_state, lite, r, p.terminal, p.gamma, 0.0, 0.0, monotone, ub0, lb0,
+                                   0.0, n, nch, tr)
+        return run
+
+    rows = []
+    vi_bytes = slots * (idx + 8 + 8) + pairs * 16 + S * 16
+    b_bytes = slots * (idx + 1 + 8) + pairs * 32 + S * 32
+    for name, fn, nbytes in (("value iteration", vi, vi_bytes), ("Q-M", bound(False), b_bytes),
+                             ("M-Q-M", bound(True), b_bytes)):
+        fn(1)
+        ts = sweep_time(fn, args.sweeps, args.repeats)
+        rows.append((name, nbytes / GB, ts, nbytes / ts / GB))
+    print(f"\nS = {S:,}, A = {A}, K = {K} ({slots:,} slots, {idx}-byte indices), built in {t_make:.1f} s; "
+          f"{numba.get_num_threads()} threads")
+    print("| sweep | GB moved | seconds | GB/s | of copy bandwidth |\n|---|---|---|---|---|")
+    for name, gb, ts, rate in rows:
+        print(f"| {name} | {gb:.2f} | {ts:.3f} | {rate:.1f} | {100 * rate / ref:.0f}% |")
+    t = time.perf_counter()
+    b = qm.mqm_bounds(p)
+    print(f"\nfull mqm_bounds (4 source value iterations + M-Q-M to convergence): {time.perf_counter() - t:.1f} s, "
+          f"{b.iterations} M-Q-M sweeps, pruned {100 * qm.prune(p, b).pruned_fraction:.2f}%")
+
+    print("\n| learning | S | seeds | steps/seed | loop s | steps/s |\n|---|---|---|---|---|---|")
+    for s_ in sorted({10_000, S}):
+        prob = p if s_ == S else domains.make("random", S=s_, A=A, K=K, seed=0)
+        steps = 2_000_000
+        qm.learn(prob, "ql", seeds=range(2), steps=1000, eval_every=1000, horizon=100)
+        res = qm.learn(prob, "ql", seeds=range(4), steps=steps, eval_every=steps, horizon=100)
+        print(f"| ql, epsilon-greedy | {s_:,} | 4 | {steps:,} | {res.loop_seconds:.2f} | "
+              f"{4 * steps / res.loop_seconds / 1e6:.1f} M |")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
+    print(f"\npeak resident memory of this process: {peak:.2f} GB "
+          f"(the S = {S:,} problem's own arrays: {(p.next_state.nbytes + p.prob.nbytes + p.source_rewards.nbytes + r.nbytes + lite.nbytes) / GB:.2f} GB)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,155 @@
+"""Malformed Problem files and arrays: always a clean ProblemError (exit status 2 on the CLI),
+never another exception, never a partial result file."""
+
+import io
+import json
+import zipfile
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings, strategies as st
+
+import qmanip as qm
+from qmanip.cli import main
+from brute import make_problem
+
+BASE = make_problem(np.random.default_rng(0), 5, 3, 2, 2, 0.9, 1).to_arrays()
+FIELDS = list(BASE)
+
+
+def _npz(arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+GOOD = _npz(BASE)
+
+values = st.one_of(
+    st.sampled_from([np.nan, np.inf, -np.inf, -1.0, 2.0, 1e300, -7, 0, 5, 10**12]),
+    st.floats(allow_nan=True, allow_infinity=True),
+)
+
+
+@st.composite
+def mutated(draw):
+    arrays = {k: np.array(v) for k, v in BASE.items()}
+    for _ in range(draw(st.integers(1, 3))):
+        field = draw(st.sampled_from(FIELDS))
+        kind = draw(st.sampled_from(["value", "shape", "dtype", "object", "delete", "scalar", "json",
+                                     "transpose", "string"]))
+        a = arrays.get(field)
+        if a is None:
+            continue
+        if kind == "value" and a.size and a.dtype.kind in "fiub":
+            flat = a.astype(np.float64).ravel()
+            flat[draw(st.integers(0, flat.size - 1))] = draw(values)
+            with np.errstate(all="ignore"):
+                arrays[field] = flat.reshape(a.shape).astype(a.dtype) if a.dtype.kind == "f" else \
+                    np.nan_to_num(flat, nan=-1, posinf=10**9, neginf=-10**9).reshape(a.shape).astype(np.int64)
+        elif kind == "shape":
+            arrays[field] = np.zeros(tuple(draw(st.lists(st.integers(0, 6), max_size=4))), dtype=a.dtype)
+        elif kind == "dtype":
+            dtype = draw(st.sampled_from([np.float32, np.int8, np.uint64, np.complex128, np.bool_, "U3", "S2",
+                                          np.float16]))
+            try:
+                with np.errstate(all="ignore"):
+                    arrays[field] = a.astype(dtype)
+            except (ValueError, TypeError, OverflowError):
+                arrays[field] = np.zeros(a.shape, dtype=dtype)
+        elif kind == "object":
+            arrays[field] = np.array([{"x": 1}, None], dtype=object)
+        elif kind == "delete":
+            del arrays[field]
+        elif kind == "scalar":
+            arrays[field] = np.array(draw(st.one_of(st.floats(allow_nan=True), st.integers(-5, 10**6), st.text(max_size=5))))
+        elif kind == "json":
+            arrays[field] = np.array(draw(st.sampled_from([
+                "{", "[]", "null", '{"kind": "linear"}', '{"kind": "linear", "weights": "ab"}',
+                '{"kind": "linear", "weights": [1, 2, 3]}', '{"kind": "power", "weights": [1, 1], "exponent": -1}',
+                '{"kind": "noisy", "base": 3, "low": 0, "high": 1}', '{"kind": "noisy", "base": {"kind": "linear", '
+                '"weights": [1, 1]}, "low": 1, "high": 0}', json.dumps({"kind": "linear", "weights": [1e400, 1]})])))
+        elif kind == "transpose" and a.ndim >= 2:
+            arrays[field] = np.ascontiguousarray(a.swapaxes(0, -1))
+        elif kind == "string":
+            arrays[field] = np.array("not an array")
+    return arrays
+
+
+@st.composite
+def damaged_bytes(draw):
+    data = bytearray(GOOD)
+    how = draw(st.sampled_from(["truncate", "flip", "garbage", "header"]))
+    if how == "truncate":
+        return bytes(data[:draw(st.integers(0, len(data) - 1))])
+    if how == "flip":
+        for _ in range(draw(st.integers(1, 8))):
+            i = draw(st.integers(0, len(data) - 1))
+            data[i] ^= draw(st.integers(1, 255))
+        return bytes(data)
+    if how == "header":  # a valid zip whose .npy header claims a huge shape
+        buf = io.BytesIO()
+        with zipfile.ZipFile(buf, "w") as z:
+            for k, v in BASE.items():
+                b = io.BytesIO()
+                np.save(b, v)
+                raw = b.getvalue()
+                if k == "prob":
+                    raw = raw.replace(b"(5, 3, 2)", b"(99999999, 99999, 2)")
+                z.writestr(k + ".npy", raw)
+        return buf.getvalue()
+    return draw(st.binary(max_size=400))
+
+
+def _check_load(data: bytes):
+    try:
+        qm.Problem.from_npz_bytes(data, "fuzz.npz")
+    except qm.ProblemError:
+        pass
+
+
+@settings(max_examples=2000, suppress_health_check=list(HealthCheck))
+@given(mutated())
+def test_malformed_arrays_in_files(arrays):
+    _check_load(_npz(arrays))
+
+
+@settings(max_examples=2000, suppress_health_check=list(HealthCheck))
+@given(damaged_bytes())
+def test_damaged_files(data):
+    _check_load(data)
+
+
+@settings(max_examples=1000, suppress_health_check=list(HealthCheck))
+@given(mutated())
+def test_malformed_arrays_given_directly(arrays):
+    fields = dict(arrays)
+    for k in ("gamma", "max_steps", "name", "combination"):
+        if k in fields and isinstance(fields[k], np.ndarray) and fields[k].ndim == 0:
+            fields[k] = fields[k].item() if fields[k].dtype.kind != "U" else str(fields[k])
+    try:
+        qm.Problem(**fields)
+    except qm.ProblemError:
+        pass
+    except TypeError as exc:  # a missing field is a missing constructor argument
+        assert "missing" in str(exc) or "required" in str(exc)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.one_of(mutated().map(_npz), damaged_bytes()), st.sampled_from(["bounds", "solve"]))
+def test_cli_exits_2_and_writes_nothing(tmp_path_factory, data, command):
+    d = tmp_path_factory.mktemp("fz")
+    f = d / "p.npz"
+    f.write_bytes(data)
+    out = d / "out.npz"
+    try:
+        qm.Problem.load(f)
+        valid = True
+    except qm.ProblemError:
+        valid = False
+    code = main([command, str(f), "--out", str(out)])
+    if valid:
+        assert code == 0 and out.exists()
+    else:
+        assert code == 2 and not out.exists()
+    assert not [p for p in d.iterdir() if p.name.startswith(".")], "a temporary file was left behind"

@@ -3,6 +3,7 @@ never another exception, never a partial result file."""
 
 import io
 import json
+import warnings
 import zipfile
 
 import numpy as np
@@ -53,7 +54,8 @@ def mutated(draw):
             dtype = draw(st.sampled_from([np.float32, np.int8, np.uint64, np.complex128, np.bool_, "U3", "S2",
                                           np.float16]))
             try:
-                with np.errstate(all="ignore"):
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
                     arrays[field] = a.astype(dtype)
             except (ValueError, TypeError, OverflowError):
                 arrays[field] = np.zeros(a.shape, dtype=dtype)

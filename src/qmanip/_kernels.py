@@ -246,3 +246,155 @@ def reachable_states(next_state, reach, terminal, start, policy):
                         stack[top] = j
                         top += 1
     return seen
+
+
+# --------------------------------------------------------------------------------------
+# Interval Q-M / M-Q-M: the greedy inner maximisation / minimisation over the intervals
+# --------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True, error_model="numpy")
+def _greedy_mass(vals, width, order, n, rest, best_first):
+    """Extra value from giving ``rest`` mass on top of the lower ends: to the largest
+    ``vals`` first (``best_first``) or the smallest first, at most ``width`` each."""
+    # insertion sort of order[:n] by vals
+    for i in range(n):
+        order[i] = i
+    for i in range(1, n):
+        x = order[i]
+        j = i - 1
+        while j >= 0 and ((vals[order[j]] < vals[x]) if best_first else (vals[order[j]] > vals[x])):
+            order[j + 1] = order[j]
+            j -= 1
+        order[j + 1] = x
+    extra = 0.0
+    m = rest
+    for i in range(n):
+        if m <= 0.0:
+            break
+        k = order[i]
+        give = width[k] if width[k] < m else m
+        extra += give * vals[k]
+        m -= give
+    if m > 0.0 and n > 0:  # rounding left some mass: the extreme value takes it (conservative)
+        extra += m * vals[order[0]]
+    return extra
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
+                   bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    A = next_state.shape[1]
+    K = next_state.shape[2]
+    bu = np.empty(K + 1)
+    bl = np.empty(K + 1)
+    w = np.empty(K + 1)
+    order = np.empty(K + 1, dtype=np.int64)
+    change = 0.0
+    for s in range(lo_s, hi_s):
+        if terminal[s]:
+            for a in range(A):
+                ub_out[s, a] = 0.0
+                lb_out[s, a] = 0.0
+            v_out[s, 0] = 0.0
+            v_out[s, 1] = 0.0
+            continue
+        vu = -np.inf
+        vl = -np.inf
+        for a in range(A):
+            n = 0
+            base_u = 0.0
+            base_l = 0.0
+            mass = 0.0
+            for k in range(K):
+                h = phi[s, a, k]
+                if h > 0.0:
+                    j = next_state[s, a, k]
+                    r = reward[s, a, k]
+                    x = (r + ub_shift) + v_in[j, 0]
+                    y = (r + lb_shift) + v_in[j, 1]
+                    p = plo[s, a, k]
+                    bu[n] = x
+                    bl[n] = y
+                    w[n] = h - p
+                    base_u += p * x
+                    base_l += p * y
+                    mass += p
+                    n += 1
+            if miss[s, a] > 0.0:
+                bu[n] = bu_miss
+                bl[n] = bl_miss
+                w[n] = miss[s, a]
+                n += 1
+            if n == 0:  # nothing known: keep the start
+                u = ub_in[s, a]
+                l = lb_in[s, a]
+            else:
+                rest = 1.0 - mass
+                u = base_u + _greedy_mass(bu, w, order, n, rest, True)
+                l = base_l + _greedy_mass(bl, w, order, n, rest, False)
+            if monotone:
+                u = min(u, ub_in[s, a])
+                l = max(l, lb_in[s, a])
+            change = max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
+            ub_out[s, a] = u
+            lb_out[s, a] = l
+            vu = max(vu, u)
+            vl = max(vl, l)
+        v_out[s, 0] = gamma * vu
+        v_out[s, 1] = gamma * vl
+    return change
+
+
+@njit(cache=True, parallel=True)
+def _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, bu_miss,
+                  bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    S = next_state.shape[0]
+    changes = np.zeros(nchunks)
+    for c in prange(nchunks):
+        changes[c] = _interval_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, plo, phi, miss, reward,
+                                    terminal, gamma, ub_shift, lb_shift, bu_miss, bl_miss, monotone, ub_in, lb_in,
+                                    v_in, ub_out, lb_out, v_out)
+    return changes.max()
+
+
+@njit(cache=True)
+def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                     monotone, ub0, lb0, tol, max_sweeps, nchunks):
+    """Interval Q-M (``monotone=False``) or M-Q-M sweeps until the change is ``<= tol``.
+
+    Returns ``(ub, lb, sweeps, last_change)``.
+    """
+    S, A = ub0.shape
+    ub_in = ub0.copy()
+    lb_in = lb0.copy()
+    v_in = np.zeros((S, 2))
+    for s in range(S):
+        if terminal[s]:
+            for a in range(A):
+                ub_in[s, a] = 0.0
+                lb_in[s, a] = 0.0
+        else:
+            v_in[s, 0] = gamma * ub_in[s].max()
+            v_in[s, 1] = gamma * lb_in[s].max()
+    ub_out = np.empty_like(ub_in)
+    lb_out = np.empty_like(lb_in)
+    v_out = np.empty_like(v_in)
+    change = np.inf
+    sweeps = 0
+    while sweeps < max_sweeps:
+        vmax = v_in[:, 0].max()
+        vmin = v_in[:, 1].min()
+        bu_miss = (r_hi + ub_shift) + vmax
+        bl_miss = (r_lo + lb_shift) + vmin
+        if nchunks == 1:
+            change = _interval_rows(0, S, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
+                                    bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+        else:
+            change = _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
+                                   bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+        sweeps += 1
+        ub_in, ub_out = ub_out, ub_in
+        lb_in, lb_out = lb_out, lb_in
+        v_in, v_out = v_out, v_in
+        if change <= tol:
+            break
+    return ub_in, lb_in, sweeps, change

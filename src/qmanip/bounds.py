@@ -30,7 +30,8 @@ from .solve import DEFAULT_TOL, Variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts", "METHODS"]
 
-METHODS = ("qm", "mqm")
+#: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
+METHODS = ("qm", "mqm", "iqm", "imqm")
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,9 +157,15 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     return ub0, lb0, margin, sound
 
 
-def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace):
+def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, intervals=None):
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
+    if intervals is not None:
+        ub, lb, sweeps, change = _kernels.interval_iterate(
+            problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi, problem.target_reward,
+            problem.terminal, problem.gamma, float(high), float(low), float(intervals.r_lo), float(intervals.r_hi),
+            bool(monotone), ub0, lb0, float(tol), int(max_sweeps), _kernels.chunks_for(S, A, K))
+        return ub, lb, int(sweeps), float(change), np.zeros(0)
     tr = np.zeros(max_sweeps if trace else 0)
     ub, lb, sweeps, change = _kernels.bound_iterate(
         problem.next_state, lite, problem.target_reward, problem.terminal, problem.gamma,
@@ -177,7 +184,7 @@ def _check(tol, max_sweeps):
 
 
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
-              lite_model: np.ndarray | None = None, allow_unknown: bool = False) -> Bounds:
+              lite_model: np.ndarray | None = None, allow_unknown: bool = False, intervals=None) -> Bounds:
     """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
 
     ``start`` ``(ub0, lb0)`` may be anything finite (default ``R_max/(1-gamma)`` and
@@ -197,31 +204,35 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
         lb0 = np.full((problem.S, problem.A), (r.min() + low) / (1 - g))
     else:
         ub0, lb0 = _start(problem, start)
-    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False)
+    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals)
     scale = max(np.abs(ub).max(), np.abs(lb).max())
     margin = g * change / (1 - g) + rounding_allowance(scale, 2, g)
     live = ~problem.terminal
     ub[live] += margin
     lb[live] -= margin
-    return Bounds(ub=ub, lb=lb, method="qm", iterations=sweeps, residual=change, margin=float(margin),
-                  sound=True, seconds=time.perf_counter() - t0)
+    return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
+                  margin=float(margin), sound=True, seconds=time.perf_counter() - t0)
 
 
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
-               trace: bool = False) -> Bounds | tuple[Bounds, np.ndarray]:
+               trace: bool = False, intervals=None) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
     ``noise_horizon="episode"`` uses the paper's ``(1 - gamma^T)/(1 - gamma)`` noise
     factor, which does not bound the infinite-horizon Q* (``sound=False``).
-    ``lite_model``/``allow_unknown`` as :func:`qm_bounds`. With ``trace=True`` also returns
-    the change of every sweep.
+    ``lite_model``/``allow_unknown``/``intervals`` as :func:`qm_bounds` (interval M-Q-M is
+    method ``"imqm"``). With ``trace=True`` also returns the change of every sweep.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
-    lite = _lite(problem, lite_model, allow_unknown)
+    if intervals is not None:
+        intervals.validate(problem)
+        lite = intervals.hi > 0
+    else:
+        lite = _lite(problem, lite_model, allow_unknown)
     if start is not None:
         ub0, lb0 = _start(problem, start)
         margin0, sound = 0.0, True
@@ -233,21 +244,25 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                    else "the episode noise horizon does not bound the infinite-horizon Q*")
             warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
                           ApproximateBoundsWarning, stacklevel=2)
-    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace)
-    rounding = rounding_allowance(max(np.abs(ub).max(), np.abs(lb).max()), 2, problem.gamma)
+    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals)
+    terms = 2 if intervals is None else problem.K + 1
+    rounding = rounding_allowance(max(np.abs(ub).max(), np.abs(lb).max()), terms, problem.gamma)
     live = ~problem.terminal
     ub[live] += rounding
     lb[live] -= rounding
-    out = Bounds(ub=ub, lb=lb, method="mqm", iterations=sweeps, residual=change,
+    out = Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
     return (out, tr) if trace else out
 
 
 def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:
-    """Dispatch to :func:`qm_bounds` (``"qm"``) or :func:`mqm_bounds` (``"mqm"``)."""
-    if method == "qm":
+    """Dispatch to :func:`qm_bounds` (``"qm"``, ``"iqm"``) or :func:`mqm_bounds` (``"mqm"``,
+    ``"imqm"``); the interval methods need ``intervals=``."""
+    if method in ("iqm", "imqm") and kw.get("intervals") is None:
+        raise ValueError(f"method: {method!r} needs intervals= (an IntervalModel)")
+    if method in ("qm", "iqm"):
         return qm_bounds(problem, **kw)
-    if method == "mqm":
+    if method in ("mqm", "imqm"):
         return mqm_bounds(problem, **kw)
     raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
 

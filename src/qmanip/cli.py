@@ -110,9 +110,16 @@ def _bounds_summary(problem, b, pr) -> dict:
 
 def cmd_bounds(args) -> int:
     problem = Problem.load(args.problem)
+    kw = {}
+    if args.method in ("iqm", "imqm"):
+        from .intervals import IntervalModel
+
+        kw["intervals"] = IntervalModel.widened(problem, 0.05 if args.width is None else args.width)
+    elif args.width is not None:
+        raise UsageError("--width: only for the interval methods iqm and imqm")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
-        b = compute_bounds(problem, args.method, tol=args.tol)
+        b = compute_bounds(problem, args.method, tol=args.tol, **kw)
     for w in caught:
         print(f"qmanip: warning: {w.message}", file=sys.stderr)
     pr = prune(problem, b, args.delta)
@@ -132,7 +139,7 @@ def cmd_bounds(args) -> int:
 
 
 def _format_bounds(problem, b, pr) -> str:
-    name = {"qm": "Q-M", "mqm": "M-Q-M"}[b.method]
+    name = {"qm": "Q-M", "mqm": "M-Q-M", "iqm": "interval Q-M", "imqm": "interval M-Q-M"}[b.method]
     lines = [
         f"{name} on {problem.name} (S={problem.S}, A={problem.A}, K={problem.K}, gamma={problem.gamma})",
         f"  {b.iterations} sweeps in {b.seconds:.3f} s, last change {b.residual:.2g}, margin {b.margin:.2g}, "
@@ -151,7 +158,7 @@ def cmd_demo(args) -> int:
           f"{problem.n_sources} sources, target {problem.combination.to_dict()}")
     opt = value_iteration(problem)
     print(f"  (for reference, exact Q* of the target: start value {problem.initial @ opt.v:.4f})")
-    for method in METHODS:
+    for method in ("qm", "mqm"):
         b = compute_bounds(problem, method)
         pr = prune(problem, b)
         contains = bool((b.ub >= opt.q - opt.error).all() and (b.lb <= opt.q + opt.error).all())
@@ -286,7 +293,10 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Sound upper and lower bounds of the target Q* from the lite model "
                                    "(Q-M) or from the sources' Q-variants (M-Q-M), then action pruning.")
     p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file")
-    p.add_argument("--method", choices=METHODS, default="mqm", help="bound operators (default %(default)s)")
+    p.add_argument("--method", choices=METHODS, default="mqm",
+                   help="bound operators: Q-M, M-Q-M, or their interval versions iqm/imqm (default %(default)s)")
+    p.add_argument("--width", type=_nonnegative, default=None,
+                   help="iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default 0.05)")
     p.add_argument("--delta", type=_nonnegative, default=0.0,
                    help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stopping tolerance of the sweeps (default %(default)g)")

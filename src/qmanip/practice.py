@@ -3,11 +3,12 @@
 Each source is learned by interaction with its own reward: one stream of transitions
 trains both ``Q*_i`` (Q-learning on ``R_i``) and ``Q^mu_i = -Q*_{-R_i}`` (Q-learning on
 ``-R_i``, Lemma 1), the behaviour policy alternating per episode between the epsilon-greedy
-policies of the two tables. Every observed slot ``(s, a, s')`` and its reward ``R_i`` is
-memorised. The estimated lite model keeps the slots that *every* source observed, so each
-``R_i`` of a kept slot is a memorised value; pairs with no such slot keep wide start bounds.
-M-Q-M then runs on the estimates, and pruning uses a user ``delta`` (the estimates carry no
-proven error).
+policies of the two tables. Every observed slot ``(s, a, s')`` is memorised with its count.
+The estimated lite model is the union of the slots any source observed (the paper: every
+transition must have been experienced by at least one source), and, as the paper assumes
+for Q-M, the source reward functions are available there, so every ``R_i`` of a kept slot
+is known. M-Q-M then runs on the estimates, and pruning uses a user ``delta`` (the
+estimates carry no proven error).
 """
 
 from __future__ import annotations
@@ -77,8 +78,8 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps
 class Estimate:
     """What the sources learned: ``variants`` (estimated Q*_i, Q^mu_i, zero stated error),
     ``counts`` int ``(n, S, A, K)`` of each source's transitions per slot, ``observed`` their
-    ``> 0``, ``lite_model`` bool ``(S, A, K)`` (seen by every source), ``rewards``
-    ``(n, S, A, K)`` memorised (0 where unseen), ``steps`` environment steps of all sources."""
+    ``> 0``, ``lite_model`` bool ``(S, A, K)`` (seen by some source), ``rewards``
+    ``(n, S, A, K)`` on those slots (0 elsewhere), ``steps`` environment steps of all sources."""
 
     variants: Variants
     counts: np.ndarray
@@ -109,8 +110,8 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
         seen.append(obs)
     counts = np.stack(seen)
     observed = counts > 0
-    lite = observed.all(axis=0)
-    rewards = np.where(observed, problem.source_rewards, 0.0)
+    lite = observed.any(axis=0)
+    rewards = np.where(lite, problem.source_rewards, 0.0)  # the reward functions, read where observed
     n = problem.n_sources
     var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n))
     return Estimate(variants=var, counts=counts, observed=observed, lite_model=lite, rewards=rewards,
@@ -118,15 +119,32 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
 
 
 def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_visits: int = 20,
-                    tol: float = 1e-10) -> tuple[Bounds, Pruning]:
+                    tol: float = 1e-10, intervals: bool = False, confidence: float = 0.05) -> tuple[Bounds, Pruning]:
     """M-Q-M on the estimates and pruning with ``delta``: ``(bounds, pruning)``.
 
     The bounds use only the memorised rewards, the estimated lite model and the estimated
     Q-variants; they are not proven sound (``sound=False``). A pair that some source tried
     fewer than ``min_visits`` times starts with wide bounds, so its untrained estimate cannot
     cause pruning (wider starts only ever prune less).
+
+    With ``intervals=True`` the sources' pooled transition counts become probability
+    intervals on the problem's lite model (the support, taken as given as in the paper's
+    evaluation) that hold together with probability ``>= 1 - confidence``
+    (:func:`~qmanip.intervals.count_intervals`: Clopper-Pearson with a union bound), and
+    interval M-Q-M runs from the wide start ``R_max / (1 - gamma)``, ``R_min / (1 - gamma)``
+    without the estimated Q-variants: the bounds then hold with probability
+    ``>= 1 - confidence``, and pruning uses ``delta = 0``.
     """
     guess = problem.replace(source_rewards=est.rewards)
+    if intervals:
+        from .intervals import count_intervals
+
+        # the support (lite model) and the reward functions are given; the probabilities are not
+        iv = count_intervals(problem, est.counts.sum(axis=0), confidence, support=problem.lite_model)
+        b = mqm_bounds(problem, start=_wide_start(problem, iv), intervals=iv, tol=tol)
+        b = Bounds(ub=b.ub, lb=b.lb, method="imqm-practice", iterations=b.iterations, residual=b.residual,
+                   margin=b.margin, sound=False, seconds=b.seconds)
+        return b, prune(problem, b, 0.0)
     ub0, lb0, _, _ = initial_bounds(guess, est.variants)
     # pairs some source barely tried: their estimates are untrained, so start them wide
     visits = est.counts.sum(axis=3).min(axis=0)
@@ -142,3 +160,13 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     b = Bounds(ub=b.ub, lb=b.lb, method="mqm-practice", iterations=b.iterations, residual=b.residual,
                margin=b.margin, sound=False, seconds=b.seconds)
     return b, prune(guess, b, delta, lite_model=est.lite_model)
+
+
+def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:
+    r = problem.target_reward[iv.hi > 0]
+    high, low = noise_shifts(problem)
+    g = problem.gamma
+    rmax = max(r.max() if r.size else 0.0, iv.r_hi)
+    rmin = min(r.min() if r.size else 0.0, iv.r_lo)
+    shape = (problem.S, problem.A)
+    return np.full(shape, (rmax + high) / (1 - g)), np.full(shape, (rmin + low) / (1 - g))

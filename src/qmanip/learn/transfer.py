@@ -13,6 +13,9 @@
                 Bellman residual on the empirical model, refreshed every ``refresh`` steps
 ``mqm-clip``    M-Q-M pruning and every update clipped into the M-Q-M bounds (ours)
 ``mqm-practice`` practice mode: sources learned by interaction, M-Q-M on the estimates
+``imqm``        interval M-Q-M on the true probabilities rounded outward by ``width``
+                (``[p - width, p + width]``, default 0.05), then Q-learning (ours)
+``imqm-practice`` practice mode with count-based probability intervals (ours)
 ==============  ==========================================================================
 
 With a fixed weight vector ``w``, the TD update of the new task's successor features dotted
@@ -42,7 +45,7 @@ from .metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_re
 
 __all__ = ["METHODS", "Setup", "LearnResult", "setup", "learn", "true_reward", "successor_features"]
 
-METHODS = ("ql", "qm", "mqm", "gpi", "sfql", "sqb", "mqm-clip", "mqm-practice")
+METHODS = ("ql", "qm", "mqm", "gpi", "sfql", "sqb", "mqm-clip", "mqm-practice", "imqm", "imqm-practice")
 
 
 @dataclass(frozen=True, eq=False)
@@ -78,7 +81,8 @@ def successor_features(problem: Problem, policy: np.ndarray) -> np.ndarray:
 
 
 def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, *, delta: float = 0.0,
-          source_steps: int | None = None, practice_delta: float = 0.01) -> Setup:
+          source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
+          confidence: float = 0.05) -> Setup:
     """The set-up of ``method`` for one seed (see the module table)."""
     S, A = problem.S, problem.A
     allk = np.ones((S, A), bool)
@@ -114,10 +118,18 @@ def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, *, delta: 
         i = int(np.random.default_rng(np.random.SeedSequence([int(seed), 3])).integers(problem.n_sources))
         inf = np.full((S, A), np.inf)
         return Setup(allk, var.q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
-    if method == "mqm-practice":
+    if method == "imqm":
+        from ..intervals import IntervalModel
+
+        b = compute_bounds(problem, "imqm", intervals=IntervalModel.widened(problem, width))
+        pr = prune(problem, b, delta)
+        return Setup(pr.keep, q_const, None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, b.sound,
+                     b.seconds)
+    if method in ("mqm-practice", "imqm-practice"):
         steps = hyper.steps if source_steps is None else int(source_steps)
         est = estimate(problem, steps, seed=seed, horizon=hyper.horizon or problem.max_steps)
-        b, pr = practice_bounds(problem, est, practice_delta)
+        b, pr = practice_bounds(problem, est, practice_delta, intervals=method == "imqm-practice",
+                                confidence=confidence)
         return Setup(pr.keep, q_const, None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, False,
                      b.seconds, est.steps)
     raise ValueError(f"method: unknown method {method!r}; expected one of {', '.join(METHODS)}")
@@ -190,7 +202,8 @@ def _problems(problem_or_domain, seeds, sbf, sbf_mode, overrides):
 
 def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] = range(30), *,
           sbf: int | None = None, sbf_mode: str = "paper", delta: float = 0.0, source_steps: int | None = None,
-          practice_delta: float = 0.01, domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
+          practice_delta: float = 0.01, width: float = 0.05, confidence: float = 0.05,
+          domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
     ``problem_or_domain``: a Problem (same dynamics for every seed; with ``sbf`` the SBF
@@ -210,8 +223,9 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     H = int(hyper.horizon or probs[0].max_steps)
     shared = all(p is probs[0] for p in probs)          # one MDP for every seed: no per-seed copies
     noisy = isinstance(probs[0].combination, Noisy)
-    per_seed_setup = not shared or method in ("sqb", "mqm-practice")
-    kw = dict(delta=delta, source_steps=source_steps, practice_delta=practice_delta)
+    per_seed_setup = not shared or method in ("sqb", "mqm-practice", "imqm-practice")
+    kw = dict(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
+              confidence=confidence)
     setups = [setup(p, method, hyper, int(s), **kw) for p, s in zip(probs, seeds)] if per_seed_setup \
         else [setup(probs[0], method, hyper, int(seeds[0]), **kw)]
     rewards = [true_reward(p, int(s)) for p, s in zip(probs, seeds)]

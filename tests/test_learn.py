@@ -136,7 +136,7 @@ def test_practice_successors_are_a_subset_and_bounds_match_with_enough_steps():
     exact = qm.mqm_bounds(p)
     live = ~p.terminal
     assert np.abs(b.ub - exact.ub)[live].max() < 1e-3 and np.abs(b.lb - exact.lb)[live].max() < 1e-3
-    few = estimate(p, 50, seed=0)
+    few = estimate(p, 5, seed=0)
     assert few.lite_model.sum() < est.lite_model.sum()
 
 

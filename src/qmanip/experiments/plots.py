@@ -14,12 +14,14 @@ from scipy import stats  # noqa: E402
 
 from .. import domains  # noqa: E402
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "band"]
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "band"]
 
 COLORS = {"ql": "#7f7f7f", "gpi": "#9467bd", "sfql": "#8c564b", "sqb": "#e377c2", "qm": "#1f77b4",
-          "mqm": "#d62728", "mqm-clip": "#ff7f0e", "mqm-practice": "#2ca02c"}
+          "mqm": "#d62728", "mqm-clip": "#ff7f0e", "mqm-practice": "#2ca02c", "imqm": "#17becf",
+          "imqm-practice": "#bcbd22"}
 LABELS = {"ql": "QL", "gpi": "SFQL (GPI start)", "sfql": "SFQL (tabular SF)", "sqb": "SQB", "qm": "Q-M",
-          "mqm": "M-Q-M", "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M (practice)"}
+          "mqm": "M-Q-M", "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M (practice)",
+          "imqm": "interval M-Q-M (width 0.05)", "imqm-practice": "interval M-Q-M (counts)"}
 
 
 def band(values: np.ndarray, level: float = 0.95):
@@ -140,6 +142,39 @@ def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     ax.set_ylabel("actions pruned (%)")
     ax.legend(frameon=False)
     fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sbf_lines(seeds: pd.DataFrame, path: Path, title: str) -> Path:
+    """Per domain: actions pruned (%) and steps to threshold against SBF, one line per method
+    (mean and 95% t interval over seeds). ``seeds``: one row per learn unit."""
+    doms = list(dict.fromkeys(seeds.domain))
+    fig, axes = plt.subplots(2, len(doms), figsize=(3.4 * len(doms), 5.2), squeeze=False)
+    for c, d in enumerate(doms):
+        sub = seeds[seeds.domain == d]
+        for method, g in sub.groupby("method", sort=False):
+            sbfs = sorted(g.sbf.unique())
+            for r, col, scale in ((0, "pruned_fraction", 100.0), (1, "steps_to_threshold", 1.0)):
+                vals = [scale * g[g.sbf == s_][col].to_numpy() for s_ in sbfs]
+                m = np.array([v.mean() for v in vals])
+                half = np.array([stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0
+                                 for v in vals])
+                if r == 0 and method == "ql":
+                    continue
+                axes[r, c].errorbar(sbfs, m, yerr=half, color=COLORS.get(method), marker="o", ms=3, lw=1.2,
+                                    capsize=2, label=LABELS.get(method, method))
+        axes[0, c].set_title(d, fontsize=9)
+        axes[0, c].set_ylabel("actions pruned (%)" if c == 0 else "", fontsize=8)
+        axes[1, c].set_ylabel("steps to threshold" if c == 0 else "", fontsize=8)
+        axes[1, c].set_xlabel("SBF", fontsize=8)
+        for r in range(2):
+            axes[r, c].tick_params(labelsize=7)
+    handles, labels = axes[1, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -108,6 +108,37 @@ def _runtime(df: pd.DataFrame) -> tuple[str, str]:
     return table, text
 
 
+def _interval_paragraph(t: pd.DataFrame) -> str:
+    """At each domain's largest SBF: pruned fraction and steps of the interval methods vs M-Q-M."""
+    head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold (95% CI) | censored "
+            "| ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
+    lines, ratios = [], []
+    for d, g in t.groupby("domain", sort=False):
+        top = g[g.sbf == g.sbf.max()].set_index("method")
+        if "mqm" not in top.index:
+            continue
+        base = top.loc["mqm"].pruned_pct
+        for m in ("mqm", "imqm", "imqm-practice", "ql"):
+            if m not in top.index:
+                continue
+            r = top.loc[m]
+            x = r.pruned_pct / base if base > 0 else np.nan
+            if m == "imqm":
+                ratios.append((d, x))
+            ratio = "" if np.isnan(r.ratio_to_ql) else f"{r.ratio_to_ql:.2f}"
+            lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {x:.2f} | {r.steps:.0f} "
+                         f"({r.ci_low:.0f}-{r.ci_high:.0f}) | {int(r.censored)} | {ratio} |")
+    txt = head + "\n".join(lines) + "\n\n"
+    if ratios:
+        txt += ("At the largest SBF, interval M-Q-M with probabilities known to within 0.05 prunes "
+                + ", ".join(f"{x:.1f}x" for _, x in ratios) + " as many actions as M-Q-M ("
+                + ", ".join(d for d, _ in ratios) + "); its bounds are proven sound (they contain Q* whenever the "
+                "true probabilities lie in the intervals, which they do by construction here). The count-based "
+                "variant (sources' transition counts, Clopper-Pearson intervals holding jointly with probability "
+                ">= 0.95) is sound with that probability and prunes less.\n")
+    return txt
+
+
 def write_report(root: str | Path) -> Path:
     """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``."""
     store = Store(root)
@@ -169,6 +200,11 @@ def write_report(root: str | Path) -> Path:
         t = summary_table(sub)
         if name == "summary":
             md.append(_md_summary(t[t.method.isin(PAPER_METHODS)]))
+            continue
+        if name == "intervals":
+            f = plots.sbf_lines(_per_seed(sub), figs / f"{name}.png", spec.title)
+            md.append(f"![{name}](figures/{f.name})\n")
+            md.append(_interval_paragraph(t))
             continue
         if name == "noise":
             f = plots.noise_bars(sub, figs / "noise_pruned.png")

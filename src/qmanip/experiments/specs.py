@@ -123,6 +123,12 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
         ("learn", "autogen-linear", (3,), ("ql", "gpi", "sfql", "mqm", "mqm-clip"), ("",)),
         ("learn", "dollar-euro", (1, 2), ("ql", "qm", "mqm", "mqm-clip"), ("signed",)),
     )),
+    Spec("intervals", "Interval lite models: pruning and steps to threshold against SBF (beyond the paper)", grid=(
+        ("learn", "dollar-euro", (1, 2, 3, 4), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
+        ("learn", "race-track", (1, 3, 5, 7), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
+        ("learn", "frozen-lake", (1, 2, 4), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
+        ("learn", "autogen-linear", (1, 3, 5), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
+    ), figure="sbf_lines"),
     Spec("summary", "Steps to threshold, pruning and zero-shot over the paper's grid", uses=("gridworlds", "autogen"),
          figure="table"),
 ]}

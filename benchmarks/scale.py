@@ -5,7 +5,7 @@ Run:  python benchmarks/scale.py [--states 1000000] [--repeats 3]
 1. Copy bandwidth: a 2-thread numba copy and numpy's copy of a 1 GiB float64 array
    (bytes read + bytes written per second; the faster of the two is the reference).
 2. ``domains.make("random", S, A=9, K=9)``: one sweep of value iteration, of Q-M and of
-   M-Q-M (median over repeats of a few sweeps each). The bytes a sweep must move are counted
+   M-Q-M (marginal time per sweep, medians over repeats). The bytes a sweep must move are counted
    from the arrays it streams: per slot the successor index, the probability (VI) or the
    reachability flag (Q-M / M-Q-M) and the reward; per state-action the values read and
    written; per state the (gamma-scaled) values read and written. Achieved GB/s is that
@@ -58,12 +58,15 @@ def copy_bandwidth(repeats):
 
 
 def sweep_time(fn, sweeps, repeats):
-    times = []
-    for _ in range(repeats):
+    """Marginal seconds per sweep: (time of 1 + sweeps calls' sweeps - time of 1) / sweeps, so
+    the per-call set-up (copies of the start, allocation of the output) is not counted."""
+    def timed(n):
         t = time.perf_counter()
-        fn(sweeps)
-        times.append((time.perf_counter() - t) / sweeps)
-    return statistics.median(times)
+        fn(n)
+        return time.perf_counter() - t
+    one = statistics.median(timed(1) for _ in range(repeats))
+    many = statistics.median(timed(1 + sweeps) for _ in range(repeats))
+    return (many - one) / sweeps
 
 
 def main():

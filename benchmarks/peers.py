@@ -107,8 +107,8 @@ def main():
         assert diff <= err_ours + err_peer + 1e-12, (S, diff, err_ours, err_peer)
         rows.append((S, ours.sweeps, statistics.median(t_ours), vi.iter, statistics.median(t_peer), diff,
                      err_ours + err_peer))
-    print(f"| S | qmanip sweeps | qmanip s | pymdptoolbox iterations | pymdptoolbox s | ratio | max |Q diff| "
-          f"| allowed (sum of proven errors) |\n|---|---|---|---|---|---|---|---|")
+    print("| S | qmanip sweeps | qmanip s | pymdptoolbox iterations | pymdptoolbox s | ratio | max |Q diff| "
+          "| allowed (sum of proven errors) |\n|---|---|---|---|---|---|---|---|")
     for S, sw, to, it, tp, d, allowed in rows:
         print(f"| {S:,} | {sw} | {to:.4f} | {it} | {tp:.4f} | {tp / to:.1f}x | {d:.2e} | {allowed:.2e} |")
     print(f"\nA = 9, K = 9 successors, gamma = {gamma}, epsilon = {args.epsilon} (tolerance {thresh:.2e}); "

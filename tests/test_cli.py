@@ -5,7 +5,6 @@ import sys
 import numpy as np
 import pytest
 
-import qmanip as qm
 from qmanip.cli import main
 from brute import brute_vi, make_problem
 

@@ -45,7 +45,7 @@ def test_dollar_euro_rewards_and_dynamics():
 def test_frozen_lake_rewards_and_gymnasium_dynamics():
     p = domains.make("frozen-lake")
     assert set(np.flatnonzero(p.terminal)) == {5, 23, 28, 29, 31}
-    right, down, left = 2, 1, 0
+    right = 2
     np.testing.assert_allclose(p.source_rewards[:, 4, right, _slot(p, 4, right, 5)], [1, -1])  # hole in H
     np.testing.assert_allclose(p.source_rewards[:, 22, right, _slot(p, 22, right, 23)], [-1, 1])  # other hole
     np.testing.assert_allclose(p.source_rewards[:, 30, right, _slot(p, 30, right, 31)], [0.5, 0.5])  # goal

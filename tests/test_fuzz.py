@@ -7,7 +7,6 @@ import warnings
 import zipfile
 
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import qmanip as qm

@@ -132,7 +132,6 @@ def test_action_pruning_masks_and_strict_mode():
     pr = qm.prune(p, qm.mqm_bounds(p))
     env = ActionPruning(ProblemEnv(p), pr.keep)
     s, info = env.reset(seed=0)
-    rng = np.random.default_rng(0)
     for _ in range(300):
         assert info["action_mask"].dtype == np.int8
         np.testing.assert_array_equal(env.action_masks(), pr.keep[s])

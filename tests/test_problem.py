@@ -1,7 +1,5 @@
-import io
 import json
 import pickle
-import zipfile
 
 import numpy as np
 import pytest
@@ -157,7 +155,7 @@ def test_monotone_problem_cannot_be_saved(tmp_path, base):
 @given(problems())
 def test_from_dense_and_mdptoolbox_round_trip(p):
     T = dense(p)
-    S, A = p.S, p.A
+    S = p.S
     live = ~p.terminal
     T[~live, :, 0] = 1.0  # any row for terminal states
     # rewards per (s, a) so the dense form is exact even with repeated successors

@@ -8,15 +8,14 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 import warnings
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
+from ._atomic import atomic_write
 from .bounds import METHODS, compute_bounds
 from .errors import ApproximateBoundsWarning, ProblemError, StoreError
 from .problem import Problem
@@ -35,15 +34,12 @@ def _write_npz(path: str, **arrays) -> None:
     out = Path(path)
     if not out.parent.exists():
         raise UsageError(f"--out: folder {out.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
-        os.replace(tmp, out)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+
+    atomic_write(out, write)
 
 
 def _positive(text: str) -> float:
@@ -200,7 +196,7 @@ def cmd_make(args) -> int:
 
 def cmd_learn(args) -> int:
     from . import domains
-    from .learn import METHODS, learn
+    from .learn import learn
 
     if args.target.endswith(".npz"):
         target = Problem.load(args.target)

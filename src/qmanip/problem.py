@@ -27,9 +27,7 @@ import dataclasses
 import io
 import math
 import os
-import tempfile
 import zipfile
-import zlib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -37,6 +35,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from ._atomic import atomic_write
 from .combine import Combination, Linear, combination_from_spec
 from .errors import ProblemError
 
@@ -286,18 +285,13 @@ class Problem:
 
     def save(self, path: str | os.PathLike) -> Path:
         """Write to ``path`` (``.npz``, no pickles) atomically: a reader never sees half a file."""
-        path = Path(path)
         arrays = self.to_arrays()
-        fd, tmp = tempfile.mkstemp(dir=path.parent or ".", prefix=f".{path.name}.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as fh:
+
+        def write(tmp):
+            with open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+
+        return atomic_write(path, write)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Problem":

@@ -19,7 +19,7 @@ from ..problem import Problem
 from . import autogen, dollar_euro, frozen_lake, race_track
 from .grid import GridLayout
 from .random_mdp import random_problem
-from .sbf import SBF_MODES, apply_sbf
+from .sbf import apply_sbf
 
 __all__ = ["make", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem", "GridLayout",
            "PAPER_SBF"]

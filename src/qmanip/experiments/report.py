@@ -159,7 +159,7 @@ def write_report(root: str | Path) -> Path:
     learn = store.read("learn", keys)
     bounds = store.read("bounds", keys)
     runtime = store.read("runtime", keys)
-    md = [f"# qmanip reproduction report\n",
+    md = ["# qmanip reproduction report\n",
           f"{'Quick run' if quick else 'Full run'}: {seeds} seeds; qmanip {man['versions'].get('qmanip')}, "
           f"git commit `{man.get('git_commit')}`, numpy {man['versions'].get('numpy')}, numba "
           f"{man['versions'].get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} computed, "

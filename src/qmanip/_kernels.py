@@ -398,3 +398,85 @@ def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shi
         if change <= tol:
             break
     return ub_in, lb_in, sweeps, change
+
+
+# --------------------------------------------------------------------------------------
+# Q* of R and of -R in one pass (Q^mu_R = -Q*_{-R}): the slot arrays are read once
+# --------------------------------------------------------------------------------------
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
+    # q_*: (2, S, A) for +R and -R; v_*: (S, 2) gamma * V of each, interleaved
+    A = next_state.shape[1]
+    K = next_state.shape[2]
+    cp = 0.0
+    cm = 0.0
+    for s in range(lo, hi):
+        if terminal[s]:
+            for a in range(A):
+                q_out[0, s, a] = 0.0
+                q_out[1, s, a] = 0.0
+            v_out[s, 0] = 0.0
+            v_out[s, 1] = 0.0
+            continue
+        bp = -np.inf
+        bm = -np.inf
+        ns = next_state[s]
+        pr = prob[s]
+        rw = reward[s]
+        for a in range(A):
+            qp = 0.0
+            qn = 0.0
+            for k in range(K):
+                p = pr[a, k]
+                if p != 0.0:
+                    j = ns[a, k]
+                    r = rw[a, k]
+                    qp += p * (r + v_in[j, 0])
+                    qn += p * (-r + v_in[j, 1])
+            cp = max(cp, abs(qp - q_in[0, s, a]))
+            cm = max(cm, abs(qn - q_in[1, s, a]))
+            q_out[0, s, a] = qp
+            q_out[1, s, a] = qn
+            bp = max(bp, qp)
+            bm = max(bm, qn)
+        v_out[s, 0] = gamma * bp
+        v_out[s, 1] = gamma * bm
+    return cp, cm
+
+
+@njit(cache=True, parallel=True)
+def _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
+    S = next_state.shape[0]
+    cps = np.zeros(nchunks)
+    cms = np.zeros(nchunks)
+    for c in prange(nchunks):
+        a, b = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, prob, reward, terminal, gamma,
+                        q_in, v_in, q_out, v_out)
+        cps[c] = a
+        cms[c] = b
+    return cps.max(), cms.max()
+
+
+@njit(cache=True)
+def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
+    """Value iteration of ``reward`` and of ``-reward`` together, from 0, until both sweeps
+    change Q by ``<= tol``. Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
+    S, A, K = next_state.shape
+    q_in = np.zeros((2, S, A))
+    q_out = np.empty((2, S, A))
+    v_in = np.zeros((S, 2))
+    v_out = np.empty((S, 2))
+    cp = np.inf
+    cm = np.inf
+    sweeps = 0
+    while sweeps < max_sweeps:
+        if nchunks == 1:
+            cp, cm = _pm_rows(0, S, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out)
+        else:
+            cp, cm = _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out)
+        sweeps += 1
+        q_in, q_out = q_out, q_in
+        v_in, v_out = v_out, v_in
+        if cp <= tol and cm <= tol:
+            break
+    return q_in, sweeps, cp, cm

@@ -20,6 +20,7 @@ __all__ = [
     "value_iteration",
     "q_star",
     "q_mu",
+    "star_and_mu",
     "source_variants",
     "evaluate_policy",
     "greedy_policy",
@@ -125,12 +126,33 @@ class Variants:
     error_abs: np.ndarray | None = None
 
 
+def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
+                max_sweeps: int = 1_000_000) -> tuple[Solution, Solution]:
+    """``(Q*_R, Q^mu_R)`` by one fused value iteration of ``R`` and ``-R`` (the slot arrays
+    are streamed once per sweep for both); each with its own proven error bound."""
+    r = _reward(problem, reward)
+    tol = _check_tol(tol)
+    S, A, K = problem.next_state.shape
+    q, sweeps, cp, cm = _kernels.pm_iterate(problem.next_state, problem.prob, r, problem.terminal, problem.gamma,
+                                           tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
+    g = problem.gamma
+    rnd = rounding_allowance(_abs_max(r) / (1 - g), K, g)
+    live = ~problem.terminal
+    star = Solution(q=q[0], v=np.where(live, q[0].max(axis=1), 0.0), sweeps=int(sweeps),
+                    error=float(g * cp / (1 - g) + rnd))
+    mu_q = -q[1]
+    mu = Solution(q=mu_q, v=np.where(live, mu_q.min(axis=1), 0.0), sweeps=int(sweeps),
+                  error=float(g * cm / (1 - g) + rnd))
+    return star, mu
+
+
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False) -> Variants:
     """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward."""
     stars, mus, absq = [], [], []
     for R in problem.source_rewards:
-        stars.append(value_iteration(problem, R, tol=tol))
-        mus.append(q_mu(problem, R, tol=tol))
+        star, mu = star_and_mu(problem, R, tol=tol)
+        stars.append(star)
+        mus.append(mu)
         if absolute:
             absq.append(value_iteration(problem, np.abs(R), tol=tol))
     stack = lambda sols: np.stack([x.q for x in sols])  # noqa: E731

@@ -80,8 +80,11 @@ def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, n
     shape = (problem.S, problem.A)
     out = []
     for name, x in (("ub0", ub0), ("lb0", lb0)):
-        x = np.array(np.broadcast_to(np.asarray(x, dtype=np.float64), shape))
-        if not np.isfinite(x).all():
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != shape:
+            x = np.broadcast_to(x, shape)
+        x = np.ascontiguousarray(x)  # the kernels copy their start; no copy needed here
+        if not np.isfinite(x.max() + x.min()):
             raise ValueError(f"{field}.{name}: contains non-finite values")
         out.append(x)
     return out[0], out[1]
@@ -205,11 +208,12 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     else:
         ub0, lb0 = _start(problem, start)
     ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals)
-    scale = max(np.abs(ub).max(), np.abs(lb).max())
-    margin = g * change / (1 - g) + rounding_allowance(scale, 2, g)
-    live = ~problem.terminal
-    ub[live] += margin
-    lb[live] -= margin
+    scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
+    terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
+    margin = g * change / (1 - g) + rounding_allowance(scale, terms, g)
+    live = (~problem.terminal)[:, None]
+    ub += margin * live   # terminal rows stay exactly 0
+    lb -= margin * live
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
                   margin=float(margin), sound=True, seconds=time.perf_counter() - t0)
 
@@ -246,10 +250,10 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                           ApproximateBoundsWarning, stacklevel=2)
     ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals)
     terms = 2 if intervals is None else problem.K + 1
-    rounding = rounding_allowance(max(np.abs(ub).max(), np.abs(lb).max()), terms, problem.gamma)
-    live = ~problem.terminal
-    ub[live] += rounding
-    lb[live] -= rounding
+    rounding = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, problem.gamma)
+    live = (~problem.terminal)[:, None]
+    ub += rounding * live  # terminal rows stay exactly 0
+    lb -= rounding * live
     out = Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
     return (out, tr) if trace else out

@@ -114,6 +114,24 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
 # --------------------------------------------------------------------------------------
 # Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
 # --------------------------------------------------------------------------------------
+@njit(cache=True)
+def _bound_start(ub0, lb0, terminal, gamma):
+    """Copies of the start with terminal rows 0, and their interleaved ``gamma * V`` ``(S, 2)``."""
+    S, A = ub0.shape
+    ub = ub0.copy()
+    lb = lb0.copy()
+    v = np.zeros((S, 2))
+    for s in range(S):
+        if terminal[s]:
+            for a in range(A):
+                ub[s, a] = 0.0
+                lb[s, a] = 0.0
+        else:
+            v[s, 0] = gamma * ub[s].max()
+            v[s, 1] = gamma * lb[s].max()
+    return ub, lb, v
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
                 ub_in, lb_in, v_in, ub_out, lb_out, v_out):
@@ -184,17 +202,7 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     Returns ``(ub, lb, sweeps, last_change)``.
     """
     S, A = ub0.shape
-    ub_in = ub0.copy()
-    lb_in = lb0.copy()
-    v_in = np.zeros((S, 2))
-    for s in range(S):
-        if terminal[s]:
-            for a in range(A):
-                ub_in[s, a] = 0.0
-                lb_in[s, a] = 0.0
-        else:
-            v_in[s, 0] = gamma * ub_in[s].max()
-            v_in[s, 1] = gamma * lb_in[s].max()
+    ub_in, lb_in, v_in = _bound_start(ub0, lb0, terminal, gamma)
     ub_out = np.empty_like(ub_in)
     lb_out = np.empty_like(lb_in)
     v_out = np.empty_like(v_in)
@@ -364,17 +372,7 @@ def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shi
     Returns ``(ub, lb, sweeps, last_change)``.
     """
     S, A = ub0.shape
-    ub_in = ub0.copy()
-    lb_in = lb0.copy()
-    v_in = np.zeros((S, 2))
-    for s in range(S):
-        if terminal[s]:
-            for a in range(A):
-                ub_in[s, a] = 0.0
-                lb_in[s, a] = 0.0
-        else:
-            v_in[s, 0] = gamma * ub_in[s].max()
-            v_in[s, 1] = gamma * lb_in[s].max()
+    ub_in, lb_in, v_in = _bound_start(ub0, lb0, terminal, gamma)
     ub_out = np.empty_like(ub_in)
     lb_out = np.empty_like(lb_in)
     v_out = np.empty_like(v_in)

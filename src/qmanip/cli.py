@@ -197,6 +197,7 @@ def cmd_make(args) -> int:
 def cmd_learn(args) -> int:
     from . import domains
     from .learn import learn
+    from .stats import t_interval
 
     if args.target.endswith(".npz"):
         target = Problem.load(args.target)
@@ -221,8 +222,8 @@ def cmd_learn(args) -> int:
     if args.json:
         print(json.dumps(summary))
         return 0
-    ci = _t_interval(res.steps_to_threshold)
-    bci = _t_interval(base.steps_to_threshold)
+    ci = t_interval(res.steps_to_threshold)
+    bci = t_interval(base.steps_to_threshold)
     print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each)")
     print(f"  steps to threshold: {mine:.0f} (95% CI {ci[0]:.0f}-{ci[1]:.0f}), {res.censored.sum()} never reached it")
     print(f"  {args.baseline}: {theirs:.0f} (95% CI {bci[0]:.0f}-{bci[1]:.0f}), {base.censored.sum()} never reached it")
@@ -232,12 +233,6 @@ def cmd_learn(args) -> int:
           f"{100 * summary['zero_shot']:.0f}% of seeds; final score {summary['final_score']:.3f}")
     print(f"  {summary['seconds']:.2f} s")
     return 0
-
-
-def _t_interval(x: np.ndarray) -> tuple[float, float]:
-    from .stats import t_interval
-
-    return t_interval(x)
 
 
 def cmd_reproduce(args) -> int:

@@ -60,8 +60,7 @@ class IntervalModel:
                 raise ProblemError(f"intervals.{field}{_idx(bad)}: not finite")
         if self.miss_hi.shape != shape[:2]:
             raise ProblemError(f"intervals.miss_hi: expected shape {shape[:2]}, got {self.miss_hi.shape}")
-        checks = [(self.lo < 0, "lo", "below 0"), (self.hi > 1, "hi", "above 1"), (self.lo > self.hi, "lo", "above hi"),
-                  ]
+        checks = [(self.lo < 0, "lo", "below 0"), (self.hi > 1, "hi", "above 1"), (self.lo > self.hi, "lo", "above hi")]
         for bad, field, what in checks:
             if bad.any():
                 raise ProblemError(f"intervals.{field}{_idx(bad)}: {what}")
@@ -83,10 +82,6 @@ class IntervalModel:
     def contains(self, prob: np.ndarray, tol: float = 0.0) -> np.ndarray:
         """Bool ``(S, A)``: every slot's probability lies inside its interval."""
         return ((prob >= self.lo - tol) & (prob <= self.hi + tol)).all(axis=2)
-
-    @property
-    def mean_width(self) -> float:
-        return float((self.hi - self.lo).mean())
 
     # ---- constructors ------------------------------------------------------------------
     @classmethod

@@ -39,13 +39,9 @@ def build(seed: int | np.random.Generator | None = 0, S: int = 60, A: int = 9, s
         R[:, hit, 0] = pay[:, None]
     prob[terminal] = 0.0
     prob[terminal, :, 0] = 1.0
-    nxt[terminal] = ends_self(terminal)
+    nxt[terminal] = np.flatnonzero(terminal)[:, None, None]  # self-loops, never read
     init = np.zeros(S)
     init[0] = 1.0
     return Problem(next_state=nxt, prob=prob, source_rewards=R, terminal=terminal, initial=init, gamma=gamma,
                    combination=combination or Linear([1.0, 1.0]), max_steps=max_steps, name=name)
 
-
-def ends_self(terminal: np.ndarray) -> np.ndarray:
-    """Self-loop successor arrays ``(T, 1, 1)`` for the terminal rows."""
-    return np.flatnonzero(terminal)[:, None, None]

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import _kernels
+
 __all__ = ["normalised_score", "steps_to_threshold", "uniform_return", "THRESHOLD"]
 
 THRESHOLD = 0.99
@@ -34,9 +36,13 @@ def steps_to_threshold(score: np.ndarray, steps: np.ndarray, budget: int, thresh
 
 
 def uniform_return(next_state, prob, reward, terminal, initial, horizon: int) -> float:
-    """Undiscounted return over ``horizon`` of the uniform random policy (exact DP)."""
-    V = np.zeros(next_state.shape[0])
-    for _ in range(horizon):
-        V = (prob * (reward + V[next_state])).sum(axis=2).mean(axis=1)
-        V[terminal] = 0.0
-    return float(initial @ V)
+    """Undiscounted return over ``horizon`` of the uniform random policy (exact DP).
+
+    ``horizon`` synchronous policy-evaluation sweeps with discount 1 from V = 0, by the
+    compiled expectation kernel (no ``(S, A, K)`` temporaries).
+    """
+    S, A, K = next_state.shape
+    uniform = np.full((S, A), 1.0 / A)
+    _, v, _, _ = _kernels.expect_iterate(next_state, prob, reward, terminal, 1.0, uniform, True, np.zeros((S, A)),
+                                         0.0, int(horizon), _kernels.chunks_for(S, A, K))
+    return float(initial @ v)

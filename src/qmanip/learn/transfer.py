@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Iterable
 
 import numpy as np
@@ -165,7 +165,6 @@ class LearnResult:
     seconds: float
     setup_seconds: float
     loop_seconds: float
-    extra: dict = field(default_factory=dict)
 
     def curve_table(self) -> dict[str, np.ndarray]:
         """Tidy columns ``method, seed, step, return, score`` (one row per seed and evaluation)."""

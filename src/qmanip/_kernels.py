@@ -4,6 +4,11 @@ Every sweep is synchronous (Jacobi): it reads ``q_in``/``v_in`` and writes ``q_o
 so states are independent and the result does not depend on the number of threads.
 Each kernel comes as a serial row function (``*_rows``) and a parallel wrapper that
 splits the states into chunks; the iterate functions pick one by ``nchunks``.
+
+The iterate functions are plain Python: they allocate the work tables with NumPy and pass
+them to the compiled loops (``_*_loop``). NumPy advises transparent huge pages for arrays of
+4 MB and more on Linux, so the randomly gathered value tables cost fewer TLB misses than
+tables allocated inside numba (12-15% per sweep at 10^6 states, ``benchmarks/scale.py``).
 """
 
 from __future__ import annotations
@@ -71,16 +76,22 @@ def _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_
     return changes.max()
 
 
-@njit(cache=True)
-def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol,
-                   max_sweeps, nchunks):
+def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol, max_sweeps, nchunks):
     """Iterate the expectation backup from ``q0`` until the sup-norm change is ``<= tol``.
 
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
-    q_in = q0.copy()
+    q_in = np.array(q0, dtype=np.float64)
     v_in = np.zeros(S)
+    return _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
+                        q_in, v_in, np.empty_like(q_in), np.empty_like(v_in))
+
+
+@njit(cache=True)
+def _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
+                 q_in, v_in, q_out, v_out):
+    S, A = q_in.shape
     for s in range(S):
         if terminal[s]:
             for a in range(A):
@@ -92,8 +103,6 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
             v_in[s] = gamma * acc
         else:
             v_in[s] = gamma * q_in[s].max()
-    q_out = np.empty_like(q_in)
-    v_out = np.empty_like(v_in)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
@@ -114,22 +123,29 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
 # --------------------------------------------------------------------------------------
 # Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
 # --------------------------------------------------------------------------------------
-@njit(cache=True)
-def _bound_start(ub0, lb0, terminal, gamma):
-    """Copies of the start with terminal rows 0, and their interleaved ``gamma * V`` ``(S, 2)``."""
+def _bound_buffers(ub0, lb0):
+    """NumPy work tables for the bound iterations: ``ub``/``lb`` in and out ``(S, A)``, and the
+    interleaved ``gamma * V`` tables ``(S, 2)`` in and out."""
     S, A = ub0.shape
-    ub = ub0.copy()
-    lb = lb0.copy()
-    v = np.zeros((S, 2))
+    return (np.array(ub0, dtype=np.float64), np.array(lb0, dtype=np.float64), np.zeros((S, 2)),
+            np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
+
+
+@njit(cache=True)
+def _bound_start(ub, lb, v, terminal, gamma):
+    """Zero the terminal rows of the start ``ub``/``lb`` (in place) and fill ``v`` ``(S, 2)``
+    with the interleaved ``gamma * V`` of both."""
+    S, A = ub.shape
     for s in range(S):
         if terminal[s]:
             for a in range(A):
                 ub[s, a] = 0.0
                 lb[s, a] = 0.0
+            v[s, 0] = 0.0
+            v[s, 1] = 0.0
         else:
             v[s, 0] = gamma * ub[s].max()
             v[s, 1] = gamma * lb[s].max()
-    return ub, lb, v
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -190,7 +206,6 @@ def _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb
     return changes.max()
 
 
-@njit(cache=True)
 def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
                   ub0, lb0, tol, max_sweeps, nchunks, trace):
     """Iterate the Q-M (``monotone=False``) or M-Q-M (``monotone=True``) operators.
@@ -201,11 +216,15 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     (length ``max_sweeps`` or 0) receives the change of every sweep.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    S, A = ub0.shape
-    ub_in, lb_in, v_in = _bound_start(ub0, lb0, terminal, gamma)
-    ub_out = np.empty_like(ub_in)
-    lb_out = np.empty_like(lb_in)
-    v_out = np.empty_like(v_in)
+    return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
+                       nchunks, trace, *_bound_buffers(ub0, lb0))
+
+
+@njit(cache=True)
+def _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
+                nchunks, trace, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    S, A = ub_in.shape
+    _bound_start(ub_in, lb_in, v_in, terminal, gamma)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
@@ -364,18 +383,21 @@ def _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, 
     return changes.max()
 
 
-@njit(cache=True)
 def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
                      monotone, ub0, lb0, tol, max_sweeps, nchunks):
     """Interval Q-M (``monotone=False``) or M-Q-M sweeps until the change is ``<= tol``.
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    S, A = ub0.shape
-    ub_in, lb_in, v_in = _bound_start(ub0, lb0, terminal, gamma)
-    ub_out = np.empty_like(ub_in)
-    lb_out = np.empty_like(lb_in)
-    v_out = np.empty_like(v_in)
+    return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                          monotone, tol, max_sweeps, nchunks, *_bound_buffers(ub0, lb0))
+
+
+@njit(cache=True)
+def _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                   monotone, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    S, A = ub_in.shape
+    _bound_start(ub_in, lb_in, v_in, terminal, gamma)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
@@ -455,15 +477,17 @@ def _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
     return cps.max(), cms.max()
 
 
-@njit(cache=True)
 def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
     """Value iteration of ``reward`` and of ``-reward`` together, from 0, until both sweeps
     change Q by ``<= tol``. Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
     S, A, K = next_state.shape
-    q_in = np.zeros((2, S, A))
-    q_out = np.empty((2, S, A))
-    v_in = np.zeros((S, 2))
-    v_out = np.empty((S, 2))
+    return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
+                    np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)), np.empty((S, 2)))
+
+
+@njit(cache=True)
+def _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
+    S = next_state.shape[0]
     cp = np.inf
     cm = np.inf
     sweeps = 0

@@ -12,6 +12,7 @@ a few sweeps and its total is its median time per sweep times the sweeps qmanip 
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import time
 
@@ -147,6 +148,7 @@ def main():
     print("\n* extrapolated: median pure-Python time per sweep (3 sweeps) x qmanip's sweeps.")
     import numba
     print(f"numba threads: {numba.get_num_threads()}, A=9, K=9 slots with {args.sbf} successors, gamma=0.9, tol={tol}")
+    print(f"peak resident memory of this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6:.2f} GB")
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ policy. Prints a Markdown table.
 from __future__ import annotations
 
 import argparse
+import resource
 import random
 import statistics
 import time
@@ -99,6 +100,7 @@ def main():
     import numba
     print(f"\nnumba threads: {numba.get_num_threads()}; 'mqm total' includes bounds, pruning, set-up and the "
           f"V_opt / V_rand references for every seed.")
+    print(f"peak resident memory of this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6:.2f} GB")
 
 
 if __name__ == "__main__":

@@ -10,9 +10,13 @@ Run:  python benchmarks/scale.py [--states 1000000] [--repeats 3]
    reachability flag (Q-M / M-Q-M) and the reward; per state-action the values read and
    written; per state the (gamma-scaled) values read and written. Achieved GB/s is that
    count over the sweep time, reported as a fraction of the copy bandwidth.
-3. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP,
+3. Where the M-Q-M sweep's time goes: the same compiled sweep on the same arrays with every
+   successor index replaced by the state itself (the same bytes streamed, no random access:
+   the streaming ceiling), with successors drawn within +-1,000 states (a grid-like, local
+   problem), and a kernel that does nothing but the sweep's random loads of ``V(s')``.
+4. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP,
    no evaluation during the run).
-4. Peak resident memory of the process (``resource.getrusage``).
+5. Peak resident memory of the process (``resource.getrusage``).
 """
 
 from __future__ import annotations
@@ -57,6 +61,32 @@ def copy_bandwidth(repeats):
     return res
 
 
+@njit(parallel=True, cache=True)
+def _gathers_only(nchunks, next_state, v):
+    """The loads of ``V(s')`` an M-Q-M sweep makes (both values of every successor), and nothing else."""
+    S, A, K = next_state.shape
+    out = np.zeros(nchunks)
+    for c in prange(nchunks):
+        acc = 0.0
+        for s in range(c * S // nchunks, (c + 1) * S // nchunks):
+            for a in range(A):
+                u = -np.inf
+                l = np.inf
+                for k in range(K):
+                    j = next_state[s, a, k]
+                    u = max(u, v[j, 0])
+                    l = min(l, v[j, 1])
+                acc += u - l
+        out[c] = acc
+    return out.sum()
+
+
+def _timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
+
+
 def sweep_time(fn, sweeps, repeats):
     """Marginal seconds per sweep: (time of 1 + sweeps calls' sweeps - time of 1) / sweeps, so
     the per-call set-up (copies of the start, allocation of the output) is not counted."""
@@ -74,6 +104,7 @@ def main():
     ap.add_argument("--states", type=int, default=1_000_000)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--sweeps", type=int, default=5)
+    ap.add_argument("--sweeps-only", action="store_true", help="skip the whole mqm_bounds call and learning")
     args = ap.parse_args()
     bw = copy_bandwidth(args.repeats)
     ref = max(bw.values())
@@ -95,13 +126,13 @@ def main():
     def vi(n):
         qm.value_iteration(p, max_sweeps=n)
 
-    def bound(monotone):
+    def bound(monotone, next_state=p.next_state):
         z = np.zeros((S, A))
         ub0, lb0 = z + 50.0, z - 50.0
         tr = np.zeros(0)
 
         def run(n):
-            _kernels.bound_iterate(p.next_state, lite, r, p.terminal, p.gamma, 0.0, 0.0, monotone, ub0, lb0,
+            _kernels.bound_iterate(next_state, lite, r, p.terminal, p.gamma, 0.0, 0.0, monotone, ub0, lb0,
                                    0.0, n, nch, tr)
         return run
 
@@ -118,6 +149,27 @@ def main():
     print("| sweep | GB moved | seconds | GB/s | of copy bandwidth |\n|---|---|---|---|---|")
     for name, gb, ts, rate in rows:
         print(f"| {name} | {gb:.2f} | {ts:.3f} | {rate:.1f} | {100 * rate / ref:.0f}% |")
+
+    # where the M-Q-M sweep's time goes
+    own = np.broadcast_to(np.arange(S, dtype=p.next_state.dtype)[:, None, None], p.next_state.shape).copy()
+    rng = np.random.default_rng(1)
+    local = np.clip(own + rng.integers(-1000, 1001, size=own.shape), 0, S - 1).astype(p.next_state.dtype)
+    v = np.random.default_rng(2).random((S, 2))
+    _gathers_only(nch, p.next_state[:10], v)
+    gather_s = statistics.median(_timed(lambda: _gathers_only(nch, p.next_state, v)) for _ in range(args.repeats))
+    print("\n| M-Q-M sweep variant | seconds | GB/s of the sweep's bytes | of copy bandwidth |\n|---|---|---|---|")
+    for name, ns_ in (("successors uniform over all states (the problem)", p.next_state),
+                      ("successors within +-1,000 states (local)", local),
+                      ("successor = the state itself (streaming only)", own)):
+        fn = bound(True, ns_)
+        fn(1)
+        ts = sweep_time(fn, args.sweeps, args.repeats)
+        print(f"| {name} | {ts:.3f} | {b_bytes / ts / GB:.1f} | {100 * b_bytes / ts / GB / ref:.0f}% |")
+    print(f"| only the {2 * slots / 1e6:.0f} M random loads of V(s') (nothing else) | {gather_s:.3f} | | |")
+    print(f"\n50% of copy bandwidth for the M-Q-M sweep means {b_bytes / (0.5 * ref * GB):.3f} s per sweep.")
+    del own, local
+    if args.sweeps_only:
+        return
     t = time.perf_counter()
     b = qm.mqm_bounds(p)
     print(f"\nfull mqm_bounds (4 source value iterations + M-Q-M to convergence): {time.perf_counter() - t:.1f} s, "

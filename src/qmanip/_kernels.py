@@ -17,6 +17,10 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+#: NumPy advises transparent huge pages from this array size up (Linux); smaller work tables
+#: are allocated inside numba.
+HUGE_PAGE_BYTES = 1 << 22
+
 #: Below this many slots a sweep runs on one thread (parallel launch costs more than it saves).
 PARALLEL_SLOTS = 200_000
 
@@ -216,8 +220,20 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     (length ``max_sweeps`` or 0) receives the change of every sweep.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
+    if ub0.size * 8 < HUGE_PAGE_BYTES:  # small: allocate inside numba (fewer arguments to dispatch)
+        return _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol,
+                                 max_sweeps, nchunks, trace, ub0, lb0)
     return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
                        nchunks, trace, *_bound_buffers(ub0, lb0))
+
+
+@njit(cache=True)
+def _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
+                      nchunks, trace, ub0, lb0):
+    S, A = ub0.shape
+    return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
+                       nchunks, trace, ub0.copy(), lb0.copy(), np.zeros((S, 2)), np.empty((S, A)), np.empty((S, A)),
+                       np.empty((S, 2)))
 
 
 @njit(cache=True)

@@ -14,8 +14,10 @@ Run:  python benchmarks/scale.py [--states 1000000] [--repeats 3]
    successor index replaced by the state itself (the same bytes streamed, no random access:
    the streaming ceiling), with successors drawn within +-1,000 states (a grid-like, local
    problem), and a kernel that does nothing but the sweep's random loads of ``V(s')``.
-4. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP,
-   no evaluation during the run).
+4. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP):
+   the loop time at two budgets, the difference over the extra steps, so the two exact
+   finite-horizon evaluations of the greedy policy per seed (at the first and last step; 100
+   sweeps each) do not count as learning time.
 5. Peak resident memory of the process (``resource.getrusage``).
 """
 
@@ -175,14 +177,19 @@ def main():
     print(f"\nfull mqm_bounds (4 source value iterations + M-Q-M to convergence): {time.perf_counter() - t:.1f} s, "
           f"{b.iterations} M-Q-M sweeps, pruned {100 * qm.prune(p, b).pruned_fraction:.2f}%")
 
-    print("\n| learning | S | seeds | steps/seed | loop s | steps/s |\n|---|---|---|---|---|---|")
-    for s_ in sorted({10_000, S}):
-        prob = p if s_ == S else domains.make("random", S=s_, A=A, K=K, seed=0)
-        steps = 2_000_000
-        qm.learn(prob, "ql", seeds=range(2), steps=1000, eval_every=1000, horizon=100)
-        res = qm.learn(prob, "ql", seeds=range(4), steps=steps, eval_every=steps, horizon=100)
-        print(f"| ql, epsilon-greedy | {s_:,} | 4 | {steps:,} | {res.loop_seconds:.2f} | "
-              f"{4 * steps / res.loop_seconds / 1e6:.1f} M |")
+    # learning: two budgets, so the steps' own rate is separated from the fixed cost of the two
+    # exact finite-horizon evaluations per seed (steps 0 and the last), which dominate at 10^6
+    print("\n| learning | S | seeds | loop s, 200,000 steps/seed | loop s, 2,200,000 steps/seed | "
+          "steps/s (marginal) |\n|---|---|---|---|---|---|")
+    small = domains.make("random", S=10_000, A=A, K=K, seed=0)
+    qm.learn(small, "ql", seeds=range(2), steps=1000, eval_every=1000, horizon=100)  # compile
+    for prob in (small, p):
+        loops = []
+        for steps in (200_000, 2_200_000):
+            res = qm.learn(prob, "ql", seeds=range(4), steps=steps, eval_every=steps, horizon=100)
+            loops.append(res.loop_seconds)
+        rate = 4 * 2_000_000 / (loops[1] - loops[0])
+        print(f"| ql, epsilon-greedy | {prob.S:,} | 4 | {loops[0]:.2f} | {loops[1]:.2f} | {rate / 1e6:.1f} M |")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(f"\npeak resident memory of this process: {peak:.2f} GB "
           f"(the S = {S:,} problem's own arrays: {(p.next_state.nbytes + p.prob.nbytes + p.source_rewards.nbytes + r.nbytes + lite.nbytes) / GB:.2f} GB)")

@@ -5,10 +5,12 @@ so states are independent and the result does not depend on the number of thread
 Each kernel comes as a serial row function (``*_rows``) and a parallel wrapper that
 splits the states into chunks; the iterate functions pick one by ``nchunks``.
 
-The iterate functions are plain Python: they allocate the work tables with NumPy and pass
-them to the compiled loops (``_*_loop``). NumPy advises transparent huge pages for arrays of
-4 MB and more on Linux, so the randomly gathered value tables cost fewer TLB misses than
-tables allocated inside numba (12-15% per sweep at 10^6 states, ``benchmarks/scale.py``).
+The iterate functions are plain Python. For large problems they allocate the work tables
+with NumPy and pass them to the compiled loops (``_*_loop``): NumPy advises transparent huge
+pages for arrays of 4 MB and more on Linux, so the randomly gathered value tables cost fewer
+TLB misses than tables allocated inside numba (12-15% per sweep at 10^6 states,
+``benchmarks/scale.py``). Small problems allocate inside numba (``_*_alloc_loop``), which
+keeps the per-call dispatch short.
 """
 
 from __future__ import annotations
@@ -86,10 +88,20 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
+    if S * A * 8 < HUGE_PAGE_BYTES:
+        return _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps,
+                                  nchunks, np.asarray(q0, dtype=np.float64))
     q_in = np.array(q0, dtype=np.float64)
     v_in = np.zeros(S)
     return _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
                         q_in, v_in, np.empty_like(q_in), np.empty_like(v_in))
+
+
+@njit(cache=True)
+def _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0):
+    S, A = q0.shape
+    return _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
+                        q0.copy(), np.zeros(S), np.empty((S, A)), np.empty(S))
 
 
 @njit(cache=True)
@@ -496,6 +508,15 @@ def _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
 def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
     """Value iteration of ``reward`` and of ``-reward`` together, from 0, until both sweeps
     change Q by ``<= tol``. Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
+    S, A, K = next_state.shape
+    if S * A * 8 < HUGE_PAGE_BYTES:
+        return _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks)
+    return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
+                    np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)), np.empty((S, 2)))
+
+
+@njit(cache=True)
+def _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
     S, A, K = next_state.shape
     return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
                     np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)), np.empty((S, 2)))

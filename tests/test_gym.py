@@ -170,3 +170,67 @@ def test_maskable_ppo_never_takes_a_pruned_action():
     model.learn(total_timesteps=256)
     assert len(taken) >= 256
     assert all(keep[s, a] for s, a in taken)
+
+
+def _ring_env(S, A=4):
+    """A toy-text model on ``S`` states: action ``a`` moves ``a + 1`` steps round a ring with
+    probability 0.8 and stays with 0.2 (reward 1 on leaving state 0); the last state ends."""
+    P = {}
+    for s in range(S):
+        P[s] = {}
+        for a in range(A):
+            if s == S - 1:
+                P[s][a] = [(1.0, s, 0.0, True)]
+                continue
+            s2 = (s + a + 1) % S
+            P[s][a] = [(0.8, s2, float(s == 0), s2 == S - 1), (0.2, s, 0.0, False)]
+
+    class Ring(gymnasium.Env):
+        observation_space = gymnasium.spaces.Discrete(S)
+        action_space = gymnasium.spaces.Discrete(A)
+
+    Ring.P = P
+    Ring.initial_state_distrib = np.zeros(S)
+    Ring.initial_state_distrib[0] = 1.0
+    return Ring()
+
+
+def test_from_gymnasium_memory_follows_the_entries_not_s_squared():
+    import tracemalloc
+
+    S, A = 5000, 4  # a dense (S, A, S) table would be 800 MB
+    env = _ring_env(S, A)
+    tracemalloc.start()
+    p = from_gymnasium(env, gamma=0.9)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert peak < 50e6, f"from_gymnasium peaked at {peak / 1e6:.0f} MB"
+    assert (p.S, p.A, p.K) == (S, A, 2)
+    Q = direct_vi(env.P, S, A, 0.9, iters=400)
+    assert np.abs(qm.value_iteration(p, tol=1e-12).q - Q).max() < 1e-8
+
+
+def test_from_gymnasium_source_rewards_are_looked_up_per_successor():
+    env = gymnasium.make("FrozenLake-v1", is_slippery=True)
+    S, A = env.unwrapped.observation_space.n, env.unwrapped.action_space.n
+    R = np.random.default_rng(0).standard_normal((2, S, A, S))
+    p = from_gymnasium(env, source_rewards=R, gamma=0.9)
+    for s in range(S):
+        for a in range(A):
+            for k in range(p.K):
+                j = p.next_state[s, a, k]
+                want = R[:, s, a, j] if p.prob[s, a, k] > 0 else 0.0
+                np.testing.assert_array_equal(p.source_rewards[:, s, a, k], want)
+    # most probable successor first, padding repeats it with probability 0
+    assert (np.diff(p.prob, axis=2) <= 0).all()
+
+
+def test_from_gymnasium_rejects_a_bad_probability():
+    class Neg(gymnasium.Env):
+        observation_space = gymnasium.spaces.Discrete(2)
+        action_space = gymnasium.spaces.Discrete(1)
+        P = {0: {0: [(-0.5, 1, 0.0, False), (1.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, True)]}}
+        initial_state_distrib = np.array([1.0, 0.0])
+
+    with pytest.raises(qm.ProblemError, match=r"env.P\[0\]\[0\]\[0\]: probability -0.5"):
+        from_gymnasium(Neg())

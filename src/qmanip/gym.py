@@ -34,13 +34,53 @@ def _max_episode_steps(env) -> int | None:
     return None
 
 
+def _merged_model(P, S: int, A: int):
+    """Per ``(s, a)`` the merged successors ``{s': [prob, prob * reward]}`` of ``env.P`` (entry
+    order kept, so sums round as a dense accumulation would), the states entered by a
+    terminated transition, and each state's successors entered without ``terminated``."""
+    rows = []
+    into_done = np.zeros(S, bool)
+    live_next = [set() for _ in range(S)]
+    for s in range(S):
+        row = P.get(s)
+        if row is None:
+            raise ProblemError(f"env.P[{s}]: missing")
+        for a in range(A):
+            entries = row.get(a)
+            if entries is None:
+                raise ProblemError(f"env.P[{s}][{a}]: missing")
+            merged: dict[int, list[float]] = {}
+            for i, entry in enumerate(entries):
+                try:
+                    p, s2, r, done = entry[:4]
+                    p, s2, r = float(p), int(s2), float(r)
+                except (TypeError, ValueError) as exc:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: expected (prob, next_state, reward, terminated)") from exc
+                if not 0 <= s2 < S:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: next state {s2} out of range 0..{S - 1}")
+                if not 0.0 <= p <= 1.0:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: probability {p!r} outside [0, 1]")
+                if p > 0:
+                    acc = merged.setdefault(s2, [0.0, 0.0])
+                    acc[0] += p
+                    acc[1] += p * r
+                    if done:
+                        into_done[s2] = True
+                    else:
+                        live_next[s].add(s2)
+            rows.append(merged)
+    return rows, into_done, live_next
+
+
 def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.99,
                    initial: np.ndarray | None = None, combination: Combination | dict | str | None = None,
                    max_steps: int | None = None, name: str | None = None) -> Problem:
     """Convert a toy-text environment (``env.unwrapped.P``) into a Problem.
 
     - Repeated ``(next_state)`` entries of one ``(s, a)`` are merged (probabilities summed,
-      rewards probability-weighted), so rewards may depend on the next state.
+      rewards probability-weighted), so rewards may depend on the next state. Successors are
+      stored most probable first (ties: lower state first), as :meth:`Problem.from_dense`
+      would; memory is proportional to the model's entries, never ``S x S``.
     - States entered by a ``terminated`` transition become terminal (value 0), whether or
       not ``P`` makes them absorbing (CliffWalking's goal is not); a terminal state also
       entered without ``terminated`` from a state reachable from the start is an error
@@ -58,34 +98,7 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     if not (isinstance(obs, spaces.Discrete) and isinstance(act, spaces.Discrete)):
         raise ProblemError(f"env: needs Discrete observation and action spaces, got {obs} and {act}")
     S, A = int(obs.n), int(act.n)
-    T = np.zeros((S, A, S))
-    Rsum = np.zeros((S, A, S))
-    into_done = np.zeros(S, bool)
-    live_edge = np.zeros((S, S), bool)  # s -> s' with terminated=False
-    for s in range(S):
-        row = P.get(s)
-        if row is None:
-            raise ProblemError(f"env.P[{s}]: missing")
-        for a in range(A):
-            entries = row.get(a)
-            if entries is None:
-                raise ProblemError(f"env.P[{s}][{a}]: missing")
-            for i, entry in enumerate(entries):
-                try:
-                    p, s2, r, done = entry[:4]
-                except (TypeError, ValueError) as exc:
-                    raise ProblemError(f"env.P[{s}][{a}][{i}]: expected (prob, next_state, reward, terminated)") from exc
-                s2 = int(s2)
-                if not 0 <= s2 < S:
-                    raise ProblemError(f"env.P[{s}][{a}][{i}]: next state {s2} out of range 0..{S - 1}")
-                T[s, a, s2] += float(p)
-                Rsum[s, a, s2] += float(p) * float(r)
-                if p > 0:
-                    if done:
-                        into_done[s2] = True
-                    else:
-                        live_edge[s, s2] = True
-    env_reward = np.divide(Rsum, T, out=np.zeros_like(Rsum), where=T > 0)
+    rows, into_done, live_next = _merged_model(P, S, A)
     if initial is None:
         initial = getattr(base, "initial_state_distrib", None)
         if initial is None:
@@ -101,7 +114,7 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
         stack = list(np.flatnonzero(seen))
         while stack:
             s = stack.pop()
-            for s2 in np.flatnonzero(live_edge[s]):
+            for s2 in sorted(live_next[s]):
                 if into_done[s2]:
                     raise ProblemError(f"env: state {int(s2)} is entered with terminated=True and also from "
                                        f"reachable state {int(s)} without it; pass terminal= explicitly")
@@ -110,23 +123,48 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
                     stack.append(s2)
         terminal = into_done
     terminal = np.asarray(terminal, dtype=bool)
+    if terminal.shape != (S,):
+        raise ProblemError(f"terminal: expected shape ({S},), got {terminal.shape}")
+    if source_rewards is not None:
+        given = np.asarray(source_rewards, dtype=np.float64)
+        if given.ndim != 4 or given.shape[1:] != (S, A, S):
+            raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {given.shape}")
+    # padded slots, most probable successor first; a terminal row is a self-loop (never read)
+    slots = []
+    for i, merged in enumerate(rows):
+        s = i // A
+        if terminal[s]:
+            merged = {s: [1.0, merged[s][1] / merged[s][0] if s in merged else 0.0]}
+        else:
+            merged = {s2: [pr, prr / pr] for s2, (pr, prr) in merged.items()}
+        slots.append(sorted(merged.items(), key=lambda item: (-item[1][0], item[0])))
+    K = max(1, max(len(x) for x in slots))
+    nxt = np.zeros((S * A, K), dtype=np.int64)
+    prob = np.zeros((S * A, K))
+    env_r = np.zeros((S * A, K))
+    for i, items in enumerate(slots):
+        if not items:  # no successor with positive probability: Problem's validation names it
+            continue
+        n = len(items)
+        nxt[i, :n] = [s2 for s2, _ in items]
+        nxt[i, n:] = items[0][0]
+        prob[i, :n] = [v[0] for _, v in items]
+        env_r[i, :n] = [v[1] for _, v in items]
+    nxt, prob, env_r = nxt.reshape(S, A, K), prob.reshape(S, A, K), env_r.reshape(S, A, K)
     if source_rewards is None:
-        rewards = env_reward[None]
+        rewards = env_r[None]
         combination = Linear([1.0]) if combination is None else combination
     else:
-        rewards = np.asarray(source_rewards, dtype=np.float64)
-        if rewards.ndim != 4 or rewards.shape[1:] != (S, A, S):
-            raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {rewards.shape}")
-    T[terminal] = 0.0
-    ends = np.flatnonzero(terminal)
-    T[ends, :, ends] = 1.0  # terminal rows are never read: make them valid self-loops
+        s_idx = np.arange(S)[:, None, None]
+        a_idx = np.arange(A)[None, :, None]
+        rewards = np.where(prob > 0, given[:, s_idx, a_idx, nxt], 0.0)
     if max_steps is None:
         max_steps = _max_episode_steps(env) or 100
     if name is None:
         spec = getattr(env, "spec", None)
         name = spec.id if spec is not None else type(base).__name__
-    return Problem.from_dense(T, rewards, gamma=gamma, terminal=terminal, initial=initial,
-                              combination=combination, max_steps=max_steps, name=name)
+    return Problem(next_state=nxt, prob=prob, source_rewards=rewards, terminal=terminal, initial=initial,
+                   gamma=gamma, combination=combination, max_steps=max_steps, name=name)
 
 
 class ProblemEnv(gymnasium.Env):

@@ -6,11 +6,13 @@ import json
 import warnings
 import zipfile
 
+import gymnasium
 import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import qmanip as qm
 from qmanip.cli import main
+from qmanip.gym import from_gymnasium
 from brute import make_problem
 
 BASE = make_problem(np.random.default_rng(0), 5, 3, 2, 2, 0.9, 1).to_arrays()
@@ -154,3 +156,83 @@ def test_cli_exits_2_and_writes_nothing(tmp_path_factory, data, command):
     else:
         assert code == 2 and not out.exists()
     assert not [p for p in d.iterdir() if p.name.startswith(".")], "a temporary file was left behind"
+
+
+# --------------------------------------------------------------------------------------
+# Malformed toy-text models for from_gymnasium: always a ProblemError naming the place
+# --------------------------------------------------------------------------------------
+def _toy_model(S=4, A=2):
+    """A valid ``P`` on ``S`` states; the last state is entered with terminated=True."""
+    rng = np.random.default_rng(3)
+    P = {}
+    for s in range(S):
+        P[s] = {}
+        for a in range(A):
+            if s == S - 1:
+                P[s][a] = [(1.0, s, 0.0, True)]
+                continue
+            succ = rng.choice(S, size=2, replace=False)
+            P[s][a] = [(0.5, int(j), float(rng.standard_normal()), bool(j == S - 1)) for j in succ]
+    return P
+
+
+def _toy_env(P, S=4, A=2):
+    class Toy(gymnasium.Env):
+        observation_space = gymnasium.spaces.Discrete(S)
+        action_space = gymnasium.spaces.Discrete(A)
+
+    Toy.P = P
+    Toy.initial_state_distrib = np.eye(S)[0]
+    return Toy()
+
+
+BAD_PROBS = [np.nan, np.inf, -np.inf, -0.5, 1.5, "p", None, 1j]
+BAD_STATES = [-1, 4, 1.0, "1", None, True, np.float64(2.0), 10**30]
+BAD_REWARDS = [np.nan, np.inf, -np.inf, "r", None, 1j]
+
+
+@st.composite
+def broken_model(draw):
+    P = _toy_model()
+    s = draw(st.integers(0, 2))  # a non-terminal state
+    a = draw(st.integers(0, 1))
+    kind = draw(st.sampled_from(["row", "action", "entries", "arity", "prob", "state", "reward", "sum", "empty"]))
+    entries = P[s][a]
+    i = draw(st.integers(0, len(entries) - 1))
+    p, s2, r, done = entries[i]
+    if kind == "row":
+        P[s] = draw(st.sampled_from([None, [], "row", 3, [entries]]))
+    elif kind == "action":
+        del P[s][a]
+    elif kind == "entries":
+        P[s][a] = draw(st.sampled_from([None, 1.0, "entries", {0: entries[0]}]))
+    elif kind == "arity":
+        entries[i] = draw(st.sampled_from([(p, s2), (p,), (), p, None]))
+    elif kind == "prob":
+        entries[i] = (draw(st.sampled_from(BAD_PROBS)), s2, r, done)
+    elif kind == "state":
+        entries[i] = (p, draw(st.sampled_from(BAD_STATES)), r, done)
+    elif kind == "reward":
+        entries[i] = (p, s2, draw(st.sampled_from(BAD_REWARDS)), done)
+    elif kind == "sum":
+        entries[i] = (draw(st.sampled_from([0.1, 0.9, 0.75])), s2, r, done)
+    else:
+        P[s][a] = []
+    return P, kind
+
+
+@settings(max_examples=600, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(broken_model())
+def test_from_gymnasium_malformed_models_raise_problem_error(case):
+    P, kind = case
+    try:
+        from_gymnasium(_toy_env(P), gamma=0.9)
+    except qm.ProblemError as exc:
+        assert "env.P[" in str(exc) or kind in ("reward", "sum", "empty"), (kind, str(exc))
+    else:
+        raise AssertionError(f"{kind}: a malformed model was accepted")
+
+
+def test_from_gymnasium_the_unbroken_model_is_accepted():
+    p = from_gymnasium(_toy_env(_toy_model()), gamma=0.9)
+    assert p.terminal.tolist() == [False, False, False, True]

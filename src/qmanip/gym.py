@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import gymnasium
@@ -34,6 +35,13 @@ def _max_episode_steps(env) -> int | None:
     return None
 
 
+def _index(x) -> int:
+    """A state index: an integer (Python or NumPy), not a float or bool."""
+    if isinstance(x, (bool, np.bool_)) or not isinstance(x, (int, np.integer)):
+        raise TypeError(f"state index {x!r}")
+    return int(x)
+
+
 def _merged_model(P, S: int, A: int):
     """Per ``(s, a)`` the merged successors ``{s': [prob, prob * reward]}`` of ``env.P`` (entry
     order kept, so sums round as a dense accumulation would), the states entered by a
@@ -43,19 +51,21 @@ def _merged_model(P, S: int, A: int):
     live_next = [set() for _ in range(S)]
     for s in range(S):
         row = P.get(s)
-        if row is None:
-            raise ProblemError(f"env.P[{s}]: missing")
+        if not isinstance(row, Mapping):
+            raise ProblemError(f"env.P[{s}]: expected a dict of actions, got {type(row).__name__}")
         for a in range(A):
             entries = row.get(a)
-            if entries is None:
-                raise ProblemError(f"env.P[{s}][{a}]: missing")
+            if not isinstance(entries, (Sequence, np.ndarray)) or isinstance(entries, (str, bytes)):
+                raise ProblemError(f"env.P[{s}][{a}]: expected a list of (prob, next_state, reward, terminated), "
+                                   f"got {type(entries).__name__}")
             merged: dict[int, list[float]] = {}
             for i, entry in enumerate(entries):
                 try:
                     p, s2, r, done = entry[:4]
-                    p, s2, r = float(p), int(s2), float(r)
-                except (TypeError, ValueError) as exc:
-                    raise ProblemError(f"env.P[{s}][{a}][{i}]: expected (prob, next_state, reward, terminated)") from exc
+                    p, s2, r, done = float(p), _index(s2), float(r), bool(done)
+                except (TypeError, ValueError, OverflowError) as exc:
+                    raise ProblemError(f"env.P[{s}][{a}][{i}]: expected (prob, next_state, reward, terminated), "
+                                       f"got {entry!r:.80}") from exc
                 if not 0 <= s2 < S:
                     raise ProblemError(f"env.P[{s}][{a}][{i}]: next state {s2} out of range 0..{S - 1}")
                 if not 0.0 <= p <= 1.0:

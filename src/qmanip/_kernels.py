@@ -417,8 +417,20 @@ def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shi
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
+    if ub0.size * 8 < HUGE_PAGE_BYTES:
+        return _interval_alloc_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo,
+                                    r_hi, monotone, tol, max_sweeps, nchunks, ub0, lb0)
     return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
                           monotone, tol, max_sweeps, nchunks, *_bound_buffers(ub0, lb0))
+
+
+@njit(cache=True)
+def _interval_alloc_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                         monotone, tol, max_sweeps, nchunks, ub0, lb0):
+    S, A = ub0.shape
+    return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                          monotone, tol, max_sweeps, nchunks, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
+                          np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
 
 
 @njit(cache=True)

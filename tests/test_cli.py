@@ -75,3 +75,23 @@ def test_demo_runs(capsys):
     assert main(["demo"]) == 0
     out = capsys.readouterr().out
     assert "M-Q-M" in out and "contain the exact Q*: yes" in out and "NO" not in out
+
+
+@pytest.mark.parametrize("cmd", [["solve"], ["bounds", "--method", "mqm"], ["bounds", "--method", "imqm"]])
+def test_progress_display_leaves_stdout_and_results_alone(pfile, tmp_path, capsys, monkeypatch, cmd):
+    import qmanip.cli as cli
+
+    p, f = pfile
+    results = []
+    for threshold, extra in ((10**12, []), (0, []), (0, ["--no-progress"])):
+        monkeypatch.setattr(cli, "PROGRESS_SLOTS", threshold)
+        out = tmp_path / f"r{threshold}{len(extra)}.npz"
+        assert main([cmd[0], str(f), *cmd[1:], "--json", "--out", str(out), *extra]) == 0
+        js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        js.pop("seconds", None), js.pop("out", None)
+        with np.load(out, allow_pickle=False) as z:
+            results.append((js, {k: z[k] for k in z.files if k != "seconds"}))
+    for js, arrays in results[1:]:
+        assert js == results[0][0]
+        for k, v in arrays.items():
+            np.testing.assert_array_equal(v, results[0][1][k])

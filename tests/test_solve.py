@@ -71,3 +71,36 @@ def test_bad_arguments():
         qm.evaluate_policy(p, np.full(4, 7))
     with pytest.raises(ValueError, match="method"):
         qm.evaluate_policy(p, np.zeros(4, int), method="magic")
+
+
+def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
+    from qmanip import _kernels
+
+    monkeypatch.setattr(_kernels, "PROGRESS_SLOTS", 50)  # a report every sweep or two
+    p = make_problem(np.random.default_rng(11), 20, 3, 3, 2, 0.9, 2)
+    calls = []
+
+    def progress(stage, sweeps, change):
+        calls.append((stage, sweeps, change))
+
+    a = qm.value_iteration(p)
+    b = qm.value_iteration(p, progress=progress)
+    np.testing.assert_array_equal(a.q, b.q)
+    assert (a.sweeps, a.error) == (b.sweeps, b.error)
+    stages = [c[0] for c in calls]
+    assert set(stages) == {"value iteration"} and calls[-1][1] == b.sweeps
+    assert [c[1] for c in calls] == sorted(c[1] for c in calls)
+
+    calls.clear()
+    plain, (shown, trace) = qm.mqm_bounds(p, trace=True), qm.mqm_bounds(p, trace=True, progress=progress)
+    np.testing.assert_array_equal(plain[0].ub, shown.ub)
+    np.testing.assert_array_equal(plain[0].lb, shown.lb)
+    np.testing.assert_array_equal(plain[1], trace)
+    assert plain[0].iterations == shown.iterations and plain[0].margin == shown.margin
+    stages = list(dict.fromkeys(c[0] for c in calls))
+    assert stages == ["source 1/2: Q* and Q^mu", "source 2/2: Q* and Q^mu", "M-Q-M"]
+    assert calls[-1] == ("M-Q-M", shown.iterations, shown.residual)
+    calls.clear()
+    q = qm.qm_bounds(p, progress=progress)
+    np.testing.assert_array_equal(q.ub, qm.qm_bounds(p).ub)
+    assert {c[0] for c in calls} == {"Q-M"} and len(calls) > 1

@@ -27,6 +27,34 @@ HUGE_PAGE_BYTES = 1 << 22
 PARALLEL_SLOTS = 200_000
 
 
+#: With a progress callback, each compiled call runs about this many slot updates
+#: (at least one sweep) before reporting.
+PROGRESS_SLOTS = 20_000_000
+
+
+def _chunked(run, bufs, max_sweeps, tol, slots, progress, trace=None):
+    """Drive a restartable compiled loop in chunks of sweeps, calling ``progress(sweeps, change)``
+    after each chunk. ``run(bufs, n, trace)`` runs up to ``n`` sweeps from ``bufs[0]``
+    (``bufs[1]`` is the other buffer of each pair) and returns ``(latest..., sweeps, changes...)``
+    with one latest array per buffer pair. The sweeps are the same as in one call."""
+    step = max(1, PROGRESS_SLOTS // max(slots, 1))
+    done = 0
+    while True:
+        n = min(step, max_sweeps - done)
+        tr = trace[done:] if trace is not None else None
+        out = run(bufs, n, tr)
+        latest = out[:len(bufs[0])]
+        sweeps, changes = out[len(bufs[0])], out[len(bufs[0]) + 1:]
+        done += sweeps
+        # the other half of each pair is whichever buffer the latest iterate is not
+        bufs = ([x for x in latest],
+                [b if x.ctypes.data == a.ctypes.data else a for x, a, b in zip(latest, bufs[0], bufs[1])])
+        change = max(changes)
+        progress(done, change)
+        if change <= tol or done >= max_sweeps or sweeps < n:
+            return (*latest, done, *changes)
+
+
 def chunks_for(S: int, A: int, K: int) -> int:
     """Number of state chunks for the parallel sweeps (1 means serial)."""
     if S * A * K < PARALLEL_SLOTS:
@@ -82,12 +110,27 @@ def _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_
     return changes.max()
 
 
-def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol, max_sweeps, nchunks):
+def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol, max_sweeps, nchunks,
+                   progress=None):
     """Iterate the expectation backup from ``q0`` until the sup-norm change is ``<= tol``.
 
+    ``progress(sweeps, change)``, if given, is called every few sweeps.
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
+    if progress is not None:
+        q_in = np.array(q0, dtype=np.float64)
+        v = np.zeros(S), np.empty(S)
+        last_gv = [v[0]]
+
+        def run(bufs, n, _):
+            q, gv, sweeps, change = _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol,
+                                                 n, nchunks, bufs[0][0], v[0], bufs[1][0], v[1])
+            last_gv[0] = gv
+            return q, sweeps, change
+        q, sweeps, change = _chunked(run, ([q_in], [np.empty_like(q_in)]), max_sweeps, tol, next_state.size,
+                                     progress)
+        return q, last_gv[0].copy(), sweeps, change
     if S * A * 8 < HUGE_PAGE_BYTES:
         return _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps,
                                   nchunks, np.asarray(q0, dtype=np.float64))
@@ -223,15 +266,24 @@ def _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb
 
 
 def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-                  ub0, lb0, tol, max_sweeps, nchunks, trace):
+                  ub0, lb0, tol, max_sweeps, nchunks, trace, progress=None):
     """Iterate the Q-M (``monotone=False``) or M-Q-M (``monotone=True``) operators.
 
     UB backs up ``max_k [R + ub_shift + gamma V_UB(s')]`` and LB
     ``min_k [R + lb_shift + gamma V_LB(s')]`` over reachable slots; M-Q-M also clamps
     by the previous iterate. Stops when the sup-norm change is ``<= tol``. ``trace``
-    (length ``max_sweeps`` or 0) receives the change of every sweep.
+    (length ``max_sweeps`` or 0) receives the change of every sweep; ``progress(sweeps, change)``,
+    if given, is called every few sweeps.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
+    if progress is not None:
+        b = _bound_buffers(ub0, lb0)
+        v = b[2], b[5]
+
+        def run(bufs, n, tr):
+            return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, n,
+                               nchunks, tr, bufs[0][0], bufs[0][1], v[0], bufs[1][0], bufs[1][1], v[1])
+        return _chunked(run, ([b[0], b[1]], [b[3], b[4]]), max_sweeps, tol, next_state.size, progress, trace)
     if ub0.size * 8 < HUGE_PAGE_BYTES:  # small: allocate inside numba (fewer arguments to dispatch)
         return _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol,
                                  max_sweeps, nchunks, trace, ub0, lb0)
@@ -517,10 +569,19 @@ def _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
     return cps.max(), cms.max()
 
 
-def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
+def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks, progress=None):
     """Value iteration of ``reward`` and of ``-reward`` together, from 0, until both sweeps
-    change Q by ``<= tol``. Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
+    change Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
+    Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
     S, A, K = next_state.shape
+    if progress is not None:
+        v = np.zeros((S, 2)), np.empty((S, 2))
+
+        def run(bufs, n, _):
+            return _pm_loop(next_state, prob, reward, terminal, gamma, tol, n, nchunks, bufs[0][0], v[0],
+                            bufs[1][0], v[1])
+        return _chunked(run, ([np.zeros((2, S, A))], [np.empty((2, S, A))]), max_sweeps, tol, next_state.size,
+                        progress)
     if S * A * 8 < HUGE_PAGE_BYTES:
         return _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks)
     return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
@@ -537,6 +598,13 @@ def _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, n
 @njit(cache=True)
 def _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
     S = next_state.shape[0]
+    for s in range(S):  # gamma * V of the start (restartable from any q_in)
+        if terminal[s]:
+            v_in[s, 0] = 0.0
+            v_in[s, 1] = 0.0
+        else:
+            v_in[s, 0] = gamma * q_in[0, s].max()
+            v_in[s, 1] = gamma * q_in[1, s].max()
     cp = np.inf
     cm = np.inf
     sweeps = 0

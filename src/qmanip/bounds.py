@@ -26,7 +26,7 @@ from . import _kernels
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
 from .problem import Problem
-from .solve import DEFAULT_TOL, Variants, rounding_allowance, source_variants
+from .solve import DEFAULT_TOL, Variants, _stage, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts", "METHODS"]
 
@@ -111,7 +111,7 @@ def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float,
 
 
 def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: float = DEFAULT_TOL,
-                   noise_horizon: str = "infinite") -> tuple[np.ndarray, np.ndarray, float, bool]:
+                   noise_horizon: str = "infinite", progress=None) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """M-Q-M start from the sources' Q-variants (paper, "Initializing the Bounds").
 
     Linear ``sum_i c_i R_i``: ``UB0 = sum_i c_i X_i`` and
@@ -121,13 +121,14 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     Noisy: shifted by ``high * h`` and ``low * h``.
 
     Returns ``(ub0, lb0, margin, sound)``; ``margin`` (already applied) bounds the error
-    of the start that comes from the source value iterations.
+    of the start that comes from the source value iterations (``progress`` as
+    :func:`qmanip.solve.source_variants`).
     """
     comb = problem.combination
     base = comb.base if isinstance(comb, Noisy) else comb
     linear = isinstance(base, Linear)
     if variants is None:
-        variants = source_variants(problem, tol=tol, absolute=not linear)
+        variants = source_variants(problem, tol=tol, absolute=not linear, progress=progress)
     n = problem.n_sources
     if variants.q_star.shape != (n, problem.S, problem.A):
         raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
@@ -160,7 +161,8 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     return ub0, lb0, margin, sound
 
 
-def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, intervals=None):
+def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, intervals=None, progress=None):
+    stage = ("interval " if intervals is not None else "") + ("M-Q-M" if monotone else "Q-M")
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
     if intervals is not None:
@@ -168,12 +170,14 @@ def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, interval
             problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi, problem.target_reward,
             problem.terminal, problem.gamma, float(high), float(low), float(intervals.r_lo), float(intervals.r_hi),
             bool(monotone), ub0, lb0, float(tol), int(max_sweeps), _kernels.chunks_for(S, A, K))
+        if progress is not None:  # the interval sweeps report once, at the end
+            progress(stage, int(sweeps), float(change))
         return ub, lb, int(sweeps), float(change), np.zeros(0)
     tr = np.zeros(max_sweeps if trace else 0)
     ub, lb, sweeps, change = _kernels.bound_iterate(
         problem.next_state, lite, problem.target_reward, problem.terminal, problem.gamma,
         float(high), float(low), bool(monotone), ub0, lb0, float(tol), int(max_sweeps),
-        _kernels.chunks_for(S, A, K), tr)
+        _kernels.chunks_for(S, A, K), tr, _stage(progress, stage))
     return ub, lb, int(sweeps), float(change), tr[:sweeps]
 
 
@@ -187,14 +191,16 @@ def _check(tol, max_sweeps):
 
 
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
-              lite_model: np.ndarray | None = None, allow_unknown: bool = False, intervals=None) -> Bounds:
+              lite_model: np.ndarray | None = None, allow_unknown: bool = False, intervals=None,
+              progress=None) -> Bounds:
     """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
 
     ``start`` ``(ub0, lb0)`` may be anything finite (default ``R_max/(1-gamma)`` and
     ``R_min/(1-gamma)`` of the target reward over reachable slots, noise included).
     Sound for every combination, since Q-M reads only the target reward. A custom
     ``lite_model`` (bool ``(S, A, K)``) replaces ``prob > 0``; with ``allow_unknown`` a pair
-    with no known successor keeps its start bounds.
+    with no known successor keeps its start bounds. ``progress(stage, sweeps, change)``, if
+    given, is called every few sweeps; the bounds are the same with or without it.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
@@ -207,7 +213,8 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
         lb0 = np.full((problem.S, problem.A), (r.min() + low) / (1 - g))
     else:
         ub0, lb0 = _start(problem, start)
-    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals)
+    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals,
+                                         progress)
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
     terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
     margin = g * change / (1 - g) + rounding_allowance(scale, terms, g)
@@ -221,7 +228,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
-               trace: bool = False, intervals=None) -> Bounds | tuple[Bounds, np.ndarray]:
+               trace: bool = False, intervals=None, progress=None) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
@@ -229,6 +236,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     factor, which does not bound the infinite-horizon Q* (``sound=False``).
     ``lite_model``/``allow_unknown``/``intervals`` as :func:`qm_bounds` (interval M-Q-M is
     method ``"imqm"``). With ``trace=True`` also returns the change of every sweep.
+    ``progress(stage, sweeps, change)``, if given, is called every few sweeps of the source
+    value iterations and of M-Q-M; the bounds are the same with or without it.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
@@ -241,14 +250,16 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
         ub0, lb0 = _start(problem, start)
         margin0, sound = 0.0, True
     else:
-        ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon)
+        ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,
+                                                  progress=progress)
         if not sound:
             why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
                    if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
                    else "the episode noise horizon does not bound the infinite-horizon Q*")
             warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
                           ApproximateBoundsWarning, stacklevel=2)
-    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals)
+    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals,
+                                          progress)
     terms = 2 if intervals is None else problem.K + 1
     rounding = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, problem.gamma)
     live = (~problem.terminal)[:, None]

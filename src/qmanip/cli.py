@@ -24,9 +24,56 @@ from .solve import DEFAULT_TOL, source_variants, value_iteration
 
 EXIT_USAGE = 2
 
+#: ``solve`` and ``bounds`` show a sweep progress bar from this many slots up (a few seconds of work).
+PROGRESS_SLOTS = 10_000_000
+
 
 class UsageError(Exception):
     """A bad command-line input (exit status 2)."""
+
+
+class _SweepBar:
+    """A rich progress display (on stderr) for long value iterations and bound sweeps: one
+    line per stage with its sweeps, last change and elapsed time. Used as
+    ``progress(stage, sweeps, change)``; does nothing unless enabled."""
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.tasks: dict[str, int] = {}
+        self.p = None
+
+    def __enter__(self):
+        if self.enabled:
+            from rich.console import Console
+            from rich.progress import Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+
+            self.p = Progress(SpinnerColumn(), TextColumn("{task.description}"),
+                              TextColumn("sweep {task.fields[sweeps]:>6}  change {task.fields[change]:.2e}"),
+                              TimeElapsedColumn(), console=Console(stderr=True))
+            self.p.start()
+        return self
+
+    def __call__(self, stage: str, sweeps: int, change: float) -> None:
+        if self.p is None:
+            return
+        if stage not in self.tasks:
+            if self.tasks:  # the previous stage is done: freeze its clock
+                self.p.stop_task(list(self.tasks.values())[-1])
+            self.tasks[stage] = self.p.add_task(stage, total=None, sweeps=0, change=float("inf"))
+        self.p.update(self.tasks[stage], sweeps=sweeps, change=change)
+
+    def __exit__(self, *exc):
+        if self.p is not None:
+            self.p.stop()
+        return False
+
+    @property
+    def callback(self):
+        return self if self.enabled else None
+
+
+def _bar(args, problem) -> _SweepBar:
+    return _SweepBar(not args.no_progress and problem.next_state.size >= PROGRESS_SLOTS)
 
 
 def _write_npz(path: str, **arrays) -> None:
@@ -77,8 +124,9 @@ def _int_at_least(lo: int):
 # ---------------------------------------------------------------------------------------
 def cmd_solve(args) -> int:
     problem = Problem.load(args.problem)
-    target = value_iteration(problem, tol=args.tol)
-    var = source_variants(problem, tol=args.tol)
+    with _bar(args, problem) as bar:
+        target = value_iteration(problem, tol=args.tol, progress=bar.callback)
+        var = source_variants(problem, tol=args.tol, progress=bar.callback)
     error = max(target.error, float(var.error_star.max()), float(var.error_mu.max()))
     if args.out:
         _write_npz(args.out, q=target.q, q_star=var.q_star, q_mu=var.q_mu, error=np.float64(error),
@@ -115,7 +163,8 @@ def cmd_bounds(args) -> int:
         raise UsageError("--width: only for the interval methods iqm and imqm")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
-        b = compute_bounds(problem, args.method, tol=args.tol, **kw)
+        with _bar(args, problem) as bar:
+            b = compute_bounds(problem, args.method, tol=args.tol, progress=bar.callback, **kw)
     for w in caught:
         print(f"qmanip: warning: {w.message}", file=sys.stderr)
     pr = prune(problem, b, args.delta)
@@ -278,6 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="Q.npz", help="write q (S, A), q_star and q_mu (n, S, A), error")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stop when a sweep changes Q by <= TOL (default %(default)g)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--no-progress", action="store_true",
+                   help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
     p.set_defaults(func=cmd_solve)
 
     p = sub.add_parser("bounds", help="Q-M or M-Q-M bounds of the target Q* and the pruned actions",
@@ -293,6 +344,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stopping tolerance of the sweeps (default %(default)g)")
     p.add_argument("--out", metavar="RESULT.npz", help="write ub, lb, keep, iterations, margin, sound, policy")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--no-progress", action="store_true",
+                   help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
     p.set_defaults(func=cmd_bounds)
 
     p = sub.add_parser("domains", help="list the built-in domains",

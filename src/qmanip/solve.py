@@ -72,6 +72,16 @@ def _abs_max(r: np.ndarray) -> float:
     return float(max(r.max(), -r.min())) if r.size else 0.0
 
 
+def _stage(progress, name: str):
+    """``progress(stage, sweeps, change)`` bound to one stage name, as the kernels' ``(sweeps, change)`` callback."""
+    return None if progress is None else (lambda n, c: progress(name, int(n), float(c)))
+
+
+def _relabel(progress, name: str):
+    """``progress`` with its stage name replaced by ``name``."""
+    return None if progress is None else (lambda _stage, n, c: progress(name, n, c))
+
+
 def _check_tol(tol: float) -> float:
     tol = float(tol)
     if not (tol > 0 and np.isfinite(tol)):
@@ -80,11 +90,12 @@ def _check_tol(tol: float) -> float:
 
 
 def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: float = DEFAULT_TOL,
-                    max_sweeps: int = 1_000_000, q0: np.ndarray | None = None) -> Solution:
+                    max_sweeps: int = 1_000_000, q0: np.ndarray | None = None, progress=None) -> Solution:
     """Q* of ``reward`` ``(S, A, K)`` (default: the target reward) under the true dynamics.
 
     Synchronous sweeps ``Q(s,a) <- sum_k p_k [R_k + gamma max_a' Q(s'_k, a')]`` from ``q0``
-    (default 0) until the change is ``<= tol``.
+    (default 0) until the change is ``<= tol``. ``progress(stage, sweeps, change)``, if
+    given, is called every few sweeps (the result is the same with or without it).
     """
     r = _reward(problem, reward)
     tol = _check_tol(tol)
@@ -92,7 +103,7 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
     q0 = np.zeros((S, A)) if q0 is None else np.array(q0, dtype=np.float64)
     q, gv, sweeps, change = _kernels.expect_iterate(
         problem.next_state, problem.prob, r, problem.terminal, problem.gamma, _NO_POLICY, False,
-        q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
+        q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K), _stage(progress, "value iteration"))
     g = problem.gamma
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
     err = g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)
@@ -127,14 +138,16 @@ class Variants:
 
 
 def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
-                max_sweeps: int = 1_000_000) -> tuple[Solution, Solution]:
+                max_sweeps: int = 1_000_000, progress=None, stage: str = "Q* and Q^mu") -> tuple[Solution, Solution]:
     """``(Q*_R, Q^mu_R)`` by one fused value iteration of ``R`` and ``-R`` (the slot arrays
-    are streamed once per sweep for both); each with its own proven error bound."""
+    are streamed once per sweep for both); each with its own proven error bound.
+    ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
     r = _reward(problem, reward)
     tol = _check_tol(tol)
     S, A, K = problem.next_state.shape
     q, sweeps, cp, cm = _kernels.pm_iterate(problem.next_state, problem.prob, r, problem.terminal, problem.gamma,
-                                           tol, int(max_sweeps), _kernels.chunks_for(S, A, K))
+                                           tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
+                                           _stage(progress, stage))
     g = problem.gamma
     rnd = rounding_allowance(_abs_max(r) / (1 - g), K, g)
     live = ~problem.terminal
@@ -146,15 +159,19 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
     return star, mu
 
 
-def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False) -> Variants:
-    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward."""
+def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
+                    progress=None) -> Variants:
+    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward.
+    ``progress(stage, sweeps, change)`` as :func:`value_iteration`, one stage per pass."""
     stars, mus, absq = [], [], []
-    for R in problem.source_rewards:
-        star, mu = star_and_mu(problem, R, tol=tol)
+    n = problem.n_sources
+    for i, R in enumerate(problem.source_rewards):
+        star, mu = star_and_mu(problem, R, tol=tol, progress=progress, stage=f"source {i + 1}/{n}: Q* and Q^mu")
         stars.append(star)
         mus.append(mu)
         if absolute:
-            absq.append(value_iteration(problem, np.abs(R), tol=tol))
+            absq.append(value_iteration(problem, np.abs(R), tol=tol,
+                                        progress=_relabel(progress, f"source {i + 1}/{n}: Q* of |R|")))
     stack = lambda sols: np.stack([x.q for x in sols])  # noqa: E731
     errs = lambda sols: np.array([x.error for x in sols])  # noqa: E731
     return Variants(

@@ -186,3 +186,28 @@ def test_lite_model_and_target_reward(base):
     assert base.lite_model.dtype == bool
     np.testing.assert_array_equal(base.lite_model, base.prob > 0)
     np.testing.assert_allclose(base.target_reward, base.source_rewards.sum(0))
+
+
+def test_load_reads_members_in_chunks_and_keeps_every_byte(tmp_path, base, monkeypatch):
+    import zipfile
+
+    from qmanip import problem as problem_module
+
+    monkeypatch.setattr(problem_module, "_READ_CHUNK", 7)  # many chunks, none aligned to an item
+    big = base.replace(name="chunked")
+    f = big.save(tmp_path / "c.npz")
+    for loaded in (qm.Problem.load(f), qm.Problem.from_npz_bytes(f.read_bytes())):
+        for k in ("next_state", "prob", "source_rewards", "terminal", "initial"):
+            np.testing.assert_array_equal(getattr(loaded, k), getattr(big, k))
+            assert getattr(loaded, k).dtype == getattr(big, k).dtype
+        assert loaded.name == "chunked" and loaded.gamma == big.gamma
+    # a member cut short inside the zip (sizes in the headers still agree) is a clean error
+    with zipfile.ZipFile(f) as zf:
+        members = {i.filename: zf.read(i) for i in zf.infolist()}
+    members["prob.npy"] = members["prob.npy"][:-3]
+    bad = tmp_path / "short.npz"
+    with zipfile.ZipFile(bad, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    with pytest.raises(qm.ProblemError, match="prob: header says"):
+        qm.Problem.load(bad)

@@ -96,6 +96,10 @@ def _scalar(value: Any, name: str) -> Any:
     return value
 
 
+#: Bytes read from an archive member at a time (the only transient copy while loading).
+_READ_CHUNK = 1 << 24
+
+
 def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, source: str) -> np.ndarray:
     """One ``.npy`` member, checked before any allocation: no pickles, sizes that add up."""
     with zf.open(info) as fh:
@@ -114,17 +118,25 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, source: 
         if count < 0 or expect != left:
             raise ProblemError(f"{name}: header says shape {shape} {dtype} ({expect} bytes) but the member holds "
                                f"{left} bytes in {source}")
-        buf = fh.read(expect)
-    if len(buf) != expect:
-        raise ProblemError(f"{name}: truncated in {source}")
-    arr = np.frombuffer(buf, dtype=dtype, count=count)
+        arr = np.empty(count, dtype=dtype)
+        if expect:
+            # straight into the array, a chunk at a time: no copy of the whole member in memory
+            raw = arr.view(np.uint8)
+            done = 0
+            while done < expect:
+                chunk = fh.read(min(_READ_CHUNK, expect - done))
+                if not chunk:
+                    raise ProblemError(f"{name}: truncated in {source}")
+                raw[done:done + len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
+                done += len(chunk)
     return arr.reshape(shape, order="F" if fortran else "C")
 
 
-def _read_npz(data: bytes, source: str) -> dict[str, np.ndarray]:
+def _read_npz(data, source: str) -> dict[str, np.ndarray]:
+    """The fields of a ``.npz`` archive given as bytes or as an open binary file."""
     fields: dict[str, np.ndarray] = {}
     try:
-        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+        with zipfile.ZipFile(io.BytesIO(data) if isinstance(data, (bytes, bytearray)) else data) as zf:
             members = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
             for name in _FIELDS:
                 if name not in members:
@@ -300,15 +312,19 @@ class Problem:
         if not path.is_file():
             raise ProblemError(f"{path}: no such file")
         try:
-            data = path.read_bytes()
+            with open(path, "rb") as fh:  # members are read straight into their arrays
+                return cls._from_npz(fh, fh.read(2) == b"PK" and fh.seek(0) == 0, str(path))
         except OSError as exc:
             raise ProblemError(f"{path}: cannot be read ({exc.strerror})") from exc
-        return cls.from_npz_bytes(data, source=str(path))
 
     @classmethod
     def from_npz_bytes(cls, data: bytes, source: str = "<bytes>") -> "Problem":
-        """Parse the bytes of a ``.npz`` Problem file (what :meth:`load` does after reading)."""
-        if not data.startswith(b"PK"):
+        """Parse the bytes of a ``.npz`` Problem file (what :meth:`load` does with a file)."""
+        return cls._from_npz(data, data.startswith(b"PK"), source)
+
+    @classmethod
+    def _from_npz(cls, data, is_zip: bool, source: str) -> "Problem":
+        if not is_zip:
             raise ProblemError(f"{source}: not an .npz archive")
         fields = _read_npz(data, source)
         for name in ("gamma", "max_steps", "name", "combination"):

@@ -104,3 +104,11 @@ def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
     q = qm.qm_bounds(p, progress=progress)
     np.testing.assert_array_equal(q.ub, qm.qm_bounds(p).ub)
     assert {c[0] for c in calls} == {"Q-M"} and len(calls) > 1
+
+
+def test_linear_policy_evaluation_refuses_a_dense_system_too_large():
+    p = qm.domains.make("random", S=30_000, A=2, K=2, seed=0)
+    with pytest.raises(ValueError, match="method: 'linear' builds a dense 30000 x 30000 system"):
+        qm.evaluate_policy(p, np.zeros(p.S, dtype=np.int64), method="linear")
+    sol = qm.evaluate_policy(p, np.zeros(p.S, dtype=np.int64))  # auto: iterative
+    assert sol.sweeps > 0

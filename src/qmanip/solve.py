@@ -199,6 +199,8 @@ def _policy_weights(problem: Problem, policy) -> np.ndarray:
 
 #: Up to this many states :func:`evaluate_policy` solves the linear system directly.
 DENSE_STATES = 3000
+#: ``method="linear"`` is refused above this many states (its dense system would be >= 3.2 GB).
+LINEAR_MAX_STATES = 20_000
 
 
 def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, *,
@@ -215,6 +217,9 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
     g = problem.gamma
     if method == "auto":
         method = "linear" if S <= DENSE_STATES else "iterative"
+    if method == "linear" and S > LINEAR_MAX_STATES:
+        raise ValueError(f"method: 'linear' builds a dense {S} x {S} system ({8 * S * S / 1e9:.3g} GB); "
+                         f"it is allowed up to {LINEAR_MAX_STATES:,} states, use 'iterative'")
     if method == "linear":
         live = ~problem.terminal
         coef = (w[:, :, None] * problem.prob) * live[:, None, None]  # (S, A, K)

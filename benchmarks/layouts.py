@@ -8,7 +8,7 @@ states into tiles of ``tile-pairs / A`` states, and sorts each tile's reachable 
 successor bucket (``2^bucket-bits`` states). Within a bucket the loads hit a small part of
 the table. Each slot carries its successor (int32), the index of its state-action pair in
 the tile (uint16) and its reward. The per-pair max / min go into a tile buffer that stays in
-L2, and a finishing pass applies the M-Q-M clamp, as in ``qmanip._kernels._bound_rows``.
+L2, and a finishing pass applies the M-Q-M clamp with the shipped sweep's own helpers.
 The script checks that both sweeps give bit-identical results, then prints the layout's
 build time and the median time of one sweep of each.
 """
@@ -91,13 +91,9 @@ def sorted_sweep(tile, start, succ, pair, rew, terminal, gamma, ub_shift, lb_shi
             buf[q, 0] = max(buf[q, 0], (r + ub_shift) + v_in[j, 0])
             buf[q, 1] = min(buf[q, 1], (r + lb_shift) + v_in[j, 1])
         change = 0.0
-        for s in range(lo, hi):
+        for s in range(lo, hi):  # finish as the shipped sweep does, with its helpers
             if terminal[s]:
-                for a in range(A):
-                    ub_out[s, a] = 0.0
-                    lb_out[s, a] = 0.0
-                v_out[s, 0] = 0.0
-                v_out[s, 1] = 0.0
+                _kernels._zero_state(s, ub_out, lb_out, v_out)
                 continue
             vu = -np.inf
             vl = -np.inf
@@ -108,14 +104,8 @@ def sorted_sweep(tile, start, succ, pair, rew, terminal, gamma, ub_shift, lb_shi
                 if u == -np.inf:
                     u = ub_in[s, a]
                     low = lb_in[s, a]
-                if monotone:
-                    u = min(u, ub_in[s, a])
-                    low = max(low, lb_in[s, a])
-                change = max(change, abs(u - ub_in[s, a]), abs(low - lb_in[s, a]))
-                ub_out[s, a] = u
-                lb_out[s, a] = low
-                vu = max(vu, u)
-                vl = max(vl, low)
+                change, vu, vl = _kernels._settle(u, low, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change,
+                                                  vu, vl)
             v_out[s, 0] = gamma * vu
             v_out[s, 1] = gamma * vl
         changes[t] = change

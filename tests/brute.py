@@ -6,6 +6,7 @@ Random problems are drawn by hypothesis strategies; each reference works on the 
 
 from __future__ import annotations
 
+import gymnasium
 import numpy as np
 from hypothesis import strategies as st
 
@@ -101,3 +102,15 @@ def linear_solve(p: Problem, R: np.ndarray, policy: np.ndarray):
 
 def optimal_actions(Q: np.ndarray, tol: float = 1e-10) -> np.ndarray:
     return Q >= Q.max(axis=1, keepdims=True) - tol
+
+
+class ToyText(gymnasium.Env):
+    """The least a toy-text environment offers ``from_gymnasium``: ``P[s][a] = [(p, s', r,
+    terminated), ...]`` (taken as given, malformed or not), Discrete spaces and
+    ``initial_state_distrib`` (default: state 0)."""
+
+    def __init__(self, P, S: int, A: int, initial=None):
+        self.observation_space = gymnasium.spaces.Discrete(S)
+        self.action_space = gymnasium.spaces.Discrete(A)
+        self.P = P
+        self.initial_state_distrib = np.eye(1, S, 0)[0] if initial is None else np.asarray(initial, dtype=float)

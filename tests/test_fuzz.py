@@ -6,14 +6,13 @@ import json
 import warnings
 import zipfile
 
-import gymnasium
 import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import qmanip as qm
 from qmanip.cli import main
 from qmanip.gym import from_gymnasium
-from brute import make_problem
+from brute import ToyText, make_problem
 
 BASE = make_problem(np.random.default_rng(0), 5, 3, 2, 2, 0.9, 1).to_arrays()
 FIELDS = list(BASE)
@@ -176,16 +175,6 @@ def _toy_model(S=4, A=2):
     return P
 
 
-def _toy_env(P, S=4, A=2):
-    class Toy(gymnasium.Env):
-        observation_space = gymnasium.spaces.Discrete(S)
-        action_space = gymnasium.spaces.Discrete(A)
-
-    Toy.P = P
-    Toy.initial_state_distrib = np.eye(S)[0]
-    return Toy()
-
-
 BAD_PROBS = [np.nan, np.inf, -np.inf, -0.5, 1.5, "p", None, 1j]
 BAD_STATES = [-1, 4, 1.0, "1", None, True, np.float64(2.0), 10**30]
 BAD_REWARDS = [np.nan, np.inf, -np.inf, "r", None, 1j]
@@ -226,7 +215,7 @@ def broken_model(draw):
 def test_from_gymnasium_malformed_models_raise_problem_error(case):
     P, kind = case
     try:
-        from_gymnasium(_toy_env(P), gamma=0.9)
+        from_gymnasium(ToyText(P, 4, 2), gamma=0.9)
     except qm.ProblemError as exc:
         assert "env.P[" in str(exc) or kind in ("reward", "sum", "empty"), (kind, str(exc))
     else:
@@ -234,5 +223,5 @@ def test_from_gymnasium_malformed_models_raise_problem_error(case):
 
 
 def test_from_gymnasium_the_unbroken_model_is_accepted():
-    p = from_gymnasium(_toy_env(_toy_model()), gamma=0.9)
+    p = from_gymnasium(ToyText(_toy_model(), 4, 2), gamma=0.9)
     assert p.terminal.tolist() == [False, False, False, True]

@@ -6,6 +6,7 @@ from gymnasium.utils.env_checker import check_env
 import qmanip as qm
 from qmanip import domains
 from qmanip.gym import ActionPruning, ProblemEnv, PrunedActionError, from_gymnasium
+from brute import ToyText
 
 
 def direct_vi(P, S, A, gamma, iters=3000):
@@ -54,14 +55,9 @@ def _reachable(P, initial):
 
 
 def test_from_gymnasium_merges_duplicates_and_weights_rewards():
-    class Toy(gymnasium.Env):
-        observation_space = gymnasium.spaces.Discrete(3)
-        action_space = gymnasium.spaces.Discrete(1)
-        P = {0: {0: [(0.25, 1, 1.0, False), (0.25, 1, 3.0, False), (0.5, 2, 10.0, True)]},
-             1: {0: [(1.0, 0, 0.0, False)]}, 2: {0: [(1.0, 2, 0.0, True)]}}
-        initial_state_distrib = np.array([1.0, 0, 0])
-
-    p = from_gymnasium(Toy(), gamma=0.5)
+    P = {0: {0: [(0.25, 1, 1.0, False), (0.25, 1, 3.0, False), (0.5, 2, 10.0, True)]},
+         1: {0: [(1.0, 0, 0.0, False)]}, 2: {0: [(1.0, 2, 0.0, True)]}}
+    p = from_gymnasium(ToyText(P, 3, 1), gamma=0.5)
     assert p.terminal.tolist() == [False, False, True]
     k = np.flatnonzero(p.next_state[0, 0] == 1)[0]
     assert p.prob[0, 0, k] == 0.5 and p.source_rewards[0, 0, 0, k] == 2.0
@@ -71,15 +67,10 @@ def test_from_gymnasium_errors():
     with pytest.raises(qm.ProblemError, match="toy-text model"):
         from_gymnasium(gymnasium.make("CartPole-v1"))
 
-    class Bad(gymnasium.Env):
-        observation_space = gymnasium.spaces.Discrete(2)
-        action_space = gymnasium.spaces.Discrete(1)
-        P = {0: {0: [(0.5, 1, 1.0, True), (0.5, 1, 0.0, False)]}, 1: {0: [(1.0, 0, 0.0, False)]}}
-        initial_state_distrib = np.array([1.0, 0.0])
-
+    bad = ToyText({0: {0: [(0.5, 1, 1.0, True), (0.5, 1, 0.0, False)]}, 1: {0: [(1.0, 0, 0.0, False)]}}, 2, 1)
     with pytest.raises(qm.ProblemError, match="entered with terminated=True"):
-        from_gymnasium(Bad())
-    assert from_gymnasium(Bad(), terminal=np.array([False, False])).terminal.sum() == 0
+        from_gymnasium(bad)
+    assert from_gymnasium(bad, terminal=np.array([False, False])).terminal.sum() == 0
 
 
 def test_problem_env_passes_check_env_and_is_seeded():
@@ -184,15 +175,7 @@ def _ring_env(S, A=4):
                 continue
             s2 = (s + a + 1) % S
             P[s][a] = [(0.8, s2, float(s == 0), s2 == S - 1), (0.2, s, 0.0, False)]
-
-    class Ring(gymnasium.Env):
-        observation_space = gymnasium.spaces.Discrete(S)
-        action_space = gymnasium.spaces.Discrete(A)
-
-    Ring.P = P
-    Ring.initial_state_distrib = np.zeros(S)
-    Ring.initial_state_distrib[0] = 1.0
-    return Ring()
+    return ToyText(P, S, A)
 
 
 def test_from_gymnasium_memory_follows_the_entries_not_s_squared():
@@ -226,11 +209,6 @@ def test_from_gymnasium_source_rewards_are_looked_up_per_successor():
 
 
 def test_from_gymnasium_rejects_a_bad_probability():
-    class Neg(gymnasium.Env):
-        observation_space = gymnasium.spaces.Discrete(2)
-        action_space = gymnasium.spaces.Discrete(1)
-        P = {0: {0: [(-0.5, 1, 0.0, False), (1.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, True)]}}
-        initial_state_distrib = np.array([1.0, 0.0])
-
+    neg = ToyText({0: {0: [(-0.5, 1, 0.0, False), (1.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, True)]}}, 2, 1)
     with pytest.raises(qm.ProblemError, match=r"env.P\[0\]\[0\]\[0\]: probability -0.5"):
-        from_gymnasium(Neg())
+        from_gymnasium(neg)

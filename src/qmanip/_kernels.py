@@ -32,27 +32,29 @@ PARALLEL_SLOTS = 200_000
 PROGRESS_SLOTS = 20_000_000
 
 
-def _chunked(run, bufs, max_sweeps, tol, slots, progress, trace=None):
-    """Drive a restartable compiled loop in chunks of sweeps, calling ``progress(sweeps, change)``
-    after each chunk. ``run(bufs, n, trace)`` runs up to ``n`` sweeps from ``bufs[0]``
-    (``bufs[1]`` is the other buffer of each pair) and returns ``(latest..., sweeps, changes...)``
-    with one latest array per buffer pair. The sweeps are the same as in one call."""
-    step = max(1, PROGRESS_SLOTS // max(slots, 1))
+def _chunked(run, pairs, max_sweeps, tol, slots, progress, trace=None):
+    """Drive a restartable compiled loop, in one call or, with ``progress``, in chunks of
+    sweeps with ``progress(sweeps, change)`` after each (the sweeps are the same either way).
+
+    ``pairs``: ``(current, spare)`` buffers, one pair per iterate. ``run(current, spare, n,
+    trace)`` runs up to ``n`` sweeps from ``current`` and returns ``(*latest, sweeps,
+    *changes)``, one latest array per pair (it is one of the pair's two buffers).
+    """
+    step = max_sweeps if progress is None else max(1, PROGRESS_SLOTS // max(slots, 1))
+    cur, spare = [a for a, _ in pairs], [b for _, b in pairs]
     done = 0
     while True:
         n = min(step, max_sweeps - done)
-        tr = trace[done:] if trace is not None else None
-        out = run(bufs, n, tr)
-        latest = out[:len(bufs[0])]
-        sweeps, changes = out[len(bufs[0])], out[len(bufs[0]) + 1:]
+        out = run(cur, spare, n, None if trace is None else trace[done:])
+        latest, sweeps, changes = out[:len(cur)], out[len(cur)], out[len(cur) + 1:]
         done += sweeps
-        # the other half of each pair is whichever buffer the latest iterate is not
-        bufs = ([x for x in latest],
-                [b if x.ctypes.data == a.ctypes.data else a for x, a, b in zip(latest, bufs[0], bufs[1])])
+        spare = [b if x.ctypes.data == a.ctypes.data else a for x, a, b in zip(latest, cur, spare)]
+        cur = list(latest)
         change = max(changes)
-        progress(done, change)
+        if progress is not None:
+            progress(done, change)
         if change <= tol or done >= max_sweeps or sweeps < n:
-            return (*latest, done, *changes)
+            return (*cur, done, *changes)
 
 
 def chunks_for(S: int, A: int, K: int) -> int:
@@ -118,26 +120,19 @@ def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
-    if progress is not None:
-        q_in = np.array(q0, dtype=np.float64)
-        v = np.zeros(S), np.empty(S)
-        last_gv = [v[0]]
-
-        def run(bufs, n, _):
-            q, gv, sweeps, change = _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol,
-                                                 n, nchunks, bufs[0][0], v[0], bufs[1][0], v[1])
-            last_gv[0] = gv
-            return q, sweeps, change
-        q, sweeps, change = _chunked(run, ([q_in], [np.empty_like(q_in)]), max_sweeps, tol, next_state.size,
-                                     progress)
-        return q, last_gv[0].copy(), sweeps, change
-    if S * A * 8 < HUGE_PAGE_BYTES:
+    if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
         return _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps,
                                   nchunks, np.asarray(q0, dtype=np.float64))
     q_in = np.array(q0, dtype=np.float64)
-    v_in = np.zeros(S)
-    return _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
-                        q_in, v_in, np.empty_like(q_in), np.empty_like(v_in))
+    v = np.zeros(S), np.empty(S)  # recomputed from q at the start of every call
+    last = {}
+
+    def run(cur, spare, n, _):
+        q, last["gv"], sweeps, change = _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy,
+                                                     tol, n, nchunks, cur[0], v[0], spare[0], v[1])
+        return q, sweeps, change
+    q, sweeps, change = _chunked(run, [(q_in, np.empty_like(q_in))], max_sweeps, tol, next_state.size, progress)
+    return q, last["gv"], sweeps, change
 
 
 @njit(cache=True)
@@ -183,11 +178,12 @@ def _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, 
 # Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
 # --------------------------------------------------------------------------------------
 def _bound_buffers(ub0, lb0):
-    """NumPy work tables for the bound iterations: ``ub``/``lb`` in and out ``(S, A)``, and the
-    interleaved ``gamma * V`` tables ``(S, 2)`` in and out."""
+    """NumPy work tables for the bound iterations: the ``(current, spare)`` pairs of ``ub`` and
+    ``lb`` ``(S, A)`` (current holds the start), and the two interleaved ``gamma * V`` tables
+    ``(S, 2)`` (recomputed from ``ub``/``lb`` at the start of every call)."""
     S, A = ub0.shape
-    return (np.array(ub0, dtype=np.float64), np.array(lb0, dtype=np.float64), np.zeros((S, 2)),
-            np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
+    pairs = [(np.array(ub0, dtype=np.float64), np.empty((S, A))), (np.array(lb0, dtype=np.float64), np.empty((S, A)))]
+    return pairs, (np.zeros((S, 2)), np.empty((S, 2)))
 
 
 @njit(cache=True)
@@ -208,6 +204,28 @@ def _bound_start(ub, lb, v, terminal, gamma):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
+def _zero_state(s, ub_out, lb_out, v_out):
+    """A terminal state's row of a bound sweep: bounds and values exactly 0."""
+    for a in range(ub_out.shape[1]):
+        ub_out[s, a] = 0.0
+        lb_out[s, a] = 0.0
+    v_out[s, 0] = 0.0
+    v_out[s, 1] = 0.0
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl):
+    """Store one pair's backed-up bounds (M-Q-M clamps them by the previous iterate); returns
+    the sweep's running ``change`` and the state's running ``max_a`` of both bounds."""
+    if monotone:
+        u = min(u, ub_in[s, a])
+        l = max(l, lb_in[s, a])
+    ub_out[s, a] = u
+    lb_out[s, a] = l
+    return max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a])), max(vu, u), max(vl, l)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
 def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
                 ub_in, lb_in, v_in, ub_out, lb_out, v_out):
     # v_in / v_out: (S, 2) gamma * V of the upper and lower bound, interleaved so that one
@@ -217,11 +235,7 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
     change = 0.0
     for s in range(lo, hi):
         if terminal[s]:
-            for a in range(A):
-                ub_out[s, a] = 0.0
-                lb_out[s, a] = 0.0
-            v_out[s, 0] = 0.0
-            v_out[s, 1] = 0.0
+            _zero_state(s, ub_out, lb_out, v_out)
             continue
         vu = -np.inf
         vl = -np.inf
@@ -240,14 +254,7 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
             if u == -np.inf:  # no known successor (estimated lite models): keep the start
                 u = ub_in[s, a]
                 l = lb_in[s, a]
-            if monotone:
-                u = min(u, ub_in[s, a])
-                l = max(l, lb_in[s, a])
-            change = max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
-            ub_out[s, a] = u
-            lb_out[s, a] = l
-            vu = max(vu, u)
-            vl = max(vl, l)
+            change, vu, vl = _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
         v_out[s, 0] = gamma * vu
         v_out[s, 1] = gamma * vl
     return change
@@ -276,19 +283,15 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     if given, is called every few sweeps.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    if progress is not None:
-        b = _bound_buffers(ub0, lb0)
-        v = b[2], b[5]
-
-        def run(bufs, n, tr):
-            return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, n,
-                               nchunks, tr, bufs[0][0], bufs[0][1], v[0], bufs[1][0], bufs[1][1], v[1])
-        return _chunked(run, ([b[0], b[1]], [b[3], b[4]]), max_sweeps, tol, next_state.size, progress, trace)
-    if ub0.size * 8 < HUGE_PAGE_BYTES:  # small: allocate inside numba (fewer arguments to dispatch)
+    if progress is None and ub0.size * 8 < HUGE_PAGE_BYTES:  # small: allocate inside numba (shorter dispatch)
         return _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol,
                                  max_sweeps, nchunks, trace, ub0, lb0)
-    return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
-                       nchunks, trace, *_bound_buffers(ub0, lb0))
+    pairs, v = _bound_buffers(ub0, lb0)
+
+    def run(cur, spare, n, tr):
+        return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, n,
+                           nchunks, tr, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
+    return _chunked(run, pairs, max_sweeps, tol, next_state.size, progress, trace)
 
 
 @njit(cache=True)
@@ -398,11 +401,7 @@ def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gam
     change = 0.0
     for s in range(lo_s, hi_s):
         if terminal[s]:
-            for a in range(A):
-                ub_out[s, a] = 0.0
-                lb_out[s, a] = 0.0
-            v_out[s, 0] = 0.0
-            v_out[s, 1] = 0.0
+            _zero_state(s, ub_out, lb_out, v_out)
             continue
         vu = -np.inf
         vl = -np.inf
@@ -438,14 +437,7 @@ def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gam
                 rest = 1.0 - mass
                 u = base_u + _greedy_mass(bu, w, order, n, rest, True)
                 l = base_l + _greedy_mass(bl, w, order, n, rest, False)
-            if monotone:
-                u = min(u, ub_in[s, a])
-                l = max(l, lb_in[s, a])
-            change = max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a]))
-            ub_out[s, a] = u
-            lb_out[s, a] = l
-            vu = max(vu, u)
-            vl = max(vl, l)
+            change, vu, vl = _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
         v_out[s, 0] = gamma * vu
         v_out[s, 1] = gamma * vl
     return change
@@ -464,16 +456,21 @@ def _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, 
 
 
 def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                     monotone, ub0, lb0, tol, max_sweeps, nchunks):
-    """Interval Q-M (``monotone=False``) or M-Q-M sweeps until the change is ``<= tol``.
+                     monotone, ub0, lb0, tol, max_sweeps, nchunks, progress=None):
+    """Interval Q-M (``monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
+    ``progress(sweeps, change)``, if given, is called every few sweeps.
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    if ub0.size * 8 < HUGE_PAGE_BYTES:
+    if progress is None and ub0.size * 8 < HUGE_PAGE_BYTES:
         return _interval_alloc_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo,
                                     r_hi, monotone, tol, max_sweeps, nchunks, ub0, lb0)
-    return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                          monotone, tol, max_sweeps, nchunks, *_bound_buffers(ub0, lb0))
+    pairs, v = _bound_buffers(ub0, lb0)
+
+    def run(cur, spare, n, _):
+        return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
+                              monotone, tol, n, nchunks, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
+    return _chunked(run, pairs, max_sweeps, tol, next_state.size, progress)
 
 
 @njit(cache=True)
@@ -574,18 +571,13 @@ def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchun
     change Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
     Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
     S, A, K = next_state.shape
-    if progress is not None:
-        v = np.zeros((S, 2)), np.empty((S, 2))
-
-        def run(bufs, n, _):
-            return _pm_loop(next_state, prob, reward, terminal, gamma, tol, n, nchunks, bufs[0][0], v[0],
-                            bufs[1][0], v[1])
-        return _chunked(run, ([np.zeros((2, S, A))], [np.empty((2, S, A))]), max_sweeps, tol, next_state.size,
-                        progress)
-    if S * A * 8 < HUGE_PAGE_BYTES:
+    if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
         return _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks)
-    return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
-                    np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)), np.empty((S, 2)))
+    v = np.zeros((S, 2)), np.empty((S, 2))  # recomputed from q at the start of every call
+
+    def run(cur, spare, n, _):
+        return _pm_loop(next_state, prob, reward, terminal, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
+    return _chunked(run, [(np.zeros((2, S, A)), np.empty((2, S, A)))], max_sweeps, tol, next_state.size, progress)
 
 
 @njit(cache=True)

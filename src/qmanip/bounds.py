@@ -169,9 +169,8 @@ def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, interval
         ub, lb, sweeps, change = _kernels.interval_iterate(
             problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi, problem.target_reward,
             problem.terminal, problem.gamma, float(high), float(low), float(intervals.r_lo), float(intervals.r_hi),
-            bool(monotone), ub0, lb0, float(tol), int(max_sweeps), _kernels.chunks_for(S, A, K))
-        if progress is not None:  # the interval sweeps report once, at the end
-            progress(stage, int(sweeps), float(change))
+            bool(monotone), ub0, lb0, float(tol), int(max_sweeps), _kernels.chunks_for(S, A, K),
+            _stage(progress, stage))
         return ub, lb, int(sweeps), float(change), np.zeros(0)
     tr = np.zeros(max_sweeps if trace else 0)
     ub, lb, sweeps, change = _kernels.bound_iterate(

@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts
-from .learn.loop import _sample, _uniform, cumulative, rng_states
+from .learn.loop import _advance, _sample, _uniform, cumulative, rng_states
 from .problem import Problem
 from .prune import Pruning, prune
 from .solve import Variants
@@ -63,14 +63,8 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps
             vneg = qneg[s2].max()
         qmax[s, a] += alpha * (r + gamma * vmax - qmax[s, a])
         qneg[s, a] += alpha * (-r + gamma * vneg - qneg[s, a])
-        t_ep += 1
-        if terminal[s2] or t_ep >= horizon:
-            ep += 1
-            eps = max(eps_min, eps * eps_decay)
-            s = _sample(init_cum, _uniform(st))
-            t_ep = 0
-        else:
-            s = s2
+        s, t_ep, eps, ended = _advance(s2, terminal[s2], t_ep, horizon, eps, eps_min, eps_decay, init_cum, st)
+        ep += ended
     return qmax, -qneg, seen
 
 

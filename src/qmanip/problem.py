@@ -132,11 +132,11 @@ def _read_member(zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, source: 
     return arr.reshape(shape, order="F" if fortran else "C")
 
 
-def _read_npz(data, source: str) -> dict[str, np.ndarray]:
-    """The fields of a ``.npz`` archive given as bytes or as an open binary file."""
+def _read_npz(fh, source: str) -> dict[str, np.ndarray]:
+    """The fields of a ``.npz`` archive, from an open binary file."""
     fields: dict[str, np.ndarray] = {}
     try:
-        with zipfile.ZipFile(io.BytesIO(data) if isinstance(data, (bytes, bytearray)) else data) as zf:
+        with zipfile.ZipFile(fh) as zf:
             members = {i.filename[:-4]: i for i in zf.infolist() if i.filename.endswith(".npy")}
             for name in _FIELDS:
                 if name not in members:
@@ -313,20 +313,23 @@ class Problem:
             raise ProblemError(f"{path}: no such file")
         try:
             with open(path, "rb") as fh:  # members are read straight into their arrays
-                return cls._from_npz(fh, fh.read(2) == b"PK" and fh.seek(0) == 0, str(path))
+                return cls._from_npz(fh, str(path))
         except OSError as exc:
             raise ProblemError(f"{path}: cannot be read ({exc.strerror})") from exc
 
     @classmethod
     def from_npz_bytes(cls, data: bytes, source: str = "<bytes>") -> "Problem":
         """Parse the bytes of a ``.npz`` Problem file (what :meth:`load` does with a file)."""
-        return cls._from_npz(data, data.startswith(b"PK"), source)
+        return cls._from_npz(io.BytesIO(data), source)
 
     @classmethod
-    def _from_npz(cls, data, is_zip: bool, source: str) -> "Problem":
-        if not is_zip:
+    def _from_npz(cls, fh, source: str) -> "Problem":
+        """From an open binary ``.npz`` file positioned at its start."""
+        magic = fh.read(2)
+        fh.seek(0)
+        if magic != b"PK":
             raise ProblemError(f"{source}: not an .npz archive")
-        fields = _read_npz(data, source)
+        fields = _read_npz(fh, source)
         for name in ("gamma", "max_steps", "name", "combination"):
             if fields[name].ndim != 0:
                 raise ProblemError(f"{name}: expected a 0-d array, got shape {fields[name].shape}")

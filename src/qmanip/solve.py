@@ -138,7 +138,7 @@ class Variants:
 
 
 def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
-                max_sweeps: int = 1_000_000, progress=None, stage: str = "Q* and Q^mu") -> tuple[Solution, Solution]:
+                max_sweeps: int = 1_000_000, progress=None) -> tuple[Solution, Solution]:
     """``(Q*_R, Q^mu_R)`` by one fused value iteration of ``R`` and ``-R`` (the slot arrays
     are streamed once per sweep for both); each with its own proven error bound.
     ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
@@ -147,7 +147,7 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
     S, A, K = problem.next_state.shape
     q, sweeps, cp, cm = _kernels.pm_iterate(problem.next_state, problem.prob, r, problem.terminal, problem.gamma,
                                            tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
-                                           _stage(progress, stage))
+                                           _stage(progress, "Q* and Q^mu"))
     g = problem.gamma
     rnd = rounding_allowance(_abs_max(r) / (1 - g), K, g)
     live = ~problem.terminal
@@ -166,7 +166,8 @@ def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: boo
     stars, mus, absq = [], [], []
     n = problem.n_sources
     for i, R in enumerate(problem.source_rewards):
-        star, mu = star_and_mu(problem, R, tol=tol, progress=progress, stage=f"source {i + 1}/{n}: Q* and Q^mu")
+        star, mu = star_and_mu(problem, R, tol=tol,
+                               progress=_relabel(progress, f"source {i + 1}/{n}: Q* and Q^mu"))
         stars.append(star)
         mus.append(mu)
         if absolute:

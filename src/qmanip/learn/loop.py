@@ -75,6 +75,17 @@ def _sample(cum_row, u):
 
 
 @njit(inline="always")
+def _advance(s2, done, t_ep, horizon, eps, eps_min, eps_decay, init_cum, st):
+    """After a step into ``s2``: ``(state, episode step, epsilon, 1 if an episode ended)``. An
+    episode ends on ``done`` or at ``horizon`` steps; the next starts from ``init_cum`` and
+    epsilon decays once."""
+    t_ep += 1
+    if done or t_ep >= horizon:
+        return _sample(init_cum, _uniform(st)), 0, max(eps_min, eps * eps_decay), 1
+    return s2, t_ep, eps, 0
+
+
+@njit(inline="always")
 def _greedy(q, g, use_gpi, kept, n):
     best = kept[0]
     bv = q[best]
@@ -301,15 +312,8 @@ def run_batch(next_state, prob, cum, reward, terminal, init, init_cum, kept, n_k
             if ga != policy[s]:
                 policy[s] = ga
                 dirty = True
-            # move
-            t_ep += 1
-            if term[s2] or t_ep >= horizon:
-                n_ep += 1
-                eps = max(eps_min, eps * eps_decay)
-                s = _sample(ini_cum, _uniform(st))
-                t_ep = 0
-            else:
-                s = s2
+            s, t_ep, eps, ended = _advance(s2, term[s2], t_ep, horizon, eps, eps_min, eps_decay, ini_cum, st)
+            n_ep += ended
         q_out[b] = q
         episodes[b] = n_ep
     return curves, q_out, episodes, computed

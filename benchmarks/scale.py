@@ -34,6 +34,7 @@ from numba import njit, prange
 
 import qmanip as qm
 from qmanip import _kernels, domains
+from qmanip.solve import DEFAULT_TOL
 
 GB = 1e9
 
@@ -120,7 +121,9 @@ def main():
     t_make = time.perf_counter() - t
     r = p.target_reward
     lite = p.lite_model
-    qm.value_iteration(domains.make("random", S=50, A=A, K=K, seed=1), max_sweeps=2)  # load kernels
+    warm = domains.make("random", S=50, A=A, K=K, seed=1)
+    qm.value_iteration(warm, max_sweeps=2)  # compile or load the kernels before any timing
+    qm.mqm_bounds(warm)
     idx = p.next_state.dtype.itemsize
     slots, pairs = S * A * K, S * A
     nch = _kernels.chunks_for(S, A, K)
@@ -172,10 +175,14 @@ def main():
     del own, local
     if args.sweeps_only:
         return
-    t = time.perf_counter()
-    b = qm.mqm_bounds(p)
-    print(f"\nfull mqm_bounds (4 source value iterations + M-Q-M to convergence): {time.perf_counter() - t:.1f} s, "
-          f"{b.iterations} M-Q-M sweeps, pruned {100 * qm.prune(p, b).pruned_fraction:.2f}%")
+    print("\nwhole mqm_bounds call (source value iterations + M-Q-M to convergence); tol also stops the sources'")
+    print("| tol | seconds | M-Q-M sweeps | margin | actions pruned |\n|---|---|---|---|---|")
+    for tol in (DEFAULT_TOL, 1e-6):
+        t = time.perf_counter()
+        b = qm.mqm_bounds(p, tol=tol)
+        elapsed = time.perf_counter() - t
+        pr = qm.prune(p, b)
+        print(f"| {tol:g} | {elapsed:.1f} | {b.iterations} | {b.margin:.1e} | {pr.total - pr.kept:,} |")
 
     # learning: two budgets, so the steps' own rate is separated from the fixed cost of the two
     # exact finite-horizon evaluations per seed (steps 0 and the last), which dominate at 10^6

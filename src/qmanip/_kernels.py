@@ -8,8 +8,8 @@ splits the states into chunks; the iterate functions pick one by ``nchunks``.
 The iterate functions are plain Python. For large problems they allocate the work tables
 with NumPy and pass them to the compiled loops (``_*_loop``): NumPy advises transparent huge
 pages for arrays of 4 MB and more on Linux, so the randomly gathered value tables cost fewer
-TLB misses than tables allocated inside numba (12-15% per sweep at 10^6 states,
-``benchmarks/scale.py``). Small problems allocate inside numba (``_*_alloc_loop``), which
+TLB misses than tables allocated inside numba (``python benchmarks/scale.py`` at 10^6
+states: M-Q-M sweep 0.31 s before, 0.24-0.26 s after). Small problems allocate inside numba (``_*_alloc_loop``), which
 keeps the per-call dispatch short.
 """
 

@@ -143,7 +143,7 @@ def main():
     print("|---|---|---|---|---|---|---|---|---|---|")
     for S, vs, tv, pv, ms, tm, pm, ta, extra in rows:
         star = "*" if extra else ""
-        print(f"| {S:,} | {vs} | {tv:.4f} | {pv:.2f}{star} | {pv / tv:,.0f}x | {ms} | {tm:.4f} | {pm:.2f}{star} "
+        print(f"| {S:,} | {vs} | {tv:.3g} | {pv:.2f}{star} | {pv / tv:,.0f}x | {ms} | {tm:.3g} | {pm:.2f}{star} "
               f"| {pm / tm:,.0f}x | {ta:.3f} |")
     print("\n* extrapolated: median pure-Python time per sweep (3 sweeps) x qmanip's sweeps.")
     import numba

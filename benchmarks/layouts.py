@@ -148,11 +148,12 @@ def main():
     alt = [np.empty_like(ub), np.empty_like(lb), np.empty_like(v)]
     nch = _kernels.chunks_for(S, A, K)
     args_in = (p.terminal, p.gamma, 0.0, 0.0, True, ub, lb, v)
-    c1 = _kernels._bound_par(nch, p.next_state, lite, r, *args_in, *shipped)
+    model = _kernels.lite_model(p.next_state, lite, r, p.terminal)
+    params = _kernels.BoundParams(p.gamma, 0.0, 0.0, True)
+    c1 = _kernels._bound_par(nch, model, params, ub, lb, v, *shipped)
     c2 = sorted_sweep(tile, *layout, *args_in, *alt)
     same = c1 == c2 and all(np.array_equal(x, y) for x, y in zip(shipped, alt))
-    t_shipped = _median_time(lambda: _kernels._bound_par(nch, p.next_state, lite, r, *args_in, *shipped),
-                             args.repeats)
+    t_shipped = _median_time(lambda: _kernels._bound_par(nch, model, params, ub, lb, v, *shipped), args.repeats)
     t_alt = _median_time(lambda: sorted_sweep(tile, *layout, *args_in, *alt), args.repeats)
     print(f"S = {S:,}, A = {A}, K = {K}; tiles of {tile:,} states, buckets of {2 ** args.bucket_bits:,} states")
     print("| M-Q-M sweep | layout build s | one sweep s |\n|---|---|---|")

@@ -22,12 +22,13 @@ import numpy as np
 import qmanip as qm
 from qmanip import domains
 from qmanip.learn import hyperparameters, loop
+from qmanip.sampling import cumulative
 
 
 def python_loop(p, steps, alpha=0.1, eps_decay=0.999, eps_min=0.01, seed=0):
     """A tight pure-Python tabular Q-learning loop (one seed, lists, no evaluation)."""
     rnd = random.Random(seed)
-    nxt, cum, rew = p.next_state.tolist(), loop.cumulative(p.prob).tolist(), p.target_reward.tolist()
+    nxt, cum, rew = p.next_state.tolist(), cumulative(p.prob).tolist(), p.target_reward.tolist()
     term = p.terminal.tolist()
     A, H, g = p.A, p.max_steps, p.gamma
     start = int(np.argmax(p.initial))
@@ -80,11 +81,13 @@ def main():
         py_rate = py_steps / (time.perf_counter() - t)
         pol = np.zeros(p.S, dtype=np.int64)
         v0, v1 = np.empty(p.S), np.empty(p.S)
-        loop.exact_return(p.next_state, p.prob, p.target_reward, p.terminal, p.initial, pol, h.horizon, v0, v1)
+        mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), p.target_reward, p.terminal, p.initial,
+                       cumulative(p.initial))
+        loop.exact_return(mdp, pol, h.horizon, v0, v1)
         n = 2000
         t = time.perf_counter()
         for _ in range(n):
-            loop.exact_return(p.next_state, p.prob, p.target_reward, p.terminal, p.initial, pol, h.horizon, v0, v1)
+            loop.exact_return(mdp, pol, h.horizon, v0, v1)
         t_eval = (time.perf_counter() - t) / n
         total_steps = args.seeds * h.steps
         lt, nt = statistics.median(loops), statistics.median(noeval)

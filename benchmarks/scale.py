@@ -136,9 +136,11 @@ def main():
         ub0, lb0 = z + 50.0, z - 50.0
         tr = np.zeros(0)
 
+        model = _kernels.lite_model(next_state, lite, r, p.terminal)
+        params = _kernels.BoundParams(p.gamma, 0.0, 0.0, monotone)
+
         def run(n):
-            _kernels.bound_iterate(next_state, lite, r, p.terminal, p.gamma, 0.0, 0.0, monotone, ub0, lb0,
-                                   0.0, n, nch, tr)
+            _kernels.bound_iterate(model, params, ub0, lb0, 0.0, n, nch, tr)
         return run
 
     rows = []

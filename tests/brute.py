@@ -114,3 +114,9 @@ class ToyText(gymnasium.Env):
         self.action_space = gymnasium.spaces.Discrete(A)
         self.P = P
         self.initial_state_distrib = np.eye(1, S, 0)[0] if initial is None else np.asarray(initial, dtype=float)
+
+
+def toy_text_model(S: int, A: int, entries) -> dict:
+    """A toy-text ``P`` on ``S`` states whose last state is absorbing and terminal;
+    ``entries(s, a)`` gives the ``[(p, s', r, terminated), ...]`` of every other pair."""
+    return {s: {a: [(1.0, s, 0.0, True)] if s == S - 1 else entries(s, a) for a in range(A)} for s in range(S)}

@@ -12,7 +12,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st
 import qmanip as qm
 from qmanip.cli import main
 from qmanip.gym import from_gymnasium
-from brute import ToyText, make_problem
+from brute import ToyText, make_problem, toy_text_model
 
 BASE = make_problem(np.random.default_rng(0), 5, 3, 2, 2, 0.9, 1).to_arrays()
 FIELDS = list(BASE)
@@ -163,16 +163,11 @@ def test_cli_exits_2_and_writes_nothing(tmp_path_factory, data, command):
 def _toy_model(S=4, A=2):
     """A valid ``P`` on ``S`` states; the last state is entered with terminated=True."""
     rng = np.random.default_rng(3)
-    P = {}
-    for s in range(S):
-        P[s] = {}
-        for a in range(A):
-            if s == S - 1:
-                P[s][a] = [(1.0, s, 0.0, True)]
-                continue
-            succ = rng.choice(S, size=2, replace=False)
-            P[s][a] = [(0.5, int(j), float(rng.standard_normal()), bool(j == S - 1)) for j in succ]
-    return P
+
+    def entries(s, a):
+        succ = rng.choice(S, size=2, replace=False)
+        return [(0.5, int(j), float(rng.standard_normal()), bool(j == S - 1)) for j in succ]
+    return toy_text_model(S, A, entries)
 
 
 BAD_PROBS = [np.nan, np.inf, -np.inf, -0.5, 1.5, "p", None, 1j]

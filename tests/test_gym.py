@@ -6,7 +6,7 @@ from gymnasium.utils.env_checker import check_env
 import qmanip as qm
 from qmanip import domains
 from qmanip.gym import ActionPruning, ProblemEnv, PrunedActionError, from_gymnasium
-from brute import ToyText
+from brute import ToyText, toy_text_model
 
 
 def direct_vi(P, S, A, gamma, iters=3000):
@@ -166,16 +166,10 @@ def test_maskable_ppo_never_takes_a_pruned_action():
 def _ring_env(S, A=4):
     """A toy-text model on ``S`` states: action ``a`` moves ``a + 1`` steps round a ring with
     probability 0.8 and stays with 0.2 (reward 1 on leaving state 0); the last state ends."""
-    P = {}
-    for s in range(S):
-        P[s] = {}
-        for a in range(A):
-            if s == S - 1:
-                P[s][a] = [(1.0, s, 0.0, True)]
-                continue
-            s2 = (s + a + 1) % S
-            P[s][a] = [(0.8, s2, float(s == 0), s2 == S - 1), (0.2, s, 0.0, False)]
-    return ToyText(P, S, A)
+    def entries(s, a):
+        s2 = (s + a + 1) % S
+        return [(0.8, s2, float(s == 0), s2 == S - 1), (0.2, s, 0.0, False)]
+    return ToyText(toy_text_model(S, A, entries), S, A)
 
 
 def test_from_gymnasium_memory_follows_the_entries_not_s_squared():

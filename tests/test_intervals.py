@@ -17,10 +17,11 @@ def test_support_intervals_equal_the_papers_operators_exactly(p, seed, monotone)
     lb0 = ub0 - 20
     iv = IntervalModel.support(p)
     S, A, K = p.next_state.shape
-    a = _kernels.bound_iterate(p.next_state, p.lite_model, p.target_reward, p.terminal, p.gamma, 0.0, 0.0,
-                               monotone, ub0, lb0, 1e-10, 500, 1, np.zeros(0))
-    b = _kernels.interval_iterate(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal, p.gamma,
-                                  0.0, 0.0, 0.0, 0.0, monotone, ub0, lb0, 1e-10, 500, 1)
+    params = _kernels.BoundParams(gamma=p.gamma, ub_shift=0.0, lb_shift=0.0, monotone=monotone)
+    lite = _kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
+    arrays = _kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
+    a = _kernels.bound_iterate(lite, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1, trace=np.zeros(0))
+    b = _kernels.interval_iterate(arrays, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1)
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert a[2] == b[2]
@@ -65,7 +66,7 @@ def test_greedy_inner_problem_equals_linear_programming(n, seed):
     hi = np.minimum(p + rng.random(n) * 0.3, 1)
     order = np.empty(n, dtype=np.int64)
     for best_first, sign in ((True, -1.0), (False, 1.0)):
-        greedy = (lo * vals).sum() + _kernels._greedy_mass(vals, hi - lo, order, n, 1 - lo.sum(), best_first)
+        greedy = (lo * vals).sum() + _kernels.greedy_mass(vals, hi - lo, order, n, 1 - lo.sum(), best_first)
         lp = linprog(sign * vals, A_eq=np.ones((1, n)), b_eq=[1.0], bounds=list(zip(lo, hi)), method="highs")
         assert lp.success
         assert abs(greedy - sign * lp.fun) < 1e-9

@@ -5,7 +5,8 @@ from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.learn import loop, setup, hyperparameters, successor_features
+from qmanip.learn import loop, setup, hyperparameters
+from qmanip.learn.methods import successor_features
 from qmanip.learn.metrics import normalised_score, steps_to_threshold
 from qmanip.practice import estimate, practice_bounds
 from brute import brute_vi, linear_solve, make_problem, problems
@@ -89,17 +90,12 @@ def test_gpi_start_is_max_of_exact_source_policy_evaluations():
     np.testing.assert_allclose(st_.q0, np.max(evals, axis=0), atol=1e-8)
 
 
-def test_td_successor_features_converge_to_the_linear_solve():
+def test_successor_features_equal_the_linear_solve():
     p = _covering(4, S=5, A=2, K=2)
     pol = np.array([0, 1, 0, 1, 0])
     exact = successor_features(p, pol)
     for i, R in enumerate(p.source_rewards):
         np.testing.assert_allclose(exact[i], linear_solve(p, R, pol), atol=1e-9)
-    psi = loop.td_successor_features(p.next_state, loop.cumulative(p.prob), p.source_rewards, p.terminal,
-                                     loop.cumulative(p.initial), pol, p.gamma, 0.01, 400_000, 10,
-                                     loop.rng_states([0])[0])
-    live = ~p.terminal
-    assert np.abs(psi[:, live] - exact[:, live]).max() < 0.15 * max(1, np.abs(exact).max())
 
 
 def test_sfql_requires_a_linear_combination():

@@ -13,10 +13,10 @@ from .prune import Pruning, action_mask, prune, zero_shot
 from .solve import (Solution, Variants, evaluate_policy, greedy_policy, q_mu, q_star, source_variants,
                     value_iteration)
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 from . import domains  # noqa: E402
-from .gym import register_envs as _register_envs  # noqa: E402
+from .envs import register_envs as _register_envs  # noqa: E402
 
 _register_envs()
 

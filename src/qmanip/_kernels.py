@@ -1,23 +1,49 @@
-"""Compiled sweeps over the padded ``(S, A, K)`` arrays (numba).
+"""Compiled sweeps over the padded ``(S, A, K)`` arrays (numba), behind typed records.
 
-Every sweep is synchronous (Jacobi): it reads ``q_in``/``v_in`` and writes ``q_out``/``v_out``,
-so states are independent and the result does not depend on the number of threads.
-Each kernel comes as a serial row function (``*_rows``) and a parallel wrapper that
-splits the states into chunks; the iterate functions pick one by ``nchunks``.
+The arrays a sweep reads are grouped into one record, checked once at the Python boundary
+(:func:`slot_model`, :func:`lite_model`, :func:`interval_arrays`):
 
-The iterate functions are plain Python. For large problems they allocate the work tables
-with NumPy and pass them to the compiled loops (``_*_loop``): NumPy advises transparent huge
-pages for arrays of 4 MB and more on Linux, so the randomly gathered value tables cost fewer
-TLB misses than tables allocated inside numba (``python benchmarks/scale.py`` at 10^6
-states: M-Q-M sweep 0.31 s before, 0.24-0.26 s after). Small problems allocate inside numba (``_*_alloc_loop``), which
-keeps the per-call dispatch short.
+- :class:`SlotModel` ``(next_state, prob, reward, terminal)``: expectation backups (value
+  iteration, policy evaluation, Q* and Q^mu together);
+- :class:`LiteModel` ``(next_state, reach, reward, terminal)``: the Q-M / M-Q-M backups,
+  which read only which slots are reachable;
+- :class:`IntervalArrays` ``(next_state, lo, hi, miss, reward, terminal)``: interval Q-M / M-Q-M;
+- :class:`BoundParams` ``(gamma, ub_shift, lb_shift, monotone, r_lo, r_hi)``: the scalars of
+  a bound sweep (noise shifts, M-Q-M's clamp, the rewards of unseen transitions).
+
+Every sweep is synchronous (Jacobi): it reads ``*_in`` and writes ``*_out``, so states are
+independent and the result does not depend on the number of threads. Each backup comes as a
+serial row function (``_*_rows``), a parallel wrapper that splits the states into chunks
+(``_*_par``) and a loop of sweeps (``_*_loop``); the Python entry points (``*_iterate``) pick
+one by the number of chunks.
+
+Why four loops and not one skeleton parameterised by the backup: numba can take a compiled
+function as an argument, but it then compiles the taking function anew in every process (its
+cache key holds the dispatcher's identity: a two-line skeleton called with two backups missed
+the cache on every run, four fresh compilations each time), which would add about half a
+second to every first call. The loops therefore stay one per backup; they share the start
+(:func:`_bound_start`), the row helpers (:func:`_zero_state`, :func:`_settle`) and the
+Python driver (:func:`_chunked`).
+
+Work tables: for large problems the entry points allocate them with NumPy and pass them to
+the compiled loops: NumPy advises transparent huge pages for arrays of 4 MB and more on
+Linux, so the randomly gathered value tables cost fewer TLB misses than tables allocated
+inside numba (``python benchmarks/scale.py`` at 10^6 states: M-Q-M sweep 0.31 s before,
+0.24-0.26 s after). Small problems allocate inside numba (``_*_alloc_loop``), which keeps
+the per-call dispatch short.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba
 import numpy as np
 from numba import njit, prange
+
+__all__ = ["SlotModel", "LiteModel", "IntervalArrays", "BoundParams", "slot_model", "lite_model",
+           "interval_arrays", "expect_iterate", "pm_iterate", "bound_iterate", "interval_iterate",
+           "reachable_states", "chunks_for"]
 
 #: NumPy advises transparent huge pages from this array size up (Linux); smaller work tables
 #: are allocated inside numba.
@@ -26,12 +52,100 @@ HUGE_PAGE_BYTES = 1 << 22
 #: Below this many slots a sweep runs on one thread (parallel launch costs more than it saves).
 PARALLEL_SLOTS = 200_000
 
-
 #: With a progress callback, each compiled call runs about this many slot updates
 #: (at least one sweep) before reporting.
 PROGRESS_SLOTS = 20_000_000
 
 
+# --------------------------------------------------------------------------------------
+# Records (checked at the boundary)
+# --------------------------------------------------------------------------------------
+class SlotModel(NamedTuple):
+    """What an expectation backup reads: ``next_state`` int32/int64 ``(S, A, K)``, ``prob`` and
+    ``reward`` float64 ``(S, A, K)``, ``terminal`` bool ``(S,)``."""
+
+    next_state: np.ndarray
+    prob: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+
+
+class LiteModel(NamedTuple):
+    """What a Q-M / M-Q-M backup reads: ``reach`` bool ``(S, A, K)`` in place of ``prob``."""
+
+    next_state: np.ndarray
+    reach: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+
+
+class IntervalArrays(NamedTuple):
+    """What an interval backup reads: per-slot probability bounds ``lo``, ``hi`` ``(S, A, K)``
+    and the unseen mass ``miss`` ``(S, A)``."""
+
+    next_state: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    miss: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+
+
+class BoundParams(NamedTuple):
+    """Scalars of a bound sweep: UB backs up ``R + ub_shift``, LB ``R + lb_shift``; ``monotone``
+    clamps by the previous iterate (M-Q-M); ``[r_lo, r_hi]`` bounds unseen transitions' rewards."""
+
+    gamma: float
+    ub_shift: float
+    lb_shift: float
+    monotone: bool
+    r_lo: float = 0.0
+    r_hi: float = 0.0
+
+
+def _check(name: str, a, dtypes, shape) -> None:
+    if not isinstance(a, np.ndarray) or a.dtype not in dtypes or a.shape != shape:
+        got = f"{a.dtype} {a.shape}" if isinstance(a, np.ndarray) else type(a).__name__
+        raise ValueError(f"{name}: expected {'/'.join(np.dtype(d).name for d in dtypes)} {shape}, got {got}")
+
+
+_INDEX = (np.dtype(np.int32), np.dtype(np.int64))
+_F64 = (np.dtype(np.float64),)
+_BOOL = (np.dtype(np.bool_),)
+
+
+def _check_slots(next_state, terminal, **slot_arrays) -> None:
+    if not isinstance(next_state, np.ndarray) or next_state.ndim != 3:
+        raise ValueError("next_state: expected an (S, A, K) index array")
+    shape = next_state.shape
+    _check("next_state", next_state, _INDEX, shape)
+    _check("terminal", terminal, _BOOL, shape[:1])
+    for name, (a, dtypes) in slot_arrays.items():
+        _check(name, a, dtypes, shape)
+
+
+def slot_model(next_state, prob, reward, terminal) -> SlotModel:
+    """A :class:`SlotModel`, shapes and dtypes checked."""
+    _check_slots(next_state, terminal, prob=(prob, _F64), reward=(reward, _F64))
+    return SlotModel(next_state, prob, reward, terminal)
+
+
+def lite_model(next_state, reach, reward, terminal) -> LiteModel:
+    """A :class:`LiteModel`, shapes and dtypes checked."""
+    _check_slots(next_state, terminal, reach=(reach, _BOOL), reward=(reward, _F64))
+    return LiteModel(next_state, reach, reward, terminal)
+
+
+def interval_arrays(next_state, lo, hi, miss, reward, terminal) -> IntervalArrays:
+    """An :class:`IntervalArrays`, shapes and dtypes checked."""
+    _check_slots(next_state, terminal, lo=(lo, _F64), hi=(hi, _F64), reward=(reward, _F64))
+    _check("miss", miss, _F64, next_state.shape[:2])
+    return IntervalArrays(next_state, lo, hi, miss, reward, terminal)
+
+
+# --------------------------------------------------------------------------------------
+# The Python driver shared by every loop
+# --------------------------------------------------------------------------------------
 def _chunked(run, pairs, max_sweeps, tol, slots, progress, trace=None):
     """Drive a restartable compiled loop, in one call or, with ``progress``, in chunks of
     sweeps with ``progress(sweeps, change)`` after each (the sweeps are the same either way).
@@ -64,27 +178,31 @@ def chunks_for(S: int, A: int, K: int) -> int:
     return int(min(S, 8 * numba.get_num_threads()))
 
 
+def _small(*tables) -> bool:
+    """Whether every work table is small enough to allocate inside numba."""
+    return all(t.size * 8 < HUGE_PAGE_BYTES for t in tables)
+
+
 # --------------------------------------------------------------------------------------
 # Expectation backups: value iteration (greedy) and policy evaluation (given weights)
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
-def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_policy,
-                 q_in, v_in, q_out, v_out):
+def _expect_rows(lo, hi, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out):
     # v_in / v_out hold gamma * V (one multiply per state instead of one per slot)
-    A = next_state.shape[1]
-    K = next_state.shape[2]
+    A = m.next_state.shape[1]
+    K = m.next_state.shape[2]
     change = 0.0
     for s in range(lo, hi):
-        if terminal[s]:
+        if m.terminal[s]:
             for a in range(A):
                 q_out[s, a] = 0.0
             v_out[s] = 0.0
             continue
         best = -np.inf
         acc = 0.0
-        ns = next_state[s]
-        pr = prob[s]
-        rw = reward[s]
+        ns = m.next_state[s]
+        pr = m.prob[s]
+        rw = m.reward[s]
         for a in range(A):
             q = 0.0
             for k in range(K):
@@ -102,52 +220,56 @@ def _expect_rows(lo, hi, next_state, prob, reward, terminal, gamma, policy, use_
 
 
 @njit(cache=True, parallel=True)
-def _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_policy,
-                q_in, v_in, q_out, v_out):
-    S = next_state.shape[0]
+def _expect_par(nchunks, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out):
+    S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _expect_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, prob, reward,
-                                  terminal, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
+        changes[c] = _expect_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, policy, use_policy,
+                                  q_in, v_in, q_out, v_out)
     return changes.max()
 
 
-def expect_iterate(next_state, prob, reward, terminal, gamma, policy, use_policy, q0, tol, max_sweeps, nchunks,
+_NO_POLICY = np.zeros((1, 1))
+
+
+def expect_iterate(m: SlotModel, gamma: float, q0, tol: float, max_sweeps: int, nchunks: int, policy=None,
                    progress=None):
-    """Iterate the expectation backup from ``q0`` until the sup-norm change is ``<= tol``.
+    """Iterate the expectation backup of ``m`` from ``q0`` until the sup-norm change is ``<= tol``:
+    greedy (value iteration) or, with ``policy`` ``(S, A)`` weights, policy evaluation.
 
     ``progress(sweeps, change)``, if given, is called every few sweeps.
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
-    if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
-        return _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps,
-                                  nchunks, np.asarray(q0, dtype=np.float64))
+    use_policy = policy is not None
+    policy = _NO_POLICY if policy is None else policy
+    if progress is None and _small(q0):
+        return _expect_alloc_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks,
+                                  np.asarray(q0, dtype=np.float64))
     q_in = np.array(q0, dtype=np.float64)
     v = np.zeros(S), np.empty(S)  # recomputed from q at the start of every call
     last = {}
 
     def run(cur, spare, n, _):
-        q, last["gv"], sweeps, change = _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy,
-                                                     tol, n, nchunks, cur[0], v[0], spare[0], v[1])
+        q, last["gv"], sweeps, change = _expect_loop(m, gamma, policy, use_policy, tol, n, nchunks, cur[0], v[0],
+                                                     spare[0], v[1])
         return q, sweeps, change
-    q, sweeps, change = _chunked(run, [(q_in, np.empty_like(q_in))], max_sweeps, tol, next_state.size, progress)
+    q, sweeps, change = _chunked(run, [(q_in, np.empty_like(q_in))], max_sweeps, tol, m.next_state.size, progress)
     return q, last["gv"], sweeps, change
 
 
 @njit(cache=True)
-def _expect_alloc_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0):
+def _expect_alloc_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0):
     S, A = q0.shape
-    return _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
-                        q0.copy(), np.zeros(S), np.empty((S, A)), np.empty(S))
+    return _expect_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0.copy(), np.zeros(S),
+                        np.empty((S, A)), np.empty(S))
 
 
 @njit(cache=True)
-def _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, tol, max_sweeps, nchunks,
-                 q_in, v_in, q_out, v_out):
+def _expect_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
     S, A = q_in.shape
     for s in range(S):
-        if terminal[s]:
+        if m.terminal[s]:
             for a in range(A):
                 q_in[s, a] = 0.0
         elif use_policy:
@@ -161,11 +283,9 @@ def _expect_loop(next_state, prob, reward, terminal, gamma, policy, use_policy, 
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
-            change = _expect_rows(0, S, next_state, prob, reward, terminal, gamma, policy, use_policy,
-                                  q_in, v_in, q_out, v_out)
+            change = _expect_rows(0, S, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
         else:
-            change = _expect_par(nchunks, next_state, prob, reward, terminal, gamma, policy, use_policy,
-                                 q_in, v_in, q_out, v_out)
+            change = _expect_par(nchunks, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
         sweeps += 1
         q_in, q_out = q_out, q_in
         v_in, v_out = v_out, v_in
@@ -226,22 +346,23 @@ def _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-                ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _bound_rows(lo, hi, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
     # v_in / v_out: (S, 2) gamma * V of the upper and lower bound, interleaved so that one
     # successor's two values share a cache line (one gather instead of two)
-    A = next_state.shape[1]
-    K = next_state.shape[2]
+    A = m.next_state.shape[1]
+    K = m.next_state.shape[2]
+    ub_shift = bp.ub_shift
+    lb_shift = bp.lb_shift
     change = 0.0
     for s in range(lo, hi):
-        if terminal[s]:
+        if m.terminal[s]:
             _zero_state(s, ub_out, lb_out, v_out)
             continue
         vu = -np.inf
         vl = -np.inf
-        ns = next_state[s]
-        rm = reach[s]
-        rw = reward[s]
+        ns = m.next_state[s]
+        rm = m.reach[s]
+        rw = m.reward[s]
         for a in range(A):
             u = -np.inf
             l = np.inf
@@ -254,27 +375,25 @@ def _bound_rows(lo, hi, next_state, reach, reward, terminal, gamma, ub_shift, lb
             if u == -np.inf:  # no known successor (estimated lite models): keep the start
                 u = ub_in[s, a]
                 l = lb_in[s, a]
-            change, vu, vl = _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
-        v_out[s, 0] = gamma * vu
-        v_out[s, 1] = gamma * vl
+            change, vu, vl = _settle(u, l, s, a, bp.monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
+        v_out[s, 0] = bp.gamma * vu
+        v_out[s, 1] = bp.gamma * vl
     return change
 
 
 @njit(cache=True, parallel=True)
-def _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-               ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    S = next_state.shape[0]
+def _bound_par(nchunks, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, reach, reward,
-                                 terminal, gamma, ub_shift, lb_shift, monotone, ub_in, lb_in, v_in,
+        changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, ub_in, lb_in, v_in,
                                  ub_out, lb_out, v_out)
     return changes.max()
 
 
-def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone,
-                  ub0, lb0, tol, max_sweeps, nchunks, trace, progress=None):
-    """Iterate the Q-M (``monotone=False``) or M-Q-M (``monotone=True``) operators.
+def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, trace,
+                  progress=None):
+    """Iterate the Q-M (``bp.monotone=False``) or M-Q-M (``True``) operators.
 
     UB backs up ``max_k [R + ub_shift + gamma V_UB(s')]`` and LB
     ``min_k [R + lb_shift + gamma V_LB(s')]`` over reachable slots; M-Q-M also clamps
@@ -283,40 +402,33 @@ def bound_iterate(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift
     if given, is called every few sweeps.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    if progress is None and ub0.size * 8 < HUGE_PAGE_BYTES:  # small: allocate inside numba (shorter dispatch)
-        return _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol,
-                                 max_sweeps, nchunks, trace, ub0, lb0)
+    if progress is None and _small(ub0):  # small: allocate inside numba (shorter dispatch)
+        return _bound_alloc_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0, lb0)
     pairs, v = _bound_buffers(ub0, lb0)
 
     def run(cur, spare, n, tr):
-        return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, n,
-                           nchunks, tr, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
-    return _chunked(run, pairs, max_sweeps, tol, next_state.size, progress, trace)
+        return _bound_loop(m, bp, tol, n, nchunks, tr, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
+    return _chunked(run, pairs, max_sweeps, tol, m.next_state.size, progress, trace)
 
 
 @njit(cache=True)
-def _bound_alloc_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
-                      nchunks, trace, ub0, lb0):
+def _bound_alloc_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0, lb0):
     S, A = ub0.shape
-    return _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
-                       nchunks, trace, ub0.copy(), lb0.copy(), np.zeros((S, 2)), np.empty((S, A)), np.empty((S, A)),
-                       np.empty((S, 2)))
+    return _bound_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
+                       np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
 
 
 @njit(cache=True)
-def _bound_loop(next_state, reach, reward, terminal, gamma, ub_shift, lb_shift, monotone, tol, max_sweeps,
-                nchunks, trace, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _bound_loop(m, bp, tol, max_sweeps, nchunks, trace, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
     S, A = ub_in.shape
-    _bound_start(ub_in, lb_in, v_in, terminal, gamma)
+    _bound_start(ub_in, lb_in, v_in, m.terminal, bp.gamma)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
-            change = _bound_rows(0, S, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
-                                 monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+            change = _bound_rows(0, S, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         else:
-            change = _bound_par(nchunks, next_state, reach, reward, terminal, gamma, ub_shift, lb_shift,
-                                monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+            change = _bound_par(nchunks, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         if trace.shape[0] > sweeps:
             trace[sweeps] = change
         sweeps += 1
@@ -362,7 +474,7 @@ def reachable_states(next_state, reach, terminal, start, policy):
 # Interval Q-M / M-Q-M: the greedy inner maximisation / minimisation over the intervals
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
-def _greedy_mass(vals, width, order, n, rest, best_first):
+def greedy_mass(vals, width, order, n, rest, best_first):
     """Extra value from giving ``rest`` mass on top of the lower ends: to the largest
     ``vals`` first (``best_first``) or the smallest first, at most ``width`` each."""
     # insertion sort of order[:n] by vals
@@ -390,17 +502,16 @@ def _greedy_mass(vals, width, order, n, rest, best_first):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
-                   bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    A = next_state.shape[1]
-    K = next_state.shape[2]
+def _interval_rows(lo_s, hi_s, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    A = m.next_state.shape[1]
+    K = m.next_state.shape[2]
     bu = np.empty(K + 1)
     bl = np.empty(K + 1)
     w = np.empty(K + 1)
     order = np.empty(K + 1, dtype=np.int64)
     change = 0.0
     for s in range(lo_s, hi_s):
-        if terminal[s]:
+        if m.terminal[s]:
             _zero_state(s, ub_out, lb_out, v_out)
             continue
         vu = -np.inf
@@ -411,13 +522,13 @@ def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gam
             base_l = 0.0
             mass = 0.0
             for k in range(K):
-                h = phi[s, a, k]
+                h = m.hi[s, a, k]
                 if h > 0.0:
-                    j = next_state[s, a, k]
-                    r = reward[s, a, k]
-                    x = (r + ub_shift) + v_in[j, 0]
-                    y = (r + lb_shift) + v_in[j, 1]
-                    p = plo[s, a, k]
+                    j = m.next_state[s, a, k]
+                    r = m.reward[s, a, k]
+                    x = (r + bp.ub_shift) + v_in[j, 0]
+                    y = (r + bp.lb_shift) + v_in[j, 1]
+                    p = m.lo[s, a, k]
                     bu[n] = x
                     bl[n] = y
                     w[n] = h - p
@@ -425,81 +536,72 @@ def _interval_rows(lo_s, hi_s, next_state, plo, phi, miss, reward, terminal, gam
                     base_l += p * y
                     mass += p
                     n += 1
-            if miss[s, a] > 0.0:
+            if m.miss[s, a] > 0.0:
                 bu[n] = bu_miss
                 bl[n] = bl_miss
-                w[n] = miss[s, a]
+                w[n] = m.miss[s, a]
                 n += 1
             if n == 0:  # nothing known: keep the start
                 u = ub_in[s, a]
                 l = lb_in[s, a]
             else:
                 rest = 1.0 - mass
-                u = base_u + _greedy_mass(bu, w, order, n, rest, True)
-                l = base_l + _greedy_mass(bl, w, order, n, rest, False)
-            change, vu, vl = _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
-        v_out[s, 0] = gamma * vu
-        v_out[s, 1] = gamma * vl
+                u = base_u + greedy_mass(bu, w, order, n, rest, True)
+                l = base_l + greedy_mass(bl, w, order, n, rest, False)
+            change, vu, vl = _settle(u, l, s, a, bp.monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
+        v_out[s, 0] = bp.gamma * vu
+        v_out[s, 1] = bp.gamma * vl
     return change
 
 
 @njit(cache=True, parallel=True)
-def _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, bu_miss,
-                  bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    S = next_state.shape[0]
+def _interval_par(nchunks, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+    S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _interval_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, plo, phi, miss, reward,
-                                    terminal, gamma, ub_shift, lb_shift, bu_miss, bl_miss, monotone, ub_in, lb_in,
-                                    v_in, ub_out, lb_out, v_out)
+        changes[c] = _interval_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, bu_miss, bl_miss,
+                                    ub_in, lb_in, v_in, ub_out, lb_out, v_out)
     return changes.max()
 
 
-def interval_iterate(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                     monotone, ub0, lb0, tol, max_sweeps, nchunks, progress=None):
-    """Interval Q-M (``monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
+def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int,
+                     progress=None):
+    """Interval Q-M (``bp.monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
     ``progress(sweeps, change)``, if given, is called every few sweeps.
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    if progress is None and ub0.size * 8 < HUGE_PAGE_BYTES:
-        return _interval_alloc_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo,
-                                    r_hi, monotone, tol, max_sweeps, nchunks, ub0, lb0)
+    if progress is None and _small(ub0):
+        return _interval_alloc_loop(m, bp, tol, max_sweeps, nchunks, ub0, lb0)
     pairs, v = _bound_buffers(ub0, lb0)
 
     def run(cur, spare, n, _):
-        return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                              monotone, tol, n, nchunks, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
-    return _chunked(run, pairs, max_sweeps, tol, next_state.size, progress)
+        return _interval_loop(m, bp, tol, n, nchunks, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
+    return _chunked(run, pairs, max_sweeps, tol, m.next_state.size, progress)
 
 
 @njit(cache=True)
-def _interval_alloc_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                         monotone, tol, max_sweeps, nchunks, ub0, lb0):
+def _interval_alloc_loop(m, bp, tol, max_sweeps, nchunks, ub0, lb0):
     S, A = ub0.shape
-    return _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                          monotone, tol, max_sweeps, nchunks, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
+    return _interval_loop(m, bp, tol, max_sweeps, nchunks, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
                           np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
 
 
 @njit(cache=True)
-def _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift, r_lo, r_hi,
-                   monotone, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _interval_loop(m, bp, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
     S, A = ub_in.shape
-    _bound_start(ub_in, lb_in, v_in, terminal, gamma)
+    _bound_start(ub_in, lb_in, v_in, m.terminal, bp.gamma)
     change = np.inf
     sweeps = 0
     while sweeps < max_sweeps:
         vmax = v_in[:, 0].max()
         vmin = v_in[:, 1].min()
-        bu_miss = (r_hi + ub_shift) + vmax
-        bl_miss = (r_lo + lb_shift) + vmin
+        bu_miss = (bp.r_hi + bp.ub_shift) + vmax
+        bl_miss = (bp.r_lo + bp.lb_shift) + vmin
         if nchunks == 1:
-            change = _interval_rows(0, S, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
-                                    bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+            change = _interval_rows(0, S, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         else:
-            change = _interval_par(nchunks, next_state, plo, phi, miss, reward, terminal, gamma, ub_shift, lb_shift,
-                                   bu_miss, bl_miss, monotone, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+            change = _interval_par(nchunks, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
         sweeps += 1
         ub_in, ub_out = ub_out, ub_in
         lb_in, lb_out = lb_out, lb_in
@@ -513,14 +615,14 @@ def _interval_loop(next_state, plo, phi, miss, reward, terminal, gamma, ub_shift
 # Q* of R and of -R in one pass (Q^mu_R = -Q*_{-R}): the slot arrays are read once
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
-def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
+def _pm_rows(lo, hi, m, gamma, q_in, v_in, q_out, v_out):
     # q_*: (2, S, A) for +R and -R; v_*: (S, 2) gamma * V of each, interleaved
-    A = next_state.shape[1]
-    K = next_state.shape[2]
+    A = m.next_state.shape[1]
+    K = m.next_state.shape[2]
     cp = 0.0
     cm = 0.0
     for s in range(lo, hi):
-        if terminal[s]:
+        if m.terminal[s]:
             for a in range(A):
                 q_out[0, s, a] = 0.0
                 q_out[1, s, a] = 0.0
@@ -529,9 +631,9 @@ def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
             continue
         bp = -np.inf
         bm = -np.inf
-        ns = next_state[s]
-        pr = prob[s]
-        rw = reward[s]
+        ns = m.next_state[s]
+        pr = m.prob[s]
+        rw = m.reward[s]
         for a in range(A):
             qp = 0.0
             qn = 0.0
@@ -554,44 +656,43 @@ def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
 
 
 @njit(cache=True, parallel=True)
-def _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
-    S = next_state.shape[0]
+def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
+    S = m.next_state.shape[0]
     cps = np.zeros(nchunks)
     cms = np.zeros(nchunks)
     for c in prange(nchunks):
-        a, b = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, next_state, prob, reward, terminal, gamma,
-                        q_in, v_in, q_out, v_out)
+        a, b = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, q_in, v_in, q_out, v_out)
         cps[c] = a
         cms[c] = b
     return cps.max(), cms.max()
 
 
-def pm_iterate(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks, progress=None):
-    """Value iteration of ``reward`` and of ``-reward`` together, from 0, until both sweeps
+def pm_iterate(m: SlotModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None):
+    """Value iteration of ``m.reward`` and of ``-m.reward`` together, from 0, until both sweeps
     change Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
     Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
-    S, A, K = next_state.shape
+    S, A, K = m.next_state.shape
     if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
-        return _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks)
+        return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks)
     v = np.zeros((S, 2)), np.empty((S, 2))  # recomputed from q at the start of every call
 
     def run(cur, spare, n, _):
-        return _pm_loop(next_state, prob, reward, terminal, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
-    return _chunked(run, [(np.zeros((2, S, A)), np.empty((2, S, A)))], max_sweeps, tol, next_state.size, progress)
+        return _pm_loop(m, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
+    return _chunked(run, [(np.zeros((2, S, A)), np.empty((2, S, A)))], max_sweeps, tol, m.next_state.size, progress)
 
 
 @njit(cache=True)
-def _pm_alloc_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks):
-    S, A, K = next_state.shape
-    return _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks,
-                    np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)), np.empty((S, 2)))
+def _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks):
+    S, A, K = m.next_state.shape
+    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)),
+                    np.empty((S, 2)))
 
 
 @njit(cache=True)
-def _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
-    S = next_state.shape[0]
+def _pm_loop(m, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
+    S = m.next_state.shape[0]
     for s in range(S):  # gamma * V of the start (restartable from any q_in)
-        if terminal[s]:
+        if m.terminal[s]:
             v_in[s, 0] = 0.0
             v_in[s, 1] = 0.0
         else:
@@ -602,9 +703,9 @@ def _pm_loop(next_state, prob, reward, terminal, gamma, tol, max_sweeps, nchunks
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
-            cp, cm = _pm_rows(0, S, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out)
+            cp, cm = _pm_rows(0, S, m, gamma, q_in, v_in, q_out, v_out)
         else:
-            cp, cm = _pm_par(nchunks, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out)
+            cp, cm = _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out)
         sweeps += 1
         q_in, q_out = q_out, q_in
         v_in, v_out = v_out, v_in

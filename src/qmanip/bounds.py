@@ -165,19 +165,33 @@ def _iterate(problem, lite, ub0, lb0, monotone, tol, max_sweeps, trace, interval
     stage = ("interval " if intervals is not None else "") + ("M-Q-M" if monotone else "Q-M")
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
+    nchunks = _kernels.chunks_for(S, A, K)
     if intervals is not None:
-        ub, lb, sweeps, change = _kernels.interval_iterate(
-            problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi, problem.target_reward,
-            problem.terminal, problem.gamma, float(high), float(low), float(intervals.r_lo), float(intervals.r_hi),
-            bool(monotone), ub0, lb0, float(tol), int(max_sweeps), _kernels.chunks_for(S, A, K),
-            _stage(progress, stage))
+        arrays = _kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
+                                          problem.target_reward, problem.terminal)
+        params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
+                                      float(intervals.r_hi))
+        ub, lb, sweeps, change = _kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
+                                                           nchunks, _stage(progress, stage))
         return ub, lb, int(sweeps), float(change), np.zeros(0)
     tr = np.zeros(max_sweeps if trace else 0)
-    ub, lb, sweeps, change = _kernels.bound_iterate(
-        problem.next_state, lite, problem.target_reward, problem.terminal, problem.gamma,
-        float(high), float(low), bool(monotone), ub0, lb0, float(tol), int(max_sweeps),
-        _kernels.chunks_for(S, A, K), tr, _stage(progress, stage))
+    model = _kernels.lite_model(problem.next_state, lite, problem.target_reward, problem.terminal)
+    params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
+    ub, lb, sweeps, change = _kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,
+                                                    tr, _stage(progress, stage))
     return ub, lb, int(sweeps), float(change), tr[:sweeps]
+
+
+def _widen(problem: Problem, ub: np.ndarray, lb: np.ndarray, error: float, intervals) -> float:
+    """Widen ``ub``/``lb`` in place by ``error`` plus the float-rounding allowance of the
+    backups (terminal rows stay exactly 0); returns the total widening."""
+    terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
+    scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
+    margin = error + rounding_allowance(scale, terms, problem.gamma)
+    live = (~problem.terminal)[:, None]
+    ub += margin * live
+    lb -= margin * live
+    return float(margin)
 
 
 def _check(tol, max_sweeps):
@@ -214,14 +228,9 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
         ub0, lb0 = _start(problem, start)
     ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals,
                                          progress)
-    scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
-    terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
-    margin = g * change / (1 - g) + rounding_allowance(scale, terms, g)
-    live = (~problem.terminal)[:, None]
-    ub += margin * live   # terminal rows stay exactly 0
-    lb -= margin * live
+    margin = _widen(problem, ub, lb, g * change / (1 - g), intervals)
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
-                  margin=float(margin), sound=True, seconds=time.perf_counter() - t0)
+                  margin=margin, sound=True, seconds=time.perf_counter() - t0)
 
 
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
@@ -259,11 +268,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                           ApproximateBoundsWarning, stacklevel=2)
     ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals,
                                           progress)
-    terms = 2 if intervals is None else problem.K + 1
-    rounding = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, problem.gamma)
-    live = (~problem.terminal)[:, None]
-    ub += rounding * live  # terminal rows stay exactly 0
-    lb -= rounding * live
+    rounding = _widen(problem, ub, lb, 0.0, intervals)
     out = Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
     return (out, tr) if trace else out

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from ._version import __version__
 from ._atomic import atomic_write
 from .bounds import METHODS, compute_bounds
 from .errors import ApproximateBoundsWarning, ProblemError, StoreError
@@ -223,6 +223,15 @@ def cmd_domains(args) -> int:
     return 0
 
 
+def cmd_methods(args) -> int:
+    from .learn.methods import REGISTRY
+
+    width = max(len(n) for n in REGISTRY)
+    for m in REGISTRY.values():
+        print(f"{m.name:<{width}}  [{m.section}] {m.title}")
+    return 0
+
+
 def cmd_make(args) -> int:
     from . import domains
 
@@ -310,48 +319,57 @@ def cmd_report(args) -> int:
 
 
 # ---------------------------------------------------------------------------------------
-def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="qmanip",
-        description="Reward adaptation by Q-Manipulation: sound bounds of a target Q* from source "
-                    "behaviours and a lite model, action pruning, and learning on what is left.",
-        epilog="Run 'qmanip COMMAND --help' for the options of a command.",
-    )
-    parser.add_argument("--version", action="version", version=f"qmanip {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+def _progress_flag(p) -> None:
+    p.add_argument("--no-progress", action="store_true",
+                   help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
 
+
+def _problem_args(p, out_help: str) -> None:
+    """The arguments every command on a Problem file takes: the file, --out, --tol, --json, --no-progress."""
+    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file (Problem.save / qmanip make)")
+    p.add_argument("--out", metavar="FILE.npz", help=out_help)
+    p.add_argument("--tol", type=_positive, default=DEFAULT_TOL,
+                   help="stop when a sweep changes the values by <= TOL (default %(default)g)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    _progress_flag(p)
+
+
+def _add_solve(sub) -> None:
     p = sub.add_parser("solve", help="exact Q* of the target and Q*, Q^mu of every source",
                        description="Value iteration on the true dynamics: the target's Q* and every source's "
                                    "Q* and Q^mu, with a proven sup-norm error bound.")
-    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file (Problem.save / qmanip make)")
-    p.add_argument("--out", metavar="Q.npz", help="write q (S, A), q_star and q_mu (n, S, A), error")
-    p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stop when a sweep changes Q by <= TOL (default %(default)g)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.add_argument("--no-progress", action="store_true",
-                   help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
+    _problem_args(p, "write q (S, A), q_star and q_mu (n, S, A), error")
     p.set_defaults(func=cmd_solve)
 
+
+def _add_bounds(sub) -> None:
     p = sub.add_parser("bounds", help="Q-M or M-Q-M bounds of the target Q* and the pruned actions",
                        description="Sound upper and lower bounds of the target Q* from the lite model "
                                    "(Q-M) or from the sources' Q-variants (M-Q-M), then action pruning.")
-    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file")
+    _problem_args(p, "write ub, lb, keep, iterations, margin, sound, policy")
     p.add_argument("--method", choices=METHODS, default="mqm",
                    help="bound operators: Q-M, M-Q-M, or their interval versions iqm/imqm (default %(default)s)")
     p.add_argument("--width", type=_nonnegative, default=None,
                    help="iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default 0.05)")
     p.add_argument("--delta", type=_nonnegative, default=0.0,
                    help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
-    p.add_argument("--tol", type=_positive, default=DEFAULT_TOL, help="stopping tolerance of the sweeps (default %(default)g)")
-    p.add_argument("--out", metavar="RESULT.npz", help="write ub, lb, keep, iterations, margin, sound, policy")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
-    p.add_argument("--no-progress", action="store_true",
-                   help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
     p.set_defaults(func=cmd_bounds)
 
+
+def _add_domains(sub) -> None:
     p = sub.add_parser("domains", help="list the built-in domains",
                        description="List the built-in domains with a one-line description each.")
     p.set_defaults(func=cmd_domains)
 
+
+def _add_methods(sub) -> None:
+    p = sub.add_parser("methods", help="list the learners",
+                       description="List the learners of 'qmanip learn' and 'qmanip reproduce' (the method "
+                                   "registry): name, where it comes from, what it does.")
+    p.set_defaults(func=cmd_methods)
+
+
+def _add_make(sub) -> None:
     p = sub.add_parser("make", help="write a built-in domain as a Problem file",
                        description="Build a built-in domain (optionally with the SBF procedure) and write it "
                                    "as a Problem file that 'qmanip solve' and 'qmanip bounds' read.")
@@ -370,11 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
     p.set_defaults(func=cmd_make)
 
+
+def _add_learn(sub) -> None:
     from .learn import METHODS as LEARN
 
     p = sub.add_parser("learn", help="learn the target with a method and compare with a baseline",
                        description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
-                                   "report steps to threshold against a baseline (default ql).")
+                                   "report steps to threshold against a baseline (default ql). "
+                                   "'qmanip methods' lists the learners.")
     p.add_argument("target", metavar="DOMAIN", help="a built-in domain, or a PROBLEM.npz file")
     p.add_argument("--method", choices=LEARN, default="mqm", help="learner (default %(default)s)")
     p.add_argument("--baseline", choices=LEARN, default="ql", help="compare with (default %(default)s)")
@@ -387,6 +408,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_learn)
 
+
+def _add_reproduce(sub) -> None:
     from .experiments.runner import BACKENDS
     from .experiments.specs import spec_names
 
@@ -404,17 +427,38 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
 
+
+def _add_report(sub) -> None:
     p = sub.add_parser("report", help="write DIR/REPORT.md with figures and tables from a result store",
                        description="Draw every figure and table from the stored results only (nothing is "
                                    "rerun) and write DIR/REPORT.md.")
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
     p.set_defaults(func=cmd_report)
 
+
+def _add_demo(sub) -> None:
     p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
                        description="Build a small built-in reward-adaptation problem (Dollar-Euro, SBF 2), "
                                    "compute Q-M and M-Q-M bounds, prune, and print a summary.")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the built-in problem (default %(default)s)")
     p.set_defaults(func=cmd_demo)
+
+
+_COMMANDS = (_add_solve, _add_bounds, _add_domains, _add_methods, _add_make, _add_learn, _add_reproduce, _add_report,
+             _add_demo)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="qmanip",
+        description="Reward adaptation by Q-Manipulation: sound bounds of a target Q* from source "
+                    "behaviours and a lite model, action pruning, and learning on what is left.",
+        epilog="Run 'qmanip COMMAND --help' for the options of a command.",
+    )
+    parser.add_argument("--version", action="version", version=f"qmanip {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for add in _COMMANDS:
+        add(sub)
     return parser
 
 

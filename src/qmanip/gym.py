@@ -19,8 +19,9 @@ from gymnasium import spaces
 from .combine import Combination, Linear
 from .errors import ProblemError
 from .problem import Problem
+from .sampling import cumulative, draw_slot
 
-__all__ = ["from_gymnasium", "ProblemEnv", "ActionPruning", "PrunedActionError", "register_envs"]
+__all__ = ["from_gymnasium", "ProblemEnv", "ActionPruning", "PrunedActionError"]
 
 
 def _max_episode_steps(env) -> int | None:
@@ -101,14 +102,37 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
       ``TimeLimit`` of a wrapped env (else 100); wrappers are looked through.
     """
     base = env.unwrapped
+    P, S, A = _toy_text_model(base)
+    rows, into_done, live_next = _merged_model(P, S, A)
+    initial = _initial(base, initial, S)
+    terminal = _terminal(terminal, into_done, live_next, initial, S)
+    nxt, prob, env_r = _padded_slots(rows, terminal, S, A)
+    if source_rewards is None:
+        rewards = env_r[None]
+        combination = Linear([1.0]) if combination is None else combination
+    else:
+        rewards = _given_rewards(source_rewards, nxt, prob)
+    if max_steps is None:
+        max_steps = _max_episode_steps(env) or 100
+    if name is None:
+        spec = getattr(env, "spec", None)
+        name = spec.id if spec is not None else type(base).__name__
+    return Problem(next_state=nxt, prob=prob, source_rewards=rewards, terminal=terminal, initial=initial,
+                   gamma=gamma, combination=combination, max_steps=max_steps, name=name)
+
+
+def _toy_text_model(base):
+    """``(P, S, A)`` of an unwrapped toy-text environment, or a ProblemError saying what is missing."""
     P = getattr(base, "P", None)
     if not isinstance(P, dict):
         raise ProblemError(f"env: {type(base).__name__} has no toy-text model P[s][a] = [(p, s', r, done), ...]")
     obs, act = base.observation_space, base.action_space
     if not (isinstance(obs, spaces.Discrete) and isinstance(act, spaces.Discrete)):
         raise ProblemError(f"env: needs Discrete observation and action spaces, got {obs} and {act}")
-    S, A = int(obs.n), int(act.n)
-    rows, into_done, live_next = _merged_model(P, S, A)
+    return P, int(obs.n), int(act.n)
+
+
+def _initial(base, initial, S: int) -> np.ndarray:
     if initial is None:
         initial = getattr(base, "initial_state_distrib", None)
         if initial is None:
@@ -116,10 +140,14 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     initial = np.asarray(initial, dtype=np.float64)
     if initial.shape != (S,):
         raise ProblemError(f"initial: expected shape ({S},), got {initial.shape}")
+    return initial
+
+
+def _terminal(terminal, into_done, live_next, initial, S: int) -> np.ndarray:
+    """The given ``terminal``, or the states entered by a terminated transition. A conflict only
+    matters where a state reachable from the start enters one without terminated (Taxi's
+    after-drop-off states enter each other, but no episode ever reaches them)."""
     if terminal is None:
-        # states entered by a terminated transition; a conflict only matters where a state
-        # reachable from the start enters one without terminated (Taxi's after-drop-off
-        # states enter each other, but no episode ever reaches them)
         seen = (initial > 0) & ~into_done
         stack = list(np.flatnonzero(seen))
         while stack:
@@ -135,11 +163,12 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
     terminal = np.asarray(terminal, dtype=bool)
     if terminal.shape != (S,):
         raise ProblemError(f"terminal: expected shape ({S},), got {terminal.shape}")
-    if source_rewards is not None:
-        given = np.asarray(source_rewards, dtype=np.float64)
-        if given.ndim != 4 or given.shape[1:] != (S, A, S):
-            raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {given.shape}")
-    # padded slots, most probable successor first; a terminal row is a self-loop (never read)
+    return terminal
+
+
+def _padded_slots(rows, terminal, S: int, A: int):
+    """``(next_state, prob, env reward)`` ``(S, A, K)`` from the merged rows: most probable
+    successor first (ties: lower state first); a terminal row is a self-loop (never read)."""
     slots = []
     for i, merged in enumerate(rows):
         s = i // A
@@ -160,21 +189,18 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
         nxt[i, n:] = items[0][0]
         prob[i, :n] = [v[0] for _, v in items]
         env_r[i, :n] = [v[1] for _, v in items]
-    nxt, prob, env_r = nxt.reshape(S, A, K), prob.reshape(S, A, K), env_r.reshape(S, A, K)
-    if source_rewards is None:
-        rewards = env_r[None]
-        combination = Linear([1.0]) if combination is None else combination
-    else:
-        s_idx = np.arange(S)[:, None, None]
-        a_idx = np.arange(A)[None, :, None]
-        rewards = np.where(prob > 0, given[:, s_idx, a_idx, nxt], 0.0)
-    if max_steps is None:
-        max_steps = _max_episode_steps(env) or 100
-    if name is None:
-        spec = getattr(env, "spec", None)
-        name = spec.id if spec is not None else type(base).__name__
-    return Problem(next_state=nxt, prob=prob, source_rewards=rewards, terminal=terminal, initial=initial,
-                   gamma=gamma, combination=combination, max_steps=max_steps, name=name)
+    return nxt.reshape(S, A, K), prob.reshape(S, A, K), env_r.reshape(S, A, K)
+
+
+def _given_rewards(source_rewards, nxt: np.ndarray, prob: np.ndarray) -> np.ndarray:
+    """Per-slot source rewards ``(n, S, A, K)`` from dense ``(n, S, A, S)`` ones."""
+    S, A, _ = nxt.shape
+    given = np.asarray(source_rewards, dtype=np.float64)
+    if given.ndim != 4 or given.shape[1:] != (S, A, S):
+        raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {given.shape}")
+    s_idx = np.arange(S)[:, None, None]
+    a_idx = np.arange(A)[None, :, None]
+    return np.where(prob > 0, given[:, s_idx, a_idx, nxt], 0.0)
 
 
 class ProblemEnv(gymnasium.Env):
@@ -207,10 +233,8 @@ class ProblemEnv(gymnasium.Env):
             if table.shape != problem.next_state.shape:
                 raise ValueError(f"reward: expected shape {problem.next_state.shape}, got {table.shape}")
         self._reward = table
-        self._cum = np.cumsum(problem.prob, axis=2)
-        self._cum[..., -1] = 1.0
-        self._init_cum = np.cumsum(problem.initial)
-        self._init_cum[-1] = 1.0
+        self._cum = cumulative(problem.prob)
+        self._init_cum = cumulative(problem.initial)
         self.observation_space = spaces.Discrete(problem.S)
         self.action_space = spaces.Discrete(problem.A)
         self._state = None
@@ -220,7 +244,7 @@ class ProblemEnv(gymnasium.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        self._state = int(np.searchsorted(self._init_cum, self.np_random.random(), side="right"))
+        self._state = draw_slot(self._init_cum, self.np_random.random())
         self._t = 0
         return self._state, {}
 
@@ -231,8 +255,7 @@ class ProblemEnv(gymnasium.Env):
         if not 0 <= a < self.problem.A:
             raise ValueError(f"action: {action!r} is not in 0..{self.problem.A - 1}")
         s = self._state
-        k = int(np.searchsorted(self._cum[s, a], self.np_random.random(), side="right"))
-        k = min(k, self.problem.K - 1)
+        k = draw_slot(self._cum[s, a], self.np_random.random())
         s2 = int(self.problem.next_state[s, a, k])
         reward = float(self._reward[s, a, k])
         self._state = s2
@@ -290,27 +313,3 @@ class ActionPruning(gymnasium.Wrapper):
         obs, reward, terminated, truncated, info = self.env.step(action)
         self._state = int(obs)
         return obs, reward, terminated, truncated, self._mask(info)
-
-
-#: Gymnasium ids of the paper's domains (``gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2)``).
-ENV_IDS = {
-    "qmanip/DollarEuro-v0": "dollar-euro",
-    "qmanip/FrozenLake6x6-v0": "frozen-lake",
-    "qmanip/RaceTrack-v0": "race-track",
-    "qmanip/AutogenLinear-v0": "autogen-linear",
-    "qmanip/AutogenCubic-v0": "autogen-cubic",
-}
-
-
-def make_env(domain: str, sbf: int | None = None, seed: int = 0, reward="target", **overrides) -> ProblemEnv:
-    """Entry point of the registered ids: ``ProblemEnv(domains.make(domain, sbf, seed, ...))``."""
-    from . import domains
-
-    return ProblemEnv(domains.make(domain, sbf=sbf, seed=seed, **overrides), reward=reward)
-
-
-def register_envs() -> None:
-    """Register :data:`ENV_IDS` with Gymnasium (idempotent; done on ``import qmanip``)."""
-    for env_id, domain in ENV_IDS.items():
-        if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point="qmanip.gym:make_env", kwargs={"domain": domain})

@@ -13,13 +13,13 @@ estimates carry no proven error).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
 
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts
-from .learn.loop import _advance, _sample, _uniform, cumulative, rng_states
+from .sampling import after_step, cumulative, rng_states, sample_slot, uniform
 from .problem import Problem
 from .prune import Pruning, prune
 from .solve import Variants
@@ -36,19 +36,19 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps
     seen = np.zeros((S, A, K), dtype=np.int64)
     st = rng.copy()
     eps = 1.0
-    s = _sample(init_cum, _uniform(st))
+    s = sample_slot(init_cum, uniform(st))
     t_ep = 0
     ep = 0
     for _ in range(steps):
-        if _uniform(st) < eps:
-            a = int(_uniform(st) * A)
+        if uniform(st) < eps:
+            a = int(uniform(st) * A)
         else:
             tab = qmax if ep % 2 == 0 else qneg
             a = 0
             for b in range(1, A):
                 if tab[s, b] > tab[s, a]:
                     a = b
-        k = _sample(cum[s, a], _uniform(st))
+        k = sample_slot(cum[s, a], uniform(st))
         s2 = next_state[s, a, k]
         r = reward[s, a, k]
         seen[s, a, k] += 1
@@ -63,7 +63,7 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps
             vneg = qneg[s2].max()
         qmax[s, a] += alpha * (r + gamma * vmax - qmax[s, a])
         qneg[s, a] += alpha * (-r + gamma * vneg - qneg[s, a])
-        s, t_ep, eps, ended = _advance(s2, terminal[s2], t_ep, horizon, eps, eps_min, eps_decay, init_cum, st)
+        s, t_ep, eps, ended = after_step(s2, terminal[s2], t_ep, horizon, eps, eps_min, eps_decay, init_cum, st)
         ep += ended
     return qmax, -qneg, seen
 
@@ -136,8 +136,7 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
         # the support (lite model) and the reward functions are given; the probabilities are not
         iv = count_intervals(problem, est.counts.sum(axis=0), confidence, support=problem.lite_model)
         b = mqm_bounds(problem, start=_wide_start(problem, iv), intervals=iv, tol=tol)
-        b = Bounds(ub=b.ub, lb=b.lb, method="imqm-practice", iterations=b.iterations, residual=b.residual,
-                   margin=b.margin, sound=False, seconds=b.seconds)
+        b = replace(b, method="imqm-practice", sound=False)
         return b, prune(problem, b, 0.0)
     ub0, lb0, _, _ = initial_bounds(guess, est.variants)
     # pairs some source barely tried: their estimates are untrained, so start them wide
@@ -151,8 +150,7 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     ub0[unknown] = hi
     lb0[unknown] = lo
     b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
-    b = Bounds(ub=b.ub, lb=b.lb, method="mqm-practice", iterations=b.iterations, residual=b.residual,
-               margin=b.margin, sound=False, seconds=b.seconds)
+    b = replace(b, method="mqm-practice", sound=False)
     return b, prune(guess, b, delta, lite_model=est.lite_model)
 
 

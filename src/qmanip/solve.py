@@ -31,7 +31,6 @@ __all__ = [
 #: Default stopping tolerance (sup-norm change of Q between sweeps).
 DEFAULT_TOL = 1e-10
 _EPS = np.finfo(np.float64).eps
-_NO_POLICY = np.zeros((1, 1))
 
 
 def rounding_allowance(scale: float, K: int, gamma: float) -> float:
@@ -65,6 +64,11 @@ def _reward(problem: Problem, reward) -> np.ndarray:
     if reward is not None and not np.isfinite(r.min() + r.max()):
         raise ValueError("reward: contains non-finite values")
     return r
+
+
+def _slots(problem: Problem, reward: np.ndarray) -> _kernels.SlotModel:
+    """The expectation model of ``problem`` with slot reward ``reward``."""
+    return _kernels.slot_model(problem.next_state, problem.prob, reward, problem.terminal)
 
 
 def _abs_max(r: np.ndarray) -> float:
@@ -102,8 +106,8 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
     S, A, K = problem.next_state.shape
     q0 = np.zeros((S, A)) if q0 is None else np.array(q0, dtype=np.float64)
     q, gv, sweeps, change = _kernels.expect_iterate(
-        problem.next_state, problem.prob, r, problem.terminal, problem.gamma, _NO_POLICY, False,
-        q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K), _stage(progress, "value iteration"))
+        _slots(problem, r), problem.gamma, q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
+        progress=_stage(progress, "value iteration"))
     g = problem.gamma
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
     err = g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)
@@ -145,9 +149,8 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
     r = _reward(problem, reward)
     tol = _check_tol(tol)
     S, A, K = problem.next_state.shape
-    q, sweeps, cp, cm = _kernels.pm_iterate(problem.next_state, problem.prob, r, problem.terminal, problem.gamma,
-                                           tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
-                                           _stage(progress, "Q* and Q^mu"))
+    q, sweeps, cp, cm = _kernels.pm_iterate(_slots(problem, r), problem.gamma, tol, int(max_sweeps),
+                                           _kernels.chunks_for(S, A, K), _stage(progress, "Q* and Q^mu"))
     g = problem.gamma
     rnd = rounding_allowance(_abs_max(r) / (1 - g), K, g)
     live = ~problem.terminal
@@ -236,8 +239,7 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
     if method == "iterative":
         tol = _check_tol(tol)
         q, _, sweeps, change = _kernels.expect_iterate(
-            problem.next_state, problem.prob, r, problem.terminal, g, w, True,
-            np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K))
+            _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K), policy=w)
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
         return Solution(q=q, v=v, sweeps=int(sweeps),
                         error=float(g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)))

@@ -1,20 +1,27 @@
-"""Student-t confidence intervals over seeds (scipy)."""
+"""Student-t confidence intervals over seeds (scipy): the one place qmanip computes them."""
 
 from __future__ import annotations
 
 import numpy as np
 from scipy import stats
 
-__all__ = ["t_interval"]
+__all__ = ["t_band", "t_interval"]
+
+
+def t_band(values, level: float = 0.95, axis: int = 0):
+    """Mean and Student-t interval of the mean along ``axis`` (seeds): ``(mean, low, high)``.
+    With fewer than two values the interval is the mean itself."""
+    values = np.asarray(values, dtype=np.float64)
+    m = values.mean(axis=axis)
+    n = values.shape[axis]
+    if n < 2:
+        return m, m, m
+    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * values.std(axis=axis, ddof=1) / np.sqrt(n)
+    return m, m - half, m + half
 
 
 def t_interval(x, level: float = 0.95) -> tuple[float, float]:
     """Student-t interval of the mean of ``x`` (``(mean, mean)`` for fewer than two values
     or no spread)."""
-    x = np.asarray(x, dtype=np.float64)
-    m = float(x.mean())
-    sd = float(x.std(ddof=1)) if x.size > 1 else 0.0
-    if sd == 0.0:
-        return m, m
-    half = float(stats.t.ppf(0.5 + level / 2, x.size - 1)) * sd / np.sqrt(x.size)
-    return m - half, m + half
+    _, lo, hi = t_band(np.ravel(x), level)
+    return float(lo), float(hi)

@@ -25,20 +25,20 @@ __all__ = ["make", "names", "describe", "layout", "apply_sbf", "random_problem",
            "PAPER_SBF"]
 
 
-def _autogen_linear(seed, **kw):
-    return autogen.build(seed, combination=Linear([1.0, 1.0]), name="autogen-linear", **kw)
+def _autogen_linear(rng, **kw):
+    return autogen.build(rng, combination=Linear([1.0, 1.0]), name="autogen-linear", **kw)
 
 
-def _autogen_cubic(seed, **kw):
-    return autogen.build(seed, combination=Power([1.0, 1.0], 3), name="autogen-cubic", **kw)
+def _autogen_cubic(rng, **kw):
+    return autogen.build(rng, combination=Power([1.0, 1.0], 3), name="autogen-cubic", **kw)
 
 
-def _random(seed, S=60, A=9, K=9, terminals=1, sources=2, deterministic=False, signed=False):
+def _random(rng, S=60, A=9, K=9, terminals=1, sources=2, deterministic=False, signed=False):
     return random_problem(S, A, K, sources=sources, terminals=terminals, deterministic=deterministic,
-                          signed=signed, seed=seed, name="random")
+                          signed=signed, seed=rng, name="random")
 
 
-# name -> (builder, takes a seed, one-line description, layout or None)
+# name -> (builder, takes the domain's random generator, one-line description, layout or None)
 _DOMAINS = {
     "dollar-euro": (dollar_euro.build, False, "5x9 grid, collect dollars (R1) and euros (R2); target R1+R2",
                     dollar_euro.LAYOUT),
@@ -88,7 +88,7 @@ def make(name: str, sbf: int | None = None, seed: int = 0, sbf_mode: str = "pape
     builder, seeded, _, _ = _entry(name)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
-    accepted = set(inspect.signature(builder).parameters) - {"seed"}
+    accepted = set(inspect.signature(builder).parameters) - {"rng"}
     build_kw = {k: v for k, v in overrides.items() if k in accepted}
     field_kw = {k: v for k, v in overrides.items() if k not in accepted}
     unknown = set(field_kw) - _PROBLEM_FIELDS

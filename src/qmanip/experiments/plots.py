@@ -10,29 +10,19 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
-from scipy import stats  # noqa: E402
 
 from .. import domains  # noqa: E402
+from ..learn.methods import REGISTRY  # noqa: E402
+from ..learn.metrics import THRESHOLD  # noqa: E402
+from ..stats import t_band  # noqa: E402
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "band"]
-
-COLORS = {"ql": "#7f7f7f", "gpi": "#9467bd", "sfql": "#8c564b", "sqb": "#e377c2", "qm": "#1f77b4",
-          "mqm": "#d62728", "mqm-clip": "#ff7f0e", "mqm-practice": "#2ca02c", "imqm": "#17becf",
-          "imqm-practice": "#bcbd22"}
-LABELS = {"ql": "QL", "gpi": "SFQL (GPI start)", "sfql": "SFQL (tabular SF)", "sqb": "SQB", "qm": "Q-M",
-          "mqm": "M-Q-M", "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M (practice)",
-          "imqm": "interval M-Q-M (width 0.05)", "imqm-practice": "interval M-Q-M (counts)"}
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color"]
 
 
-def band(values: np.ndarray, level: float = 0.95):
-    """Mean and Student-t interval over seeds (rows), per column."""
-    values = np.asarray(values, dtype=np.float64)
-    m = values.mean(axis=0)
-    n = values.shape[0]
-    if n < 2:
-        return m, m, m
-    half = stats.t.ppf(0.5 + level / 2, n - 1) * values.std(axis=0, ddof=1) / np.sqrt(n)
-    return m, m - half, m + half
+def color(method: str) -> str:
+    """The method's colour (from the method registry)."""
+    m = REGISTRY.get(method)
+    return m.color if m is not None else "#000000"
 
 
 def _curves(df: pd.DataFrame):
@@ -64,13 +54,13 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, meth
             for method, (steps, scores) in _curves(sub).items():
                 if methods and method not in methods:
                     continue
-                m, lo, hi = band(scores)
-                col = COLORS.get(method)
-                ax.plot(steps, m, color=col, lw=1.3, label=LABELS.get(method, method))
+                m, lo, hi = t_band(scores)
+                col = color(method)
+                ax.plot(steps, m, color=col, lw=1.3, label=method)
                 ax.fill_between(steps, lo, hi, color=col, alpha=0.2, lw=0)
             ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbfs[c]}", fontsize=9)
             ax.set_ylim(-0.1, 1.08)
-            ax.axhline(0.99, color="k", lw=0.5, ls=":")
+            ax.axhline(THRESHOLD, color="k", lw=0.5, ls=":")
             ax.tick_params(labelsize=7)
             if c == 0:
                 ax.set_ylabel("normalised return", fontsize=8)
@@ -136,7 +126,7 @@ def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     for i, method in enumerate([m for m in ("mqm", "qm") if m in set(first.method)]):
         vals = [100 * first[(first.method == method) & (first.variant == f"noise={w}")].pruned_fraction.mean()
                 for w in widths]
-        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, color=COLORS[method], label=LABELS[method])
+        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, color=color(method), label=method)
     ax.set_xticks(x, [str(w) for w in widths])
     ax.set_xlabel("noise half-width (N uniform in [-w, w])")
     ax.set_ylabel("actions pruned (%)")
@@ -157,14 +147,13 @@ def sbf_lines(seeds: pd.DataFrame, path: Path, title: str) -> Path:
         for method, g in sub.groupby("method", sort=False):
             sbfs = sorted(g.sbf.unique())
             for r, col, scale in ((0, "pruned_fraction", 100.0), (1, "steps_to_threshold", 1.0)):
-                vals = [scale * g[g.sbf == s_][col].to_numpy() for s_ in sbfs]
-                m = np.array([v.mean() for v in vals])
-                half = np.array([stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / np.sqrt(len(v)) if len(v) > 1 else 0
-                                 for v in vals])
+                bands = [t_band(scale * g[g.sbf == s_][col].to_numpy()) for s_ in sbfs]
+                m = np.array([b[0] for b in bands])
+                half = np.array([b[2] - b[0] for b in bands])
                 if r == 0 and method == "ql":
                     continue
-                axes[r, c].errorbar(sbfs, m, yerr=half, color=COLORS.get(method), marker="o", ms=3, lw=1.2,
-                                    capsize=2, label=LABELS.get(method, method))
+                axes[r, c].errorbar(sbfs, m, yerr=half, color=color(method), marker="o", ms=3, lw=1.2,
+                                    capsize=2, label=method)
         axes[0, c].set_title(d, fontsize=9)
         axes[0, c].set_ylabel("actions pruned (%)" if c == 0 else "", fontsize=8)
         axes[1, c].set_ylabel("steps to threshold" if c == 0 else "", fontsize=8)

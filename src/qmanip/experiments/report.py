@@ -9,14 +9,11 @@ import pandas as pd
 
 from ..stats import t_interval
 from . import plots
+from .paper import RUNTIME_SECONDS
 from .specs import PAPER_METHODS, SPECS, units_for
 from .store import Store, StoreError
 
 __all__ = ["write_report", "summary_table"]
-
-PAPER_RUNTIME = {"dollar-euro": (0.05, 0.04, 0.03), "race-track": (0.13, 0.12, 0.15),
-                 "frozen-lake": (0.04, 0.04, 0.04), "autogen-linear": (0.11, 0.11, 0.12),
-                 "autogen-cubic": (0.23, 1.2, 0.42)}
 
 
 def _per_seed(df: pd.DataFrame) -> pd.DataFrame:
@@ -96,7 +93,7 @@ def _runtime(df: pd.DataFrame) -> tuple[str, str]:
         sbfs = sorted(g.sbf.unique())
         med = [g[g.sbf == s].seconds.median() for s in sbfs]
         its = [g[g.sbf == s].iterations.median() for s in sbfs]
-        paper = PAPER_RUNTIME.get(d) if not v else (0.12, 0.12, 0.13)
+        paper = RUNTIME_SECONDS.get((d, v))
         rows.append(f"| {d}{' ' + v if v else ''} | " + " | ".join(f"{m * 1e3:.2f} ms ({i:.0f} sweeps, SBF {s})"
                                                                      for m, i, s in zip(med, its, sbfs))
                     + f" | {', '.join(f'{x:.2f}' for x in paper) if paper else '-'} |")
@@ -139,6 +136,101 @@ def _interval_paragraph(t: pd.DataFrame) -> str:
     return txt
 
 
+def _heatmap_section(name, df, figs) -> str:
+    f = plots.heatmaps(df, figs / f"{name}.png")
+    s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
+    lines = [f"- {'Q-M' if m == 'qm' else 'M-Q-M'}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, "
+             f"zero-shot in {100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
+    return (f"![{name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
+            "per cell.\n\n" + "\n".join(lines) + "\n")
+
+
+def _runtime_section(df) -> str:
+    table, text = _runtime(df)
+    return (table + "\n" + text + " Times are wall-clock medians of three runs after loading the compiled kernels, "
+            "so they vary between runs; every other number in this report is exact and reproducible from the "
+            "seeds.\n")
+
+
+def _noise_section(spec, sub, t, figs) -> str:
+    f = plots.noise_bars(sub, figs / "noise_pruned.png")
+    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
+    g = plots.convergence_grid(sub, figs / "noise_curves.png", spec.title, panels=panels)
+    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
+    widths = sorted(pr.index, key=lambda x: float(x.split("=")[1]))
+    text = "Actions pruned by noise half-width: " + "; ".join(
+        f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
+    return f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}\n{_learn_paragraph(t)}\n"
+
+
+def _practice_paragraph(t) -> str:
+    pp = t[t.method == "mqm-practice"]
+    ref = t.set_index(["domain", "sbf", "variant", "method"])
+    out = ("M-Q-M in practice against exact M-Q-M and QL (steps to threshold; censored seeds; pruned): " + "; ".join(
+        f"{r.domain} SBF {r.sbf}: {r.steps:.0f} vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].steps:.0f}"
+        f" vs {ref.loc[(r.domain, r.sbf, r.variant, 'ql')].steps:.0f} ({r.censored} censored, "
+        f"{r.pruned_pct:.0f}% pruned vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].pruned_pct:.0f}%)"
+        for r in pp.itertuples()) + ".\n")
+    return out + "\nPractice mode used " + ", ".join(
+        f"{r.source_steps:.0f} source steps on {r.domain} SBF {r.sbf} (target budget {r.budget})"
+        for r in pp.itertuples()) + "; its bounds are estimates, not proven sound.\n"
+
+
+def _learn_section(name, spec, sub, figs) -> str:
+    t = summary_table(sub)
+    if name == "summary":
+        return _md_summary(t[t.method.isin(PAPER_METHODS)])
+    if name == "intervals":
+        f = plots.sbf_lines(_per_seed(sub), figs / f"{name}.png", spec.title)
+        return f"![{name}](figures/{f.name})\n\n" + _interval_paragraph(t)
+    if name == "noise":
+        return _noise_section(spec, sub, t, figs)
+    f = plots.convergence_grid(sub, figs / f"{name}.png", spec.title)
+    out = f"![{name}](figures/{f.name})\n\n{_learn_paragraph(t)}\n"
+    if name == "practice":
+        out += "\n" + _practice_paragraph(t)
+    if name == "ours":
+        out += "\n" + _md_summary(t)
+    return out
+
+
+def _section(name: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:
+    """One spec's part of the report, from the stored tables only."""
+    spec = SPECS[name]
+    kind = {"heatmaps": "bounds"}.get(spec.figure, "runtime" if name == "runtime" else "learn")
+    df = _select(tables[kind], spec.units(seeds, quick)) if kind != "runtime" else tables["runtime"]
+    body = "No stored units.\n"
+    if not df.empty:
+        if kind == "bounds":
+            body = _heatmap_section(name, df, figs)
+        elif kind == "runtime":
+            body = _runtime_section(df)
+        else:
+            body = _learn_section(name, spec, df, figs)
+    return f"## {name}: {spec.title}\n\n{body}"
+
+
+def _stored_specs(man: dict, seeds: int, quick: bool) -> list[str]:
+    """The specs of every recorded run with this store's seeds and quick setting."""
+    specs = []
+    for run in man.get("runs", []):
+        if bool(run.get("quick")) == quick and int(run.get("seeds", 0)) == seeds:
+            specs += [s for s in run.get("specs", []) if s in SPECS and s not in specs]
+    return specs
+
+
+def _header(man: dict, cfg: dict, seeds: int, quick: bool) -> str:
+    v = man["versions"]
+    return ("# qmanip reproduction report\n\n"
+            f"{'Quick run' if quick else 'Full run'}: {seeds} seeds; qmanip {v.get('qmanip')}, git commit "
+            f"`{man.get('git_commit')}`, numpy {v.get('numpy')}, numba {v.get('numba')}. Last run: "
+            f"{cfg.get('units')} units, {cfg.get('computed')} computed, {cfg.get('skipped')} already stored, "
+            f"{cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} {cfg.get('backend')} workers.\n\n"
+            "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy (exact "
+            "evaluation), mean and 95% Student-t band over seeds; steps to threshold is the first evaluation from "
+            "which it stays >= 0.99 (the budget, counted as censored, if never).\n")
+
+
 def write_report(root: str | Path) -> Path:
     """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``."""
     store = Store(root)
@@ -147,94 +239,14 @@ def write_report(root: str | Path) -> Path:
         raise StoreError(f"{Path(root) / 'manifest.json'}: missing; run 'qmanip reproduce --out {root}' first")
     cfg = man.get("config", {})
     seeds, quick = int(cfg.get("seeds", 30)), bool(cfg.get("quick", False))
-    specs = []
-    for run in man.get("runs", []):
-        if bool(run.get("quick")) == quick and int(run.get("seeds", 0)) == seeds:
-            specs += [s for s in run.get("specs", []) if s in SPECS and s not in specs]
+    specs = _stored_specs(man, seeds, quick)
     figs = Path(root) / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     for old in figs.glob("*.png"):
         old.unlink()
     keys = {u.key for u in units_for(specs, seeds, quick)} & store.done()
-    learn = store.read("learn", keys)
-    bounds = store.read("bounds", keys)
-    runtime = store.read("runtime", keys)
-    md = ["# qmanip reproduction report\n",
-          f"{'Quick run' if quick else 'Full run'}: {seeds} seeds; qmanip {man['versions'].get('qmanip')}, "
-          f"git commit `{man.get('git_commit')}`, numpy {man['versions'].get('numpy')}, numba "
-          f"{man['versions'].get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} computed, "
-          f"{cfg.get('skipped')} already stored, {cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} "
-          f"{cfg.get('backend')} workers.\n",
-          "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy (exact "
-          "evaluation), mean and 95% Student-t band over seeds; steps to threshold is the first evaluation from "
-          "which it stays >= 0.99 (the budget, counted as censored, if never).\n"]
-    for name in specs:
-        spec = SPECS[name]
-        md.append(f"## {name}: {spec.title}\n")
-        if spec.figure == "heatmaps":
-            df = _select(bounds, spec.units(seeds, quick))
-            if df.empty:
-                md.append("No stored units.\n")
-                continue
-            f = plots.heatmaps(df, figs / f"{name}.png")
-            md.append(f"![{name}](figures/{f.name})\n")
-            s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
-            lines = [f"- {'Q-M' if m == 'qm' else 'M-Q-M'}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, "
-                     f"zero-shot in {100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
-            md.append("Arrows show the kept actions of seed 0; colour the mean number kept per cell.\n\n"
-                      + "\n".join(lines) + "\n")
-            continue
-        if name == "runtime":
-            if runtime.empty:
-                md.append("No stored units.\n")
-                continue
-            table, text = _runtime(runtime)
-            md.append(table + "\n" + text + " Times are wall-clock medians of three runs after loading the "
-                      "compiled kernels, so they vary between runs; every other number in this report is exact "
-                      "and reproducible from the seeds.\n")
-            continue
-        sub = _select(learn, spec.units(seeds, quick))
-        if sub.empty:
-            md.append("No stored units.\n")
-            continue
-        t = summary_table(sub)
-        if name == "summary":
-            md.append(_md_summary(t[t.method.isin(PAPER_METHODS)]))
-            continue
-        if name == "intervals":
-            f = plots.sbf_lines(_per_seed(sub), figs / f"{name}.png", spec.title)
-            md.append(f"![{name}](figures/{f.name})\n")
-            md.append(_interval_paragraph(t))
-            continue
-        if name == "noise":
-            f = plots.noise_bars(sub, figs / "noise_pruned.png")
-            md.append(f"![noise pruned](figures/{f.name})\n")
-            panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
-            g = plots.convergence_grid(sub, figs / "noise_curves.png", spec.title, panels=panels)
-            md.append(f"![noise curves](figures/{g.name})\n")
-            pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
-            md.append("Actions pruned by noise half-width: " + "; ".join(
-                f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns)
-                for v in sorted(pr.index, key=lambda x: float(x.split('=')[1]))) + ".\n")
-            md.append(_learn_paragraph(t) + "\n")
-            continue
-        f = plots.convergence_grid(sub, figs / f"{name}.png", spec.title)
-        md.append(f"![{name}](figures/{f.name})\n")
-        md.append(_learn_paragraph(t) + "\n")
-        if name == "practice":
-            pp = t[t.method == "mqm-practice"]
-            ref = t.set_index(["domain", "sbf", "variant", "method"])
-            md.append("M-Q-M in practice against exact M-Q-M and QL (steps to threshold; censored seeds; "
-                      "pruned): " + "; ".join(
-                          f"{r.domain} SBF {r.sbf}: {r.steps:.0f} vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].steps:.0f}"
-                          f" vs {ref.loc[(r.domain, r.sbf, r.variant, 'ql')].steps:.0f} ({r.censored} censored, "
-                          f"{r.pruned_pct:.0f}% pruned vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].pruned_pct:.0f}%)"
-                          for r in pp.itertuples()) + ".\n")
-            md.append("Practice mode used " + ", ".join(
-                f"{r.source_steps:.0f} source steps on {r.domain} SBF {r.sbf} (target budget {r.budget})"
-                for r in pp.itertuples()) + "; its bounds are estimates, not proven sound.\n")
-        if name == "ours":
-            md.append(_md_summary(t))
+    tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime")}
+    md = [_header(man, cfg, seeds, quick)] + [_section(name, tables, figs, seeds, quick) for name in specs]
     out = Path(root) / "REPORT.md"
     out.write_text("\n".join(md))
     return out

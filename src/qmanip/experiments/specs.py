@@ -11,8 +11,10 @@ Variants carry options: a noise half-width (``noise=0.05``) or signed weights (`
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
+
+from .. import domains
+from ..combine import Linear, Noisy
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
            "variant_options"]
@@ -23,7 +25,6 @@ QUICK_STEPS_FRACTION = 0.25
 
 PAPER_METHODS = ("ql", "gpi", "sqb", "qm", "mqm")
 NOISE_WIDTHS = (0.0, 0.002, 0.01, 0.05)
-SIGNED_WEIGHTS = (1.0, -1.0)
 
 
 @dataclass(frozen=True, order=True)
@@ -48,16 +49,20 @@ class Unit:
         return (self.kind, self.domain, self.sbf, self.method, self.variant, self.quick)
 
 
-def variant_options(variant: str) -> dict:
-    """Domain overrides of a variant label: ``""``, ``"noise=W"`` or ``"signed"``."""
+def variant_options(variant: str, domain: str) -> dict:
+    """Domain overrides of a variant label on ``domain``: ``""``; ``"noise=W"`` (the domain's own
+    combination plus a noise in ``[-W, W]``); ``"signed"`` (the domain's linear weights with
+    alternating signs, ``+w1, -w2, +w3, ...``)."""
     if not variant:
         return {}
+    base = domains.make(domain).combination
     if variant.startswith("noise="):
         w = float(variant.split("=", 1)[1])
-        return {"combination": json.dumps({"kind": "noisy", "base": {"kind": "linear", "weights": [1.0, 1.0]},
-                                           "low": -w, "high": w})}
+        return {"combination": Noisy(base, -w, w)}
     if variant == "signed":
-        return {"combination": json.dumps({"kind": "linear", "weights": list(SIGNED_WEIGHTS)})}
+        if not isinstance(base, Linear):
+            raise ValueError(f"variant: 'signed' needs a linear combination, {domain!r} has {base!r}")
+        return {"combination": Linear([x * (-1) ** i for i, x in enumerate(base.weights)])}
     raise ValueError(f"variant: unknown {variant!r}")
 
 

@@ -41,7 +41,7 @@ def versions() -> dict:
     import numba
     import numpy
 
-    from .. import __version__
+    from .._version import __version__
 
     return {"qmanip": __version__, "python": platform.python_version(), "numpy": numpy.__version__,
             "numba": numba.__version__, "pandas": pd.__version__, "pyarrow": pa.__version__,

@@ -44,7 +44,7 @@ CURVE_POINTS = 300
 def _learn(units: list[Unit]):
     u0 = units[0]
     r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf,
-              domain_options=variant_options(u0.variant), **budget(u0.domain, u0.quick))
+              domain_options=variant_options(u0.variant, u0.domain), **budget(u0.domain, u0.quick))
     pick = np.unique(np.linspace(0, r.eval_steps.size - 1, CURVE_POINTS + 1).round().astype(int))
     out = []
     for i, u in enumerate(units):
@@ -64,7 +64,7 @@ def _learn(units: list[Unit]):
 def _bounds(units: list[Unit]):
     out = []
     for u in units:
-        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant))
+        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant, u.domain))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             b = compute_bounds(p, u.method)
@@ -84,7 +84,7 @@ def _bounds(units: list[Unit]):
 def _runtime(units: list[Unit], repeats: int = 3):
     out = []
     for u in units:
-        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant))
+        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant, u.domain))
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             compute_bounds(p, u.method)  # load the compiled kernels

@@ -43,6 +43,7 @@ def uniform_return(next_state, prob, reward, terminal, initial, horizon: int) ->
     """
     S, A, K = next_state.shape
     uniform = np.full((S, A), 1.0 / A)
-    _, v, _, _ = _kernels.expect_iterate(next_state, prob, reward, terminal, 1.0, uniform, True, np.zeros((S, A)),
-                                         0.0, int(horizon), _kernels.chunks_for(S, A, K))
+    model = _kernels.slot_model(next_state, prob, reward, terminal)
+    _, v, _, _ = _kernels.expect_iterate(model, 1.0, np.zeros((S, A)), 0.0, int(horizon), _kernels.chunks_for(S, A, K),
+                                         policy=uniform)
     return float(initial @ v)

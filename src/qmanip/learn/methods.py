@@ -1,0 +1,239 @@
+"""The learners as data: one :class:`Method` record per method, kept in :data:`REGISTRY`.
+
+A method is what it hands the one batched loop (:mod:`qmanip.learn.loop`) for a seed: a
+:class:`Setup` of kept actions, initial Q, GPI values and clipping bounds. Each record says
+where the method comes from (the paper's section, or "ours"), which problems it accepts,
+whether its set-up depends on the seed, and how its set-up is built. The command line, the
+experiment harness, the report's legends and ``qmanip methods`` all read this registry, so
+adding a method is one :func:`register` call in this file.
+
+With a fixed weight vector ``w``, the TD update of a new task's successor features dotted
+with ``w`` is exactly the Q-learning update of ``Q = psi.w`` on the reward ``phi.w``; so
+``sfql`` keeps that product in the Q table instead of the ``(n, S, A)`` features.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..bounds import compute_bounds
+from ..combine import Linear, Noisy
+from ..errors import ApproximateBoundsWarning
+from ..practice import estimate, practice_bounds
+from ..problem import Problem
+from ..prune import prune
+from ..solve import evaluate_policy, greedy_policy, source_variants
+from . import loop
+from .hyper import Hyper
+
+__all__ = ["Setup", "Options", "Context", "Method", "REGISTRY", "register", "get", "names", "setup",
+           "successor_features"]
+
+
+@dataclass(frozen=True, eq=False)
+class Setup:
+    """What a method hands the loop for one seed.
+
+    ``keep`` bool ``(S, A)``; ``q0`` ``(S, A)``; ``gpi`` ``(S, A)`` values acted on greedily
+    beside Q (``sfql``) or None; ``clip`` ``(lo, hi)`` ``(S, A)`` or None, used as ``clip_mode``
+    says; ``setup_seconds``: wall time of the set-up (bounds, source evaluations);
+    ``source_steps``: environment steps spent learning the sources (practice mode).
+    """
+
+    keep: np.ndarray
+    q0: np.ndarray
+    gpi: np.ndarray | None = None
+    clip: tuple[np.ndarray, np.ndarray] | None = None
+    clip_mode: int = loop.CLIP_NONE
+    pruned_fraction: float = 0.0
+    zero_shot: bool = False
+    sound: bool = True
+    setup_seconds: float = 0.0
+    source_steps: int = 0
+
+
+@dataclass(frozen=True)
+class Options:
+    """Method options: ``delta`` (pruning threshold), ``source_steps`` (practice mode's budget
+    per source; default the target's), ``practice_delta``, ``width`` (``imqm``'s interval
+    half-width), ``confidence`` (``imqm-practice``'s failure probability)."""
+
+    delta: float = 0.0
+    source_steps: int | None = None
+    practice_delta: float = 0.01
+    width: float = 0.05
+    confidence: float = 0.05
+
+
+@dataclass(frozen=True, eq=False)
+class Context:
+    """What a set-up is built from: the problem, the hyperparameters, the seed, the options."""
+
+    problem: Problem
+    hyper: Hyper
+    seed: int
+    options: Options = field(default_factory=Options)
+
+    def constant_q(self) -> np.ndarray:
+        return np.full((self.problem.S, self.problem.A), float(self.hyper.q_init))
+
+    def all_actions(self) -> np.ndarray:
+        return np.ones((self.problem.S, self.problem.A), bool)
+
+
+@dataclass(frozen=True)
+class Method:
+    """One learner. ``build(context) -> Setup``; ``linear_only``: the method needs a linear
+    combination; ``per_seed``: the set-up depends on the seed (else one set-up serves every seed
+    of a shared MDP); ``color``: its line in figures."""
+
+    name: str
+    title: str
+    section: str
+    build: Callable[[Context], Setup]
+    linear_only: bool = False
+    per_seed: bool = False
+    color: str = "#000000"
+
+    def check(self, problem: Problem) -> None:
+        """Raise ``ValueError`` when this method cannot run on ``problem``."""
+        if self.linear_only and not isinstance(_base(problem), Linear):
+            raise ValueError(f"method: {self.name!r} needs a linear combination, got {problem.combination!r}")
+
+
+REGISTRY: dict[str, Method] = {}
+
+
+def register(method: Method) -> Method:
+    if method.name in REGISTRY:
+        raise ValueError(f"method: {method.name!r} is registered already")
+    REGISTRY[method.name] = method
+    return method
+
+
+def get(name: str) -> Method:
+    try:
+        return REGISTRY[name]
+    except KeyError:
+        raise ValueError(f"method: unknown method {name!r}; expected one of {', '.join(REGISTRY)}") from None
+
+
+def names() -> tuple[str, ...]:
+    return tuple(REGISTRY)
+
+
+def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, **options) -> Setup:
+    """The set-up of ``method`` for one seed (``options``: see :class:`Options`)."""
+    m = get(method)
+    m.check(problem)
+    return m.build(Context(problem, hyper, int(seed), Options(**options)))
+
+
+def _base(problem: Problem):
+    c = problem.combination
+    return c.base if isinstance(c, Noisy) else c
+
+
+def successor_features(problem: Problem, policy: np.ndarray) -> np.ndarray:
+    """Exact successor features ``psi^pi`` ``(n, S, A)`` with ``phi = (R_1..R_n)(s, a, s')``."""
+    return np.stack([evaluate_policy(problem, policy, R).q for R in problem.source_rewards])
+
+
+# ---- builders --------------------------------------------------------------------------
+def _no_transfer(ctx: Context) -> Setup:
+    return Setup(ctx.all_actions(), ctx.constant_q())
+
+
+def _pruned(method: str, clip: bool = False, intervals: bool = False):
+    """Q-learning on the actions kept by ``method``'s bounds (and, with ``clip``, every update
+    clipped into them)."""
+    def build(ctx: Context) -> Setup:
+        p = ctx.problem
+        kw = {}
+        if intervals:
+            from ..intervals import IntervalModel
+
+            kw["intervals"] = IntervalModel.widened(p, ctx.options.width)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ApproximateBoundsWarning)
+            b = compute_bounds(p, method, **kw)
+        pr = prune(p, b, ctx.options.delta)
+        q0 = ctx.constant_q()
+        if clip:
+            return Setup(pr.keep, np.clip(q0, b.lb, b.ub), None, (b.lb, b.ub), loop.CLIP_STATIC, pr.pruned_fraction,
+                         pr.zero_shot, b.sound, b.seconds)
+        return Setup(pr.keep, q0, None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, b.sound, b.seconds)
+    return build
+
+
+def _source_policies(p: Problem):
+    return [greedy_policy(q) for q in source_variants(p).q_star]
+
+
+def _gpi_start(ctx: Context) -> Setup:
+    t0 = time.perf_counter()
+    p = ctx.problem
+    q0 = np.max([evaluate_policy(p, pi).q for pi in _source_policies(p)], axis=0)
+    return Setup(ctx.all_actions(), q0, setup_seconds=time.perf_counter() - t0)
+
+
+def _sfql(ctx: Context) -> Setup:
+    t0 = time.perf_counter()
+    p = ctx.problem
+    w = np.asarray(_base(p).weights)
+    g = np.max([np.tensordot(w, successor_features(p, pi), axes=(0, 0)) for pi in _source_policies(p)], axis=0)
+    return Setup(ctx.all_actions(), ctx.constant_q(), g, setup_seconds=time.perf_counter() - t0)
+
+
+def _sqb(ctx: Context) -> Setup:
+    p = ctx.problem
+    var = source_variants(p)
+    i = int(np.random.default_rng(np.random.SeedSequence([ctx.seed, 3])).integers(p.n_sources))
+    inf = np.full((p.S, p.A), np.inf)
+    return Setup(ctx.all_actions(), var.q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
+
+
+def _practice(intervals: bool):
+    def build(ctx: Context) -> Setup:
+        p, h, o = ctx.problem, ctx.hyper, ctx.options
+        steps = h.steps if o.source_steps is None else int(o.source_steps)
+        est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
+        b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, confidence=o.confidence)
+        return Setup(pr.keep, ctx.constant_q(), None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, False,
+                     b.seconds, est.steps)
+    return build
+
+
+# ---- the registry ----------------------------------------------------------------------
+for _m in (
+    Method("ql", "Q-learning, no transfer, all actions", "Evaluation", _no_transfer, color="#7f7f7f"),
+    Method("qm", "Q-M pruning, then Q-learning on the kept actions", "Q-M Bellman operators",
+           _pruned("qm"), color="#1f77b4"),
+    Method("mqm", "M-Q-M pruning, then Q-learning on the kept actions", "Monotonic Q-M",
+           _pruned("mqm"), color="#d62728"),
+    Method("gpi", "the paper's SFQL baseline: Q starts at max_i Q^{pi_i}, the source optimal policies "
+           "evaluated exactly on the target reward, then Q-learning", "Evaluation (SFQL)", _gpi_start,
+           color="#9467bd"),
+    Method("sfql", "tabular SFQL (Barreto et al. 2017): the sources' successor features psi^{pi_i} (exact), "
+           "GPI action selection argmax_a max(Q, max_i psi_i.w), the new task's psi.w learned by TD",
+           "ours (beyond the paper)", _sfql, linear_only=True, color="#8c564b"),
+    Method("sqb", "Q starts at a random source's Q*; updates clipped into SQB's bounds from the Bellman "
+           "residual on the empirical model, refreshed every `refresh` steps", "Evaluation (SQB)", _sqb,
+           per_seed=True, color="#e377c2"),
+    Method("mqm-clip", "M-Q-M pruning and every update clipped into the M-Q-M bounds", "ours (beyond the paper)",
+           _pruned("mqm", clip=True), color="#ff7f0e"),
+    Method("mqm-practice", "practice mode: sources learned by interaction, M-Q-M on the estimates",
+           "Learning with Q-variant in practice", _practice(False), per_seed=True, color="#2ca02c"),
+    Method("imqm", "interval M-Q-M on the true probabilities rounded outward by `width` ([p - width, p + width], "
+           "default 0.05), then Q-learning", "ours (beyond the paper)", _pruned("imqm", intervals=True),
+           color="#17becf"),
+    Method("imqm-practice", "practice mode with count-based probability intervals", "ours (beyond the paper)",
+           _practice(True), per_seed=True, color="#bcbd22"),
+):
+    register(_m)
+del _m

@@ -1,0 +1,193 @@
+"""``learn``: run a registered method (:mod:`qmanip.learn.methods`) over many seeds at once.
+
+One call builds every seed's MDP and set-up, stacks them into the loop's records
+(:mod:`qmanip.learn.loop`), runs the compiled batch, and scores the curves against the
+optimal and the uniform-random return (:mod:`qmanip.learn.metrics`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Iterable
+
+import numpy as np
+
+from ..combine import Noisy
+from ..problem import Problem
+from ..sampling import cumulative, rng_states
+from ..solve import greedy_policy, value_iteration
+from . import loop, methods
+from .hyper import Hyper, hyperparameters
+from .metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_return
+
+__all__ = ["LearnResult", "learn", "true_reward"]
+
+
+def true_reward(problem: Problem, seed: int) -> np.ndarray:
+    """The reward the learner experiences: the target, plus for a noisy combination a noise
+    ``N(s, a, s')`` drawn once per seed uniformly from ``[low, high]`` (DESIGN section 5)."""
+    r = problem.target_reward
+    c = problem.combination
+    if isinstance(c, Noisy):
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), 2]))
+        r = r + rng.uniform(c.low, c.high, size=r.shape)
+    return r
+
+
+@dataclass(frozen=True, eq=False)
+class LearnResult:
+    """Learning curves and metrics of one method over seeds.
+
+    ``returns`` ``(B, E)`` at ``eval_steps`` ``(E,)``; ``score`` normalised by ``v_opt`` and
+    ``v_rand`` ``(B,)``; ``steps_to_threshold`` and ``censored`` ``(B,)``; ``q`` final tables.
+    """
+
+    method: str
+    domain: str
+    sbf: int | None
+    seeds: np.ndarray
+    hyper: Hyper
+    eval_steps: np.ndarray
+    returns: np.ndarray
+    v_opt: np.ndarray
+    v_rand: np.ndarray
+    score: np.ndarray
+    steps_to_threshold: np.ndarray
+    censored: np.ndarray
+    pruned_fraction: np.ndarray
+    zero_shot: np.ndarray
+    sound: np.ndarray
+    source_steps: np.ndarray
+    episodes: np.ndarray
+    evaluations: np.ndarray
+    q: np.ndarray
+    seconds: float
+    setup_seconds: float
+    loop_seconds: float
+
+    def curve_table(self) -> dict[str, np.ndarray]:
+        """Tidy columns ``method, seed, step, return, score`` (one row per seed and evaluation)."""
+        B, E = self.returns.shape
+        return {
+            "method": np.full(B * E, self.method),
+            "seed": np.repeat(self.seeds, E),
+            "step": np.tile(self.eval_steps, B),
+            "return": self.returns.ravel(),
+            "score": self.score.ravel(),
+        }
+
+    def summary(self) -> dict:
+        return {
+            "method": self.method, "domain": self.domain, "sbf": self.sbf, "seeds": int(len(self.seeds)),
+            "steps_to_threshold": float(self.steps_to_threshold.mean()),
+            "censored": int(self.censored.sum()), "pruned_fraction": float(self.pruned_fraction.mean()),
+            "zero_shot": float(self.zero_shot.mean()), "final_score": float(self.score[:, -1].mean()),
+            "source_steps": int(self.source_steps.sum()), "seconds": self.seconds,
+        }
+
+
+def _problems(problem_or_domain, seeds, sbf, sbf_mode, overrides) -> list[Problem]:
+    """One Problem per seed: the given one (the same object, or per-seed SBF draws) or the
+    domain's, built per seed."""
+    if isinstance(problem_or_domain, Problem):
+        if sbf is not None:
+            from ..domains import apply_sbf
+
+            return [apply_sbf(problem_or_domain, sbf, s, mode=sbf_mode) for s in seeds]
+        return [problem_or_domain] * len(seeds)
+    from .. import domains
+
+    return [domains.make(problem_or_domain, sbf=sbf, seed=int(s), sbf_mode=sbf_mode, **overrides) for s in seeds]
+
+
+def _setups(method: methods.Method, probs, seeds, hyper, options: methods.Options) -> list[methods.Setup]:
+    """One set-up per seed, or one for all when every seed shares the MDP and the method's
+    set-up does not depend on the seed."""
+    shared = all(p is probs[0] for p in probs)
+    method.check(probs[0])
+    if shared and not method.per_seed:
+        return [method.build(methods.Context(probs[0], hyper, int(seeds[0]), options))] * len(seeds)
+    return [method.build(methods.Context(p, hyper, int(s), options)) for p, s in zip(probs, seeds)]
+
+
+def _batch(mdps, rewards) -> loop.Mdp:
+    return loop.batch([p.next_state for p in mdps], [p.prob for p in mdps], [cumulative(p.prob) for p in mdps],
+                      rewards, [p.terminal for p in mdps], [p.initial for p in mdps],
+                      [cumulative(p.initial) for p in mdps])
+
+
+def _starts(setups) -> loop.Starts:
+    """The loop's set-up record; a set-up shared by every seed is passed once."""
+    ups = setups[:1] if all(st is setups[0] for st in setups) else setups
+    S, A = ups[0].keep.shape
+    inf = np.full((S, A), np.inf)
+    return loop.starts([st.keep for st in ups], [st.q0 for st in ups],
+                       [st.gpi if st.gpi is not None else np.full((S, A), -np.inf) for st in ups],
+                       [st.clip[0] if st.clip is not None else -inf for st in ups],
+                       [st.clip[1] if st.clip is not None else inf for st in ups])
+
+
+def _reference_returns(probs, rewards, H):
+    """``V_opt`` (return of the Q*-greedy policy of the experienced reward) and ``V_rand``."""
+    v_opt, v_rand = [], []
+    for p, r in zip(probs, rewards):
+        pol = greedy_policy(value_iteration(p, r).q)
+        mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), r, p.terminal, p.initial, cumulative(p.initial))
+        v_opt.append(loop.exact_return(mdp, pol, H, np.empty(p.S), np.empty(p.S)))
+        v_rand.append(uniform_return(p.next_state, p.prob, r, p.terminal, p.initial, H))
+    return np.array(v_opt), np.array(v_rand)
+
+
+def _seeds(seeds) -> np.ndarray:
+    out = np.asarray(list(seeds), dtype=np.int64)
+    if out.size == 0 or (out < 0).any():
+        raise ValueError(f"seeds: expected one or more integers >= 0, got {out.tolist()}")
+    return out
+
+
+def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] = range(30), *,
+          sbf: int | None = None, sbf_mode: str = "paper", delta: float = 0.0, source_steps: int | None = None,
+          practice_delta: float = 0.01, width: float = 0.05, confidence: float = 0.05,
+          domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
+    """Run ``method`` on every seed and return curves and metrics.
+
+    ``problem_or_domain``: a Problem (same dynamics for every seed; with ``sbf`` the SBF
+    procedure is drawn per seed) or a domain name (``domains.make(name, sbf, seed)`` per
+    seed, a new MDP every run as in the paper). Hyperparameters default to the domain's
+    (:func:`hyperparameters`); keywords override them (``steps``, ``eval_every``, ...).
+    """
+    t0 = time.perf_counter()
+    seeds = _seeds(seeds)
+    m = methods.get(method)
+    options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
+                              confidence=confidence)
+    probs = _problems(problem_or_domain, seeds, sbf, sbf_mode, domain_options or {})
+    hyper = hyperparameters(probs[0].name, **hyper_overrides)
+    H = int(hyper.horizon or probs[0].max_steps)
+    setups = _setups(m, probs, seeds, hyper, options)
+    rewards = [true_reward(p, int(s)) for p, s in zip(probs, seeds)]
+    shared = all(p is probs[0] for p in probs) and not isinstance(probs[0].combination, Noisy)
+    mdps = probs[:1] if shared else probs   # one MDP for every seed: no per-seed copies
+    su = _starts(setups)
+    sc = loop.schedule(gamma=probs[0].gamma, alpha=hyper.alpha, eps_decay=hyper.eps_decay, eps_min=hyper.eps_min,
+                       steps=hyper.steps, eval_every=hyper.eval_every, horizon=H, mc_rollouts=hyper.mc_rollouts,
+                       use_gpi=setups[0].gpi is not None, clip_mode=setups[0].clip_mode, refresh=hyper.refresh)
+    t_setup = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    curves, q, episodes, evaluations = loop.run_batch(_batch(mdps, rewards[:len(mdps)]), su, sc,
+                                                      rng_states(seeds, stream=0), rng_states(seeds, stream=1))
+    t_loop = time.perf_counter() - t1
+    v_opt, v_rand = _reference_returns(mdps, rewards[:len(mdps)], H)
+    if len(mdps) == 1 and len(seeds) > 1:
+        v_opt, v_rand = np.repeat(v_opt, len(seeds)), np.repeat(v_rand, len(seeds))
+    eval_steps = np.arange(curves.shape[1], dtype=np.int64) * hyper.eval_every
+    score = normalised_score(curves, v_opt, v_rand)
+    stt, cens = steps_to_threshold(score, eval_steps, hyper.steps, THRESHOLD)
+    return LearnResult(
+        method=method, domain=probs[0].name, sbf=sbf, seeds=seeds, hyper=hyper, eval_steps=eval_steps, returns=curves,
+        v_opt=v_opt, v_rand=v_rand, score=score, steps_to_threshold=stt, censored=cens,
+        pruned_fraction=np.array([st.pruned_fraction for st in setups]),
+        zero_shot=np.array([st.zero_shot for st in setups]), sound=np.array([st.sound for st in setups]),
+        source_steps=np.array([st.source_steps for st in setups], dtype=np.int64), episodes=episodes,
+        evaluations=evaluations, q=q, seconds=time.perf_counter() - t0, setup_seconds=t_setup, loop_seconds=t_loop)

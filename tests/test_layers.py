@@ -1,0 +1,97 @@
+"""The package's layering: each part of qmanip imports only parts below it (lazy imports inside
+functions included), so the library never reaches up into the experiments or the CLI."""
+
+import ast
+from pathlib import Path
+
+import qmanip
+
+ROOT = Path(qmanip.__file__).resolve().parent
+
+#: Bottom to top. A module may import its own part and the parts of lower layers only.
+LAYERS = [
+    {"errors", "_atomic", "_version"},
+    {"combine"},
+    {"problem"},
+    {"sampling", "_kernels", "stats"},
+    {"solve"},
+    {"bounds"},
+    {"prune", "intervals"},
+    {"practice"},
+    {"gym"},
+    {"domains"},
+    {"learn"},
+    {"envs"},
+    {"experiments"},
+    {"cli"},
+]
+RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}
+
+
+def _part(module: str) -> str | None:
+    """``qmanip.learn.loop`` -> ``learn``; ``qmanip`` itself -> None."""
+    bits = module.split(".")
+    return bits[1] if bits[0] == "qmanip" and len(bits) > 1 else None
+
+
+def _is_module(name: str) -> bool:
+    path = ROOT.parent.joinpath(*name.split("."))
+    return path.with_suffix(".py").exists() or (path / "__init__.py").exists()
+
+
+def _imports(source: str, module: str, is_package: bool = False) -> set[str]:
+    """Absolute names of the qmanip modules that ``source`` (the text of ``module``) imports,
+    anywhere in the file."""
+    package = module.split(".") if is_package else module.split(".")[:-1]
+    out = set()
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names if a.name.startswith("qmanip")}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[:len(package) - node.level + 1]
+                mod = ".".join(base + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if not mod.startswith("qmanip"):
+                continue
+            out.add(mod)
+            if mod == "qmanip" or node.module is None:  # `from .. import domains`: modules only
+                out |= {f"{mod}.{a.name}" for a in node.names if _is_module(f"{mod}.{a.name}")}
+    return out
+
+
+def _upward(module: str, names: set[str]) -> list[str]:
+    me = _part(module)
+    return sorted(n for n in names if _part(n) not in (None, me) and RANK.get(_part(n), len(LAYERS)) > RANK[me])
+
+
+def _modules():
+    for path in sorted(ROOT.rglob("*.py")):
+        if path == ROOT / "__init__.py":
+            continue  # the facade re-exports every layer
+        parts = path.relative_to(ROOT.parent).with_suffix("").parts
+        package = parts[-1] == "__init__"
+        yield ".".join(parts[:-1] if package else parts), path, package
+
+
+def test_every_part_has_a_layer():
+    parts = {_part(name) for name, _, _ in _modules()} - {None}
+    assert parts <= set(RANK), f"parts without a layer: {sorted(parts - set(RANK))}"
+
+
+def test_imports_point_down_only():
+    wrong = []
+    for name, path, package in _modules():
+        wrong += [f"{name} imports {n}" for n in _upward(name, _imports(path.read_text(), name, package))]
+    assert not wrong, "imports pointing up:\n" + "\n".join(wrong)
+
+
+def test_the_check_catches_upward_imports_in_every_form():
+    for text in ("from ..experiments import plots", "from .. import cli", "import qmanip.experiments.report",
+                 "def f():\n    from ..envs import make_env"):
+        names = _imports(text, "qmanip.learn.train")
+        assert _upward("qmanip.learn.train", names), text
+    assert not _upward("qmanip.learn.train", _imports("from ..bounds import qm_bounds\nfrom . import loop",
+                                                      "qmanip.learn.train"))
+    assert "qmanip.learn.loop" in _imports("from .loop import run_batch", "qmanip.learn", is_package=True)

@@ -117,3 +117,22 @@ def test_cli_reproduce_errors(tmp_path, capsys):
     assert "unknown spec" in capsys.readouterr().err
     assert main(["report", str(tmp_path / "empty")]) == 2
     assert "manifest.json" in capsys.readouterr().err
+
+
+def test_specs_name_registered_methods_and_domains():
+    from qmanip import domains
+    from qmanip.learn.methods import REGISTRY
+
+    for spec in SPECS.values():
+        for kind, domain, sbfs, methods, variants in spec.grid:
+            assert domain in domains.names(), (spec.name, domain)
+            if kind == "learn":
+                assert set(methods) <= set(REGISTRY), (spec.name, set(methods) - set(REGISTRY))
+
+
+def test_cli_methods_lists_the_registry(capsys):
+    from qmanip.learn.methods import REGISTRY
+
+    assert main(["methods"]) == 0
+    out = capsys.readouterr().out.splitlines()
+    assert [line.split()[0] for line in out] == list(REGISTRY)

@@ -1,10 +1,14 @@
 """Built-in reward-adaptation domains: the paper's four (five targets) and a scalable random one.
 
-``make(name, sbf=None, seed=0, **overrides) -> Problem``. ``sbf=None`` keeps the base
-dynamics; an integer applies the SBF procedure (:func:`apply_sbf`, ``sbf_mode`` "paper" or
-"top"). The same name, sbf and seed give the identical Problem. ``overrides`` may set any
-Problem field (``gamma``, ``max_steps``, ``combination``, ``name``) or a builder option
-(``intended``, ``success_rate``, ``S``, ``A``, ``K``, ...; see each module).
+``make(name, sbf=None, seed=0, variant="paper", **overrides) -> Problem``. ``sbf=None`` keeps
+the base dynamics; an integer applies the SBF procedure (:func:`apply_sbf`). The same name,
+sbf, seed and variant give the identical Problem. ``variant`` is ``"paper"`` (the paper's
+text), ``"reference"`` (the authors' code) or a :class:`Variant` (:mod:`.variants`).
+``overrides`` may set any Problem field (``gamma``, ``max_steps``, ``combination``, ``name``)
+or a builder option (``intended``, ``success_rate``, ``S``, ``A``, ``K``, ...; see each module).
+
+:func:`task` returns both Problems of a variant whose bounds and learner read different
+rewards or discounts (the authors' Dollar-Euro); :func:`make` returns the one the bounds read.
 """
 
 from __future__ import annotations
@@ -20,17 +24,20 @@ from . import autogen, dollar_euro, frozen_lake, race_track
 from .grid import GridLayout
 from .random_mdp import random_problem
 from .sbf import apply_sbf
+from .variants import PAPER, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
 
-__all__ = ["make", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem", "GridLayout",
-           "PAPER_SBF"]
-
-
-def _autogen_linear(rng, **kw):
-    return autogen.build(rng, combination=Linear([1.0, 1.0]), name="autogen-linear", **kw)
+__all__ = ["make", "task", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem",
+           "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "variant"]
 
 
-def _autogen_cubic(rng, **kw):
-    return autogen.build(rng, combination=Power([1.0, 1.0], 3), name="autogen-cubic", **kw)
+def _autogen_linear(rng, dynamics="paper", rewards="paper"):
+    return autogen.build(rng, combination=Linear([1.0, 1.0]), name="autogen-linear", dynamics=dynamics,
+                         rewards=rewards)
+
+
+def _autogen_cubic(rng, dynamics="paper", rewards="paper"):
+    return autogen.build(rng, combination=Power([1.0, 1.0], 3), name="autogen-cubic", dynamics=dynamics,
+                         rewards=rewards)
 
 
 def _random(rng, S=60, A=9, K=9, terminals=1, sources=2, deterministic=False, signed=False):
@@ -83,24 +90,67 @@ def _entry(name: str):
         raise ValueError(f"name: unknown domain {name!r}; expected one of {', '.join(_DOMAINS)}") from None
 
 
-def make(name: str, sbf: int | None = None, seed: int = 0, sbf_mode: str = "paper", **overrides) -> Problem:
-    """Build domain ``name`` (see :func:`names`), optionally with the SBF procedure applied."""
-    builder, seeded, _, _ = _entry(name)
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
-    accepted = set(inspect.signature(builder).parameters) - {"rng"}
+def _split(overrides: dict, accepted: set, name: str):
     build_kw = {k: v for k, v in overrides.items() if k in accepted}
     field_kw = {k: v for k, v in overrides.items() if k not in accepted}
     unknown = set(field_kw) - _PROBLEM_FIELDS
     if unknown:
         raise ValueError(f"overrides: unknown option {sorted(unknown)[0]!r} for domain {name!r}; "
                          f"expected one of {sorted(accepted | _PROBLEM_FIELDS)}")
-    rng = np.random.default_rng(seed)
-    base = builder(rng, **build_kw) if seeded else builder(**build_kw)
-    problem = base if sbf is None else apply_sbf(base, sbf, rng, mode=sbf_mode)
+    return build_kw, field_kw
+
+
+def _same_draws(rng: np.random.Generator) -> np.random.Generator:
+    """A generator that will draw what ``rng`` draws next."""
+    twin = np.random.Generator(type(rng.bit_generator)())
+    twin.bit_generator.state = rng.bit_generator.state
+    return twin
+
+
+def task(name: str, sbf: int | None = None, seed: int = 0, variant: Variant | str = "paper",
+         sbf_mode: str | None = None, **overrides) -> Task:
+    """Build domain ``name`` in ``variant``: the Problem the bounds read and the one the learner
+    meets (:class:`Task`). ``sbf_mode`` overrides the variant's SBF rule ("paper", "top" or
+    "reference"); other keywords as :func:`make`."""
+    builder, seeded, _, _ = _entry(name)
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
+    v = _variant(variant)
+    params = set(inspect.signature(builder).parameters) - {"rng"}
+    build_kw, field_kw = _split(overrides, params - {"dynamics", "rewards"}, name)
+    build_kw.update({k: getattr(v, k) for k in ("dynamics", "rewards") if k in params})
+    rng = np.random.default_rng(0 if v.single_mdp and name in SINGLE_MDP else seed)
+    built = builder(rng, **build_kw) if seeded else builder(**build_kw)
+    problem, learner = built if isinstance(built, tuple) else (built, None)
+    if v.gamma == "reference" and name in REFERENCE_GAMMA:
+        g_bounds, g_learner = REFERENCE_GAMMA[name]
+        if g_learner is not None and learner is None:
+            learner = problem.replace(gamma=g_learner)
+        problem = problem.replace(gamma=g_bounds)
+    if sbf is not None:
+        mode = sbf_mode or ("reference" if v.sbf == "reference" else "paper")
+        twin = _same_draws(rng) if learner is not None else None
+        problem = apply_sbf(problem, sbf, rng, mode=mode)
+        if learner is not None:
+            learner = apply_sbf(learner, sbf, twin, mode=mode)
     if field_kw:
+        if learner is not None and "combination" in field_kw:
+            raise ValueError(f"combination: the {v.name} variant of {name!r} pays the learner its own reward; "
+                             f"a combination override needs a variant whose bounds and learner agree")
         problem = problem.replace(**field_kw)
-    return problem
+        learner = None if learner is None else learner.replace(**field_kw)
+    return Task(problem, problem if learner is None else learner, v)
+
+
+def _variant(spec) -> Variant:
+    return variant(spec)
+
+
+def make(name: str, sbf: int | None = None, seed: int = 0, sbf_mode: str | None = None,
+         variant: Variant | str = "paper", **overrides) -> Problem:
+    """Build domain ``name`` (see :func:`names`), optionally with the SBF procedure applied:
+    the Problem the bounds read (:func:`task` gives the learner's too)."""
+    return task(name, sbf=sbf, seed=seed, variant=variant, sbf_mode=sbf_mode, **overrides).problem
 
 
 def demo_problem(seed: int = 0) -> Problem:

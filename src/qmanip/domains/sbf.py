@@ -4,7 +4,11 @@ For each ``(s, a)`` (``mode="paper"``, the default): draw ``k`` uniformly from `
 (capped at the support size), keep the most probable successor plus ``k - 1`` others drawn
 without replacement from the rest of the support, and renormalise. ``mode="top"`` follows
 the paper's reference code instead: one ``k`` per *state*, keeping the ``k`` most probable
-successors of each of its actions. SBF=1 makes the dynamics deterministic.
+successors of each of its actions. ``mode="reference"`` is that rule with the authors' exact
+tie order: the last ``k`` entries of NumPy's default ``argsort`` of the dense row
+``T[s, a, :]`` (zero entries dropped), so that equal probabilities are broken as their code
+breaks them (dense rows: for problems up to :data:`DENSE_SBF_STATES` states). SBF=1 makes the
+dynamics deterministic.
 """
 
 from __future__ import annotations
@@ -15,7 +19,24 @@ from ..problem import Problem
 
 __all__ = ["apply_sbf", "SBF_MODES"]
 
-SBF_MODES = ("paper", "top")
+SBF_MODES = ("paper", "top", "reference")
+
+#: ``mode="reference"`` builds dense ``(S, A, S)`` rows: allowed up to this many states.
+DENSE_SBF_STATES = 5000
+
+
+def _reference_keep(problem: Problem, k: np.ndarray) -> np.ndarray:
+    """Bool ``(S, A, K)``: the slots among the last ``k[s]`` of ``argsort(T[s, a, :])``."""
+    S, A, K = problem.next_state.shape
+    if S > DENSE_SBF_STATES:
+        raise ValueError(f"sbf_mode: 'reference' sorts dense rows; allowed up to {DENSE_SBF_STATES} states, got {S}")
+    dense = np.zeros((S, A, S))
+    s_idx = np.broadcast_to(np.arange(S)[:, None, None], (S, A, K))
+    a_idx = np.broadcast_to(np.arange(A)[None, :, None], (S, A, K))
+    np.add.at(dense, (s_idx, a_idx, problem.next_state), problem.prob)
+    rank = np.argsort(np.argsort(dense, axis=2), axis=2)       # position of each state in argsort order
+    slot_rank = np.take_along_axis(rank, problem.next_state.astype(np.int64), axis=2)
+    return (slot_rank >= S - k[:, :, None]) & (problem.prob > 0)
 
 
 def apply_sbf(problem: Problem, sbf: int, seed: int | np.random.Generator | None = 0,
@@ -35,15 +56,20 @@ def apply_sbf(problem: Problem, sbf: int, seed: int | np.random.Generator | None
     support = prob > 0
     count = support.sum(axis=2)                                  # (S, A)
     top = np.argmax(prob, axis=2)                                # most probable slot, first on ties
-    if mode == "paper":
+    if mode == "reference":
+        keep = _reference_keep(problem, np.broadcast_to(rng.integers(1, sbf + 1, size=(S, 1)), (S, A)))
+        k = keep.sum(axis=2)
+        key = np.where(keep, -prob, np.inf)                      # the kept slots, most probable first
+    elif mode == "paper":
         k = rng.integers(1, sbf + 1, size=(S, A))
         key = rng.random((S, A, K))                              # random order of the other successors
     else:
         k = np.broadcast_to(rng.integers(1, sbf + 1, size=(S, 1)), (S, A))
         key = -prob                                              # most probable first
-    k = np.minimum(k, np.maximum(count, 1))
-    key = np.where(support, key, np.inf)                         # padded slots last
-    np.put_along_axis(key, top[..., None], -np.inf, axis=2)      # the most probable slot first
+    if mode != "reference":
+        k = np.minimum(k, np.maximum(count, 1))
+        key = np.where(support, key, np.inf)                     # padded slots last
+        np.put_along_axis(key, top[..., None], -np.inf, axis=2)  # the most probable slot first
     order = np.argsort(key, axis=2, kind="stable")[:, :, : min(sbf, K)]
     kept = np.arange(order.shape[2])[None, None, :] < k[..., None]
     new_prob = np.where(kept, np.take_along_axis(prob, order, axis=2), 0.0)

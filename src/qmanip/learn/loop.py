@@ -4,12 +4,14 @@ Every seed ``b`` has its own MDP arrays (the paper draws a new MDP per run), its
 random stream (:func:`qmanip.sampling.rng_states`), and runs on its own thread slot, so a
 seed's curve is the same alone or in any batch, on any number of threads. Per step:
 epsilon-greedy over the kept actions, a successor drawn from the true dynamics, the TD
-target's max over kept actions only, an optional clip of the updated value into ``[L, U]``
-(static, or SQB's bounds refreshed from the empirical model every ``refresh`` steps).
-Epsilon decays once per episode. Every ``eval_every`` steps the greedy policy's undiscounted
-return over ``horizon`` steps is evaluated exactly by finite-horizon dynamic programming
-(only when the greedy policy has changed since the last evaluation), or by Monte-Carlo
-rollouts with ``mc_rollouts > 0``.
+target's max over kept actions (or, with ``td_all``, over every action), an optional clip of
+the updated value into ``[L, U]`` (static, or SQB's bounds recomputed from the empirical
+model every ``refresh`` steps). Epsilon decays once per episode; episodes end at a terminal
+state or, with ``train_cap``, after ``horizon`` steps. Greedy ties go to the lowest action
+index, or at random with ``random_ties``. Every ``eval_every`` steps the greedy policy's
+undiscounted return over ``horizon`` steps is evaluated exactly by finite-horizon dynamic
+programming (only when the greedy policy has changed since the last evaluation), or as the
+mean of ``mc_rollouts`` sampled episodes (the authors' protocol: 30).
 
 The loop reads three records, built and checked by :func:`batch`, :func:`starts` and
 :func:`schedule`:
@@ -31,10 +33,12 @@ from numba import njit, prange
 
 from ..sampling import after_step, sample_slot, uniform
 
-__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "Mdp", "Starts", "Schedule", "batch", "starts",
+__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "batch", "starts",
            "schedule", "run_batch", "exact_return", "sqb_refresh"]
 
-CLIP_NONE, CLIP_STATIC, CLIP_SQB = 0, 1, 2
+#: Clipping of the updated Q value: none; into fixed bounds (``mqm-clip``); into SQB's bounds
+#: from the current estimate, recomputed at every refresh; the authors' SQB.
+CLIP_NONE, CLIP_STATIC, CLIP_SQB, CLIP_SQB_REFERENCE = 0, 1, 2, 3
 
 
 class Mdp(NamedTuple):
@@ -65,8 +69,11 @@ class Starts(NamedTuple):
 
 class Schedule(NamedTuple):
     """The loop's scalars. ``use_gpi``: act greedily on ``max(Q, gpi)``; ``clip_mode``: one of
-    ``CLIP_*``; ``refresh``: steps between SQB refreshes; ``horizon``: episode cap and
-    evaluation horizon; ``mc_rollouts``: 0 for exact evaluation."""
+    ``CLIP_*``; ``refresh``: steps between SQB refreshes (``refresh_after``: none before that
+    step; ``clip_gate``: the authors' SQB clips only when the TD error exceeds it;
+    ``sqb_beta``: their soft backup's inverse temperature); ``horizon``: evaluation horizon and,
+    with ``train_cap``, episode cap; ``mc_rollouts``: 0 for exact evaluation, else sampled
+    episodes per evaluation; ``td_all``: the TD max over every action; ``random_ties``."""
 
     gamma: float
     alpha: float
@@ -79,6 +86,12 @@ class Schedule(NamedTuple):
     use_gpi: bool
     clip_mode: int
     refresh: int
+    refresh_after: int
+    clip_gate: float
+    sqb_beta: float
+    train_cap: bool
+    td_all: bool
+    random_ties: bool
 
 
 def _stack(xs) -> np.ndarray:
@@ -115,10 +128,14 @@ def starts(keep, q0, gpi, clip_lo, clip_hi) -> Starts:
 
 
 def schedule(*, gamma, alpha, eps_decay, eps_min, steps, eval_every, horizon, mc_rollouts=0, use_gpi=False,
-             clip_mode=CLIP_NONE, refresh=100) -> Schedule:
-    """A :class:`Schedule` with every scalar cast to the type the loop reads."""
+             clip_mode=CLIP_NONE, refresh=100, refresh_after=0, clip_gate=None, sqb_beta=5.0, train_cap=True,
+             td_all=False, random_ties=False) -> Schedule:
+    """A :class:`Schedule` with every scalar cast to the type the loop reads (``clip_gate``
+    None: no gate)."""
     return Schedule(float(gamma), float(alpha), float(eps_decay), float(eps_min), int(steps), int(eval_every),
-                    int(horizon), int(mc_rollouts), bool(use_gpi), int(clip_mode), int(refresh))
+                    int(horizon), int(mc_rollouts), bool(use_gpi), int(clip_mode), int(refresh), int(refresh_after),
+                    -np.inf if clip_gate is None else float(clip_gate), float(sqb_beta), bool(train_cap),
+                    bool(td_all), bool(random_ties))
 
 
 # ---- helpers ---------------------------------------------------------------------------
@@ -137,6 +154,38 @@ def _greedy(q, g, use_gpi, kept, n):
             bv = v
             best = a
     return best
+
+
+@njit(inline="always")
+def _greedy_random(q, g, use_gpi, kept, n, st):
+    """:func:`_greedy` with ties broken uniformly at random (draws only on a tie)."""
+    best = _greedy(q, g, use_gpi, kept, n)
+    bv = max(q[best], g[best]) if use_gpi else q[best]
+    ties = 0
+    for i in range(n):
+        a = kept[i]
+        v = max(q[a], g[a]) if use_gpi else q[a]
+        if v == bv:
+            ties += 1
+    if ties == 1:
+        return best
+    pick = int(uniform(st) * ties)
+    for i in range(n):
+        a = kept[i]
+        v = max(q[a], g[a]) if use_gpi else q[a]
+        if v == bv:
+            if pick == 0:
+                return a
+            pick -= 1
+    return best
+
+
+@njit(inline="always")
+def _act_greedy(q, g, use_gpi, kept, n, policy_s, random_ties, st):
+    """The greedy action: the cached ``policy_s``, or a fresh draw among ties."""
+    if random_ties:
+        return _greedy_random(q, g, use_gpi, kept, n, st)
+    return policy_s
 
 
 @njit
@@ -178,13 +227,14 @@ def exact_return(mdp, policy, horizon, v0, v1):
 
 
 @njit
-def _mc_return(mdp, policy, horizon, rollouts, st):
+def _mc_return(mdp, policy, horizon, rollouts, st, q, g, use_gpi, kp, nk, random_ties):
+    """Mean undiscounted return of ``rollouts`` greedy episodes of at most ``horizon`` steps."""
     total = 0.0
     for _ in range(rollouts):
         s = sample_slot(mdp.init_cum, uniform(st))
         ret = 0.0
         for _t in range(horizon):
-            a = policy[s]
+            a = _act_greedy(q[s], g[s], use_gpi, kp[s], nk[s], policy[s], random_ties, st)
             k = sample_slot(mdp.cum[s, a], uniform(st))
             ret += mdp.reward[s, a, k]
             s = mdp.next_state[s, a, k]
@@ -196,22 +246,22 @@ def _mc_return(mdp, policy, horizon, rollouts, st):
 
 @njit
 def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
-    """SQB's bounds (Adamczyk et al. 2024) from the Bellman residual of ``q``, in place.
+    """SQB's bounds (Adamczyk et al. 2024, hard-max case) from the Bellman residual of ``q``
+    on the empirical model ``counts`` ``(S, A, K)`` (transition counts, or true probabilities),
+    in place: the previous bounds are replaced, never intersected.
 
-    The model is ``counts`` ``(S, A, K)`` (transition counts, or true probabilities):
-    with ``T q`` its backup on visited pairs and ``delta = T q - q``,
-    ``L = T q + gamma min(delta) / (1 - gamma)``, ``U = T q + gamma max(delta) / (1 - gamma)``;
-    ``lo``/``hi`` keep the tightest seen (max of L, min of U). Terminal states count with
-    residual 0. Unvisited pairs are untouched.
+    The empirical model is completed so that it is an MDP: a pair never tried keeps residual
+    0 (any model whose reward makes its backup equal ``q`` there), as does a terminal state.
+    With ``T q`` the backup and ``delta = T q - q`` over all pairs, every ``Q*`` of that model
+    satisfies ``T q + gamma min(delta) / (1 - gamma) <= Q* <= T q + gamma max(delta) / (1 - gamma)``;
+    tried pairs get these bounds, the others ``(-inf, inf)``.
     """
     S, A, K = next_state.shape
-    dmin = np.inf
-    dmax = -np.inf
+    dmin = 0.0
+    dmax = 0.0
     backup = np.full((S, A), np.nan)
     for s in range(S):
-        if terminal[s]:  # value 0 and backup 0: residual 0
-            dmin = min(dmin, 0.0)
-            dmax = max(dmax, 0.0)
+        if terminal[s]:
             continue
         for a in range(A):
             n = 0.0
@@ -238,21 +288,88 @@ def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
                 dmin = d
             if d > dmax:
                 dmax = d
-    if dmin == np.inf:
-        return
     for s in range(S):
         for a in range(A):
             t = backup[s, a]
-            if t == t:  # visited
-                low = t + gamma * dmin / (1.0 - gamma)
-                high = t + gamma * dmax / (1.0 - gamma)
-                if low > lo[s, a]:
-                    lo[s, a] = low
-                if high < hi[s, a]:
-                    hi[s, a] = high
+            if t == t:  # tried
+                lo[s, a] = t + gamma * dmin / (1.0 - gamma)
+                hi[s, a] = t + gamma * dmax / (1.0 - gamma)
+            else:
+                lo[s, a] = -np.inf
+                hi[s, a] = np.inf
+
+
+@njit
+def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo, hi):
+    """The authors' SQB bounds, in place (replaced at every call), as their code computes them.
+
+    ``rtab`` ``(S, A)``: the last reward seen on each pair (0 if never tried); ``counts``
+    ``(S, A, K)``. With ``pi`` the softmax of ``beta q`` and ``qc = q - (max q + min q) / 2``, their
+    soft backup reads ``Qj(s', a') = log(pi(a'|s') sum_{s,a} P(s'|s,a) exp(beta qc(s,a)) + 1e-12) / beta``
+    (the successor's index where the textbook backup has the predecessor's); then
+    ``delta = rtab + gamma Qj - q`` (0 at terminal states), ``L = q + delta + gamma min(delta) / (1 - gamma)``
+    and ``U = q + delta + gamma max(delta) / (1 - gamma)``, clipped to ``[min rtab, max rtab] / (1 - gamma)``.
+    """
+    S, A, K = next_state.shape
+    qmax = q.max()
+    qmin = q.min()
+    base = 0.5 * (qmax + qmin)
+    into = np.zeros(S)
+    for s in range(S):
+        for a in range(A):
+            n = 0.0
+            for k in range(K):
+                n += counts[s, a, k]
+            if n == 0.0:
+                continue
+            w = np.exp(beta * (q[s, a] - base)) / n
+            for k in range(K):
+                c = counts[s, a, k]
+                if c != 0.0:
+                    into[next_state[s, a, k]] += c * w
+    delta = np.zeros((S, A))
+    for s in range(S):
+        if terminal[s]:
+            continue
+        m = q[s].max()
+        z = 0.0
+        for a in range(A):
+            z += np.exp(beta * (q[s, a] - m))
+        for a in range(A):
+            pi = np.exp(beta * (q[s, a] - m)) / z
+            qj = np.log(pi * into[s] + 1e-12) / beta
+            delta[s, a] = rtab[s, a] + gamma * qj - q[s, a]
+    dmin = delta.min()
+    dmax = delta.max()
+    rlo = rtab.min() / (1.0 - gamma)
+    rhi = rtab.max() / (1.0 - gamma)
+    for s in range(S):
+        for a in range(A):
+            lo[s, a] = max(q[s, a] + delta[s, a] + gamma * dmin / (1.0 - gamma), rlo)
+            hi[s, a] = min(q[s, a] + delta[s, a] + gamma * dmax / (1.0 - gamma), rhi)
 
 
 # ---- the loop --------------------------------------------------------------------------
+@njit
+def _refresh_and_clip(t, s, a, k, r, td, new, mdp, q, lo, hi, counts, rtab, sc):
+    """SQB's bookkeeping for one update (model counts, refreshes) and the clipped value."""
+    if sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE:
+        counts[s, a, k] += 1.0
+        rtab[s, a] = r
+        if (t + 1) % sc.refresh == 0 and t + 1 > sc.refresh_after:
+            if sc.clip_mode == CLIP_SQB:
+                sqb_refresh(mdp.next_state, mdp.reward, mdp.terminal, counts, q, sc.gamma, lo, hi)
+            else:
+                sqb_reference_bounds(mdp.next_state, mdp.terminal, counts, rtab, q, sc.gamma, sc.sqb_beta, lo, hi)
+    if sc.clip_mode == CLIP_SQB_REFERENCE and not (lo[s, a] > -np.inf and hi[s, a] < np.inf and td > sc.clip_gate):
+        return new
+    if new < lo[s, a]:
+        new = lo[s, a]
+    if new > hi[s, a]:
+        new = hi[s, a]
+    return new
+
+
 @njit
 def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     """One seed's training run: updates ``q`` (and SQB's ``lo``/``hi``) in place, writes the
@@ -267,7 +384,9 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
         if term[s]:
             for a in range(A):
                 q[s, a] = 0.0
-    counts = np.zeros((S, A, K)) if sc.clip_mode == CLIP_SQB else np.zeros((1, 1, 1))
+    sqb = sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE
+    counts = np.zeros((S, A, K)) if sqb else np.zeros((1, 1, 1))
+    rtab = np.zeros((S, A)) if sqb else np.zeros((1, 1))
     policy = np.empty(S, dtype=np.int64)
     for s in range(S):
         policy[s] = _greedy(q[s], g[s], sc.use_gpi, kp[s], nk[s])
@@ -277,6 +396,7 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     dirty = True
     computed = 0
     eps = 1.0
+    cap = sc.horizon if sc.train_cap else 0
     s = sample_slot(mdp.init_cum, uniform(st))
     t_ep = 0
     n_ep = 0
@@ -284,7 +404,8 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     for t in range(sc.steps + 1):
         if t % sc.eval_every == 0:
             if sc.mc_rollouts > 0:
-                last = _mc_return(mdp, policy, sc.horizon, sc.mc_rollouts, est)
+                last = _mc_return(mdp, policy, sc.horizon, sc.mc_rollouts, est, q, g, sc.use_gpi, kp, nk,
+                                  sc.random_ties)
                 computed += 1
             elif dirty:
                 last = exact_return(mdp, policy, sc.horizon, v0, v1)
@@ -299,31 +420,26 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
         if uniform(st) < eps:
             a = kp[s, int(uniform(st) * n)]
         else:
-            a = policy[s]
+            a = _act_greedy(q[s], g[s], sc.use_gpi, kp[s], n, policy[s], sc.random_ties, st)
         k = sample_slot(cm[s, a], uniform(st))
         s2 = ns[s, a, k]
         r = rw[s, a, k]
         # learn
         target = r
         if not term[s2]:
-            target += gamma * q[s2, _greedy(q[s2], g[s2], False, kp[s2], nk[s2])]
+            if sc.td_all:
+                target += gamma * q[s2].max()
+            else:
+                target += gamma * q[s2, _greedy(q[s2], g[s2], False, kp[s2], nk[s2])]
         new = q[s, a] + sc.alpha * (target - q[s, a])
         if sc.clip_mode != CLIP_NONE:
-            if sc.clip_mode == CLIP_SQB:
-                counts[s, a, k] += 1.0
-                if (t + 1) % sc.refresh == 0:
-                    sqb_refresh(ns, rw, term, counts, q, gamma, lo, hi)
-            if new < lo[s, a]:
-                new = lo[s, a]
-            if new > hi[s, a]:
-                new = hi[s, a]
+            new = _refresh_and_clip(t, s, a, k, r, target - q[s, a], new, mdp, q, lo, hi, counts, rtab, sc)
         q[s, a] = new
         ga = _greedy(q[s], g[s], sc.use_gpi, kp[s], nk[s])
         if ga != policy[s]:
             policy[s] = ga
             dirty = True
-        s, t_ep, eps, ended = after_step(s2, term[s2], t_ep, sc.horizon, eps, sc.eps_min, sc.eps_decay,
-                                         mdp.init_cum, st)
+        s, t_ep, eps, ended = after_step(s2, term[s2], t_ep, cap, eps, sc.eps_min, sc.eps_decay, mdp.init_cum, st)
         n_ep += ended
     return n_ep, computed
 

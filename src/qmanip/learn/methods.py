@@ -30,6 +30,7 @@ from ..prune import prune
 from ..solve import evaluate_policy, greedy_policy, source_variants
 from . import loop
 from .hyper import Hyper
+from .protocol import PAPER, SQB_SCHEDULE, Protocol
 
 __all__ = ["Setup", "Options", "Context", "Method", "REGISTRY", "register", "get", "names", "setup",
            "successor_features"]
@@ -55,6 +56,7 @@ class Setup:
     sound: bool = True
     setup_seconds: float = 0.0
     source_steps: int = 0
+    zero_shot_unproven: bool = False
 
 
 @dataclass(frozen=True)
@@ -72,12 +74,21 @@ class Options:
 
 @dataclass(frozen=True, eq=False)
 class Context:
-    """What a set-up is built from: the problem, the hyperparameters, the seed, the options."""
+    """What a set-up is built from: the problem the bounds read, the hyperparameters, the seed,
+    the options, the protocol, and the problem the learner meets (``learner``, default the
+    same problem; they differ in the authors' Dollar-Euro)."""
 
     problem: Problem
     hyper: Hyper
     seed: int
     options: Options = field(default_factory=Options)
+    protocol: Protocol = PAPER
+    learner: Problem | None = None
+
+    @property
+    def experienced(self) -> Problem:
+        """The problem the learner meets."""
+        return self.problem if self.learner is None else self.learner
 
     def constant_q(self) -> np.ndarray:
         return np.full((self.problem.S, self.problem.A), float(self.hyper.q_init))
@@ -127,11 +138,12 @@ def names() -> tuple[str, ...]:
     return tuple(REGISTRY)
 
 
-def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, **options) -> Setup:
+def setup(problem: Problem, method: str, hyper: Hyper, seed: int = 0, *, protocol: Protocol = PAPER,
+          learner: Problem | None = None, **options) -> Setup:
     """The set-up of ``method`` for one seed (``options``: see :class:`Options`)."""
     m = get(method)
     m.check(problem)
-    return m.build(Context(problem, hyper, int(seed), Options(**options)))
+    return m.build(Context(problem, hyper, int(seed), Options(**options), protocol, learner))
 
 
 def _base(problem: Problem):
@@ -164,10 +176,12 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             b = compute_bounds(p, method, **kw)
         pr = prune(p, b, ctx.options.delta)
         q0 = ctx.constant_q()
+        proven = pr.zero_shot and b.sound and ctx.experienced is p
+        common = dict(pruned_fraction=pr.pruned_fraction, zero_shot=proven, sound=b.sound, setup_seconds=b.seconds,
+                      zero_shot_unproven=pr.zero_shot and not proven)
         if clip:
-            return Setup(pr.keep, np.clip(q0, b.lb, b.ub), None, (b.lb, b.ub), loop.CLIP_STATIC, pr.pruned_fraction,
-                         pr.zero_shot, b.sound, b.seconds)
-        return Setup(pr.keep, q0, None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, b.sound, b.seconds)
+            return Setup(pr.keep, np.clip(q0, b.lb, b.ub), None, (b.lb, b.ub), loop.CLIP_STATIC, **common)
+        return Setup(pr.keep, q0, **common)
     return build
 
 
@@ -177,9 +191,40 @@ def _source_policies(p: Problem):
 
 def _gpi_start(ctx: Context) -> Setup:
     t0 = time.perf_counter()
-    p = ctx.problem
-    q0 = np.max([evaluate_policy(p, pi).q for pi in _source_policies(p)], axis=0)
+    if ctx.protocol.gpi == "reference":
+        q0 = _authors_gpi_start(_authors_sources(ctx))
+    else:
+        p = ctx.problem
+        q0 = np.max([evaluate_policy(p, pi).q for pi in _source_policies(p)], axis=0)
     return Setup(ctx.all_actions(), q0, setup_seconds=time.perf_counter() - t0)
+
+
+def _authors_sources(ctx: Context) -> Problem:
+    """What the authors' baselines start from: the sources the bounds read, at the learner's gamma."""
+    return ctx.problem.replace(gamma=ctx.experienced.gamma)
+
+
+def _authors_gpi_start(p: Problem, tol: float = 1e-12) -> np.ndarray:
+    """The authors' "SFQL" start: each source's Q* re-evaluated on the target reward by updating
+    only each state's source-greedy entry, bootstrapping on the max over all entries; the
+    element-wise max of these tables."""
+    r = (p.prob * p.target_reward).sum(axis=2)
+    live = ~p.terminal
+    S = p.S
+    out = []
+    for q_src in source_variants(p).q_star:
+        g = greedy_policy(q_src)
+        q = q_src.copy()
+        pr, ns = p.prob[np.arange(S), g], p.next_state[np.arange(S), g]   # (S, K) of the greedy action
+        for _ in range(1_000_000):
+            v = np.where(live, q.max(axis=1), 0.0)
+            new = np.where(live, r[np.arange(S), g] + p.gamma * (pr * v[ns]).sum(axis=1), 0.0)
+            change = np.abs(new - q[np.arange(S), g]).max()
+            q[np.arange(S), g] = new
+            if change <= tol:
+                break
+        out.append(q)
+    return np.max(out, axis=0)
 
 
 def _sfql(ctx: Context) -> Setup:
@@ -191,11 +236,21 @@ def _sfql(ctx: Context) -> Setup:
 
 
 def _sqb(ctx: Context) -> Setup:
+    inf = np.full((ctx.problem.S, ctx.problem.A), np.inf)
+    if ctx.protocol.sqb == "reference":  # source 1's Q*, the authors' bounds
+        q0 = source_variants(_authors_sources(ctx)).q_star[0].copy()
+        return Setup(ctx.all_actions(), q0, None, (-inf, inf), loop.CLIP_SQB_REFERENCE)
     p = ctx.problem
-    var = source_variants(p)
     i = int(np.random.default_rng(np.random.SeedSequence([ctx.seed, 3])).integers(p.n_sources))
-    inf = np.full((p.S, p.A), np.inf)
-    return Setup(ctx.all_actions(), var.q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
+    return Setup(ctx.all_actions(), source_variants(p).q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
+
+
+def sqb_schedule(domain: str, protocol: Protocol, refresh: int) -> dict:
+    """The loop's SQB refresh settings: every ``refresh`` steps (paper), or the authors' schedule."""
+    if protocol.sqb != "reference":
+        return {"refresh": refresh}
+    every, after, gate = SQB_SCHEDULE.get(domain, (5000, 0, None))
+    return {"refresh": every, "refresh_after": after, "clip_gate": gate}
 
 
 def _practice(intervals: bool):
@@ -204,8 +259,8 @@ def _practice(intervals: bool):
         steps = h.steps if o.source_steps is None else int(o.source_steps)
         est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
         b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, confidence=o.confidence)
-        return Setup(pr.keep, ctx.constant_q(), None, None, loop.CLIP_NONE, pr.pruned_fraction, pr.zero_shot, False,
-                     b.seconds, est.steps)
+        return Setup(pr.keep, ctx.constant_q(), pruned_fraction=pr.pruned_fraction, sound=False,
+                     setup_seconds=b.seconds, source_steps=est.steps, zero_shot_unproven=pr.zero_shot)
     return build
 
 
@@ -217,13 +272,14 @@ for _m in (
     Method("mqm", "M-Q-M pruning, then Q-learning on the kept actions", "Monotonic Q-M",
            _pruned("mqm"), color="#d62728"),
     Method("gpi", "the paper's SFQL baseline: Q starts at max_i Q^{pi_i}, the source optimal policies "
-           "evaluated exactly on the target reward, then Q-learning", "Evaluation (SFQL)", _gpi_start,
-           color="#9467bd"),
+           "evaluated exactly on the target reward (reference protocol: the authors' re-evaluation), then "
+           "Q-learning", "Evaluation (SFQL)", _gpi_start, color="#9467bd"),
     Method("sfql", "tabular SFQL (Barreto et al. 2017): the sources' successor features psi^{pi_i} (exact), "
            "GPI action selection argmax_a max(Q, max_i psi_i.w), the new task's psi.w learned by TD",
            "ours (beyond the paper)", _sfql, linear_only=True, color="#8c564b"),
     Method("sqb", "Q starts at a random source's Q*; updates clipped into SQB's bounds from the Bellman "
-           "residual on the empirical model, refreshed every `refresh` steps", "Evaluation (SQB)", _sqb,
+           "residual of the current Q on the empirical model, recomputed every `refresh` steps (reference "
+           "protocol: the authors' soft-backup bounds on their schedule)", "Evaluation (SQB)", _sqb,
            per_seed=True, color="#e377c2"),
     Method("mqm-clip", "M-Q-M pruning and every update clipped into the M-Q-M bounds", "ours (beyond the paper)",
            _pruned("mqm", clip=True), color="#ff7f0e"),

@@ -6,7 +6,8 @@ import numpy as np
 
 from .. import _kernels
 
-__all__ = ["normalised_score", "steps_to_threshold", "uniform_return", "THRESHOLD"]
+__all__ = ["normalised_score", "steps_to_threshold", "uniform_return", "THRESHOLD", "PLATEAU_TAIL", "plateau",
+           "area_deficit", "deficit_ratio", "bootstrap_deficit_ratio"]
 
 THRESHOLD = 0.99
 
@@ -47,3 +48,64 @@ def uniform_return(next_state, prob, reward, terminal, initial, horizon: int) ->
     _, v, _, _ = _kernels.expect_iterate(model, 1.0, np.zeros((S, A)), 0.0, int(horizon), _kernels.chunks_for(S, A, K),
                                          policy=uniform)
     return float(initial @ v)
+
+
+#: The plateau of a mean curve is the mean of its last this fraction of evaluations.
+PLATEAU_TAIL = 0.1
+
+
+def plateau(curve: np.ndarray, tail: float = PLATEAU_TAIL) -> float:
+    """The level a mean curve ``(E,)`` settles at: the mean of its last ``tail`` fraction."""
+    curve = np.asarray(curve, dtype=np.float64)
+    n = max(1, int(np.ceil(tail * curve.size)))
+    return float(curve[-n:].mean())
+
+
+def area_deficit(curve: np.ndarray, best: float, floor: float, eval_every: int) -> float:
+    """Steps lost to the best plateau: ``eval_every * sum_e max(0, best - curve_e) / (best - floor)``.
+
+    ``curve`` ``(E,)`` is a mean curve of returns over seeds, ``best`` the best plateau among the
+    curves compared, ``floor`` the return that counts as no progress (the uniform-random
+    policy's). A curve at ``floor`` for ``T`` steps that then jumps to ``best`` loses ``T`` steps.
+    """
+    span = best - floor
+    if not span > 0:
+        span = 1.0
+    lost = np.maximum(0.0, best - np.asarray(curve, dtype=np.float64)).sum()
+    return float(eval_every * lost / span)
+
+
+def deficit_ratio(returns: np.ndarray, baseline: np.ndarray, floor: float, eval_every: int,
+                  tail: float = PLATEAU_TAIL) -> tuple[float, float, float]:
+    """``(deficit, baseline deficit, ratio)`` of two sets of curves ``(B, E)`` and ``(B', E)``:
+    each method's mean curve against the better of their two plateaus (:func:`area_deficit`);
+    the ratio is ``nan`` when the baseline loses nothing."""
+    m, b = np.asarray(returns).mean(axis=0), np.asarray(baseline).mean(axis=0)
+    best = max(plateau(m, tail), plateau(b, tail))
+    d, db = area_deficit(m, best, floor, eval_every), area_deficit(b, best, floor, eval_every)
+    return d, db, (d / db if db > 0 else float("nan"))
+
+
+def bootstrap_deficit_ratio(returns: np.ndarray, baseline: np.ndarray, floor: float, eval_every: int,
+                            resamples: int = 1000, level: float = 0.95, seed: int = 0,
+                            tail: float = PLATEAU_TAIL) -> tuple[float, float]:
+    """Percentile bootstrap interval of :func:`deficit_ratio`'s ratio: the seeds of each method
+    resampled with replacement, independently (``numpy.random.default_rng(seed)``)."""
+    rng = np.random.default_rng(seed)
+    x, y = np.asarray(returns, dtype=np.float64), np.asarray(baseline, dtype=np.float64)
+
+    def means(a):  # (resamples, E) mean curves of resampled seeds, by a weight matrix
+        w = rng.multinomial(a.shape[0], np.full(a.shape[0], 1.0 / a.shape[0]), size=resamples) / a.shape[0]
+        return w @ a
+    mx, my = means(x), means(y)
+    n = max(1, int(np.ceil(tail * x.shape[1])))
+    best = np.maximum(mx[:, -n:].mean(axis=1), my[:, -n:].mean(axis=1))
+    span = np.where(best - floor > 0, best - floor, 1.0)
+    dx = eval_every * np.maximum(0.0, best[:, None] - mx).sum(axis=1) / span
+    dy = eval_every * np.maximum(0.0, best[:, None] - my).sum(axis=1) / span
+    ratio = np.where(dy > 0, dx / np.where(dy > 0, dy, 1.0), np.nan)
+    ratio = ratio[np.isfinite(ratio)]
+    if ratio.size == 0:
+        return float("nan"), float("nan")
+    lo, hi = np.quantile(ratio, [(1 - level) / 2, (1 + level) / 2])
+    return float(lo), float(hi)

@@ -20,6 +20,7 @@ from ..solve import greedy_policy, value_iteration
 from . import loop, methods
 from .hyper import Hyper, hyperparameters
 from .metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_return
+from .protocol import protocol as as_protocol
 
 __all__ = ["LearnResult", "learn", "true_reward"]
 
@@ -57,6 +58,7 @@ class LearnResult:
     censored: np.ndarray
     pruned_fraction: np.ndarray
     zero_shot: np.ndarray
+    zero_shot_unproven: np.ndarray
     sound: np.ndarray
     source_steps: np.ndarray
     episodes: np.ndarray
@@ -65,9 +67,12 @@ class LearnResult:
     seconds: float
     setup_seconds: float
     loop_seconds: float
+    variant: str = "paper"
+    protocol: str = "paper"
+    consistent: bool = True
 
-    def curve_table(self) -> dict[str, np.ndarray]:
-        """Tidy columns ``method, seed, step, return, score`` (one row per seed and evaluation)."""
+    def curve_arrays(self) -> dict[str, np.ndarray]:
+        """The tidy columns of :meth:`curve_table` as NumPy arrays (no pandas)."""
         B, E = self.returns.shape
         return {
             "method": np.full(B * E, self.method),
@@ -76,6 +81,13 @@ class LearnResult:
             "return": self.returns.ravel(),
             "score": self.score.ravel(),
         }
+
+    def curve_table(self):
+        """The tidy table of every evaluation: a pandas DataFrame with columns ``method, seed,
+        step, return, score`` (one row per seed and evaluation)."""
+        import pandas as pd
+
+        return pd.DataFrame(self.curve_arrays())
 
     def summary(self) -> dict:
         return {
@@ -87,28 +99,39 @@ class LearnResult:
         }
 
 
-def _problems(problem_or_domain, seeds, sbf, sbf_mode, overrides) -> list[Problem]:
-    """One Problem per seed: the given one (the same object, or per-seed SBF draws) or the
-    domain's, built per seed."""
-    if isinstance(problem_or_domain, Problem):
-        if sbf is not None:
-            from ..domains import apply_sbf
-
-            return [apply_sbf(problem_or_domain, sbf, s, mode=sbf_mode) for s in seeds]
-        return [problem_or_domain] * len(seeds)
+def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides) -> list:
+    """One :class:`~qmanip.domains.Task` per seed: the given Problem (the same object, or per-seed
+    SBF draws) or the domain's, built per seed (a new MDP every run, as in the paper)."""
     from .. import domains
 
-    return [domains.make(problem_or_domain, sbf=sbf, seed=int(s), sbf_mode=sbf_mode, **overrides) for s in seeds]
+    if isinstance(problem_or_domain, Problem):
+        if sbf is not None:
+            probs = [domains.apply_sbf(problem_or_domain, sbf, s, mode=sbf_mode or "paper") for s in seeds]
+        else:
+            probs = [problem_or_domain] * len(seeds)
+        return [domains.Task(p, p, domains.PAPER) for p in probs]
+    if not isinstance(problem_or_domain, str):
+        raise TypeError(f"problem_or_domain: expected a Problem or a domain name, got {type(problem_or_domain).__name__}")
+    tasks = []
+    for s in seeds:
+        t = domains.task(problem_or_domain, sbf=sbf, seed=int(s), variant=variant, sbf_mode=sbf_mode, **overrides)
+        if tasks and t.variant.single_mdp and problem_or_domain in domains.variants.SINGLE_MDP:
+            t = tasks[0]  # one MDP for every seed: the same objects
+        tasks.append(t)
+    return tasks
 
 
-def _setups(method: methods.Method, probs, seeds, hyper, options: methods.Options) -> list[methods.Setup]:
+def _setups(method: methods.Method, tasks, seeds, hyper, options: methods.Options, proto) -> list[methods.Setup]:
     """One set-up per seed, or one for all when every seed shares the MDP and the method's
     set-up does not depend on the seed."""
-    shared = all(p is probs[0] for p in probs)
-    method.check(probs[0])
+    shared = all(t is tasks[0] for t in tasks) or all(t.problem is tasks[0].problem for t in tasks)
+    method.check(tasks[0].problem)
+
+    def build(t, s):
+        return method.build(methods.Context(t.problem, hyper, int(s), options, proto, t.learner))
     if shared and not method.per_seed:
-        return [method.build(methods.Context(probs[0], hyper, int(seeds[0]), options))] * len(seeds)
-    return [method.build(methods.Context(p, hyper, int(s), options)) for p, s in zip(probs, seeds)]
+        return [build(tasks[0], seeds[0])] * len(seeds)
+    return [build(t, s) for t, s in zip(tasks, seeds)]
 
 
 def _batch(mdps, rewards) -> loop.Mdp:
@@ -140,39 +163,60 @@ def _reference_returns(probs, rewards, H):
 
 
 def _seeds(seeds) -> np.ndarray:
-    out = np.asarray(list(seeds), dtype=np.int64)
+    """Seeds as an int64 array; an integer ``n`` means ``range(n)``."""
+    if isinstance(seeds, (int, np.integer)) and not isinstance(seeds, bool):
+        if seeds < 1:
+            raise ValueError(f"seeds: expected a count >= 1 or an iterable of integers >= 0, got {seeds!r}")
+        seeds = range(int(seeds))
+    try:
+        out = np.asarray(list(seeds), dtype=np.int64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"seeds: expected a count or an iterable of integers >= 0, got {seeds!r}") from exc
     if out.size == 0 or (out < 0).any():
         raise ValueError(f"seeds: expected one or more integers >= 0, got {out.tolist()}")
     return out
 
 
-def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] = range(30), *,
-          sbf: int | None = None, sbf_mode: str = "paper", delta: float = 0.0, source_steps: int | None = None,
-          practice_delta: float = 0.01, width: float = 0.05, confidence: float = 0.05,
-          domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
+def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] | int = range(30), *,
+          sbf: int | None = None, sbf_mode: str | None = None, variant="paper", protocol=None, delta: float = 0.0,
+          source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
+          confidence: float = 0.05, domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
     ``problem_or_domain``: a Problem (same dynamics for every seed; with ``sbf`` the SBF
-    procedure is drawn per seed) or a domain name (``domains.make(name, sbf, seed)`` per
-    seed, a new MDP every run as in the paper). Hyperparameters default to the domain's
+    procedure is drawn per seed) or a domain name (``domains.task(name, sbf, seed, variant)``
+    per seed, a new MDP every run as in the paper). ``seeds``: an iterable of integers, or a
+    count ``n`` for ``range(n)``. ``variant``: the domain variant (``"paper"``, ``"reference"``
+    or a :class:`~qmanip.domains.Variant`); ``protocol``: the learning and evaluation protocol
+    (:mod:`qmanip.learn.protocol`; default the variant's name when that is ``"paper"`` or
+    ``"reference"``, else the paper's). Hyperparameters default to the domain's
     (:func:`hyperparameters`); keywords override them (``steps``, ``eval_every``, ...).
     """
+    from ..domains import variant as as_variant
+
     t0 = time.perf_counter()
     seeds = _seeds(seeds)
     m = methods.get(method)
+    v = as_variant(variant)
+    proto = as_protocol(protocol if protocol is not None else (v.name if v.name in ("paper", "reference") else "paper"))
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
                               confidence=confidence)
-    probs = _problems(problem_or_domain, seeds, sbf, sbf_mode, domain_options or {})
-    hyper = hyperparameters(probs[0].name, **hyper_overrides)
-    H = int(hyper.horizon or probs[0].max_steps)
-    setups = _setups(m, probs, seeds, hyper, options)
-    rewards = [true_reward(p, int(s)) for p, s in zip(probs, seeds)]
-    shared = all(p is probs[0] for p in probs) and not isinstance(probs[0].combination, Noisy)
-    mdps = probs[:1] if shared else probs   # one MDP for every seed: no per-seed copies
+    tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {})
+    learners = [t.learner for t in tasks]
+    domain = learners[0].name
+    hyper = hyperparameters(domain, **hyper_overrides)
+    H = int(hyper.horizon or learners[0].max_steps)
+    setups = _setups(m, tasks, seeds, hyper, options, proto)
+    rewards = [true_reward(p, int(s)) for p, s in zip(learners, seeds)]
+    shared = all(p is learners[0] for p in learners) and not isinstance(learners[0].combination, Noisy)
+    mdps = learners[:1] if shared else learners   # one MDP for every seed: no per-seed copies
     su = _starts(setups)
-    sc = loop.schedule(gamma=probs[0].gamma, alpha=hyper.alpha, eps_decay=hyper.eps_decay, eps_min=hyper.eps_min,
-                       steps=hyper.steps, eval_every=hyper.eval_every, horizon=H, mc_rollouts=hyper.mc_rollouts,
-                       use_gpi=setups[0].gpi is not None, clip_mode=setups[0].clip_mode, refresh=hyper.refresh)
+    sc = loop.schedule(gamma=learners[0].gamma, alpha=hyper.alpha, eps_decay=hyper.eps_decay, eps_min=hyper.eps_min,
+                       steps=hyper.steps, eval_every=hyper.eval_every, horizon=H,
+                       mc_rollouts=proto.eval_episodes if proto.evaluation == "sampled" else hyper.mc_rollouts,
+                       use_gpi=setups[0].gpi is not None, clip_mode=setups[0].clip_mode, train_cap=proto.train_cap,
+                       td_all=proto.td_max == "all", random_ties=proto.random_ties(domain),
+                       **methods.sqb_schedule(domain, proto, hyper.refresh))
     t_setup = time.perf_counter() - t0
     t1 = time.perf_counter()
     curves, q, episodes, evaluations = loop.run_batch(_batch(mdps, rewards[:len(mdps)]), su, sc,
@@ -185,9 +229,12 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     score = normalised_score(curves, v_opt, v_rand)
     stt, cens = steps_to_threshold(score, eval_steps, hyper.steps, THRESHOLD)
     return LearnResult(
-        method=method, domain=probs[0].name, sbf=sbf, seeds=seeds, hyper=hyper, eval_steps=eval_steps, returns=curves,
+        method=method, domain=domain, sbf=sbf, seeds=seeds, hyper=hyper, eval_steps=eval_steps, returns=curves,
         v_opt=v_opt, v_rand=v_rand, score=score, steps_to_threshold=stt, censored=cens,
         pruned_fraction=np.array([st.pruned_fraction for st in setups]),
-        zero_shot=np.array([st.zero_shot for st in setups]), sound=np.array([st.sound for st in setups]),
+        zero_shot=np.array([st.zero_shot for st in setups]),
+        zero_shot_unproven=np.array([st.zero_shot_unproven for st in setups]),
+        sound=np.array([st.sound for st in setups]),
         source_steps=np.array([st.source_steps for st in setups], dtype=np.int64), episodes=episodes,
-        evaluations=evaluations, q=q, seconds=time.perf_counter() - t0, setup_seconds=t_setup, loop_seconds=t_loop)
+        evaluations=evaluations, q=q, seconds=time.perf_counter() - t0, setup_seconds=t_setup, loop_seconds=t_loop,
+        variant=v.name, protocol=proto.name, consistent=bool(all(t.consistent for t in tasks)))

@@ -1,9 +1,11 @@
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -30,7 +32,9 @@ def _tables(root):
     out = {}
     for kind in ("learn", "bounds"):
         df = s.read(kind)
-        out[kind] = df.sort_values(list(df.columns[:8])).reset_index(drop=True)
+        if "returns" in df:
+            df["returns"] = df["returns"].map(lambda a: tuple(np.asarray(a).tolist()))
+        out[kind] = df.sort_values(list(df.columns[:9])).reset_index(drop=True)
     return out
 
 
@@ -72,21 +76,22 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     proc = subprocess.Popen(args + ["--out", str(tmp_path / "killed")], start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     units = tmp_path / "killed" / "units" / "learn"
+    stored = lambda: len(Store(tmp_path / "killed").done())  # noqa: E731
     deadline = time.time() + 120
-    while time.time() < deadline and (not units.exists() or len(list(units.glob("*.parquet"))) < 12):
+    while time.time() < deadline and (not units.exists() or len(list(units.glob("*.parquet"))) < 4):
         time.sleep(0.05)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
-    partial = len(list(units.glob("*.parquet")))
+    partial = stored()
     total = len(units_for(["gridworlds"], 3, True))
     assert 0 < partial < total, "the kill must land mid-run"
     assert subprocess.run(args + ["--out", str(tmp_path / "killed")]).returncode == 0
     assert subprocess.run(args + ["--out", str(tmp_path / "whole")]).returncode == 0
-    assert len(list(units.glob("*.parquet"))) == total
+    assert stored() == total
     assert not list((tmp_path / "killed").rglob("*.tmp"))
     _same({"learn": _tables(tmp_path / "killed")["learn"]}, {"learn": _tables(tmp_path / "whole")["learn"]})
     df = Store(tmp_path / "killed").read("learn")
-    assert not df.duplicated(["domain", "sbf", "method", "variant", "seed", "step"]).any()
+    assert not df.duplicated(["domain", "sbf", "method", "variant", "seed", "fidelity"]).any()
 
 
 def test_corrupted_or_foreign_files_are_named_and_nothing_else_is_lost(tiny, tmp_path, capsys):
@@ -95,7 +100,7 @@ def test_corrupted_or_foreign_files_are_named_and_nothing_else_is_lost(tiny, tmp
     files = sorted((root / "units" / "learn").glob("*.parquet"))
     before = {f: f.read_bytes() for f in files[1:]}
     files[0].write_bytes(b"not parquet at all")
-    with pytest.raises(Exception, match=files[0].name):
+    with pytest.raises(Exception, match=re.escape(files[0].name)):
         Store(root).read("learn")
     assert main(["report", str(root)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -124,7 +129,7 @@ def test_specs_name_registered_methods_and_domains():
     from qmanip.learn.methods import REGISTRY
 
     for spec in SPECS.values():
-        for kind, domain, sbfs, methods, variants in spec.grid:
+        for kind, domain, sbfs, methods, variants, *_ in spec.grid:
             assert domain in domains.names(), (spec.name, domain)
             if kind == "learn":
                 assert set(methods) <= set(REGISTRY), (spec.name, set(methods) - set(REGISTRY))
@@ -136,3 +141,33 @@ def test_cli_methods_lists_the_registry(capsys):
     assert main(["methods"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert [line.split()[0] for line in out] == list(REGISTRY)
+
+
+def test_both_fidelities_report_side_by_side_and_quick_full_stores_stay_apart(tmp_path):
+    spec = Spec("tinyboth", "Both variants", grid=(("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
+    SPECS["tinyboth"] = spec
+    try:
+        root = tmp_path / "s"
+        res = reproduce(["tinyboth"], seeds=2, quick=True, workers=1, out=root, progress=False,
+                        fidelities=("paper", "reference"))
+        assert res["computed"] == 8
+        df = Store(root).read("learn")
+        assert set(df.fidelity) == {"paper", "reference"} and df.returns.map(len).nunique() == 1
+        text = write_report(root).read_text()
+        assert "## tinyboth (paper)" in text and "## tinyboth (reference)" in text
+        assert "The paper's text against the authors' code" in text and "Smoke run" in text
+        from qmanip.errors import StoreError
+        with pytest.raises(StoreError, match="quick runs"):
+            reproduce(["tinyboth"], seeds=2, quick=False, workers=1, out=root, progress=False)
+    finally:
+        del SPECS["tinyboth"]
+
+
+def test_departures_spec_has_each_departure_and_paper_baselines():
+    from qmanip.learn.fidelity import DEPARTURES, KEEPS_QL
+
+    units = units_for(["departures"], 2, True, ("paper", "reference"))
+    fids = {u.fidelity for u in units}
+    assert fids == {f"paper+{d}" for d in DEPARTURES} | {"paper"}
+    assert not any(u.method == "ql" and u.fidelity == f"paper+{d}" for u in units for d in KEEPS_QL)
+    assert {u.domain for u in units if u.fidelity == "paper+single-mdp"} == {"frozen-lake"}

@@ -76,11 +76,23 @@ def _bar(args, problem) -> _SweepBar:
     return _SweepBar(not args.no_progress and problem.next_state.size >= PROGRESS_SLOTS)
 
 
+def _check_out(path: str, force: bool, suffix: str, flag: str = "--out") -> Path:
+    """Refuse an output path whose folder is missing, or that exists (unless ``force``)."""
+    out = Path(path)
+    if not out.parent.exists():
+        raise UsageError(f"{flag}: folder {out.parent} does not exist")
+    if out.is_dir():
+        raise UsageError(f"{flag}: {out} is a folder")
+    if out.exists() and not force:
+        raise UsageError(f"{flag}: {out} exists; pass --force to replace it")
+    if out.suffix != suffix:
+        raise UsageError(f"{flag}: expected a {suffix} file name, got {out.name!r}")
+    return out
+
+
 def _write_npz(path: str, **arrays) -> None:
     """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename)."""
     out = Path(path)
-    if not out.parent.exists():
-        raise UsageError(f"--out: folder {out.parent} does not exist")
 
     def write(tmp):
         with open(tmp, "wb") as fh:
@@ -123,6 +135,8 @@ def _int_at_least(lo: int):
 
 # ---------------------------------------------------------------------------------------
 def cmd_solve(args) -> int:
+    if args.out:
+        _check_out(args.out, args.force, ".npz")
     problem = Problem.load(args.problem)
     with _bar(args, problem) as bar:
         target = value_iteration(problem, tol=args.tol, progress=bar.callback)
@@ -153,6 +167,8 @@ def _bounds_summary(problem, b, pr) -> dict:
 
 
 def cmd_bounds(args) -> int:
+    if args.out:
+        _check_out(args.out, args.force, ".npz")
     problem = Problem.load(args.problem)
     kw = {}
     if args.method in ("iqm", "imqm"):
@@ -245,17 +261,29 @@ def cmd_make(args) -> int:
     kw = {names[k]: v for k, v in sizes.items()}
     if args.gamma is not None:
         kw["gamma"] = args.gamma
-    problem = domains.make(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, **kw)
-    out = args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz"
-    problem.save(out)
-    print(f"wrote {problem!r} to {out}")
+    out = _check_out(args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz", args.force, ".npz")
+    t = domains.task(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, variant=args.variant, **kw)
+    t.problem.save(out)
+    print(f"wrote {t.problem!r} to {out}")
+    if not t.consistent:
+        print(f"note: in this variant the learner meets another problem ({t.describe()}); the file holds the one "
+              f"the bounds read (qmanip.domains.task gives both)")
     return 0
+
+
+def _fidelity_args(args):
+    """``(variant, protocol)`` labels from --variant and --departure."""
+    label = "+".join([args.variant] + list(args.departure or []))
+    from .learn.fidelity import fidelity
+
+    return fidelity(label)
 
 
 def cmd_learn(args) -> int:
     from . import domains
     from .learn import learn
-    from .stats import t_interval
+    from .learn.compare import compare
+    from .stats import fmt_range, fmt_steps
 
     if args.target.endswith(".npz"):
         target = Problem.load(args.target)
@@ -263,39 +291,59 @@ def cmd_learn(args) -> int:
         target = args.target
     else:
         raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains') nor a .npz Problem file")
+    variant, protocol = _fidelity_args(args)
+    if args.curves:
+        _check_out(args.curves, args.force, ".parquet")
     hyper = {k: v for k, v in (("steps", args.steps), ("eval_every", args.eval_every)) if v is not None}
     seeds = range(args.seed, args.seed + args.seeds)
-    res = learn(target, args.method, seeds, sbf=args.sbf, delta=args.delta, **hyper)
-    base = res if args.method == args.baseline else learn(target, args.baseline, seeds, sbf=args.sbf, **hyper)
-    mine, theirs = res.steps_to_threshold.mean(), base.steps_to_threshold.mean()
-    summary = {
-        "domain": res.domain, "sbf": args.sbf, "seeds": args.seeds, "method": args.method, "baseline": args.baseline,
-        "steps_to_threshold": float(mine), "baseline_steps_to_threshold": float(theirs),
-        "ratio": float(mine / theirs) if theirs > 0 else None,
-        "censored": int(res.censored.sum()), "baseline_censored": int(base.censored.sum()),
-        "pruned_fraction": float(res.pruned_fraction.mean()), "zero_shot": float(res.zero_shot.mean()),
-        "final_score": float(res.score[:, -1].mean()), "budget": res.hyper.steps,
-        "source_steps": int(res.source_steps.mean()), "seconds": res.seconds + (0 if base is res else base.seconds),
-    }
+    kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, **hyper)
+    res = learn(target, args.method, seeds, delta=args.delta, **kw)
+    base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
+    summary = compare(res, base)
+    if args.curves:
+        _write_curves(args.curves, res, base)
+        summary["curves"] = args.curves
     if args.json:
         print(json.dumps(summary))
         return 0
-    ci = t_interval(res.steps_to_threshold)
-    bci = t_interval(base.steps_to_threshold)
-    print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each)")
-    print(f"  steps to threshold: {mine:.0f} (95% CI {ci[0]:.0f}-{ci[1]:.0f}), {res.censored.sum()} never reached it")
-    print(f"  {args.baseline}: {theirs:.0f} (95% CI {bci[0]:.0f}-{bci[1]:.0f}), {base.censored.sum()} never reached it")
-    if summary["ratio"] is not None:
-        print(f"  ratio to {args.baseline}: {summary['ratio']:.3f}")
-    print(f"  pruned {100 * summary['pruned_fraction']:.1f}% of actions; zero-shot in "
+    st, bs = summary["steps_to_threshold_ci"], summary["baseline_steps_to_threshold_ci"]
+    nan = lambda x: float("inf") if x is None else x  # noqa: E731
+    print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each; "
+          f"variant {res.variant}, protocol {res.protocol})")
+    print(f"  steps to threshold, median: {fmt_steps(nan(summary['steps_to_threshold']))} "
+          f"(95% CI {fmt_range(nan(st[0]), nan(st[1]))}), {summary['censored']} of {args.seeds} seeds never reached it")
+    print(f"  {args.baseline}: {fmt_steps(nan(summary['baseline_steps_to_threshold']))} "
+          f"(95% CI {fmt_range(nan(bs[0]), nan(bs[1]))}), {summary['baseline_censored']} never reached it")
+    if summary["area_ratio"] is not None:
+        lo, hi = summary["area_ratio_ci"]
+        ci = "" if lo is None else f" (95% CI {lo:.2f} to {hi:.2f})"
+        print(f"  area deficit: {summary['area_deficit']:,.0f} steps vs {summary['baseline_area_deficit']:,.0f}; "
+              f"ratio to {args.baseline} {summary['area_ratio']:.2f}{ci}")
+    print(f"  pruned {100 * summary['pruned_fraction']:.1f}% of actions; zero-shot (proven) in "
           f"{100 * summary['zero_shot']:.0f}% of seeds; final score {summary['final_score']:.3f}")
+    if summary["zero_shot_unproven"] > 0:
+        print(f"  the bounds met without a proof of optimality in {100 * summary['zero_shot_unproven']:.0f}% of seeds")
+    if not summary["bounds_match_learner"]:
+        print("  note: the bounds were computed on another problem than the learner meets (the variant's rewards "
+              "or gamma differ); its pruning is not proven sound for the learner")
     print(f"  {summary['seconds']:.2f} s")
     return 0
 
 
+def _write_curves(path: str, *results) -> None:
+    import pandas as pd
+
+    tables = [r.curve_table() for r in dict.fromkeys(results)]
+    df = pd.concat(tables, ignore_index=True)
+    df.insert(0, "domain", results[0].domain)
+    df.insert(1, "variant", results[0].variant)
+    df.insert(2, "protocol", results[0].protocol)
+    atomic_write(Path(path), lambda tmp: df.to_parquet(tmp, index=False))
+
+
 def cmd_reproduce(args) -> int:
     from .experiments.runner import reproduce
-    from .experiments.specs import QUICK_SEEDS, spec_names
+    from .experiments.specs import QUICK_SEEDS, VARIANTS, spec_names
 
     specs = args.specs or spec_names()
     unknown = [s for s in specs if s not in spec_names()]
@@ -303,7 +351,8 @@ def cmd_reproduce(args) -> int:
         raise UsageError(f"SPEC: unknown spec {unknown[0]!r}; expected any of {', '.join(spec_names())}")
     seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else 30)
     res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
-                    ray_address=args.ray_address, out=args.out, progress=not args.no_progress)
+                    ray_address=args.ray_address, out=args.out, progress=not args.no_progress,
+                    fidelities=VARIANTS[args.variant])
     print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored) in "
           f"{res['seconds']:.1f} s on {res['workers']} {res['backend']} workers; results in {args.out}/")
     print(f"next: qmanip report {args.out}")
@@ -313,7 +362,10 @@ def cmd_reproduce(args) -> int:
 def cmd_report(args) -> int:
     from .experiments.report import write_report
 
-    path = write_report(args.dir)
+    def progress(done, total, what):
+        if not args.no_progress:
+            print(f"report: {done}/{total} {what}", file=sys.stderr, flush=True)
+    path = write_report(args.dir, progress=progress)
     print(f"wrote {path} and its figures in {Path(args.dir) / 'figures'}/")
     return 0
 
@@ -328,6 +380,7 @@ def _problem_args(p, out_help: str) -> None:
     """The arguments every command on a Problem file takes: the file, --out, --tol, --json, --no-progress."""
     p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file (Problem.save / qmanip make)")
     p.add_argument("--out", metavar="FILE.npz", help=out_help)
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL,
                    help="stop when a sweep changes the values by <= TOL (default %(default)g)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -375,8 +428,12 @@ def _add_make(sub) -> None:
                                    "as a Problem file that 'qmanip solve' and 'qmanip bounds' read.")
     p.add_argument("domain", metavar="DOMAIN", help="a name from 'qmanip domains'")
     p.add_argument("--sbf", type=_int_at_least(1), help="stochastic branching factor (default: base dynamics)")
-    p.add_argument("--sbf-mode", choices=("paper", "top"), default="paper",
-                   help="per state-action rule of the paper (default) or the reference code's top-k per state")
+    p.add_argument("--sbf-mode", choices=("paper", "top", "reference"), default=None,
+                   help="SBF rule: per state-action (the paper), top-k per state, or top-k per state in the "
+                        "authors' tie order (default: the variant's)")
+    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+                   help="the paper's text (default) or the authors' code")
+    p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default %(default)s)")
     p.add_argument("--gamma", type=_positive, help="override the domain's discount")
     p.add_argument("--out", metavar="FILE.npz", help="output file (default DOMAIN-sbfN-seedN.npz)")
@@ -387,6 +444,15 @@ def _add_make(sub) -> None:
     g.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
     g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
     p.set_defaults(func=cmd_make)
+
+
+def _variant_args(p) -> None:
+    from .learn.fidelity import DEPARTURES
+
+    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+                   help="the paper's text (default) or the authors' code: domain, protocol and baselines")
+    p.add_argument("--departure", action="append", choices=list(DEPARTURES), metavar="NAME",
+                   help="switch one of the authors' departures on (repeatable): " + ", ".join(DEPARTURES))
 
 
 def _add_learn(sub) -> None:
@@ -405,6 +471,10 @@ def _add_learn(sub) -> None:
     p.add_argument("--steps", type=_int_at_least(1), help="training steps per seed (default: the domain's)")
     p.add_argument("--eval-every", type=_int_at_least(1), help="steps between evaluations (default: the domain's)")
     p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default 0)")
+    _variant_args(p)
+    p.add_argument("--curves", metavar="FILE.parquet",
+                   help="write every evaluation of both methods (method, seed, step, return, score) as Parquet")
+    p.add_argument("--force", action="store_true", help="replace an existing --curves file")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=cmd_learn)
 
@@ -423,6 +493,8 @@ def _add_reproduce(sub) -> None:
     p.add_argument("--workers", type=_int_at_least(1), help="parallel workers (default: one per core)")
     p.add_argument("--backend", choices=BACKENDS, default="loky", help="where units run (default %(default)s)")
     p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")
+    p.add_argument("--variant", choices=("paper", "reference", "both"), default="paper",
+                   help="run the specs on the paper's text (default), the authors' code, or both")
     p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)
@@ -433,6 +505,7 @@ def _add_report(sub) -> None:
                        description="Draw every figure and table from the stored results only (nothing is "
                                    "rerun) and write DIR/REPORT.md.")
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
+    p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=cmd_report)
 
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["RUNTIME_SECONDS"]
+__all__ = ["RUNTIME_SECONDS", "AUTHORS_AREA_RATIO"]
 
 #: The paper's bound-computation times in seconds (Table 'running1'), at each domain's smallest,
 #: middle and largest SBF of the ``runtime`` spec; keyed by (domain, variant).
@@ -14,3 +14,8 @@ RUNTIME_SECONDS = {
     ("autogen-cubic", ""): (0.23, 1.2, 0.42),
     ("autogen-linear", "noise=0.01"): (0.12, 0.12, 0.13),
 }
+
+#: The authors' M-Q-M area-deficit ratio to QL from their stored result curves (30 runs; steps
+#: lost to the best plateau, from the mean curve), as ``../shared/reference-code.md`` gives them.
+AUTHORS_AREA_RATIO = {("dollar-euro", 1): 0.0, ("dollar-euro", 2): 0.20, ("dollar-euro", 3): 0.49,
+                      ("dollar-euro", 4): 0.57}

@@ -1,4 +1,10 @@
-"""Figures drawn from stored tables only (matplotlib, Agg): never by rerunning anything."""
+"""Figures drawn from stored tables only (matplotlib, Agg): never by rerunning anything.
+
+Every method keeps one name (its registry name) in legends, tables and the CLI, one colour
+and one line style (so that two methods with identical curves stay visible). Bands are
+percentile-bootstrap intervals of the mean over seeds, which stay inside the values' range;
+below :data:`FEW_SEEDS` seeds the seeds are drawn one by one instead.
+"""
 
 from __future__ import annotations
 
@@ -10,13 +16,21 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
+from matplotlib.ticker import MaxNLocator  # noqa: E402
 
 from .. import domains  # noqa: E402
 from ..learn.methods import REGISTRY  # noqa: E402
-from ..learn.metrics import THRESHOLD  # noqa: E402
-from ..stats import t_band  # noqa: E402
+from ..learn.metrics import THRESHOLD, normalised_score  # noqa: E402
+from ..stats import mean_ci, median_ci  # noqa: E402
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color"]
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color", "style", "FEW_SEEDS"]
+
+#: Below this many seeds, curves are drawn seed by seed instead of a mean and band.
+FEW_SEEDS = 5
+#: Curves are drawn at most at this many evaluations (evenly spaced; metrics use every one).
+PLOT_POINTS = 400
+_DASHES = ["-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1)), (0, (1, 1)), (0, (8, 2, 2, 2))]
+_MARKERS = ["o", "s", "^", "v", "D", "x", "P", "*", "<", ">"]
 
 
 def color(method: str) -> str:
@@ -25,51 +39,82 @@ def color(method: str) -> str:
     return m.color if m is not None else "#000000"
 
 
-def _curves(df: pd.DataFrame):
-    """``{method: (steps, seeds x steps scores)}`` for one panel."""
-    out = {}
-    for method, g in df.groupby("method", sort=False):
-        piv = g.pivot_table(index="seed", columns="step", values="score", aggfunc="first")
-        out[method] = (piv.columns.to_numpy(), piv.to_numpy())
+def style(method: str) -> dict:
+    """The method's line style and marker (by its place in the registry)."""
+    i = list(REGISTRY).index(method) if method in REGISTRY else len(REGISTRY)
+    return {"color": color(method), "ls": _DASHES[i % len(_DASHES)], "marker": _MARKERS[i % len(_MARKERS)]}
+
+
+def _scores(g: pd.DataFrame):
+    """``(steps (E,), scores (seeds, E))`` of one setting's unit rows."""
+    ret = np.stack(g["returns"].to_list())
+    score = normalised_score(ret, g.v_opt.to_numpy(), g.v_rand.to_numpy())
+    steps = np.arange(ret.shape[1]) * int(g.eval_every.iloc[0])
+    return steps, score
+
+
+def _panels(df: pd.DataFrame, panels=None):
+    keys = panels if panels is not None else sorted({(d, v) for d, v in zip(df.domain, df.variant)})
+    out = []
+    for d, v in keys:
+        for sbf in sorted(df[(df.domain == d) & (df.variant == v)].sbf.unique()):
+            out.append((d, v, int(sbf)))
     return out
 
 
-def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, methods=None) -> Path:
-    """One panel per (domain[, variant], SBF): normalised score, mean and 95% t band over seeds."""
-    if panels is None:
-        panels = sorted({(d, v) for d, v in zip(df["domain"], df["variant"])})
-    rows = []
-    for d, v in panels:
-        sbfs = sorted(df[(df.domain == d) & (df.variant == v)].sbf.unique())
-        rows.append(((d, v), sbfs))
-    ncol = max(len(s) for _, s in rows)
-    fig, axes = plt.subplots(len(rows), ncol, figsize=(3.2 * ncol, 2.6 * len(rows)), squeeze=False)
-    for r, ((d, v), sbfs) in enumerate(rows):
-        for c in range(ncol):
-            ax = axes[r, c]
-            if c >= len(sbfs):
-                ax.axis("off")
-                continue
-            sub = df[(df.domain == d) & (df.variant == v) & (df.sbf == sbfs[c])]
-            for method, (steps, scores) in _curves(sub).items():
-                if methods and method not in methods:
-                    continue
-                m, lo, hi = t_band(scores)
-                col = color(method)
-                ax.plot(steps, m, color=col, lw=1.3, label=method)
-                ax.fill_between(steps, lo, hi, color=col, alpha=0.2, lw=0)
-            ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbfs[c]}", fontsize=9)
-            ax.set_ylim(-0.1, 1.08)
-            ax.axhline(THRESHOLD, color="k", lw=0.5, ls=":")
-            ax.tick_params(labelsize=7)
-            if c == 0:
-                ax.set_ylabel("normalised return", fontsize=8)
-            if r == len(rows) - 1:
-                ax.set_xlabel("training steps", fontsize=8)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 6), fontsize=8, frameon=False)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.05, 1, 0.97))
+def _curve(ax, steps, scores, method, few):
+    st = style(method)
+    pick = np.unique(np.linspace(0, steps.size - 1, min(PLOT_POINTS, steps.size)).round().astype(int))
+    every = max(1, pick.size // 6)
+    if few:
+        for i, row in enumerate(scores):
+            ax.plot(steps[pick], row[pick], color=st["color"], ls=st["ls"], lw=0.9, alpha=0.8,
+                    label=method if i == 0 else None, marker=st["marker"], markevery=every, ms=3)
+        return
+    m, lo, hi = mean_ci(scores[:, pick], resamples=300)
+    ax.plot(steps[pick], m, color=st["color"], ls=st["ls"], lw=1.3, label=method, marker=st["marker"],
+            markevery=every, ms=3)
+    ax.fill_between(steps[pick], lo, hi, color=st["color"], alpha=0.15, lw=0)
+
+
+def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4) -> Path:
+    """One panel per (domain[, variant], SBF), wrapped into rows of ``ncols``: normalised score of
+    every method, mean and bootstrap 95% band over seeds (or each seed, below :data:`FEW_SEEDS`)."""
+    cells = _panels(df, panels)
+    ncol = min(ncols, len(cells))
+    nrow = int(np.ceil(len(cells) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.7 * nrow + 0.9), squeeze=False)
+    few = int(df.groupby(["domain", "variant", "sbf", "method"]).size().min()) < FEW_SEEDS
+    for i, (d, v, sbf) in enumerate(cells):
+        ax = axes.flat[i]
+        sub = df[(df.domain == d) & (df.variant == v) & (df.sbf == sbf)]
+        low = 0.0
+        for method, g in sub.groupby("method", sort=False):
+            steps, scores = _scores(g)
+            low = min(low, float(np.nanmin(scores)))
+            _curve(ax, steps, scores, method, few)
+        ax.set_ylim(min(-0.05, low - 0.05), 1.08)
+        ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}", fontsize=9)
+        ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":", label=f"threshold {THRESHOLD:g}")
+        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.tick_params(labelsize=7)
+        if i % ncol == 0:
+            ax.set_ylabel("normalised return", fontsize=8)
+        ax.set_xlabel("training steps", fontsize=8)
+    for ax in axes.flat[len(cells):]:
+        ax.axis("off")
+    handles, labels = {}, {}
+    for ax in axes.flat[:len(cells)]:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 7), fontsize=8,
+               frameon=False)
+    note = f" (each of {int(df.seed.nunique())} seeds drawn)" if few else " (mean, bootstrap 95% band)"
+    fig.suptitle(title + note, fontsize=10, wrap=True)
+    # fixed margins (tight_layout costs as much as drawing): room for titles, labels and the legend
+    h = fig.get_figheight()
+    fig.subplots_adjust(left=0.07 if ncol > 2 else 0.14, right=0.98, wspace=0.3, hspace=0.55,
+                        top=1 - 0.55 / h, bottom=0.85 / h)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -81,11 +126,12 @@ _ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
 
 def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: int = 0) -> Path:
     """Kept-action count per cell (mean over seeds) with arrows for seed ``seed``'s kept actions;
-    one column per SBF, rows Q-M and M-Q-M; start (S) and terminals (T) marked."""
+    one column per SBF, rows Q-M and M-Q-M; terminals (T) and the start (S) marked."""
     lay = domains.layout(domain)
     sbfs = sorted(df.sbf.unique())
     methods = [m for m in ("qm", "mqm") if m in set(df.method)]
     fig, axes = plt.subplots(len(methods), len(sbfs), figsize=(3.6 * len(sbfs), 2.4 * len(methods)), squeeze=False)
+    im = None
     for r, method in enumerate(methods):
         for c, sbf in enumerate(sbfs):
             ax = axes[r, c]
@@ -93,8 +139,8 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
             mean = sub.groupby("state").kept.mean().reindex(range(lay.rows * lay.cols)).to_numpy()
             grid = mean.reshape(lay.rows, lay.cols)
             term = sub.groupby("state").terminal.first().reindex(range(lay.rows * lay.cols)).to_numpy().astype(bool)
-            shown = np.where(term.reshape(grid.shape), np.nan, grid)
-            im = ax.imshow(shown, cmap="viridis", vmin=1, vmax=len(lay.actions))
+            im = ax.imshow(np.where(term.reshape(grid.shape), np.nan, grid), cmap="viridis", vmin=1,
+                           vmax=len(lay.actions))
             one = sub[sub.seed == seed].set_index("state")
             for s in range(lay.rows * lay.cols):
                 y, x = divmod(s, lay.cols)
@@ -110,7 +156,7 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
             ax.text(sx, sy + 0.38, "S", ha="center", va="center", fontsize=7, color="orange", weight="bold")
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{'Q-M' if method == 'qm' else 'M-Q-M'}, SBF {sbf}", fontsize=9)
+            ax.set_title(f"{method}, SBF {sbf}", fontsize=9)
     fig.colorbar(im, ax=axes, shrink=0.7, label="kept actions (mean over seeds)")
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -118,17 +164,17 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
 
 
 def noise_bars(df: pd.DataFrame, path: Path) -> Path:
-    """Percentage of actions pruned against the noise half-width, M-Q-M and Q-M."""
-    first = df[df.step == 0]
-    widths = sorted({float(v.split("=")[1]) for v in first.variant})
-    fig, ax = plt.subplots(figsize=(5, 3))
+    """Percentage of actions pruned against the noise half-width (learn unit rows)."""
+    widths = sorted({float(v.split("=")[1]) for v in df.variant})
+    fig, ax = plt.subplots(figsize=(5.5, 3.2))
     x = np.arange(len(widths))
-    for i, method in enumerate([m for m in ("mqm", "qm") if m in set(first.method)]):
-        vals = [100 * first[(first.method == method) & (first.variant == f"noise={w}")].pruned_fraction.mean()
-                for w in widths]
-        ax.bar(x + (i - 0.5) * 0.38, vals, 0.38, color=color(method), label=method)
-    ax.set_xticks(x, [str(w) for w in widths])
-    ax.set_xlabel("noise half-width (N uniform in [-w, w])")
+    present = [m for m in ("mqm", "qm") if m in set(df.method)]
+    for i, method in enumerate(present):
+        vals = [100 * df[(df.method == method) & (df.variant == f"noise={w}")].pruned_fraction.mean() for w in widths]
+        ax.bar(x + (i - (len(present) - 1) / 2) * 0.38, vals, 0.38, color=color(method), label=method,
+               hatch=["", "//"][i % 2], edgecolor="white")
+    ax.set_xticks(x, [f"{w:g}" for w in widths])
+    ax.set_xlabel("noise half-width w (N uniform in [-w, w])")
     ax.set_ylabel("actions pruned (%)")
     ax.legend(frameon=False)
     fig.tight_layout()
@@ -137,33 +183,52 @@ def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     return path
 
 
-def sbf_lines(seeds: pd.DataFrame, path: Path, title: str) -> Path:
-    """Per domain: actions pruned (%) and steps to threshold against SBF, one line per method
-    (mean and 95% t interval over seeds). ``seeds``: one row per learn unit."""
-    doms = list(dict.fromkeys(seeds.domain))
-    fig, axes = plt.subplots(2, len(doms), figsize=(3.4 * len(doms), 5.2), squeeze=False)
+def _err(mid, lo, hi):
+    """Error-bar lengths around ``mid`` (a percentile interval need not contain its estimate)."""
+    mid, lo, hi = (np.asarray(x, dtype=np.float64) for x in (mid, lo, hi))
+    return [np.maximum(mid - lo, 0.0), np.maximum(hi - mid, 0.0)]
+
+
+def sbf_lines(df: pd.DataFrame, path: Path, title: str) -> Path:
+    """Per domain: actions pruned (%; mean, bootstrap 95% interval) and steps to threshold
+    (median, bootstrap 95% interval; censored seeds count as not reached, drawn at the budget
+    with an open marker) against SBF, one line per method. ``df``: learn unit rows."""
+    doms = list(dict.fromkeys(df.domain))
+    fig, axes = plt.subplots(2, len(doms), figsize=(3.5 * len(doms), 5.6), squeeze=False)
     for c, d in enumerate(doms):
-        sub = seeds[seeds.domain == d]
+        sub = df[df.domain == d]
+        budget = float(sub.budget.max())
         for method, g in sub.groupby("method", sort=False):
+            st = style(method)
             sbfs = sorted(g.sbf.unique())
-            for r, col, scale in ((0, "pruned_fraction", 100.0), (1, "steps_to_threshold", 1.0)):
-                bands = [t_band(scale * g[g.sbf == s_][col].to_numpy()) for s_ in sbfs]
-                m = np.array([b[0] for b in bands])
-                half = np.array([b[2] - b[0] for b in bands])
-                if r == 0 and method == "ql":
-                    continue
-                axes[r, c].errorbar(sbfs, m, yerr=half, color=color(method), marker="o", ms=3, lw=1.2,
-                                    capsize=2, label=method)
+            if method != "ql":
+                p = [mean_ci(100 * g[g.sbf == s].pruned_fraction.to_numpy()) for s in sbfs]
+                m = np.array([x[0] for x in p])
+                axes[0, c].errorbar(sbfs, m, yerr=_err(m, [x[1] for x in p], [x[2] for x in p]), color=st["color"],
+                                    ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=method)
+            q = [median_ci(g[g.sbf == s].steps_to_threshold.to_numpy(), g[g.sbf == s].censored.to_numpy())
+                 for s in sbfs]
+            med = np.array([min(x[0], budget) for x in q])
+            lo = np.array([min(x[1], budget) for x in q])
+            hi = np.array([min(x[2], budget) for x in q])
+            axes[1, c].errorbar(sbfs, med, yerr=_err(med, lo, hi), color=st["color"], ls=st["ls"],
+                                marker=st["marker"], ms=4, lw=1.2, capsize=2, label=method)
+            out = [s for s, x in zip(sbfs, q) if not np.isfinite(x[0])]
+            if out:
+                axes[1, c].plot(out, [budget] * len(out), ls="none", marker="o", mfc="white", mec=st["color"], ms=7)
         axes[0, c].set_title(d, fontsize=9)
         axes[0, c].set_ylabel("actions pruned (%)" if c == 0 else "", fontsize=8)
-        axes[1, c].set_ylabel("steps to threshold" if c == 0 else "", fontsize=8)
+        axes[1, c].set_ylabel("steps to threshold (median)" if c == 0 else "", fontsize=8)
         axes[1, c].set_xlabel("SBF", fontsize=8)
+        axes[1, c].axhline(budget, color="k", lw=0.5, ls=":")
         for r in range(2):
+            axes[r, c].xaxis.set_major_locator(MaxNLocator(integer=True))
             axes[r, c].tick_params(labelsize=7)
+        axes[0, c].set_ylim(0, 100)
     handles, labels = axes[1, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
-    fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    fig.suptitle(title + " (open circle: median not reached in the budget, dotted line)", fontsize=10, wrap=True)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.94))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

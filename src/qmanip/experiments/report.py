@@ -1,4 +1,10 @@
-"""``qmanip report DIR``: figures, tables and a paragraph per spec, from the stored tables only."""
+"""``qmanip report DIR``: figures, tables and a paragraph per spec, from the stored tables only.
+
+Each spec gets a section per fidelity the store was run at (the paper's text, the authors'
+code); with both, a side-by-side table sets them against each other and against the authors'
+published numbers, and the ``departures`` spec gets a table of each departure's effect. A
+quick (smoke) store is reported as such: numbers, not findings.
+"""
 
 from __future__ import annotations
 
@@ -7,63 +13,49 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..stats import t_interval
-from . import plots
-from .paper import RUNTIME_SECONDS
+from ..learn.fidelity import DEPARTURES
+from ..learn.metrics import PLATEAU_TAIL, THRESHOLD
+from ..stats import fmt_range, fmt_steps
+from . import analysis, plots
+from .paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
 from .specs import PAPER_METHODS, SPECS, units_for
 from .store import Store, StoreError
 
 __all__ = ["write_report", "summary_table"]
 
 
-def _per_seed(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per learn unit with its scalar metrics."""
-    cols = ["domain", "sbf", "method", "variant", "seed", "steps_to_threshold", "censored", "pruned_fraction",
-            "zero_shot", "source_steps", "budget", "sound"]
-    last = df.sort_values("step").groupby(["domain", "sbf", "method", "variant", "seed"], sort=False).tail(1)
-    out = df[df.step == 0][cols].merge(last[["domain", "sbf", "method", "variant", "seed", "score"]],
-                                       on=["domain", "sbf", "method", "variant", "seed"])
-    return out.rename(columns={"score": "final_score"})
-
-
 def summary_table(df: pd.DataFrame) -> pd.DataFrame:
-    """Steps to threshold (mean, 95% t interval), ratio to QL, censored, pruned and zero-shot
-    per (domain, sbf, variant, method)."""
-    seeds = _per_seed(df)
-    rows = []
-    for (d, sbf, v, m), g in seeds.groupby(["domain", "sbf", "variant", "method"], sort=True):
-        lo, hi = t_interval(g.steps_to_threshold.to_numpy())
-        rows.append({"domain": d, "sbf": sbf, "variant": v, "method": m, "seeds": len(g),
-                     "steps": g.steps_to_threshold.mean(), "ci_low": lo, "ci_high": hi,
-                     "censored": int(g.censored.sum()), "pruned_pct": 100 * g.pruned_fraction.mean(),
-                     "zero_shot_pct": 100 * g.zero_shot.mean(), "final_score": g.final_score.mean(),
-                     "budget": int(g.budget.iloc[0]), "source_steps": g.source_steps.mean()})
-    t = pd.DataFrame(rows)
-    if t.empty:
-        return t
-    ql = t[t.method == "ql"].set_index(["domain", "sbf", "variant"]).steps
-    t["ratio_to_ql"] = [r.steps / ql.get((r.domain, r.sbf, r.variant), np.nan) if ql.get((r.domain, r.sbf, r.variant), 0)
-                        else np.nan for r in t.itertuples()]
-    return t
+    """One row per (fidelity, domain, sbf, variant, method) of learn unit rows
+    (:func:`qmanip.experiments.analysis.settings`)."""
+    return analysis.settings(df)
 
 
-def _md_summary(t: pd.DataFrame) -> str:
-    head = ("| domain | SBF | variant | method | seeds | steps to threshold (95% CI) | ratio to QL | censored "
-            "| pruned % | zero-shot % |\n|---|---|---|---|---|---|---|---|---|---|\n")
+def _ratio(x: float) -> str:
+    return "" if not np.isfinite(x) else f"{x:.2f}"
+
+
+def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
+    head = ("| domain | SBF | variant | method | seeds | steps to threshold, median (95% CI) | censored | "
+            "ratio to QL | area ratio to QL" + (" (95% CI)" if with_ci else "") + " | pruned % | zero-shot % |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in t.itertuples():
-        ratio = "" if np.isnan(r.ratio_to_ql) else f"{r.ratio_to_ql:.2f}"
-        lines.append(f"| {r.domain} | {r.sbf} | {r.variant or '-'} | {r.method} | {r.seeds} | {r.steps:.0f} "
-                     f"({r.ci_low:.0f}-{r.ci_high:.0f}) | {ratio} | {r.censored} | {r.pruned_pct:.1f} "
-                     f"| {r.zero_shot_pct:.0f} |")
+        area = _ratio(r.area_ratio)
+        if with_ci and area and r.method != "ql":
+            lo, hi = analysis.area_ratio_ci(df, r.fidelity, r.domain, r.sbf, r.variant, r.method)
+            if np.isfinite(lo):
+                area += f" ({lo:.2f} to {hi:.2f})"
+        zs = f"{r.zero_shot_pct:.0f}" + (f" (+{r.unproven_pct:.0f} unproven)" if r.unproven_pct > 0 else "")
+        lines.append(f"| {r.domain} | {r.sbf} | {r.variant or '-'} | {r.method} | {r.seeds} | "
+                     f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {r.censored} | "
+                     f"{_ratio(r.ratio_to_ql)} | {area} | {r.pruned_pct:.1f} | {zs} |")
     return head + "\n".join(lines) + "\n"
 
 
-def _learn_paragraph(t: pd.DataFrame, main: str = "mqm") -> str:
-    """What the numbers show: zero-shot at SBF 1, steps against QL, pruning against SBF."""
+def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
+    """Per domain: zero-shot at SBF 1, M-Q-M against QL, pruning against SBF."""
     out = []
     for (d, v), g in t.groupby(["domain", "variant"], sort=False):
-        name = d + (f" ({v})" if v else "")
         m = g[g.method == main].sort_values("sbf")
         q = g[g.method == "ql"].set_index("sbf")
         if m.empty:
@@ -71,24 +63,28 @@ def _learn_paragraph(t: pd.DataFrame, main: str = "mqm") -> str:
         parts = []
         one = m[m.sbf == 1]
         if not one.empty:
-            zs = one.zero_shot_pct.iloc[0]
-            parts.append(f"M-Q-M is zero-shot at SBF 1 in {zs:.0f}% of seeds")
-        cmp_ = []
-        for r in m.itertuples():
-            if r.sbf in q.index:
-                cmp_.append(f"SBF {r.sbf}: {r.steps:.0f} vs {q.loc[r.sbf].steps:.0f}")
+            r = one.iloc[0]
+            parts.append(f"M-Q-M is proven zero-shot at SBF 1 in {r.zero_shot_pct:.0f}% of seeds"
+                         + (f" (the bounds met without proof in {r.unproven_pct:.0f}% more)" if r.unproven_pct else ""))
+        cmp_ = [f"SBF {r.sbf}: {fmt_steps(r.median_steps)} vs {fmt_steps(q.loc[r.sbf].median_steps)}"
+                + (f" (area ratio {r.area_ratio:.2f})" if np.isfinite(r.area_ratio) else "")
+                for r in m.itertuples() if r.sbf in q.index]
         if cmp_:
-            parts.append("steps to threshold of M-Q-M vs QL " + ", ".join(cmp_))
-        prn = ", ".join(f"{r.pruned_pct:.0f}%" for r in m.itertuples())
-        parts.append(f"actions pruned by SBF ({', '.join(str(s) for s in m.sbf)}): {prn}")
-        better = [r for r in m.itertuples() if r.sbf in q.index and r.steps < q.loc[r.sbf].steps]
-        parts.append(f"M-Q-M needs fewer steps than QL in {len(better)} of {len(m)} settings")
-        out.append(f"- **{name}**: " + "; ".join(parts) + ".")
+            parts.append("median steps to threshold of M-Q-M vs QL " + ", ".join(cmp_))
+        parts.append(f"actions pruned by SBF ({', '.join(str(s) for s in m.sbf)}): "
+                     + ", ".join(f"{r.pruned_pct:.0f}%" for r in m.itertuples()))
+        if not quick:
+            better = [r for r in m.itertuples() if r.sbf in q.index and np.isfinite(r.area_ratio) and r.area_ratio < 1]
+            parts.append(f"M-Q-M loses fewer steps than QL (area ratio < 1) in {len(better)} of {len(m)} settings")
+        if not m.consistent.all():
+            parts.append("the bounds read another problem than the learner meets (rewards or gamma differ), so its "
+                         "pruning is not proven sound for the learner")
+        out.append(f"- **{d + (f' ({v})' if v else '')}**: " + "; ".join(parts) + ".")
     return "\n".join(out)
 
 
-def _runtime(df: pd.DataFrame) -> tuple[str, str]:
-    rows, notes = [], []
+def _runtime_section(df: pd.DataFrame) -> str:
+    rows, worst = [], []
     for (d, v), g in df.groupby(["domain", "variant"], sort=True):
         sbfs = sorted(g.sbf.unique())
         med = [g[g.sbf == s].seconds.median() for s in sbfs]
@@ -97,168 +93,233 @@ def _runtime(df: pd.DataFrame) -> tuple[str, str]:
         rows.append(f"| {d}{' ' + v if v else ''} | " + " | ".join(f"{m * 1e3:.2f} ms ({i:.0f} sweeps, SBF {s})"
                                                                      for m, i, s in zip(med, its, sbfs))
                     + f" | {', '.join(f'{x:.2f}' for x in paper) if paper else '-'} |")
-        notes.append(max(med))
-    table = ("| domain | SBF min | SBF mid | SBF max | paper (s; min, mid, max) |\n|---|---|---|---|---|\n"
-             + "\n".join(rows) + "\n")
-    text = (f"Every bound computation (source value iterations, M-Q-M initialisation and sweeps) takes at most "
-            f"{1e3 * max(notes):.1f} ms here; the paper reports 0.03 to 1.2 s for the same domains.")
-    return table, text
+        worst.append(max(med))
+    return ("| domain | SBF min | SBF mid | SBF max | paper (s; min, mid, max) |\n|---|---|---|---|---|\n"
+            + "\n".join(rows) + f"\n\nEvery bound computation (source value iterations, M-Q-M initialisation and "
+            f"sweeps) takes at most {1e3 * max(worst):.1f} ms here; the paper reports 0.03 to 1.2 s for the same "
+            "domains. Times are wall-clock medians of three runs after loading the compiled kernels, so they vary "
+            "between runs; every other number in this report is exact and reproducible from the seeds.\n")
+
+
+def _heatmap_section(name, df, figs, tag) -> str:
+    f = plots.heatmaps(df, figs / f"{name}-{tag}.png")
+    s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
+    lines = [f"- {m}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, bounds meet (zero-shot) in "
+             f"{100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
+    return (f"![{name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
+            "per cell.\n\n" + "\n".join(lines) + "\n")
+
+
+def _noise_section(spec, sub, t, figs, tag, quick) -> str:
+    f = plots.noise_bars(sub, figs / f"noise_pruned-{tag}.png")
+    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
+    g = plots.convergence_grid(sub, figs / f"noise_curves-{tag}.png", spec.title, panels=panels)
+    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
+    widths = sorted(pr.index, key=lambda x: float(x.split("=")[1]))
+    text = "Actions pruned by noise half-width: " + "; ".join(
+        f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
+    return (f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}\n"
+            f"{_learn_paragraph(t, quick)}\n")
+
+
+def _practice_paragraph(t) -> str:
+    pp = t[t.method == "mqm-practice"]
+    ref = t.set_index(["domain", "sbf", "variant", "method"])
+    parts = []
+    for r in pp.itertuples():
+        e, q = ref.loc[(r.domain, r.sbf, r.variant, "mqm")], ref.loc[(r.domain, r.sbf, r.variant, "ql")]
+        parts.append(f"{r.domain} SBF {r.sbf}: {fmt_steps(r.median_steps)} vs {fmt_steps(e.median_steps)} vs "
+                     f"{fmt_steps(q.median_steps)} ({r.censored} censored, {r.pruned_pct:.0f}% pruned vs "
+                     f"{e.pruned_pct:.0f}%; {r.source_steps:,.0f} source steps for a target budget of {r.budget:,})")
+    return ("M-Q-M in practice against exact M-Q-M and QL (median steps to threshold): " + "; ".join(parts)
+            + ". Practice-mode bounds are estimates, not proven sound.\n")
 
 
 def _interval_paragraph(t: pd.DataFrame) -> str:
     """At each domain's largest SBF: pruned fraction and steps of the interval methods vs M-Q-M."""
-    head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold (95% CI) | censored "
-            "| ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
-    lines, ratios = [], []
+    head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold, median (95% CI) | censored "
+            "| area ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
+    lines = []
     for d, g in t.groupby("domain", sort=False):
         top = g[g.sbf == g.sbf.max()].set_index("method")
         if "mqm" not in top.index:
             continue
         base = top.loc["mqm"].pruned_pct
         for m in ("mqm", "imqm", "imqm-practice", "ql"):
-            if m not in top.index:
-                continue
-            r = top.loc[m]
-            x = r.pruned_pct / base if base > 0 else np.nan
-            if m == "imqm":
-                ratios.append((d, x))
-            ratio = "" if np.isnan(r.ratio_to_ql) else f"{r.ratio_to_ql:.2f}"
-            lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {x:.2f} | {r.steps:.0f} "
-                         f"({r.ci_low:.0f}-{r.ci_high:.0f}) | {int(r.censored)} | {ratio} |")
-    txt = head + "\n".join(lines) + "\n\n"
-    if ratios:
-        txt += ("At the largest SBF, interval M-Q-M with probabilities known to within 0.05 prunes "
-                + ", ".join(f"{x:.1f}x" for _, x in ratios) + " as many actions as M-Q-M ("
-                + ", ".join(d for d, _ in ratios) + "); its bounds are proven sound (they contain Q* whenever the "
-                "true probabilities lie in the intervals, which they do by construction here). The count-based "
-                "variant (sources' transition counts, Clopper-Pearson intervals holding jointly with probability "
-                ">= 0.95) is sound with that probability and prunes less.\n")
-    return txt
+            if m in top.index:
+                r = top.loc[m]
+                x = r.pruned_pct / base if base > 0 else np.nan
+                lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {_ratio(x)} | "
+                             f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {int(r.censored)} "
+                             f"| {_ratio(r.area_ratio)} |")
+    return (head + "\n".join(lines) + "\n\nInterval M-Q-M with probabilities known to within 0.05 is proven sound "
+            "(its bounds contain Q* whenever the true probabilities lie in the intervals, which they do by "
+            "construction here). The count-based variant (Clopper-Pearson intervals from the sources' transition "
+            "counts, holding jointly with probability >= 0.95) is sound with that probability.\n")
 
 
-def _heatmap_section(name, df, figs) -> str:
-    f = plots.heatmaps(df, figs / f"{name}.png")
-    s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
-    lines = [f"- {'Q-M' if m == 'qm' else 'M-Q-M'}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, "
-             f"zero-shot in {100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
-    return (f"![{name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
-            "per cell.\n\n" + "\n".join(lines) + "\n")
-
-
-def _runtime_section(df) -> str:
-    table, text = _runtime(df)
-    return (table + "\n" + text + " Times are wall-clock medians of three runs after loading the compiled kernels, "
-            "so they vary between runs; every other number in this report is exact and reproducible from the "
-            "seeds.\n")
-
-
-def _noise_section(spec, sub, t, figs) -> str:
-    f = plots.noise_bars(sub, figs / "noise_pruned.png")
-    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
-    g = plots.convergence_grid(sub, figs / "noise_curves.png", spec.title, panels=panels)
-    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
-    widths = sorted(pr.index, key=lambda x: float(x.split("=")[1]))
-    text = "Actions pruned by noise half-width: " + "; ".join(
-        f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
-    return f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}\n{_learn_paragraph(t)}\n"
-
-
-def _practice_paragraph(t) -> str:
-    pp = t[t.method == "mqm-practice"]
-    ref = t.set_index(["domain", "sbf", "variant", "method"])
-    out = ("M-Q-M in practice against exact M-Q-M and QL (steps to threshold; censored seeds; pruned): " + "; ".join(
-        f"{r.domain} SBF {r.sbf}: {r.steps:.0f} vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].steps:.0f}"
-        f" vs {ref.loc[(r.domain, r.sbf, r.variant, 'ql')].steps:.0f} ({r.censored} censored, "
-        f"{r.pruned_pct:.0f}% pruned vs {ref.loc[(r.domain, r.sbf, r.variant, 'mqm')].pruned_pct:.0f}%)"
-        for r in pp.itertuples()) + ".\n")
-    return out + "\nPractice mode used " + ", ".join(
-        f"{r.source_steps:.0f} source steps on {r.domain} SBF {r.sbf} (target budget {r.budget})"
-        for r in pp.itertuples()) + "; its bounds are estimates, not proven sound.\n"
-
-
-def _learn_section(name, spec, sub, figs) -> str:
+def _learn_section(name, spec, sub, figs, tag, quick) -> str:
     t = summary_table(sub)
     if name == "summary":
-        return _md_summary(t[t.method.isin(PAPER_METHODS)])
+        return _md_table(t[t.method.isin(PAPER_METHODS)], sub, with_ci=not quick)
     if name == "intervals":
-        f = plots.sbf_lines(_per_seed(sub), figs / f"{name}.png", spec.title)
+        f = plots.sbf_lines(sub, figs / f"{name}-{tag}.png", spec.title)
         return f"![{name}](figures/{f.name})\n\n" + _interval_paragraph(t)
     if name == "noise":
-        return _noise_section(spec, sub, t, figs)
-    f = plots.convergence_grid(sub, figs / f"{name}.png", spec.title)
-    out = f"![{name}](figures/{f.name})\n\n{_learn_paragraph(t)}\n"
+        return _noise_section(spec, sub, t, figs, tag, quick)
+    f = plots.convergence_grid(sub, figs / f"{name}-{tag}.png", spec.title)
+    out = f"![{name}](figures/{f.name})\n\n{_learn_paragraph(t, quick)}\n"
     if name == "practice":
         out += "\n" + _practice_paragraph(t)
     if name == "ours":
-        out += "\n" + _md_summary(t)
+        out += "\n" + _md_table(t, sub, with_ci=False)
     return out
 
 
-def _section(name: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:
-    """One spec's part of the report, from the stored tables only."""
+def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:
+    """One spec's part of the report at one fidelity, from the stored tables only."""
     spec = SPECS[name]
-    kind = {"heatmaps": "bounds"}.get(spec.figure, "runtime" if name == "runtime" else "learn")
-    df = _select(tables[kind], spec.units(seeds, quick)) if kind != "runtime" else tables["runtime"]
+    kind = "bounds" if spec.figure == "heatmaps" else "runtime" if name == "runtime" else "learn"
+    df = _select(tables[kind], spec.units(seeds, quick, fid))
     body = "No stored units.\n"
+    tag = fid.replace("+", "_")
     if not df.empty:
         if kind == "bounds":
-            body = _heatmap_section(name, df, figs)
+            body = _heatmap_section(name, df, figs, tag)
         elif kind == "runtime":
             body = _runtime_section(df)
         else:
-            body = _learn_section(name, spec, df, figs)
-    return f"## {name}: {spec.title}\n\n{body}"
+            body = _learn_section(name, spec, df, figs, tag, quick)
+    return f"## {name} ({fid}): {spec.title}\n\n{body}"
 
 
-def _stored_specs(man: dict, seeds: int, quick: bool) -> list[str]:
-    """The specs of every recorded run with this store's seeds and quick setting."""
-    specs = []
+def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
+    """M-Q-M on the paper's text and on the authors' code, with the authors' published ratios."""
+    m = t[(t.method == "mqm") & (t.variant == "") & t.fidelity.isin(["paper", "reference"])]
+    if m.fidelity.nunique() < 2:
+        return ""
+    rows = []
+    for (d, sbf), g in m.groupby(["domain", "sbf"], sort=True):
+        cells = []
+        for fid in ("paper", "reference"):
+            r = g[g.fidelity == fid]
+            if r.empty:
+                cells.append("- | - | -")
+                continue
+            r = r.iloc[0]
+            area = _ratio(r.area_ratio)
+            if area and not quick:
+                lo, hi = analysis.area_ratio_ci(learn, fid, d, sbf, "", "mqm")
+                area += f" ({lo:.2f} to {hi:.2f})" if np.isfinite(lo) else ""
+            cells.append(f"{r.pruned_pct:.0f} | {_ratio(r.ratio_to_ql)} | {area}")
+        pub = AUTHORS_AREA_RATIO.get((d, int(sbf)))
+        rows.append(f"| {d} | {sbf} | " + " | ".join(cells) + f" | {'' if pub is None else f'{pub:.2f}'} |")
+    return ("## The paper's text against the authors' code\n\nM-Q-M against QL on each variant: actions pruned, the "
+            "ratio of median steps to threshold, and the ratio of area deficits (steps lost to the better plateau "
+            f"of the two mean curves, the plateau being the mean of the last {PLATEAU_TAIL:.0%} of evaluations; "
+            "lower is better; bootstrap 95% interval over seeds). The authors' column is the area ratio from their "
+            "stored result curves (`../shared/reference-code.md`).\n\n"
+            "| domain | SBF | paper: pruned % | paper: steps ratio | paper: area ratio | reference: pruned % | "
+            "reference: steps ratio | reference: area ratio | authors' area ratio |\n|---|---|---|---|---|---|---|---|---|\n"
+            + "\n".join(rows) + "\n")
+
+
+def _departures_section(t: pd.DataFrame) -> str:
+    """Each departure alone: pruned % and the area ratio to QL, paper -> departed, per SBF."""
+    rows = []
+    for name, (what, doms, extra) in DEPARTURES.items():
+        method = extra[0] if extra else "mqm"
+        for d in doms:
+            base = t[(t.fidelity == "paper") & (t.domain == d) & (t.method == method) & (t.variant == "")]
+            dep = t[(t.fidelity == f"paper+{name}") & (t.domain == d) & (t.method == method) & (t.variant == "")]
+            if dep.empty:
+                continue
+            cells = []
+            for r in dep.sort_values("sbf").itertuples():
+                b = base[base.sbf == r.sbf]
+                bp = f"{b.iloc[0].pruned_pct:.0f}" if not b.empty else "-"
+                ba = _ratio(b.iloc[0].area_ratio) if not b.empty else "-"
+                prune = f"pruned {bp}->{r.pruned_pct:.0f}%, " if method == "mqm" else ""
+                cells.append(f"SBF {r.sbf}: {prune}area ratio {ba or '-'}->{_ratio(r.area_ratio) or '-'}")
+            rows.append(f"| {name} | {d} | {method} | " + "; ".join(cells) + " |")
+    return ("## departures: each departure of the authors' code, switched on alone\n\nStarting from the paper's "
+            "text, one departure at a time (`paper+NAME`); for the baselines' departures the departed baseline's "
+            "own area ratio to QL. What each changes:\n\n" + "\n".join(f"- `{n}`: {w}" for n, (w, _, _) in
+                                                                        DEPARTURES.items())
+            + "\n\n| departure | domain | method | paper -> departed |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+
+
+def _stored_runs(man: dict, seeds: int, quick: bool) -> tuple[list[str], list[str]]:
+    """The specs and fidelities of every recorded run with this store's seeds and quick setting."""
+    specs, fids = [], []
     for run in man.get("runs", []):
         if bool(run.get("quick")) == quick and int(run.get("seeds", 0)) == seeds:
             specs += [s for s in run.get("specs", []) if s in SPECS and s not in specs]
-    return specs
+            fids += [f for f in run.get("fidelities", ["paper"]) if f not in fids]
+    return specs, fids
 
 
-def _header(man: dict, cfg: dict, seeds: int, quick: bool) -> str:
+def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> str:
     v = man["versions"]
+    commit = man.get("git_commit") or "not a git checkout"
+    kind = (f"**Smoke run**: {seeds} seeds and a quarter of each step budget. It shows the pipeline works; its "
+            f"numbers are too few to compare methods, and no comparison below is a finding.") if quick else \
+        f"Full run: {seeds} seeds, the paper's step budgets."
     return ("# qmanip reproduction report\n\n"
-            f"{'Quick run' if quick else 'Full run'}: {seeds} seeds; qmanip {v.get('qmanip')}, git commit "
-            f"`{man.get('git_commit')}`, numpy {v.get('numpy')}, numba {v.get('numba')}. Last run: "
-            f"{cfg.get('units')} units, {cfg.get('computed')} computed, {cfg.get('skipped')} already stored, "
-            f"{cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} {cfg.get('backend')} workers.\n\n"
-            "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy (exact "
-            "evaluation), mean and 95% Student-t band over seeds; steps to threshold is the first evaluation from "
-            "which it stays >= 0.99 (the budget, counted as censored, if never).\n")
+            f"{kind} Fidelities: {', '.join(fids)}. qmanip {v.get('qmanip')}, git commit `{commit}`, numpy "
+            f"{v.get('numpy')}, numba {v.get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} "
+            f"computed, {cfg.get('skipped')} already stored, {cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} "
+            f"{cfg.get('backend')} workers.\n\n"
+            "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy: exact "
+            "evaluation in the paper's protocol, the mean of 30 sampled episodes in the authors'. Steps to "
+            f"threshold is the first evaluation from which the score stays >= {THRESHOLD:g}; a seed that never "
+            "gets there is censored (\"not reached\"), and the median over seeds with a bootstrap 95% interval "
+            "counts it as such, never as the budget. The area deficit is the number of steps a method's mean "
+            "curve loses to the better plateau of it and QL's; its ratio to QL's is the authors' summary.\n")
 
 
-def write_report(root: str | Path) -> Path:
-    """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``."""
+def write_report(root: str | Path, progress=None) -> Path:
+    """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``.
+    ``progress(done, total, what)``, if given, is called after each section."""
     store = Store(root)
     man = store.manifest()
     if not man:
         raise StoreError(f"{Path(root) / 'manifest.json'}: missing; run 'qmanip reproduce --out {root}' first")
     cfg = man.get("config", {})
     seeds, quick = int(cfg.get("seeds", 30)), bool(cfg.get("quick", False))
-    specs = _stored_specs(man, seeds, quick)
+    specs, fids = _stored_runs(man, seeds, quick)
     figs = Path(root) / "figures"
     figs.mkdir(parents=True, exist_ok=True)
     for old in figs.glob("*.png"):
         old.unlink()
-    keys = {u.key for u in units_for(specs, seeds, quick)} & store.done()
+    keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
     tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime")}
-    md = [_header(man, cfg, seeds, quick)] + [_section(name, tables, figs, seeds, quick) for name in specs]
+    plain = [s for s in specs if s != "departures"]
+    jobs = [(n, f) for f in fids for n in plain]
+    md = [_header(man, cfg, seeds, quick, fids)]
+    for i, (name, fid) in enumerate(jobs):
+        md.append(_section(name, fid, tables, figs, seeds, quick))
+        if progress:
+            progress(i + 1, len(jobs) + 1, f"{name} ({fid})")
+    if not tables["learn"].empty:
+        t = summary_table(tables["learn"])
+        md.append(_side_by_side(tables["learn"], t, quick))
+        if "departures" in specs:
+            md.append(_departures_section(t))
+    if progress:
+        progress(len(jobs) + 1, len(jobs) + 1, "comparison tables")
     out = Path(root) / "REPORT.md"
-    out.write_text("\n".join(md))
+    out.write_text("\n".join(x for x in md if x))
     return out
 
 
-_GROUP = ["kind", "domain", "sbf", "method", "variant", "seed", "quick"]
+_GROUP = ["kind", "domain", "sbf", "method", "variant", "seed", "quick", "fidelity"]
 
 
 def _select(df: pd.DataFrame, units) -> pd.DataFrame:
     """Rows of ``df`` that belong to ``units``."""
     if df.empty:
         return df
-    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.variant, u.seed, u.quick) for u in units],
+    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.variant, u.seed, u.quick, u.fidelity) for u in units],
                         columns=_GROUP).astype(df[_GROUP].dtypes.to_dict())
     return df.merge(want, on=_GROUP, how="inner")

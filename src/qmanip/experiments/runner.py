@@ -1,8 +1,8 @@
 """Run the units of one or more specs into a store, resumably, on loky or Ray workers.
 
 Units are grouped by :attr:`Unit.group` and split into chunks of at most ``chunk`` seeds;
-each chunk is one task. Workers only compute; the driver writes every finished unit
-atomically, so the store never holds a partial unit and a rerun skips finished ones.
+each chunk is one task. Workers only compute; the driver writes every finished task as one
+file, atomically, so the store never holds a partial unit and a rerun skips finished ones.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections import defaultdict
 from itertools import islice
 
 from .specs import Unit, units_for
-from .store import Store
+from .store import Store, StoreError
 from .tasks import run_group
 
 __all__ = ["reproduce", "plan", "BACKENDS"]
@@ -39,7 +39,8 @@ def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
             tasks.append(batch)
     # the longest tasks first keeps the workers busy to the end
     weight = {"learn": 3, "runtime": 2, "bounds": 1}
-    return sorted(tasks, key=lambda t: (-weight[t[0].kind] * len(t), t[0].key))
+    sampled = lambda u: 3 if ("reference" in u.fidelity or "evaluation" in u.fidelity) else 1  # noqa: E731
+    return sorted(tasks, key=lambda t: (-weight[t[0].kind] * sampled(t[0]) * len(t), t[0].key))
 
 
 def _serial(tasks):
@@ -81,10 +82,20 @@ def _ray_task(task):
     return run_group(task)
 
 
+def _check_store_kind(store: Store, quick: bool) -> None:
+    """Refuse to put quick (smoke) units into a store of full runs, or the other way round."""
+    runs = store.manifest().get("runs", [])
+    other = [r for r in runs if bool(r.get("quick")) != quick]
+    if other:
+        raise StoreError(f"{store.root}: holds {'full' if quick else 'quick'} runs; a "
+                         f"{'quick' if quick else 'full'} run goes in a store of its own (choose another --out)")
+
+
 def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | None = None, backend: str = "loky",
               ray_address: str | None = None, out: str | os.PathLike = "runs", chunk: int = 10,
-              progress: bool = True) -> dict:
-    """Compute every missing unit of ``specs`` into the store at ``out``; returns counts and time."""
+              progress: bool = True, fidelities=("paper",)) -> dict:
+    """Compute every missing unit of ``specs`` at each of ``fidelities`` into the store at ``out``;
+    returns counts and time."""
     if backend not in BACKENDS:
         raise ValueError(f"--backend: expected one of {BACKENDS}, got {backend!r}")
     if seeds < 1:
@@ -93,7 +104,8 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     if workers < 1:
         raise ValueError(f"--workers: expected an integer >= 1, got {workers}")
     store = Store(out)
-    units = units_for(specs, seeds, quick)
+    _check_store_kind(store, quick)
+    units = units_for(specs, seeds, quick, tuple(fidelities))
     store.root.mkdir(parents=True, exist_ok=True)
     store.clean_temporaries()
     done = store.done()
@@ -112,15 +124,15 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     bar = _progress(progress, len(units), len(units) - len(todo))
     try:
         for finished in results:
-            for unit, df in finished:
-                store.write(unit, df)
-                computed += 1
+            store.write([u for u, _ in finished], [df for _, df in finished])
+            computed += len(finished)
             bar.advance(len(finished))
     finally:
         bar.stop()
     seconds = time.perf_counter() - t0
     config = {"specs": list(specs), "seeds": seeds, "quick": quick, "workers": workers, "backend": backend,
-              "units": len(units), "computed": computed, "skipped": len(units) - len(todo), "seconds": seconds}
+              "fidelities": list(fidelities), "units": len(units), "computed": computed,
+              "skipped": len(units) - len(todo), "seconds": seconds}
     store.record_run(config)
     return config
 

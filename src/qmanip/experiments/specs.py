@@ -1,12 +1,15 @@
 """The paper's artefacts as data: which units each needs and what is drawn from them.
 
-A *unit* is one ``(kind, domain, sbf, method, variant, seed)`` computation; its result is
-one small table stored on its own (see :mod:`qmanip.experiments.store`). Specs only select
-units, so two specs that need the same unit (``gridworlds`` and ``summary``) share it.
+A *unit* is one ``(kind, domain, sbf, method, variant, seed, fidelity)`` computation; its
+result is one small table stored on its own (see :mod:`qmanip.experiments.store`). Specs only
+select units, so two specs that need the same unit (``gridworlds`` and ``summary``) share it.
 
 Kinds: ``learn`` (a learning curve and its metrics), ``bounds`` (per-state kept actions
 of Q-M and M-Q-M, for heat-maps) and ``runtime`` (wall time of the bound computation).
 Variants carry options: a noise half-width (``noise=0.05``) or signed weights (``signed``).
+Fidelities say which text a unit follows (:mod:`qmanip.learn.fidelity`): ``paper``,
+``reference`` (the authors' code), or ``paper+DEPARTURE``. A spec runs on the fidelity the
+run asks for, except ``departures``, whose units carry their own.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from dataclasses import dataclass
 
 from .. import domains
 from ..combine import Linear, Noisy
+from ..domains import PAPER_SBF
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
            "variant_options"]
@@ -36,17 +40,20 @@ class Unit:
     variant: str
     seed: int
     quick: bool = False
+    fidelity: str = "paper"
 
     @property
     def key(self) -> str:
         """File-safe identifier, unique per unit."""
         v = self.variant.replace("=", "").replace(".", "p") or "base"
-        return f"{self.kind}-{self.domain}-sbf{self.sbf}-{self.method}-{v}-s{self.seed:04d}{'-quick' if self.quick else ''}"
+        f = self.fidelity.replace("+", "_")
+        return (f"{self.kind}-{self.domain}-sbf{self.sbf}-{self.method}-{v}-{f}-s{self.seed:04d}"
+                f"{'-quick' if self.quick else ''}")
 
     @property
     def group(self) -> tuple:
         """Units of one group differ only by seed and are computed together."""
-        return (self.kind, self.domain, self.sbf, self.method, self.variant, self.quick)
+        return (self.kind, self.domain, self.sbf, self.method, self.variant, self.quick, self.fidelity)
 
 
 def variant_options(variant: str, domain: str) -> dict:
@@ -78,17 +85,25 @@ class Spec:
     notes: str = ""
     seeds_cap: int | None = None  # runtime: a few seeds are enough
 
-    def units(self, seeds: int, quick: bool) -> list[Unit]:
+    def units(self, seeds: int, quick: bool, fidelity: str = "paper") -> list[Unit]:
+        """The spec's units at ``fidelity`` (grid rows with a sixth entry carry their own fidelities)."""
         n = min(seeds, self.seeds_cap) if self.seeds_cap else seeds
         out = []
-        for kind, domain, sbfs, methods, variants in self.grid:
-            for sbf in sbfs:
-                for method in methods:
-                    for variant in variants:
-                        out += [Unit(kind, domain, sbf, method, variant, s, quick) for s in range(n)]
+        for row in self.grid:
+            kind, domain, sbfs, methods, variants = row[:5]
+            for fid in (row[5] if len(row) > 5 else (fidelity,)):
+                for sbf in sbfs:
+                    for method in methods:
+                        for variant in variants:
+                            out += [Unit(kind, domain, sbf, method, variant, s, quick, fid) for s in range(n)]
         for other in self.uses:
-            out += SPECS[other].units(seeds, quick)
+            out += SPECS[other].units(seeds, quick, fidelity)
         return sorted(set(out))
+
+    @property
+    def own_fidelity(self) -> bool:
+        """Whether every unit carries its own fidelity (the run's does not matter)."""
+        return bool(self.grid) and all(len(row) > 5 for row in self.grid) and not self.uses
 
 
 SPECS: dict[str, Spec] = {s.name: s for s in [
@@ -126,7 +141,8 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
         ("learn", "race-track", (3,), ("ql", "gpi", "sfql", "mqm", "mqm-clip"), ("",)),
         ("learn", "frozen-lake", (2,), ("ql", "gpi", "sfql", "mqm", "mqm-clip"), ("",)),
         ("learn", "autogen-linear", (3,), ("ql", "gpi", "sfql", "mqm", "mqm-clip"), ("",)),
-        ("learn", "dollar-euro", (1, 2), ("ql", "qm", "mqm", "mqm-clip"), ("signed",)),
+        # the authors' Dollar-Euro pays the learner its own reward: signed weights exist in the text only
+        ("learn", "dollar-euro", (1, 2), ("ql", "qm", "mqm", "mqm-clip"), ("signed",), ("paper",)),
     )),
     Spec("intervals", "Interval lite models: pruning and steps to threshold against SBF (beyond the paper)", grid=(
         ("learn", "dollar-euro", (1, 2, 3, 4), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
@@ -139,15 +155,40 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
 ]}
 
 
+def _departures_grid() -> tuple:
+    """Each departure alone on every domain it touches, at each of the domain's SBF values: M-Q-M
+    and QL, and the departed baseline (gpi, sqb) where the departure is a baseline's."""
+    from ..learn.fidelity import DEPARTURES, KEEPS_QL
+
+    rows = []
+    for name, (_, doms, extra) in DEPARTURES.items():
+        for d in doms:
+            methods = (() if name in KEEPS_QL else ("ql",)) + (extra or ("mqm",))
+            rows.append(("learn", d, PAPER_SBF[d], methods, ("",), (f"paper+{name}",)))
+            if name in KEEPS_QL:  # the baseline: QL of the paper's text
+                rows.append(("learn", d, PAPER_SBF[d], ("ql",), ("",), ("paper",)))
+    return tuple(rows)
+
+
+SPECS["departures"] = Spec(
+    "departures", "Each departure of the authors' code from the text, switched on alone", grid=_departures_grid(),
+    figure="departures")
+
+#: Fidelities of ``qmanip reproduce --variant``.
+VARIANTS = {"paper": ("paper",), "reference": ("reference",), "both": ("paper", "reference")}
+
+
 def spec_names() -> list[str]:
     return list(SPECS)
 
 
-def units_for(names, seeds: int, quick: bool) -> list[Unit]:
-    """The union of the units of the named specs (unknown names raise ``ValueError``)."""
+def units_for(names, seeds: int, quick: bool, fidelities=("paper",)) -> list[Unit]:
+    """The union of the units of the named specs at every fidelity (unknown names raise
+    ``ValueError``); a spec whose units carry their own fidelity runs once."""
     out = set()
     for n in names:
         if n not in SPECS:
             raise ValueError(f"SPEC: unknown spec {n!r}; expected any of {', '.join(SPECS)}")
-        out |= set(SPECS[n].units(seeds, quick))
+        for f in (fidelities[:1] if SPECS[n].own_fidelity else fidelities):
+            out |= set(SPECS[n].units(seeds, quick, f))
     return sorted(out)

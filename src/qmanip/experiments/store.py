@@ -1,13 +1,15 @@
-"""The result store: one Parquet file per finished unit, written atomically, plus a manifest.
+"""The result store: one Parquet file per finished task (up to ``chunk`` units of one setting,
+computed together), written atomically, plus a manifest.
 
 Layout under the store's root (``runs/`` by default)::
 
-    manifest.json                       config, versions, git commit, run history
-    units/<kind>/<unit key>.parquet     one table per unit
+    manifest.json                                   config, versions, git commit, run history
+    units/<kind>/<first unit key>+<n>.parquet       the rows of n units; the column ``unit`` names each
 
-A unit's file appears whole (written to a temporary name, then renamed) or not at all, so
-a run killed at any moment loses only units that had not finished, and a rerun computes
-exactly the missing ones.
+A file appears whole (written to a temporary name, then renamed) or not at all, and its
+schema metadata lists the units it holds (``qmanip_units``), so a run killed at any moment
+loses only the tasks that had not finished (a task's units finish together), and a rerun
+computes exactly the missing units. Few files keep reading a whole store fast.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ from .specs import Unit
 
 __all__ = ["Store", "StoreError", "META_COLUMNS", "versions", "git_commit"]
 
-META_COLUMNS = ("kind", "domain", "sbf", "method", "variant", "seed", "quick")
+META_COLUMNS = ("kind", "domain", "sbf", "method", "variant", "seed", "quick", "fidelity")
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -70,8 +72,9 @@ class Store:
     def units_dir(self) -> Path:
         return self.root / "units"
 
-    def path(self, unit: Unit) -> Path:
-        return self.units_dir / unit.kind / f"{unit.key}.parquet"
+    def path(self, units: list[Unit]) -> Path:
+        """The file of a task's units (all of one kind)."""
+        return self.units_dir / units[0].kind / f"{units[0].key}+{len(units)}.parquet"
 
     def clean_temporaries(self) -> int:
         """Remove temporary files a killed run left behind; returns how many."""
@@ -82,9 +85,26 @@ class Store:
                 n += 1
         return n
 
-    def done(self, validate: bool = True) -> set[str]:
-        """Keys of the stored units. With ``validate`` each file's Parquet footer and unit tag
-        are checked (cheap), and a file that fails raises :class:`StoreError` naming it."""
+    @staticmethod
+    def _tag(f: Path) -> list[str]:
+        """The unit keys a store file holds, from its schema metadata (``StoreError`` if it is
+        not a qmanip store file)."""
+        try:
+            meta = pq.read_schema(f).metadata or {}
+        except (pa.ArrowException, OSError, ValueError) as exc:
+            raise StoreError(f"{f}: not a readable Parquet result ({type(exc).__name__}); "
+                             f"delete it to recompute its units") from exc
+        try:
+            keys = json.loads(meta.get(b"qmanip_units", b"").decode())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            keys = None
+        if not isinstance(keys, list) or not keys or f.name != f"{keys[0]}+{len(keys)}.parquet":
+            raise StoreError(f"{f}: not a qmanip result file (no matching unit list); remove it from the store")
+        return keys
+
+    def done(self) -> set[str]:
+        """Keys of the stored units. Every file's footer and unit list are checked (cheap), and
+        a file that fails raises :class:`StoreError` naming it."""
         if not self.units_dir.exists():
             return set()
         keys = set()
@@ -93,48 +113,62 @@ class Store:
                 continue
             if f.suffix != ".parquet":
                 raise StoreError(f"{f}: foreign file in the result store; remove it")
-            if validate:
-                try:
-                    meta = pq.read_schema(f).metadata or {}
-                except (pa.ArrowException, OSError, ValueError) as exc:
-                    raise StoreError(f"{f}: not a readable Parquet result ({type(exc).__name__}); "
-                                     f"delete it to recompute that unit") from exc
-                if meta.get(b"qmanip_unit", b"").decode() != f.stem:
-                    raise StoreError(f"{f}: not a qmanip unit file (no matching unit tag); remove it from the store")
-            keys.add(f.stem)
+            keys.update(self._tag(f))
         return keys
 
-    def write(self, unit: Unit, df: pd.DataFrame) -> None:
+    def write(self, units: list[Unit], frames: list[pd.DataFrame]) -> None:
+        """Store the tables of a finished task's units as one file (atomically)."""
+        df = pd.concat([f.assign(unit=u.key) for u, f in zip(units, frames)], ignore_index=True)
         table = pa.Table.from_pandas(df, preserve_index=False)
-        table = table.replace_schema_metadata({**(table.schema.metadata or {}), b"qmanip_unit": unit.key.encode()})
-        _atomic_write(self.path(unit), lambda tmp: pq.write_table(table, tmp))
+        tag = json.dumps([u.key for u in units]).encode()
+        table = table.replace_schema_metadata({**(table.schema.metadata or {}), b"qmanip_units": tag})
+        _atomic_write(self.path(units), lambda tmp: pq.write_table(table, tmp))
 
     def _read_file(self, f: Path) -> pd.DataFrame:
+        self._tag(f)
         try:
             table = pq.read_table(f)
         except (pa.ArrowException, OSError, ValueError) as exc:
             raise StoreError(f"{f}: not a readable Parquet result ({type(exc).__name__}: {exc}); "
-                             f"delete it to recompute that unit") from exc
-        meta = table.schema.metadata or {}
-        if meta.get(b"qmanip_unit", b"").decode() != f.stem or not set(META_COLUMNS) <= set(table.column_names):
-            raise StoreError(f"{f}: not a qmanip unit file (wrong name or columns); remove it from the store")
+                             f"delete it to recompute its units") from exc
+        if not set(META_COLUMNS) | {"unit"} <= set(table.column_names):
+            raise StoreError(f"{f}: not a qmanip result file (wrong columns); remove it from the store")
         return table.to_pandas()
 
-    def read(self, kind: str, keys: set[str] | None = None) -> pd.DataFrame:
-        """All stored units of ``kind`` (only ``keys`` when given), concatenated."""
+    def _files(self, kind: str, keys: set[str] | None) -> list[Path]:
         folder = self.units_dir / kind
         if not folder.exists():
-            return pd.DataFrame()
-        frames = []
+            return []
+        out = []
         for f in sorted(folder.iterdir()):
             if f.name.startswith("."):
                 continue
             if f.suffix != ".parquet":
                 raise StoreError(f"{f}: foreign file in the result store; remove it")
-            if keys is not None and f.stem not in keys:
-                continue
-            frames.append(self._read_file(f))
-        return pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
+            if keys is None or not keys.isdisjoint(self._tag(f)):
+                out.append(f)
+        return out
+
+    def read(self, kind: str, keys: set[str] | None = None) -> pd.DataFrame:
+        """All stored units of ``kind`` (only ``keys`` when given), concatenated. The files are
+        read together (pyarrow.dataset, threaded); a file that is not a qmanip unit raises
+        :class:`StoreError` naming it."""
+        import pyarrow.dataset as ds
+
+        files = self._files(kind, keys)
+        if not files:
+            return pd.DataFrame()
+        try:
+            table = ds.dataset([str(f) for f in files], format="parquet").to_table()
+        except (pa.ArrowException, OSError, ValueError):
+            for f in files:  # find and name the bad file
+                self._read_file(f)
+            raise
+        if not set(META_COLUMNS) | {"unit"} <= set(table.column_names):
+            for f in files:
+                self._read_file(f)
+        df = table.to_pandas()
+        return df if keys is None else df[df["unit"].isin(keys)].reset_index(drop=True)
 
     def manifest(self) -> dict:
         f = self.root / "manifest.json"

@@ -1,7 +1,11 @@
-"""Compute one group of units (same kind, domain, SBF, method and variant; many seeds).
+"""Compute one group of units (same kind, domain, SBF, method, variant and fidelity; many seeds).
 
-Every function returns ``[(unit, DataFrame), ...]``: one tidy table per unit. A unit's
-numbers depend only on the unit (its seed included), never on the group it ran in.
+Every function returns ``[(unit, DataFrame), ...]``: one table per unit. A unit's numbers
+depend only on the unit (its seed included), never on the group it ran in.
+
+A ``learn`` unit is one row: its metrics, and its whole learning curve as the list column
+``returns`` (one entry per evaluation, every ``eval_every`` steps from step 0), so that any
+metric can be computed later from the stored curve (:func:`curves` makes it tidy).
 """
 
 from __future__ import annotations
@@ -16,10 +20,11 @@ from .. import domains
 from ..bounds import compute_bounds
 from ..errors import ApproximateBoundsWarning
 from ..learn import hyperparameters, learn
+from ..learn.fidelity import fidelity
 from ..prune import prune
 from .specs import QUICK_STEPS_FRACTION, Unit, variant_options
 
-__all__ = ["run_group", "budget"]
+__all__ = ["run_group", "budget", "curves"]
 
 
 def budget(domain: str, quick: bool) -> dict:
@@ -33,38 +38,52 @@ def budget(domain: str, quick: bool) -> dict:
 
 def _meta(u: Unit) -> dict:
     return {"kind": u.kind, "domain": u.domain, "sbf": u.sbf, "method": u.method, "variant": u.variant,
-            "seed": u.seed, "quick": u.quick}
-
-
-#: Stored curves keep at most this many evaluations (evenly spaced, first and last included);
-#: steps to threshold and the other metrics come from every evaluation.
-CURVE_POINTS = 300
+            "seed": u.seed, "quick": u.quick, "fidelity": u.fidelity}
 
 
 def _learn(units: list[Unit]):
     u0 = units[0]
-    r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf,
+    v, p = fidelity(u0.fidelity)
+    r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
               domain_options=variant_options(u0.variant, u0.domain), **budget(u0.domain, u0.quick))
-    pick = np.unique(np.linspace(0, r.eval_steps.size - 1, CURVE_POINTS + 1).round().astype(int))
     out = []
     for i, u in enumerate(units):
-        E = pick.size
-        df = pd.DataFrame({
-            **{k: [v] * E for k, v in _meta(u).items()},
-            "step": r.eval_steps[pick], "return": r.returns[i, pick], "score": r.score[i, pick],
-            "steps_to_threshold": np.full(E, r.steps_to_threshold[i]), "censored": np.full(E, r.censored[i]),
-            "pruned_fraction": np.full(E, r.pruned_fraction[i]), "zero_shot": np.full(E, r.zero_shot[i]),
-            "sound": np.full(E, r.sound[i]), "source_steps": np.full(E, r.source_steps[i]),
-            "v_opt": np.full(E, r.v_opt[i]), "v_rand": np.full(E, r.v_rand[i]), "budget": np.full(E, r.hyper.steps),
-        })
-        out.append((u, df))
+        row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),
+               "pruned_fraction": float(r.pruned_fraction[i]), "zero_shot": bool(r.zero_shot[i]),
+               "zero_shot_unproven": bool(r.zero_shot_unproven[i]), "sound": bool(r.sound[i]),
+               "consistent": r.consistent, "source_steps": int(r.source_steps[i]), "v_opt": float(r.v_opt[i]),
+               "v_rand": float(r.v_rand[i]), "budget": int(r.hyper.steps), "eval_every": int(r.hyper.eval_every),
+               "final_score": float(r.score[i, -1]), "returns": [r.returns[i]]}
+        out.append((u, pd.DataFrame({k: (v if k == "returns" else [v]) for k, v in row.items()})))
     return out
+
+
+def curves(df: pd.DataFrame) -> pd.DataFrame:
+    """The tidy curve table of learn rows: one row per unit and evaluation, with ``step``,
+    ``return`` and ``score`` (``(return - v_rand) / (v_opt - v_rand)``)."""
+    from ..learn.metrics import normalised_score
+
+    if df.empty:
+        return pd.DataFrame()
+    n = df["returns"].map(len).to_numpy()
+    keys = [c for c in df.columns if c != "returns"]
+    out = df.loc[df.index.repeat(n), keys].reset_index(drop=True)
+    out["step"] = np.concatenate([np.arange(k) for k in n]) * out["eval_every"].to_numpy()
+    ret = np.concatenate(df["returns"].to_list())
+    out["return"] = ret
+    out["score"] = normalised_score(ret[:, None], out["v_opt"].to_numpy(), out["v_rand"].to_numpy())[:, 0]
+    return out
+
+
+def _problem(u: Unit):
+    v, _ = fidelity(u.fidelity)
+    return domains.make(u.domain, sbf=u.sbf, seed=u.seed, variant=v, **variant_options(u.variant, u.domain))
 
 
 def _bounds(units: list[Unit]):
     out = []
     for u in units:
-        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant, u.domain))
+        p = _problem(u)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             b = compute_bounds(p, u.method)
@@ -84,7 +103,7 @@ def _bounds(units: list[Unit]):
 def _runtime(units: list[Unit], repeats: int = 3):
     out = []
     for u in units:
-        p = domains.make(u.domain, sbf=u.sbf, seed=u.seed, **variant_options(u.variant, u.domain))
+        p = _problem(u)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             compute_bounds(p, u.method)  # load the compiled kernels
@@ -104,5 +123,5 @@ _KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime}
 def run_group(units: list[Unit]):
     """Compute a group of units (all with the same :attr:`Unit.group`)."""
     if len({u.group for u in units}) != 1:
-        raise ValueError("units: a group must share kind, domain, sbf, method and variant")
+        raise ValueError("units: a group must share kind, domain, sbf, method, variant and fidelity")
     return _KINDS[units[0].kind](list(units))

@@ -11,10 +11,11 @@ from __future__ import annotations
 from ..domains import variants as dv
 from . import protocol as pr
 
-__all__ = ["DEPARTURES", "fidelity", "departure_domains"]
+__all__ = ["DEPARTURES", "KEEPS_QL", "fidelity", "departure_domains", "baseline_fidelity"]
 
 #: Every departure of the authors' code from the text: name -> (what it changes, the domains it
-#: touches, the methods whose numbers it can change besides M-Q-M and QL).
+#: touches, the baselines it is about (empty: M-Q-M's departure)). :data:`KEEPS_QL` lists those
+#: that leave QL's numbers as they are.
 DEPARTURES = {
     "sbf": ("SBF: one k per state, the k most probable successors (argsort order)",
             ("dollar-euro", "frozen-lake", "race-track", "autogen-linear", "autogen-cubic"), ()),
@@ -40,6 +41,10 @@ DEPARTURES = {
 }
 assert set(DEPARTURES) == set(dv.SWITCHES) | set(pr.SWITCHES)
 
+#: Departures under which QL runs exactly as in the paper's text (it keeps every action, and the
+#: baselines' implementations are not QL's), so its paper units serve as the baseline.
+KEEPS_QL = ("td-max", "gpi", "sqb")
+
 
 def fidelity(label: str) -> tuple[dv.Variant, pr.Protocol]:
     """The domain variant and protocol of a fidelity label (module docstring)."""
@@ -61,3 +66,10 @@ def fidelity(label: str) -> tuple[dv.Variant, pr.Protocol]:
 
 def departure_domains(name: str) -> tuple[str, ...]:
     return DEPARTURES[name][1]
+
+
+def baseline_fidelity(label: str) -> str:
+    """The fidelity whose QL units are the baseline of ``label``'s (``paper`` for :data:`KEEPS_QL`)."""
+    head, *switches = label.split("+")
+    rest = [s for s in switches if s not in KEEPS_QL]
+    return "+".join([head] + rest)

@@ -1,0 +1,111 @@
+"""Metrics of stored learn units, computed from their raw curves (nothing is rerun).
+
+The store keeps every learn unit's whole curve (``returns``, one value per evaluation), so a
+new metric or threshold is a new function here, not a new run.
+
+- :func:`settings`: one row per ``(fidelity, domain, sbf, variant, method)``: seeds, the median
+  steps to threshold with a bootstrap 95% interval (censored seeds are "not reached", ``inf``,
+  never the budget), censored seeds, pruned fraction (mean, bootstrap interval), zero-shot
+  shares (proven, and met without proof), final score, the median's ratio to QL's, and the
+  area-deficit ratio to QL's (:func:`qmanip.learn.metrics.deficit_ratio`).
+- :func:`area_ratio_ci`: the bootstrap interval of one setting's area-deficit ratio.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+import pandas as pd
+
+from ..learn.fidelity import baseline_fidelity
+from ..learn.metrics import bootstrap_deficit_ratio, deficit_ratio
+from ..stats import mean_ci, median_ci
+
+__all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios"]
+
+SETTING = ["fidelity", "domain", "sbf", "variant", "method"]
+
+
+def curves_of(g: pd.DataFrame) -> np.ndarray:
+    """The ``(seeds, E)`` returns of one setting's rows."""
+    return np.stack(g["returns"].to_list())
+
+
+def settings(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per setting (module docstring); ``df`` holds learn unit rows."""
+    rows = []
+    for key, g in df.groupby(SETTING, sort=True):
+        med, lo, hi = median_ci(g.steps_to_threshold.to_numpy(), g.censored.to_numpy())
+        pm, plo, phi = mean_ci(g.pruned_fraction.to_numpy())
+        rows.append({**dict(zip(SETTING, key)), "seeds": len(g), "median_steps": med, "steps_lo": lo, "steps_hi": hi,
+                     "censored": int(g.censored.sum()), "pruned_pct": 100 * float(pm), "pruned_lo": 100 * float(plo),
+                     "pruned_hi": 100 * float(phi), "zero_shot_pct": 100 * g.zero_shot.mean(),
+                     "unproven_pct": 100 * g.zero_shot_unproven.mean(), "consistent": bool(g.consistent.all()),
+                     "final_score": g.final_score.mean(), "budget": int(g.budget.iloc[0]),
+                     "eval_every": int(g.eval_every.iloc[0]), "source_steps": g.source_steps.mean(),
+                     "v_rand": g.v_rand.mean()})
+    return with_ratios(pd.DataFrame(rows), df)
+
+
+def with_ratios(t: pd.DataFrame, df: pd.DataFrame) -> pd.DataFrame:
+    """Add ``ratio_to_ql`` (of the medians) and ``area_ratio`` (area deficit against QL's, from
+    the mean curves) to a :func:`settings` table."""
+    if t.empty:
+        return t
+    base = SETTING[:-1]
+    curves = {k: curves_of(g) for k, g in df.groupby(SETTING, sort=False)}
+    ql = t[t.method == "ql"].set_index(base)
+    ratios, areas = [], []
+    for r in t.itertuples():
+        k = tuple(getattr(r, c) for c in base)
+        if k not in ql.index:  # a departure that leaves QL alone: the paper's QL is the baseline
+            k = (baseline_fidelity(r.fidelity),) + k[1:]
+        if k not in ql.index:
+            ratios.append(np.nan)
+            areas.append(np.nan)
+            continue
+        b = ql.loc[k]
+        ratios.append(r.median_steps / b.median_steps if np.isfinite(r.median_steps) and np.isfinite(b.median_steps)
+                      and b.median_steps > 0 else np.nan)
+        floor = 0.5 * (r.v_rand + b.v_rand)
+        own = tuple(getattr(r, c) for c in SETTING)
+        areas.append(deficit_ratio(curves[own], curves[k + ("ql",)], floor, r.eval_every)[2])
+    t = t.copy()
+    t["ratio_to_ql"] = ratios
+    t["area_ratio"] = areas
+    return t
+
+
+def area_ratio_ci(df: pd.DataFrame, fidelity: str, domain: str, sbf: int, variant: str, method: str,
+                  resamples: int = 500) -> tuple[float, float]:
+    """Bootstrap 95% interval of one setting's area-deficit ratio to QL (``nan`` if undefined)."""
+    return _ci(_Frame(df), fidelity, domain, int(sbf), variant, method, resamples)
+
+
+class _Frame:
+    """A DataFrame hashed by identity, so that :func:`_ci` can cache per table."""
+
+    def __init__(self, df):
+        self.df = df
+
+    def __hash__(self):
+        return id(self.df)
+
+    def __eq__(self, other):
+        return self.df is other.df
+
+
+@lru_cache(maxsize=4096)
+def _ci(frame, fidelity, domain, sbf, variant, method, resamples):
+    df = frame.df
+    sel = (df.fidelity == fidelity) & (df.domain == domain) & (df.sbf == sbf) & (df.variant == variant)
+    a, b = df[sel & (df.method == method)], df[sel & (df.method == "ql")]
+    if b.empty:
+        base = (df.fidelity == baseline_fidelity(fidelity)) & (df.domain == domain) & (df.sbf == sbf) & \
+            (df.variant == variant)
+        b = df[base & (df.method == "ql")]
+    if a.empty or b.empty:
+        return float("nan"), float("nan")
+    floor = 0.5 * (a.v_rand.mean() + b.v_rand.mean())
+    return bootstrap_deficit_ratio(curves_of(a), curves_of(b), floor, int(a.eval_every.iloc[0]), resamples=resamples)

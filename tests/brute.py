@@ -12,12 +12,20 @@ from hypothesis import strategies as st
 
 from qmanip import Problem
 
-GAMMAS = [0.5, 0.7, 0.9, 0.95]
+#: Discounts of the strategies: near 0 and near 1 included.
+GAMMAS = [0.01, 0.5, 0.7, 0.9, 0.95, 0.99]
+#: Reward signs: both, all positive, all negative (one-sign rewards break naive R/(1-gamma) bounds).
+SIGNS = ("signed", "positive", "negative")
 
 
 def make_problem(rng: np.random.Generator, S: int, A: int, K: int, n: int, gamma: float, n_term: int,
-                 deterministic: bool = False, signed: bool = True, combination=None, repeats: bool = True):
-    """A random Problem in slot form, with possibly repeated successors and zero slots."""
+                 deterministic: bool = False, signed: bool | str = True, combination=None, repeats: bool = True,
+                 terminal_rows: str = "self"):
+    """A random Problem in slot form, with possibly repeated successors and zero slots.
+
+    ``signed``: True (normal rewards), False or ``"positive"`` (in [0, 1)), ``"negative"`` (in
+    (-1, 0]); ``terminal_rows``: ``"self"`` (a self-loop of probability 1) or ``"zero"`` (no
+    probability at all, which a terminal row may have). States need not be reachable."""
     nxt = rng.integers(0, S, size=(S, A, K)) if repeats else \
         np.stack([[rng.permutation(S)[:K] for _ in range(A)] for _ in range(S)])
     if deterministic:
@@ -29,9 +37,13 @@ def make_problem(rng: np.random.Generator, S: int, A: int, K: int, n: int, gamma
         zero[..., 0] &= ~zero.all(axis=2)  # keep one slot alive
         prob = np.where(zero, 0.0, prob)
         prob /= prob.sum(axis=2, keepdims=True)
-    rew = rng.normal(size=(n, S, A, K)) if signed else rng.random(size=(n, S, A, K))
+    sign = "signed" if signed is True else "positive" if signed is False else signed
+    rew = {"signed": lambda: rng.normal(size=(n, S, A, K)), "positive": lambda: rng.random(size=(n, S, A, K)),
+           "negative": lambda: -rng.random(size=(n, S, A, K))}[sign]()
     term = np.zeros(S, bool)
     term[rng.permutation(S)[:n_term]] = True
+    if terminal_rows == "zero":
+        prob[term] = 0.0
     init = np.zeros(S)
     starts = np.flatnonzero(~term)
     init[rng.choice(starts)] = 1.0
@@ -41,6 +53,9 @@ def make_problem(rng: np.random.Generator, S: int, A: int, K: int, n: int, gamma
 
 @st.composite
 def problems(draw, deterministic=None, signed=True, max_states=7, combination=None, sources=None):
+    """Random problems with the awkward cases: 1 action or 1 successor, one-sign rewards (with
+    ``signed=True``: any of :data:`SIGNS`), terminal rows of probability 0 or self-loops, states
+    the start never reaches, gamma near 0 and near 1."""
     S = draw(st.integers(2, max_states))
     A = draw(st.integers(1, 4))
     K = draw(st.integers(1, S))
@@ -50,7 +65,9 @@ def problems(draw, deterministic=None, signed=True, max_states=7, combination=No
     det = draw(st.booleans()) if deterministic is None else deterministic
     seed = draw(st.integers(0, 2**32 - 1))
     comb = combination(draw, n) if callable(combination) else combination
-    return make_problem(np.random.default_rng(seed), S, A, K, n, gamma, n_term, det, signed, comb)
+    sign = draw(st.sampled_from(SIGNS)) if signed is True else signed
+    rows = draw(st.sampled_from(["self", "zero"]))
+    return make_problem(np.random.default_rng(seed), S, A, K, n, gamma, n_term, det, sign, comb, terminal_rows=rows)
 
 
 def dense(p: Problem):
@@ -70,7 +87,7 @@ def expected_reward(p: Problem, R: np.ndarray) -> np.ndarray:
     return r
 
 
-def brute_vi(p: Problem, R: np.ndarray, mode: str = "max", tol: float = 1e-14, max_iter: int = 100_000):
+def brute_vi(p: Problem, R: np.ndarray, mode: str = "max", tol: float = 1e-14, max_iter: int = 200_000):
     """Dense value iteration: Q* (``mode="max"``) or Q^mu (``"min"``) of slot reward ``R``."""
     T = dense(p)
     r = expected_reward(p, R)

@@ -62,6 +62,7 @@ class _nothing:
         return False
 
 
+@pytest.mark.slow
 def test_console_script_help_and_exit_status(tmp_path):
     r = subprocess.run([sys.executable, "-m", "qmanip.cli", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "solve" in r.stdout and "bounds" in r.stdout and "demo" in r.stdout
@@ -95,3 +96,69 @@ def test_progress_display_leaves_stdout_and_results_alone(pfile, tmp_path, capsy
         assert js == results[0][0]
         for k, v in arrays.items():
             np.testing.assert_array_equal(v, results[0][1][k])
+
+
+def test_limits_are_named(tmp_path, capsys):
+    for argv, message in ((["learn", "dollar-euro", "--sbf", "99", "--seeds", "1"], "largest stochastic branching factor, 4"),
+                          (["make", "race-track", "--sbf", "99", "--out", str(tmp_path / "r.npz")], "factor, 7"),
+                          (["make", "random", "--states", "5", "--successors", "10", "--out", str(tmp_path / "x.npz")],
+                           "10 successors per state-action need at least 10 states")):
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_outputs_are_never_replaced_silently_and_respect_the_umask(pfile, tmp_path, capsys):
+    import os
+
+    p, f = pfile
+    mine = tmp_path / "mine.npz"
+    mine.write_bytes(b"my own file")
+    for argv in (["solve", str(f), "--out", str(mine)], ["bounds", str(f), "--out", str(mine)],
+                 ["make", "dollar-euro", "--out", str(mine)]):
+        assert main(argv) == 2 and "exists; pass --force" in capsys.readouterr().err
+        assert mine.read_bytes() == b"my own file"
+    old = os.umask(0o022)
+    try:
+        assert main(["solve", str(f), "--out", str(mine), "--force"]) == 0
+    finally:
+        os.umask(old)
+    assert (mine.stat().st_mode & 0o777) == 0o644
+    assert main(["make", "dollar-euro", "--out", str(tmp_path / "missing" / "x.npz")]) == 2
+    err = capsys.readouterr().err
+    assert "folder" in err and ".tmp" not in err
+
+
+def test_reproduce_without_ray_says_so_and_writes_nothing(tmp_path, capsys, monkeypatch):
+    import builtins
+
+    real = builtins.__import__
+
+    def no_ray(name, *a, **kw):
+        if name == "ray":
+            raise ImportError("no ray here")
+        return real(name, *a, **kw)
+    monkeypatch.setattr(builtins, "__import__", no_ray)
+    assert main(["reproduce", "summary", "--backend", "ray", "--out", str(tmp_path / "s"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "needs the ray extra" in err and "Traceback" not in err
+    assert not (tmp_path / "s").exists()
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_a_run_at_once_and_keeps_what_finished(tmp_path):
+    import signal
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-m", "qmanip.cli", "reproduce", "gridworlds", "--out",
+                             str(tmp_path / "s"), "--no-progress"], stderr=subprocess.PIPE, text=True)
+    units = tmp_path / "s" / "units" / "learn"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (units.exists() and list(units.glob("*.parquet"))):
+        time.sleep(0.1)
+    t = time.time()
+    proc.send_signal(signal.SIGINT)
+    err = proc.communicate(timeout=30)[1]
+    assert proc.returncode == 130 and time.time() - t < 5, err
+    assert "finished result is kept" in err and "Traceback" not in err
+    assert list(units.glob("*.parquet"))

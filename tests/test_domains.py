@@ -95,6 +95,10 @@ def test_autogen_rewards(name):
 @pytest.mark.parametrize("sbf", [1, 2, 3, 5])
 def test_sbf_support_sizes_and_top_successor(name, sbf):
     base = domains.make(name, seed=7)
+    if sbf > domains.max_sbf(name, base):
+        with pytest.raises(ValueError, match=f"sbf: {sbf} is above {name}'s largest"):
+            domains.make(name, sbf=sbf, seed=7)
+        return
     p = domains.make(name, sbf=sbf, seed=7)
     live = ~p.terminal
     size = (p.prob > 0).sum(axis=2)[live]
@@ -146,7 +150,7 @@ def test_sbf1_is_zero_shot_for_mqm(name):
     with pytest.warns(qm.ApproximateBoundsWarning) if name == "autogen-cubic" else _nowarn():
         b = qm.mqm_bounds(p)
     pr = qm.prune(p, b)
-    assert pr.zero_shot
+    assert pr.bounds_meet and pr.zero_shot == b.sound  # meeting unsound bounds is not a proof
     Q = brute_vi(p, p.target_reward)
     assert pr.keep[optimal_actions(Q)].all()
 
@@ -155,6 +159,7 @@ def test_sbf1_is_zero_shot_for_mqm(name):
 @pytest.mark.parametrize("sbf", [2, 3, 5])
 @pytest.mark.parametrize("method", ["qm", "mqm"])
 def test_larger_sbf_bounds_contain_q_star(name, sbf, method):
+    sbf = min(sbf, domains.max_sbf(name))
     for seed in range(3):
         p = domains.make(name, sbf=sbf, seed=seed)
         Q = brute_vi(p, p.target_reward)

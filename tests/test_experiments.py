@@ -43,6 +43,7 @@ def _same(a, b):
         pd.testing.assert_frame_equal(a[kind], b[kind])
 
 
+@pytest.mark.slow
 def test_tiny_spec_end_to_end_with_workers_and_report(tiny, tmp_path):
     one = reproduce([tiny], seeds=3, quick=True, workers=1, out=tmp_path / "a", progress=False)
     two = reproduce([tiny], seeds=3, quick=True, workers=2, backend="loky", out=tmp_path / "b", progress=False)
@@ -63,6 +64,7 @@ def test_tiny_spec_end_to_end_with_workers_and_report(tiny, tmp_path):
     assert man["versions"]["qmanip"] and "git_commit" in man and man["config"]["seeds"] == 3
 
 
+@pytest.mark.slow
 def test_ray_backend_is_bit_identical(tiny, tmp_path):
     pytest.importorskip("ray")
     reproduce([tiny], seeds=2, quick=True, workers=1, out=tmp_path / "local", progress=False)
@@ -70,6 +72,7 @@ def test_ray_backend_is_bit_identical(tiny, tmp_path):
     _same(_tables(tmp_path / "local"), _tables(tmp_path / "ray"))
 
 
+@pytest.mark.slow
 def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     args = [sys.executable, "-m", "qmanip.cli", "reproduce", "gridworlds", "--quick", "--seeds", "3",
             "--workers", "1", "--no-progress"]
@@ -94,6 +97,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert not df.duplicated(["domain", "sbf", "method", "variant", "seed", "fidelity"]).any()
 
 
+@pytest.mark.slow
 def test_corrupted_or_foreign_files_are_named_and_nothing_else_is_lost(tiny, tmp_path, capsys):
     root = tmp_path / "s"
     reproduce([tiny], seeds=2, quick=True, workers=1, out=root, progress=False)
@@ -143,6 +147,7 @@ def test_cli_methods_lists_the_registry(capsys):
     assert [line.split()[0] for line in out] == list(REGISTRY)
 
 
+@pytest.mark.slow
 def test_both_fidelities_report_side_by_side_and_quick_full_stores_stay_apart(tmp_path):
     spec = Spec("tinyboth", "Both variants", grid=(("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
     SPECS["tinyboth"] = spec

@@ -1,8 +1,11 @@
 """Malformed Problem files and arrays: always a clean ProblemError (exit status 2 on the CLI),
-never another exception, never a partial result file."""
+never another exception, never a partial result file. Every fuzzed input is classified by an
+oracle written from DESIGN section 2 independently of qmanip's validation: an input the oracle
+calls invalid must raise, one it calls valid must load and round-trip unchanged."""
 
 import io
 import json
+import os
 import warnings
 import zipfile
 
@@ -103,38 +106,139 @@ def damaged_bytes(draw):
     return draw(st.binary(max_size=400))
 
 
-def _check_load(data: bytes):
+_FIELDS = ("next_state", "prob", "source_rewards", "terminal", "initial", "gamma", "combination", "max_steps", "name")
+
+
+def _finite_number(x) -> bool:
+    return isinstance(x, (int, float)) and not isinstance(x, bool) and np.isfinite(x)
+
+
+def _spec_ok(spec, n: int, noisy_ok: bool = True) -> bool:
+    """Whether a parsed combination spec is valid for ``n`` sources (DESIGN section 2)."""
+    if not isinstance(spec, dict):
+        return False
+    kind = spec.get("kind")
+    if kind in ("linear", "power"):
+        w = spec.get("weights")
+        if not isinstance(w, list) or len(w) != n or not all(_finite_number(x) for x in w):
+            return False
+        if kind == "power":
+            e = spec.get("exponent")
+            return all(x >= 0 for x in w) and _finite_number(e) and e > 0
+        return True
+    if kind == "noisy" and noisy_ok:
+        lo, hi = spec.get("low"), spec.get("high")
+        return _spec_ok(spec.get("base"), n, False) and _finite_number(lo) and _finite_number(hi) and lo <= hi
+    return False
+
+
+def expected_valid(a: dict) -> bool:
+    """The oracle: is this set of arrays a valid Problem file?"""
+    if any(k not in a or a[k].dtype.hasobject for k in _FIELDS):
+        return False
+    ns, pr, rw, te, ini = (a[k] for k in _FIELDS[:5])
+    if ns.dtype.kind not in "iu" or ns.ndim != 3 or min(ns.shape) < 1:
+        return False
+    S = ns.shape[0]
+    if pr.dtype.kind not in "fiu" or pr.shape != ns.shape or rw.dtype.kind not in "fiu" or rw.ndim != 4 \
+            or rw.shape[0] < 1 or rw.shape[1:] != ns.shape or te.dtype.kind not in "biu" or te.shape != (S,) \
+            or ini.dtype.kind not in "fiu" or ini.shape != (S,):
+        return False
+    if te.dtype.kind != "b" and not np.isin(te, [0, 1]).all():
+        return False
+    if ((ns < 0) | (ns >= S)).any():
+        return False
+    term = te.astype(bool)
+    p, r, i = pr.astype(np.float64), rw.astype(np.float64), ini.astype(np.float64)
+    if not (np.isfinite(p).all() and (p >= 0).all() and np.isfinite(r).all() and np.isfinite(i).all()):
+        return False
+    if ((np.abs(p.sum(axis=2) - 1.0) > 1e-9) & ~term[:, None]).any():
+        return False
+    if (i < 0).any() or abs(i.sum() - 1.0) > 1e-9 or (i[term] > 0).any():
+        return False
+    g, m, name, comb = a["gamma"], a["max_steps"], a["name"], a["combination"]
+    if any(x.ndim != 0 for x in (g, m, name, comb)):
+        return False
+    if g.dtype.kind not in "fiu" or not 0 < float(g) < 1:
+        return False
+    if m.dtype.kind not in "fiu" or not np.isfinite(float(m)) or float(m) != int(float(m)) or \
+            not 1 <= int(m.item() if m.dtype.kind in "iu" else float(m)) <= 2**62:
+        return False
+    if name.dtype.kind != "U" or comb.dtype.kind != "U":
+        return False
     try:
-        qm.Problem.from_npz_bytes(data, "fuzz.npz")
+        spec = json.loads(str(comb))
+    except json.JSONDecodeError:
+        return False
+    return _spec_ok(spec, rw.shape[0])
+
+
+def _classified_load(data: bytes, valid: bool | None):
+    """Load ``data``; a valid input must load and round-trip, an invalid one must raise
+    (``valid=None``: either, but a load must round-trip)."""
+    try:
+        p = qm.Problem.from_npz_bytes(data, "fuzz.npz")
     except qm.ProblemError:
-        pass
+        assert valid is not True, "a valid Problem file was refused"
+        return None
+    assert valid is not False, "an invalid Problem file was accepted"
+    again = qm.Problem.from_npz_bytes(_npz(p.to_arrays()), "again.npz")
+    for k, v in p.to_arrays().items():
+        np.testing.assert_array_equal(again.to_arrays()[k], v)
+    return p
 
 
-@settings(max_examples=2000, suppress_health_check=list(HealthCheck))
+@settings(max_examples=int(os.environ.get("QMANIP_FUZZ", "300")), suppress_health_check=list(HealthCheck))
 @given(mutated())
 def test_malformed_arrays_in_files(arrays):
-    _check_load(_npz(arrays))
+    p = _classified_load(_npz(arrays), expected_valid(arrays))
+    if p is not None:  # loaded: the same numbers as the file
+        np.testing.assert_array_equal(p.prob, arrays["prob"].astype(np.float64))
 
 
-@settings(max_examples=2000, suppress_health_check=list(HealthCheck))
+def test_the_oracle_accepts_the_base_and_refuses_each_kind_of_damage():
+    assert expected_valid(BASE)
+    _classified_load(GOOD, True)
+    for field, value in (("gamma", np.array(1.0)), ("initial", np.eye(5)[np.flatnonzero(BASE["terminal"])[0]]),
+                         ("next_state", BASE["next_state"] + 5), ("combination", np.array('{"kind": "power"}')),
+                         ("max_steps", np.array(2.5)), ("terminal", BASE["terminal"].astype(np.float64))):
+        bad = {**BASE, field: value}
+        assert not expected_valid(bad), field
+        _classified_load(_npz(bad), False)
+
+
+@settings(max_examples=int(os.environ.get("QMANIP_FUZZ", "300")), suppress_health_check=list(HealthCheck))
 @given(damaged_bytes())
 def test_damaged_files(data):
-    _check_load(data)
+    # truncated, garbage and oversized-header files are invalid; a flipped byte is caught by the
+    # zip CRC or lands where it changes nothing: if it loads, it must be the original problem
+    p = _classified_load(data, None if len(data) == len(GOOD) else False)
+    if p is not None:
+        for k, v in p.to_arrays().items():
+            np.testing.assert_array_equal(v, BASE[k])
 
 
-@settings(max_examples=1000, suppress_health_check=list(HealthCheck))
+@settings(max_examples=int(os.environ.get("QMANIP_FUZZ", "300")), suppress_health_check=list(HealthCheck))
 @given(mutated())
 def test_malformed_arrays_given_directly(arrays):
     fields = dict(arrays)
     for k in ("gamma", "max_steps", "name", "combination"):
         if k in fields and isinstance(fields[k], np.ndarray) and fields[k].ndim == 0:
             fields[k] = fields[k].item() if fields[k].dtype.kind != "U" else str(fields[k])
+    # the constructor has defaults where a file has none: combination (the sum), max_steps, name
+    n = arrays["source_rewards"].shape[0] if "source_rewards" in arrays and arrays["source_rewards"].ndim else 1
+    defaults = {"combination": np.array(json.dumps({"kind": "linear", "weights": [1.0] * max(n, 1)})),
+                "max_steps": np.array(100), "name": np.array("problem")}
+    valid = expected_valid({**defaults, **arrays})
     try:
         qm.Problem(**fields)
     except qm.ProblemError:
-        pass
+        assert not valid, "valid arrays were refused"
     except TypeError as exc:  # a missing field is a missing constructor argument
         assert "missing" in str(exc) or "required" in str(exc)
+        assert not valid
+    else:
+        assert valid, "invalid arrays were accepted"
 
 
 @settings(max_examples=300, deadline=None, suppress_health_check=list(HealthCheck))

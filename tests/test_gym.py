@@ -144,6 +144,7 @@ def test_action_pruning_masks_and_strict_mode():
         ActionPruning(ProblemEnv(p), pr.keep[:3])
 
 
+@pytest.mark.slow
 def test_maskable_ppo_never_takes_a_pruned_action():
     sb3 = pytest.importorskip("sb3_contrib")
     p = domains.make("dollar-euro", sbf=2, seed=0)
@@ -172,6 +173,7 @@ def _ring_env(S, A=4):
     return ToyText(toy_text_model(S, A, entries), S, A)
 
 
+@pytest.mark.slow
 def test_from_gymnasium_memory_follows_the_entries_not_s_squared():
     import tracemalloc
 

@@ -19,6 +19,7 @@ def _covering(seed, S=5, A=2, K=2, det=False):
     return p.replace(initial=init / init.sum(), max_steps=10)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("det", [True, False])
 def test_loop_converges_to_value_iteration(det):
     for seed in range(3):
@@ -66,6 +67,7 @@ def test_same_seed_same_curve_alone_or_in_a_batch_and_any_threads():
     assert not np.array_equal(other.returns[0], alone.returns[0])
 
 
+@pytest.mark.slow
 def test_exact_evaluation_agrees_with_monte_carlo():
     p = domains.make("frozen-lake", sbf=2, seed=1)
     n = 4000
@@ -136,6 +138,7 @@ def test_practice_successors_are_a_subset_and_bounds_match_with_enough_steps():
     assert few.lite_model.sum() < est.lite_model.sum()
 
 
+@pytest.mark.slow
 def test_mqm_beats_ql_on_dollar_euro_sbf2():
     mqm = qm.learn("dollar-euro", "mqm", seeds=range(10), sbf=2)
     ql = qm.learn("dollar-euro", "ql", seeds=range(10), sbf=2)

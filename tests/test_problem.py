@@ -69,9 +69,12 @@ def test_rewards_initial_gamma_steps(base):
     for g in (0.0, 1.0, -0.5, 1.5, np.nan, "0.9", True):
         _bad(base, "gamma", g, r"gamma")
     _bad(base, "initial", np.full(5, 0.3), r"initial: sums to")
+    t = np.flatnonzero(base.terminal)[0]
     init = np.zeros(5)
-    init[np.flatnonzero(base.terminal)[0]] = 1.0
-    _bad(base, "initial", init, r"initial: no probability on a non-terminal state")
+    init[t] = 1.0
+    _bad(base, "initial", init, rf"initial\[{t}\]: probability 1.0 on a terminal state")
+    init = np.full(5, 0.2)  # some mass on a terminal state, the rest elsewhere: refused too
+    _bad(base, "initial", init, rf"initial\[{t}\]: probability 0.2 on a terminal state")
     _bad(base, "max_steps", 0, r"max_steps")
     _bad(base, "max_steps", 2.5, r"max_steps")
     _bad(base, "terminal", np.array([0, 2, 0, 0, 0]), r"terminal\[1\]: expected booleans")

@@ -28,7 +28,8 @@ from .errors import ApproximateBoundsWarning
 from .problem import Problem
 from .solve import DEFAULT_TOL, Variants, _stage, rounding_allowance, source_variants
 
-__all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts", "METHODS"]
+__all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts",
+           "reward_range_start", "METHODS"]
 
 #: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
 METHODS = ("qm", "mqm", "iqm", "imqm")
@@ -90,6 +91,22 @@ def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, n
     return out[0], out[1]
 
 
+def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:
+    """``(ub, lb)`` that bound every Q* whose per-step rewards lie in ``[min(rewards) + low,
+    max(rewards) + high]``, with terminal states or without: ``ub = r_hi + gamma max(r_hi, 0) / (1 - gamma)``
+    and ``lb = r_lo + gamma min(r_lo, 0) / (1 - gamma)``.
+
+    With ``U`` the largest Q* of a non-terminal pair, ``Q* <= r_hi + gamma max(0, U)`` (a terminal
+    successor is worth 0); for ``r_hi >= 0`` that gives ``U <= r_hi / (1 - gamma)``, for ``r_hi < 0``
+    it gives ``U <= 0`` and so ``U <= r_hi`` (``R_max / (1 - gamma)`` would then be below Q*).
+    Empty ``rewards`` count as ``[0, 0]``.
+    """
+    r = np.asarray(rewards, dtype=np.float64)
+    hi = (float(r.max()) if r.size else 0.0) + high
+    lo = (float(r.min()) if r.size else 0.0) + low
+    return hi + gamma * max(hi, 0.0) / (1 - gamma), lo + gamma * min(lo, 0.0) / (1 - gamma)
+
+
 def noise_shifts(problem: Problem) -> tuple[float, float]:
     """``(high, low)`` added to the reward in the UB and LB backups (0, 0 without noise)."""
     c = problem.combination
@@ -117,7 +134,9 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     Linear ``sum_i c_i R_i``: ``UB0 = sum_i c_i X_i`` and
     ``LB0 = max_i [c_i X_i + sum_{j != i} c_j Y_j]`` with ``X = Q*, Y = Q^mu`` where
     ``c >= 0`` and ``X = Q^mu, Y = Q*`` where ``c < 0`` (``c Q*_R = |c| Q^mu_{-R}``, Lemma 1).
-    Monotone nonlinear ``f``: ``UB0 = f(Q*_{|R_1|}, ...)``, ``LB0 = -UB0`` (approximate).
+    Monotone nonlinear ``f``: ``UB0 = f(Q*_{|R_1|}, ...)``, ``LB0 = -UB0``. That start is
+    approximate (``sound=False``), and its margin is the float-rounding allowance only: it
+    carries no error from the source value iterations, since it is not a proven bound anyway.
     Noisy: shifted by ``high * h`` and ``low * h``.
 
     Returns ``(ub0, lb0, margin, sound)``; ``margin`` (already applied) bounds the error
@@ -208,11 +227,12 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
               progress=None) -> Bounds:
     """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
 
-    ``start`` ``(ub0, lb0)`` may be anything finite (default ``R_max/(1-gamma)`` and
-    ``R_min/(1-gamma)`` of the target reward over reachable slots, noise included).
-    Sound for every combination, since Q-M reads only the target reward. A custom
+    ``start`` ``(ub0, lb0)`` may be anything finite (default :func:`reward_range_start` of the
+    target reward over reachable slots, noise included, which bounds Q* for rewards of either
+    sign). Sound for every combination, since Q-M reads only the target reward. A custom
     ``lite_model`` (bool ``(S, A, K)``) replaces ``prob > 0``; with ``allow_unknown`` a pair
-    with no known successor keeps its start bounds. ``progress(stage, sweeps, change)``, if
+    with no known successor keeps its start bounds (so a user ``start`` there makes the result
+    ``sound=False``: qmanip cannot check it). ``progress(stage, sweeps, change)``, if
     given, is called every few sweeps; the bounds are the same with or without it.
     """
     t0 = time.perf_counter()
@@ -220,17 +240,19 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     lite = _lite(problem, lite_model, allow_unknown)
     g = problem.gamma
     high, low = noise_shifts(problem)
+    unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
+    sound = True
     if start is None:
-        r = problem.target_reward[lite]
-        ub0 = np.full((problem.S, problem.A), (r.max() + high) / (1 - g))
-        lb0 = np.full((problem.S, problem.A), (r.min() + low) / (1 - g))
+        u, l = reward_range_start(problem.target_reward[lite], g, high, low)
+        ub0, lb0 = np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l)
     else:
         ub0, lb0 = _start(problem, start)
+        sound = not unknown  # a pair without successors keeps the user's start: not checked
     ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals,
                                          progress)
     margin = _widen(problem, ub, lb, g * change / (1 - g), intervals)
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
-                  margin=margin, sound=True, seconds=time.perf_counter() - t0)
+                  margin=margin, sound=sound, seconds=time.perf_counter() - t0)
 
 
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,

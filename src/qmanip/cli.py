@@ -162,7 +162,7 @@ def cmd_solve(args) -> int:
 def _bounds_summary(problem, b, pr) -> dict:
     return {"problem": problem.name, "method": b.method, "states": problem.S, "actions": problem.A,
             "kept": pr.kept, "total": pr.total, "pruned_fraction": pr.pruned_fraction,
-            "zero_shot": pr.zero_shot, "iterations": b.iterations, "residual": b.residual,
+            "zero_shot": pr.zero_shot, "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
             "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
 
 
@@ -188,6 +188,7 @@ def cmd_bounds(args) -> int:
         _write_npz(args.out, ub=b.ub, lb=b.lb, keep=pr.keep, iterations=np.int64(b.iterations),
                    margin=np.float64(b.margin), sound=np.bool_(b.sound), residual=np.float64(b.residual),
                    seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
+                   bounds_meet=np.bool_(pr.bounds_meet),
                    method=np.array(b.method), delta=np.float64(pr.delta))
     summary = _bounds_summary(problem, b, pr)
     if args.json:
@@ -206,7 +207,8 @@ def _format_bounds(problem, b, pr) -> str:
         f"  {b.iterations} sweeps in {b.seconds:.3f} s, last change {b.residual:.2g}, margin {b.margin:.2g}, "
         f"{'sound' if b.sound else 'NOT proven sound'}",
         f"  kept {pr.kept} of {pr.total} actions ({100 * pr.pruned_fraction:.1f}% pruned)",
-        f"  zero-shot: {'yes, the greedy policy of the bounds is optimal' if pr.zero_shot else 'no'}",
+        "  zero-shot: " + ("yes, the greedy policy of the bounds is optimal" if pr.zero_shot else
+                           "unproven: the bounds meet, but they are not proven sound" if pr.bounds_meet else "no"),
     ]
     return "\n".join(lines)
 
@@ -550,7 +552,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"qmanip: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:
-        print("qmanip: interrupted", file=sys.stderr)
+        print("qmanip: interrupted; every finished result is kept (a 'reproduce' rerun resumes where it stopped)",
+              file=sys.stderr)
         return 130
 
 

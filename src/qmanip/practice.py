@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts
+from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform
 from .problem import Problem
 from .prune import Pruning, prune
@@ -142,23 +142,18 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     # pairs some source barely tried: their estimates are untrained, so start them wide
     visits = est.counts.sum(axis=3).min(axis=0)
     unknown = ((visits < min_visits) | ~est.lite_model.any(axis=2)) & ~problem.terminal[:, None]
-    r = guess.target_reward[est.lite_model]
     high, low = noise_shifts(problem)
-    g = problem.gamma
-    hi = (max(r.max(), 0.0) + high) / (1 - g) if r.size else 0.0
-    lo = (min(r.min(), 0.0) + low) / (1 - g) if r.size else 0.0
-    ub0[unknown] = hi
-    lb0[unknown] = lo
+    ub0[unknown], lb0[unknown] = reward_range_start(guess.target_reward[est.lite_model], problem.gamma, high, low)
     b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
     b = replace(b, method="mqm-practice", sound=False)
     return b, prune(guess, b, delta, lite_model=est.lite_model)
 
 
 def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:
+    """The reward-range start (:func:`~qmanip.bounds.reward_range_start`) over the rewards the
+    intervals can reach, unseen transitions' ``[r_lo, r_hi]`` included."""
     r = problem.target_reward[iv.hi > 0]
     high, low = noise_shifts(problem)
-    g = problem.gamma
-    rmax = max(r.max() if r.size else 0.0, iv.r_hi)
-    rmin = min(r.min() if r.size else 0.0, iv.r_lo)
+    u, l = reward_range_start(np.concatenate([r, [iv.r_lo, iv.r_hi]]), problem.gamma, high, low)
     shape = (problem.S, problem.A)
-    return np.full(shape, (rmax + high) / (1 - g)), np.full(shape, (rmin + low) / (1 - g))
+    return np.full(shape, u), np.full(shape, l)

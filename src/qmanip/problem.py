@@ -10,7 +10,7 @@ field               dtype, shape          meaning
 ``prob``            float64 ``(S, A, K)`` probabilities; 0 in padded slots; rows sum to 1
 ``source_rewards``  float64 ``(n,S,A,K)`` ``R_i(s, a, s')`` per slot
 ``terminal``        bool ``(S,)``         absorbing states: value 0, never updated
-``initial``         float64 ``(S,)``      start-state distribution
+``initial``         float64 ``(S,)``      start-state distribution, on non-terminal states only
 ``gamma``           float in (0, 1)       discount
 ``combination``     JSON / Combination    ``{"kind": "linear", "weights": [1, 1]}`` ...
 ``max_steps``       int >= 1              episode cap (learning, evaluation, noise margin)
@@ -43,6 +43,8 @@ __all__ = ["Problem", "ROW_SUM_TOL"]
 
 #: Non-terminal probability rows and the start distribution must sum to 1 within this.
 ROW_SUM_TOL = 1e-9
+#: The largest episode cap (it is stored as int64).
+MAX_STEPS = 2**62
 
 _FIELDS = (
     "next_state",
@@ -210,8 +212,10 @@ class Problem:
             raise ProblemError(f"initial{_first(init < 0)}: negative probability")
         if abs(init.sum() - 1.0) > ROW_SUM_TOL:
             raise ProblemError(f"initial: sums to {float(init.sum())!r}, expected 1")
-        if not (init[~term] > 0).any():
-            raise ProblemError("initial: no probability on a non-terminal state")
+        if (init[term] > 0).any():
+            s0 = int(np.flatnonzero(term & (init > 0))[0])
+            raise ProblemError(f"initial[{s0}]: probability {float(init[s0])!r} on a terminal state; an episode "
+                               f"must start in a non-terminal state")
 
         gamma = _scalar(self.gamma, "gamma")
         if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.integer, np.floating)):
@@ -222,8 +226,8 @@ class Problem:
         steps = _scalar(self.max_steps, "max_steps")
         if isinstance(steps, (float, np.floating)) and math.isfinite(steps) and float(steps).is_integer():
             steps = int(steps)
-        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or steps < 1:
-            raise ProblemError(f"max_steps: expected an integer >= 1, got {steps!r}")
+        if isinstance(steps, bool) or not isinstance(steps, (int, np.integer)) or not 1 <= steps <= MAX_STEPS:
+            raise ProblemError(f"max_steps: expected an integer from 1 to {MAX_STEPS}, got {steps!r}")
         name = _scalar(self.name, "name")
         if not isinstance(name, str):
             raise ProblemError(f"name: expected a string, got {type(name).__name__}")

@@ -44,8 +44,9 @@ class Pruning:
     ``keep``: bool ``(S, A)`` (all actions kept at terminal states); ``kept`` and
     ``total``: kept and all actions over non-terminal states; ``pruned_fraction``:
     ``1 - kept / total``; ``policy``: greedy policy of ``lb`` over kept actions, int64 ``(S,)``;
-    ``zero_shot``: the bounds meet (within ``zero_shot_tol``) at every state the policy
-    reaches from the start, so the policy is optimal up to ``zero_shot_tol / (1 - gamma)``.
+    ``bounds_meet``: the bounds meet (within ``zero_shot_tol``) at every state the policy
+    reaches from the start; ``zero_shot``: they meet *and* are proven sound, so the policy is
+    optimal up to ``zero_shot_tol / (1 - gamma)`` (meeting unsound bounds proves nothing).
     """
 
     keep: np.ndarray
@@ -56,6 +57,7 @@ class Pruning:
     zero_shot_tol: float
     policy: np.ndarray
     delta: float
+    bounds_meet: bool = False
 
     @property
     def kept_per_state(self) -> np.ndarray:
@@ -87,7 +89,7 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
 
 def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.ndarray | None = None) -> Pruning:
     """Prune with ``bounds`` (see :func:`action_mask`) and test for zero-shot (reachability
-    through ``lite_model``, default the problem's)."""
+    through ``lite_model``, default the problem's); zero-shot is claimed only for sound bounds."""
     keep = action_mask(bounds.ub, bounds.lb, delta)
     keep[problem.terminal] = True
     live = ~problem.terminal
@@ -95,4 +97,4 @@ def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.n
     total = int(live.sum()) * problem.A
     zs, policy, tol = zero_shot(problem, bounds, keep, lite_model)
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,
-                   zero_shot=zs, zero_shot_tol=tol, policy=policy, delta=float(delta))
+                   zero_shot=zs and bounds.sound, zero_shot_tol=tol, policy=policy, delta=float(delta), bounds_meet=zs)

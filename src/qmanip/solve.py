@@ -130,7 +130,8 @@ def q_mu(problem: Problem, reward: np.ndarray | None = None, **kw) -> Solution:
 class Variants:
     """Per-source Q-variants, each ``(n, S, A)``, with their proven errors ``(n,)``.
 
-    ``q_abs`` (``Q*_{|R_i|}``) is filled only when requested (nonlinear initialisation).
+    ``q_abs`` (``Q*_{|R_i|}``) is filled only when requested, for the nonlinear initialisation;
+    that initialisation is approximate (not proven sound), so it carries no error of its own.
     """
 
     q_star: np.ndarray
@@ -138,7 +139,6 @@ class Variants:
     error_star: np.ndarray
     error_mu: np.ndarray
     q_abs: np.ndarray | None = None
-    error_abs: np.ndarray | None = None
 
 
 def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
@@ -180,7 +180,7 @@ def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: boo
     errs = lambda sols: np.array([x.error for x in sols])  # noqa: E731
     return Variants(
         q_star=stack(stars), q_mu=stack(mus), error_star=errs(stars), error_mu=errs(mus),
-        q_abs=stack(absq) if absolute else None, error_abs=errs(absq) if absolute else None,
+        q_abs=stack(absq) if absolute else None,
     )
 
 
@@ -211,9 +211,12 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
                     method: str = "auto", tol: float = DEFAULT_TOL) -> Solution:
     """Q^pi of a policy (``(S,)`` actions or ``(S, A)`` probabilities) on ``reward``.
 
-    ``method="linear"`` solves ``(I - gamma P_pi) V = R_pi`` (dense; ``error`` 0 up to
-    rounding); ``"iterative"`` runs synchronous policy evaluation with the proven bound
-    ``gamma eps / (1 - gamma)``; ``"auto"`` is linear up to :data:`DENSE_STATES` states.
+    ``method="linear"`` solves ``(I - gamma P_pi) V = R_pi`` (dense) and proves its ``error`` from
+    the residual of the result: with ``rho = ||T_pi q - q||`` (one backup of the solved ``q``),
+    ``||q - Q^pi|| <= rho / (1 - gamma)`` because ``T_pi`` is a gamma-contraction, plus the
+    rounding allowance of that one backup. ``"iterative"`` runs synchronous policy evaluation
+    with the proven bound ``gamma eps / (1 - gamma)``; ``"auto"`` is linear up to
+    :data:`DENSE_STATES` states.
     """
     w = _policy_weights(problem, policy)
     r = _reward(problem, reward)
@@ -235,7 +238,11 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         V[problem.terminal] = 0.0
         q = (problem.prob * (r + g * V[problem.next_state])).sum(axis=2)
         q[problem.terminal] = 0.0
-        return Solution(q=q, v=V, sweeps=0, error=rounding_allowance(_abs_max(r) / (1 - g) * S, K, g))
+        # one backup of q gives its residual (compiled, no temporaries), hence a proven error
+        _, _, _, rho = _kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
+        scale = max(_abs_max(q), _abs_max(r))
+        error = rho / (1 - g) + (K + 2) * 4 * _EPS * max(scale, 1.0) / (1 - g)
+        return Solution(q=q, v=V, sweeps=0, error=float(error))
     if method == "iterative":
         tol = _check_tol(tol)
         q, _, sweeps, change = _kernels.expect_iterate(

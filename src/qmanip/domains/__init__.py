@@ -26,7 +26,7 @@ from .random_mdp import random_problem
 from .sbf import apply_sbf
 from .variants import PAPER, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
 
-__all__ = ["make", "task", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem",
+__all__ = ["make", "task", "max_sbf", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem",
            "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "variant"]
 
 
@@ -128,6 +128,9 @@ def task(name: str, sbf: int | None = None, seed: int = 0, variant: Variant | st
             learner = problem.replace(gamma=g_learner)
         problem = problem.replace(gamma=g_bounds)
     if sbf is not None:
+        limit = max_sbf(name, problem)
+        if isinstance(sbf, (int, np.integer)) and not isinstance(sbf, bool) and sbf > limit:
+            raise ValueError(f"sbf: {sbf} is above {name}'s largest stochastic branching factor, {limit}")
         mode = sbf_mode or ("reference" if v.sbf == "reference" else "paper")
         twin = _same_draws(rng) if learner is not None else None
         problem = apply_sbf(problem, sbf, rng, mode=mode)
@@ -140,6 +143,13 @@ def task(name: str, sbf: int | None = None, seed: int = 0, variant: Variant | st
         problem = problem.replace(**field_kw)
         learner = None if learner is None else learner.replace(**field_kw)
     return Task(problem, problem if learner is None else learner, v)
+
+
+def max_sbf(name: str, problem: Problem | None = None) -> int:
+    """The largest SBF of a domain: its base problem's successors per state-action, or the
+    paper's largest SBF for it if that is larger (Frozen Lake's 4 on 3 successors)."""
+    base = problem if problem is not None else make(name)
+    return max(int(base.K), max(PAPER_SBF.get(name, (1,))))
 
 
 def _variant(spec) -> Variant:

@@ -22,6 +22,8 @@ def random_problem(S: int = 60, A: int = 9, K: int = 9, *, sources: int = 2, ter
     """
     if S < 2 or A < 1 or K < 1:
         raise ValueError(f"S, A, K: expected S >= 2, A >= 1, K >= 1, got {S}, {A}, {K}")
+    if K > S:
+        raise ValueError(f"K: {K} successors per state-action need at least {K} states, got S={S}")
     if not 0 <= terminals < S:
         raise ValueError(f"terminals: expected 0..{S - 1}, got {terminals}")
     rng = np.random.default_rng(seed)

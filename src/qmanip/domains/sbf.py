@@ -73,7 +73,8 @@ def apply_sbf(problem: Problem, sbf: int, seed: int | np.random.Generator | None
     order = np.argsort(key, axis=2, kind="stable")[:, :, : min(sbf, K)]
     kept = np.arange(order.shape[2])[None, None, :] < k[..., None]
     new_prob = np.where(kept, np.take_along_axis(prob, order, axis=2), 0.0)
-    new_prob /= new_prob.sum(axis=2, keepdims=True)
+    total = new_prob.sum(axis=2, keepdims=True)
+    np.divide(new_prob, total, out=new_prob, where=total > 0)  # terminal rows may hold no probability
     new_next = np.take_along_axis(problem.next_state, order, axis=2)
     new_next = np.where(kept, new_next, new_next[:, :, :1])
     idx = np.broadcast_to(order, (problem.n_sources,) + order.shape)

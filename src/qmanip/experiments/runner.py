@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import time
+from pathlib import Path
 from collections import defaultdict
 from itertools import islice
 
@@ -53,15 +54,17 @@ def _loky(tasks, workers):
 
     ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, timeout=60)
     futures = [ex.submit(run_group, t) for t in tasks]
-    for f in as_completed(futures):
-        yield f.result()
+    try:
+        for f in as_completed(futures):
+            yield f.result()
+    except BaseException:  # Ctrl-C or a failed task: stop the workers now, not after their tasks
+        ex.shutdown(wait=False, kill_workers=True)
+        raise
 
 
 def _ray(tasks, workers, address):
-    try:
-        import ray
-    except ImportError as exc:
-        raise RuntimeError("--backend ray needs the ray extra: pip install 'qmanip[ray]'") from exc
+    import ray
+
     started = not ray.is_initialized()
     if started:
         kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
@@ -103,6 +106,13 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     workers = workers or os.cpu_count() or 1
     if workers < 1:
         raise ValueError(f"--workers: expected an integer >= 1, got {workers}")
+    if backend == "ray":
+        try:
+            import ray  # noqa: F401
+        except ImportError:
+            raise ValueError("--backend: 'ray' needs the ray extra (pip install 'qmanip[ray]')") from None
+    if Path(out).exists() and not Path(out).is_dir():
+        raise ValueError(f"--out: {out} is a file, not a result store folder")
     store = Store(out)
     _check_store_kind(store, quick)
     units = units_for(specs, seeds, quick, tuple(fidelities))

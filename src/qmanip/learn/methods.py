@@ -176,9 +176,9 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             b = compute_bounds(p, method, **kw)
         pr = prune(p, b, ctx.options.delta)
         q0 = ctx.constant_q()
-        proven = pr.zero_shot and b.sound and ctx.experienced is p
+        proven = pr.zero_shot and ctx.experienced is p
         common = dict(pruned_fraction=pr.pruned_fraction, zero_shot=proven, sound=b.sound, setup_seconds=b.seconds,
-                      zero_shot_unproven=pr.zero_shot and not proven)
+                      zero_shot_unproven=pr.bounds_meet and not proven)
         if clip:
             return Setup(pr.keep, np.clip(q0, b.lb, b.ub), None, (b.lb, b.ub), loop.CLIP_STATIC, **common)
         return Setup(pr.keep, q0, **common)
@@ -260,7 +260,7 @@ def _practice(intervals: bool):
         est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
         b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, confidence=o.confidence)
         return Setup(pr.keep, ctx.constant_q(), pruned_fraction=pr.pruned_fraction, sound=False,
-                     setup_seconds=b.seconds, source_steps=est.steps, zero_shot_unproven=pr.zero_shot)
+                     setup_seconds=b.seconds, source_steps=est.steps, zero_shot_unproven=pr.bounds_meet)
     return build
 
 

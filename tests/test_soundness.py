@@ -1,0 +1,210 @@
+"""Every soundness claim on every valid input: bounds contain Q*, no optimal action is pruned,
+a zero-shot policy is optimal; for Q-M, M-Q-M, interval, noisy and practice paths, on the
+awkward problems of ``brute.problems`` (one-sign rewards, probability-0 terminal rows,
+unreachable states, A = 1, K = 1, gamma near 0 and 1). Plus the holes a review found, each
+with the input that exposed it."""
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+import qmanip as qm
+from qmanip import domains
+from qmanip.intervals import IntervalModel
+from qmanip.practice import Estimate, practice_bounds
+from brute import brute_vi, linear_solve, optimal_actions, problems
+
+TOL = 1e-9
+
+
+def _claims(p, b, Q):
+    """The three claims, against the exact Q* ``Q``."""
+    live = ~p.terminal
+    assert (b.ub[live] >= Q[live] - TOL).all(), f"ub below Q* by {(Q - b.ub)[live].max()}"
+    assert (b.lb[live] <= Q[live] + TOL).all(), f"lb above Q* by {(b.lb - Q)[live].max()}"
+    pr = qm.prune(p, b)
+    assert pr.keep[optimal_actions(Q, 1e-8) & live[:, None]].all(), "an optimal action was pruned"
+    if pr.zero_shot:
+        V = np.where(p.terminal, 0.0, Q.max(axis=1))
+        got = linear_solve(p, p.target_reward, pr.policy)
+        reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+        gap = (V - got.max(axis=1, initial=-np.inf, where=np.eye(p.A, dtype=bool)[pr.policy]))[reach & live]
+        assert (gap <= pr.zero_shot_tol / (1 - p.gamma) + TOL).all(), "a zero-shot policy is not optimal"
+    return pr
+
+
+def _linear(draw, n):
+    return qm.Linear(draw(st.lists(st.floats(-2, 2, allow_nan=False).map(lambda x: round(x, 3)),
+                                   min_size=n, max_size=n)))
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=problems(combination=_linear))
+def test_bounds_are_sound_on_awkward_problems(method, p):
+    _claims(p, qm.compute_bounds(p, method), brute_vi(p, p.target_reward))
+
+
+@pytest.mark.parametrize("method", ["iqm", "imqm"])
+@given(p=problems(combination=_linear), width=st.sampled_from([0.0, 0.05, 0.3]))
+def test_interval_bounds_are_sound_on_awkward_problems(method, p, width):
+    b = qm.compute_bounds(p, method, intervals=IntervalModel.widened(p, width))
+    _claims(p, b, brute_vi(p, p.target_reward))
+
+
+def _noisy(draw, n):
+    return qm.Noisy(_linear(draw, n), draw(st.floats(-0.5, 0.0)), draw(st.floats(0.0, 0.5)))
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=problems(combination=_noisy), seed=st.integers(0, 2**31))
+def test_noisy_bounds_are_sound_for_every_noise(method, p, seed):
+    c = p.combination
+    b = qm.compute_bounds(p, method)
+    rng = np.random.default_rng(seed)
+    for N in (rng.uniform(c.low, c.high, size=p.next_state.shape), np.full(p.next_state.shape, c.high),
+              np.full(p.next_state.shape, c.low)):
+        Q = brute_vi(p, p.target_reward + N)
+        live = ~p.terminal
+        assert (b.ub[live] >= Q[live] - TOL).all() and (b.lb[live] <= Q[live] + TOL).all()
+        assert qm.prune(p, b).keep[optimal_actions(Q, 1e-8) & live[:, None]].all()
+
+
+def _estimate(p, counts_per_slot: int) -> Estimate:
+    """What a practice run would memorise with ``counts_per_slot`` visits of every true slot:
+    the exact Q-variants, the true lite model and rewards."""
+    var = qm.source_variants(p)
+    counts = np.broadcast_to((p.prob > 0) * counts_per_slot, (p.n_sources,) + p.prob.shape).astype(np.int64)
+    return Estimate(variants=var, counts=counts, observed=counts > 0, lite_model=p.lite_model,
+                    rewards=np.where(p.lite_model, p.source_rewards, 0.0), steps=0)
+
+
+@pytest.mark.parametrize("visits", [0, 100])
+@given(p=problems(combination=_linear))
+def test_practice_bounds_are_sound_with_exact_estimates_or_none(visits, p):
+    # 100 visits: the estimates are exact; 0: every pair is untried and starts wide
+    est = _estimate(p, visits)
+    b, pr = practice_bounds(p, est, delta=0.0)
+    Q = brute_vi(p, p.target_reward)
+    live = ~p.terminal
+    assert (b.ub[live] >= Q[live] - TOL).all() and (b.lb[live] <= Q[live] + TOL).all()
+    assert not b.sound and not pr.zero_shot, "practice-mode bounds are estimates: never called proven"
+
+
+@given(p=problems(combination=_linear))
+def test_interval_practice_wide_start_is_sound(p):
+    # no counts at all: every pair gets [0, 1] on its support, so the bounds come from the wide start
+    b, _ = practice_bounds(p, _estimate(p, 0), intervals=True)
+    Q = brute_vi(p, p.target_reward)
+    live = ~p.terminal
+    assert (b.ub[live] >= Q[live] - TOL).all() and (b.lb[live] <= Q[live] + TOL).all()
+
+
+@given(p=problems())
+def test_linear_policy_evaluation_error_is_proven(p):
+    pol = np.random.default_rng(p.S).integers(0, p.A, size=p.S)
+    sol = qm.evaluate_policy(p, pol, method="linear")
+    exact = linear_solve(p, p.target_reward, pol)
+    live = ~p.terminal
+    assert np.abs(sol.q - exact)[live].max() <= sol.error + 1e-12
+    assert sol.error < 1e-6 * max(1.0, np.abs(exact).max())
+
+
+# ---- the holes a review found -------------------------------------------------------------
+def _negative_chain():
+    """3 states, rewards all negative: 0 -> 1 -> 2 (terminal); the start is 0."""
+    T = np.zeros((3, 2, 3))
+    T[0, 0, 1] = 1
+    T[0, 1, 0] = 1
+    T[1, :, 2] = 1
+    T[2, :, 2] = 1
+    R = np.full((1, 3, 2, 3), -0.5)
+    R[0, 0, 1] = -0.95
+    return qm.Problem.from_dense(T, R, gamma=0.9, terminal=np.array([False, False, True]))
+
+
+def test_reward_range_starts_bound_q_star_for_one_sign_rewards():
+    p = _negative_chain()
+    Q = brute_vi(p, p.target_reward)
+    u, l = qm.bounds.reward_range_start(p.target_reward[p.lite_model], p.gamma)
+    assert u >= Q[~p.terminal].max() and l <= Q[~p.terminal].min()
+    assert u == pytest.approx(-0.5)  # R_max / (1 - gamma) = -5 would sit below Q* = -0.95
+
+
+def test_practice_wide_start_with_negative_rewards_prunes_no_optimal_action():
+    p = _negative_chain()
+    Q = brute_vi(p, p.target_reward)
+    for intervals in (False, True):
+        b, pr = practice_bounds(p, _estimate(p, 0), delta=0.0, intervals=intervals)
+        assert (b.ub[:2] >= Q[:2] - TOL).all() and (b.lb[:2] <= Q[:2] + TOL).all()
+        assert pr.keep[optimal_actions(Q)].all() and not pr.zero_shot
+
+
+def test_qm_with_unknown_pairs_keeps_a_sound_start_or_says_unsound():
+    p = _negative_chain()
+    lite = np.array(p.lite_model)
+    lite[0] = False  # state 0: no known successor
+    b = qm.qm_bounds(p, lite_model=lite, allow_unknown=True)
+    Q = brute_vi(p, p.target_reward)
+    assert b.sound and (b.ub[0] >= Q[0] - TOL).all() and (b.lb[0] <= Q[0] + TOL).all()
+    assert qm.prune(p, b).keep[optimal_actions(Q)].all()
+    user = qm.qm_bounds(p, lite_model=lite, allow_unknown=True, start=(np.zeros((3, 2)), np.zeros((3, 2))))
+    assert not user.sound
+
+
+def test_zero_shot_needs_sound_bounds():
+    # autogen-cubic's approximate start: the bounds may meet on a suboptimal policy
+    met, claimed = 0, 0
+    for sbf, seed in ((3, 7), (3, 8), (5, 7)):
+        p = domains.make("autogen-cubic", sbf=sbf, seed=seed)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", qm.ApproximateBoundsWarning)
+            b = qm.mqm_bounds(p)
+        pr = qm.prune(p, b)
+        met += pr.bounds_meet
+        claimed += pr.zero_shot
+    assert met >= 1 and claimed == 0
+    r = qm.learn("autogen-cubic", "mqm", seeds=[7, 8], sbf=3, steps=40)
+    assert not r.zero_shot.any() and r.zero_shot_unproven.any()
+
+
+def test_no_start_on_a_terminal_state():
+    p = _negative_chain()
+    with pytest.raises(qm.ProblemError, match=r"initial\[2\]: probability 0.5 on a terminal state"):
+        p.replace(initial=np.array([0.5, 0.0, 0.5]))
+
+
+def test_parallel_sweeps_equal_serial_ones_bit_for_bit(monkeypatch):
+    from qmanip import _kernels
+
+    p = domains.make("random", S=3000, A=4, K=5, seed=3)
+    serial = [qm.value_iteration(p).q, qm.mqm_bounds(p).ub, qm.qm_bounds(p).lb,
+              qm.mqm_bounds(p, intervals=IntervalModel.widened(p, 0.05)).ub]
+    monkeypatch.setattr(_kernels, "PARALLEL_SLOTS", 1)   # every sweep in 8 x threads chunks
+    assert _kernels.chunks_for(p.S, p.A, p.K) > 1
+    parallel = [qm.value_iteration(p).q, qm.mqm_bounds(p).ub, qm.qm_bounds(p).lb,
+                qm.mqm_bounds(p, intervals=IntervalModel.widened(p, 0.05)).ub]
+    for a, b in zip(serial, parallel):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_loop_never_takes_nor_reads_a_pruned_action():
+    p = domains.make("dollar-euro", sbf=2, seed=1)
+    keep = qm.prune(p, qm.mqm_bounds(p)).keep
+    from qmanip.learn import loop
+    from qmanip.learn.train import _batch
+    from qmanip.sampling import rng_states
+
+    def run(pruned_value):
+        q0 = np.where(keep, 0.0, pruned_value)
+        su = loop.starts([keep], [q0], [np.full(keep.shape, -np.inf)], [np.full(keep.shape, -np.inf)],
+                         [np.full(keep.shape, np.inf)])
+        sc = loop.schedule(gamma=p.gamma, alpha=0.1, eps_decay=0.999, eps_min=0.01, steps=5000, eval_every=100,
+                           horizon=30)
+        return loop.run_batch(_batch([p], [p.target_reward]), su, sc, rng_states([0]), rng_states([0], 1))
+    a, b = run(0.0), run(1e6)
+    live = ~keep & ~p.terminal[:, None]
+    assert (b[1][0][live] == 1e6).all(), "a pruned action was taken (its value changed)"
+    np.testing.assert_array_equal(a[1][0][keep], b[1][0][keep])  # never read either
+    np.testing.assert_array_equal(a[0], b[0])

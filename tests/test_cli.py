@@ -89,7 +89,7 @@ def test_progress_display_leaves_stdout_and_results_alone(pfile, tmp_path, capsy
         out = tmp_path / f"r{threshold}{len(extra)}.npz"
         assert main([cmd[0], str(f), *cmd[1:], "--json", "--out", str(out), *extra]) == 0
         js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-        js.pop("seconds", None), js.pop("out", None)
+        js.pop("seconds", None), js.pop("load_seconds", None), js.pop("out", None)
         with np.load(out, allow_pickle=False) as z:
             results.append((js, {k: z[k] for k in z.files if k != "seconds"}))
     for js, arrays in results[1:]:

@@ -110,7 +110,7 @@ def test_problem_env_transition_frequencies_match_prob():
 
 
 def test_registered_domains():
-    env = gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2)
+    env = gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0", sbf=2)
     assert env.unwrapped.problem.name == "dollar-euro" and env.unwrapped.problem.K == 2
     s, _ = env.reset(seed=0)
     assert s == 4
@@ -208,3 +208,20 @@ def test_from_gymnasium_rejects_a_bad_probability():
     neg = ToyText({0: {0: [(-0.5, 1, 0.0, False), (1.5, 0, 0.0, False)]}, 1: {0: [(1.0, 1, 0.0, True)]}}, 2, 1)
     with pytest.raises(qm.ProblemError, match=r"env.P\[0\]\[0\]\[0\]: probability -0.5"):
         from_gymnasium(neg)
+
+
+def test_from_gymnasium_source_rewards_callable_or_slot_ordered():
+    env = gymnasium.make("FrozenLake-v1", is_slippery=True)
+    S, A = 16, 4
+    goal = 15
+    dense = np.zeros((2, S, A, S))
+    dense[0, :, :, goal] = 1.0
+    dense[1] = -0.01
+    a = from_gymnasium(env, source_rewards=dense, gamma=0.9)
+    b = from_gymnasium(env, source_rewards=lambda s, act, s2: np.stack([(s2 == goal) * 1.0, np.full(s.shape, -0.01)]),
+                       gamma=0.9)
+    c = from_gymnasium(env, source_rewards=a.source_rewards, gamma=0.9)
+    np.testing.assert_array_equal(a.source_rewards, b.source_rewards)
+    np.testing.assert_array_equal(a.source_rewards, c.source_rewards)
+    with pytest.raises(qm.ProblemError, match="callable returned shape"):
+        from_gymnasium(env, source_rewards=lambda s, act, s2: np.zeros(3), gamma=0.9)

@@ -10,13 +10,13 @@ ROOT = Path(qmanip.__file__).resolve().parent
 
 #: Bottom to top. A module may import its own part and the parts of lower layers only.
 LAYERS = [
-    {"errors", "_atomic", "_version"},
+    {"errors", "_atomic", "_version", "_defaults"},
     {"combine"},
     {"problem"},
     {"sampling", "_kernels", "stats"},
     {"solve"},
     {"bounds"},
-    {"prune", "intervals"},
+    {"pruning", "intervals"},
     {"practice"},
     {"gym"},
     {"domains"},

@@ -79,7 +79,8 @@ def test_rewards_initial_gamma_steps(base):
     _bad(base, "max_steps", 2.5, r"max_steps")
     _bad(base, "terminal", np.array([0, 2, 0, 0, 0]), r"terminal\[1\]: expected booleans")
     _bad(base, "combination", {"kind": "linear", "weights": [1, 1, 1]}, r"combination: 3 weights for 2")
-    _bad(base, "combination", "{not json", r"combination: not valid JSON")
+    _bad(base, "combination", "{not json", r"combination: .{not json. is not valid JSON")
+    assert base.replace(combination="sum").combination == qm.Linear([1, 1])
     _bad(base, "name", 7, r"name: expected a string")
     _bad(base, "prob", np.array(base.prob, dtype=object), r"prob: dtype object")
 

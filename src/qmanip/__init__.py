@@ -2,52 +2,59 @@
 
 Sound upper and lower bounds of a target Q* from source Q-variants and a lite model,
 action pruning, and learning on what is left.
+
+The public names below load on first use (PEP 562), so ``import qmanip`` and ``qmanip
+--help`` stay fast: numba, pandas and matplotlib load only when something needs them.
+``qmanip.learn`` is both the learners' package and the :func:`~qmanip.learn.train.learn`
+function: ``qm.learn(problem, "mqm")`` and ``qm.learn.hyperparameters("dollar-euro")`` both work.
+
+The paper's domains are Gymnasium environments: ``gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0")``
+imports :mod:`qmanip.envs`, which registers them (``import qmanip`` does too once Gymnasium is loaded).
 """
 
-from .bounds import Bounds, compute_bounds, initial_bounds, mqm_bounds, qm_bounds
-from .combine import Combination, Linear, Monotone, Noisy, Power, combination_from_spec
-from .errors import ApproximateBoundsWarning, ProblemError
-from .problem import Problem
-from .learn import METHODS as LEARN_METHODS, LearnResult, learn
-from .prune import Pruning, action_mask, prune, zero_shot
-from .solve import (Solution, Variants, evaluate_policy, greedy_policy, q_mu, q_star, source_variants,
-                    value_iteration)
+from __future__ import annotations
 
-from ._version import __version__  # noqa: E402
+import importlib
+import sys
 
-from . import domains  # noqa: E402
-from .envs import register_envs as _register_envs  # noqa: E402
+from ._version import __version__
 
-_register_envs()
+#: public name -> the module that defines it
+_WHERE = {
+    "Bounds": "bounds", "compute_bounds": "bounds", "initial_bounds": "bounds", "mqm_bounds": "bounds",
+    "qm_bounds": "bounds",
+    "Combination": "combine", "Linear": "combine", "Monotone": "combine", "Noisy": "combine", "Power": "combine",
+    "combination_from_spec": "combine",
+    "ApproximateBoundsWarning": "errors", "ProblemError": "errors",
+    "Problem": "problem",
+    "LearnResult": "learn", "LEARN_METHODS": "learn",
+    "Pruning": "pruning", "action_mask": "pruning", "prune": "pruning", "zero_shot": "pruning",
+    "Solution": "solve", "Variants": "solve", "evaluate_policy": "solve", "greedy_policy": "solve", "q_mu": "solve",
+    "q_star": "solve", "source_variants": "solve", "value_iteration": "solve",
+}
+_MODULES = ("domains", "learn", "gym", "envs", "intervals", "practice", "experiments", "bounds", "solve", "pruning",
+            "combine", "problem", "errors", "sampling", "stats")
 
-__all__ = [
-    "ApproximateBoundsWarning",
-    "Bounds",
-    "Combination",
-    "LEARN_METHODS",
-    "LearnResult",
-    "Linear",
-    "Monotone",
-    "Noisy",
-    "Power",
-    "Problem",
-    "ProblemError",
-    "Pruning",
-    "Solution",
-    "Variants",
-    "action_mask",
-    "combination_from_spec",
-    "compute_bounds",
-    "evaluate_policy",
-    "greedy_policy",
-    "initial_bounds",
-    "learn",
-    "mqm_bounds",
-    "prune",
-    "q_mu",
-    "q_star",
-    "qm_bounds",
-    "source_variants",
-    "value_iteration",
-    "zero_shot",
-]
+__all__ = sorted(set(_WHERE) | {"learn", "domains", "__version__"})
+
+
+def __getattr__(name: str):
+    if name in _WHERE:
+        module = importlib.import_module(f".{_WHERE[name]}", __name__)
+        value = module.METHODS if name == "LEARN_METHODS" else getattr(module, name)
+    elif name in _MODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    else:
+        raise AttributeError(f"module 'qmanip' has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__) | set(_MODULES))
+
+
+if "gymnasium" in sys.modules:  # gymnasium.make("qmanip:...") imports us: register the ids
+    from .envs import register_envs as _register_envs
+
+    _register_envs()

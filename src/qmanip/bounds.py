@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels
+from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
 from .problem import Problem
@@ -32,7 +33,7 @@ __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bound
            "reward_range_start", "METHODS"]
 
 #: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
-METHODS = ("qm", "mqm", "iqm", "imqm")
+METHODS = BOUND_METHODS
 
 
 @dataclass(frozen=True, eq=False)

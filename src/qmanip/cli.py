@@ -8,19 +8,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import warnings
 from pathlib import Path
 
-import numpy as np
-
+from ._defaults import BOUND_METHODS as METHODS, DEFAULT_TOL
 from ._version import __version__
-from ._atomic import atomic_write
-from .bounds import METHODS, compute_bounds
-from .errors import ApproximateBoundsWarning, ProblemError, StoreError
-from .problem import Problem
-from .prune import prune
-from .solve import DEFAULT_TOL, source_variants, value_iteration
+from .errors import ProblemError, StoreError
+
+# Each command imports what it uses when it runs, and 'qmanip COMMAND' builds only that
+# command's arguments: 'qmanip --help' loads neither NumPy nor numba.
 
 EXIT_USAGE = 2
 
@@ -92,6 +90,10 @@ def _check_out(path: str, force: bool, suffix: str, flag: str = "--out") -> Path
 
 def _write_npz(path: str, **arrays) -> None:
     """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+    import numpy as np
+
+    from ._atomic import atomic_write
+
     out = Path(path)
 
     def write(tmp):
@@ -106,7 +108,7 @@ def _positive(text: str) -> float:
         x = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (np.isfinite(x) and x > 0):
+    if not (math.isfinite(x) and x > 0):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
     return x
 
@@ -116,7 +118,7 @@ def _nonnegative(text: str) -> float:
         x = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (np.isfinite(x) and x >= 0):
+    if not (math.isfinite(x) and x >= 0):
         raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
     return x
 
@@ -134,20 +136,59 @@ def _int_at_least(lo: int):
 
 
 # ---------------------------------------------------------------------------------------
+def _twin(problem):
+    """A 2-state problem whose arrays have ``problem``'s types, so that running a computation on it
+    loads (from numba's cache) exactly the compiled kernels the same computation on ``problem`` uses."""
+    import numpy as np
+
+    from .problem import Problem
+
+    n = problem.n_sources
+    return Problem(next_state=np.zeros((2, 1, 1), dtype=problem.next_state.dtype), prob=np.ones((2, 1, 1)),
+                   source_rewards=np.zeros((n, 2, 1, 1)), terminal=np.array([False, True]),
+                   initial=np.array([1.0, 0.0]), gamma=problem.gamma, combination=problem.combination,
+                   max_steps=problem.max_steps, name="twin")
+
+
+def _load_kernels(run, problem) -> float:
+    """Seconds spent loading the compiled kernels ``run(problem)`` needs (numba's one-time cost
+    per process, reported apart from the computation), by running it on :func:`_twin`."""
+    import time
+
+    from .errors import ApproximateBoundsWarning
+
+    t = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ApproximateBoundsWarning)
+        run(_twin(problem))
+    return time.perf_counter() - t
+
+
 def cmd_solve(args) -> int:
+    import numpy as np
+
+    from .problem import Problem
+    from .solve import source_variants, value_iteration
+
     if args.out:
         _check_out(args.out, args.force, ".npz")
+    import time
+
     problem = Problem.load(args.problem)
+    load = _load_kernels(lambda p: (value_iteration(p, tol=args.tol), source_variants(p, tol=args.tol)), problem)
+    t0 = time.perf_counter()
     with _bar(args, problem) as bar:
         target = value_iteration(problem, tol=args.tol, progress=bar.callback)
         var = source_variants(problem, tol=args.tol, progress=bar.callback)
+    seconds = time.perf_counter() - t0
     error = max(target.error, float(var.error_star.max()), float(var.error_mu.max()))
     if args.out:
         _write_npz(args.out, q=target.q, q_star=var.q_star, q_mu=var.q_mu, error=np.float64(error),
                    error_target=np.float64(target.error), sweeps=np.int64(target.sweeps))
     summary = {"problem": problem.name, "states": problem.S, "actions": problem.A,
                "sources": problem.n_sources, "sweeps": target.sweeps, "error": error,
-               "start_value": float(problem.initial @ target.v), "out": args.out}
+               "start_value": float(problem.initial @ target.v), "seconds": seconds, "load_seconds": load,
+               "out": args.out}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -167,6 +208,13 @@ def _bounds_summary(problem, b, pr) -> dict:
 
 
 def cmd_bounds(args) -> int:
+    import numpy as np
+
+    from .bounds import compute_bounds
+    from .errors import ApproximateBoundsWarning
+    from .problem import Problem
+    from .pruning import prune
+
     if args.out:
         _check_out(args.out, args.force, ".npz")
     problem = Problem.load(args.problem)
@@ -177,6 +225,15 @@ def cmd_bounds(args) -> int:
         kw["intervals"] = IntervalModel.widened(problem, 0.05 if args.width is None else args.width)
     elif args.width is not None:
         raise UsageError("--width: only for the interval methods iqm and imqm")
+
+    def run(p):
+        extra = {}
+        if "intervals" in kw:
+            from .intervals import IntervalModel
+
+            extra["intervals"] = IntervalModel.widened(p, args.width or 0.05)
+        prune(p, compute_bounds(p, args.method, tol=args.tol, **extra))
+    load = _load_kernels(run, problem)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
         with _bar(args, problem) as bar:
@@ -190,7 +247,7 @@ def cmd_bounds(args) -> int:
                    seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
                    bounds_meet=np.bool_(pr.bounds_meet),
                    method=np.array(b.method), delta=np.float64(pr.delta))
-    summary = _bounds_summary(problem, b, pr)
+    summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
     if args.json:
         print(json.dumps(summary))
     else:
@@ -214,7 +271,10 @@ def _format_bounds(problem, b, pr) -> str:
 
 
 def cmd_demo(args) -> int:
+    from .bounds import compute_bounds
     from .domains import demo_problem
+    from .pruning import prune
+    from .solve import value_iteration
 
     problem = demo_problem(seed=args.seed)
     print(f"qmanip {__version__} demo: {problem.name}, S={problem.S} states, A={problem.A} actions, "
@@ -284,6 +344,7 @@ def _fidelity_args(args):
 def cmd_learn(args) -> int:
     from . import domains
     from .learn import learn
+    from .problem import Problem
     from .learn.compare import compare
     from .stats import fmt_range, fmt_steps
 
@@ -340,6 +401,8 @@ def _write_curves(path: str, *results) -> None:
     df.insert(0, "domain", results[0].domain)
     df.insert(1, "variant", results[0].variant)
     df.insert(2, "protocol", results[0].protocol)
+    from ._atomic import atomic_write
+
     atomic_write(Path(path), lambda tmp: df.to_parquet(tmp, index=False))
 
 
@@ -390,7 +453,7 @@ def _problem_args(p, out_help: str) -> None:
 
 
 def _add_solve(sub) -> None:
-    p = sub.add_parser("solve", help="exact Q* of the target and Q*, Q^mu of every source",
+    p = sub.add_parser("solve", help=_SUMMARIES["solve"],
                        description="Value iteration on the true dynamics: the target's Q* and every source's "
                                    "Q* and Q^mu, with a proven sup-norm error bound.")
     _problem_args(p, "write q (S, A), q_star and q_mu (n, S, A), error")
@@ -398,7 +461,7 @@ def _add_solve(sub) -> None:
 
 
 def _add_bounds(sub) -> None:
-    p = sub.add_parser("bounds", help="Q-M or M-Q-M bounds of the target Q* and the pruned actions",
+    p = sub.add_parser("bounds", help=_SUMMARIES["bounds"],
                        description="Sound upper and lower bounds of the target Q* from the lite model "
                                    "(Q-M) or from the sources' Q-variants (M-Q-M), then action pruning.")
     _problem_args(p, "write ub, lb, keep, iterations, margin, sound, policy")
@@ -412,20 +475,20 @@ def _add_bounds(sub) -> None:
 
 
 def _add_domains(sub) -> None:
-    p = sub.add_parser("domains", help="list the built-in domains",
+    p = sub.add_parser("domains", help=_SUMMARIES["domains"],
                        description="List the built-in domains with a one-line description each.")
     p.set_defaults(func=cmd_domains)
 
 
 def _add_methods(sub) -> None:
-    p = sub.add_parser("methods", help="list the learners",
+    p = sub.add_parser("methods", help=_SUMMARIES["methods"],
                        description="List the learners of 'qmanip learn' and 'qmanip reproduce' (the method "
                                    "registry): name, where it comes from, what it does.")
     p.set_defaults(func=cmd_methods)
 
 
 def _add_make(sub) -> None:
-    p = sub.add_parser("make", help="write a built-in domain as a Problem file",
+    p = sub.add_parser("make", help=_SUMMARIES["make"],
                        description="Build a built-in domain (optionally with the SBF procedure) and write it "
                                    "as a Problem file that 'qmanip solve' and 'qmanip bounds' read.")
     p.add_argument("domain", metavar="DOMAIN", help="a name from 'qmanip domains'")
@@ -460,7 +523,7 @@ def _variant_args(p) -> None:
 def _add_learn(sub) -> None:
     from .learn import METHODS as LEARN
 
-    p = sub.add_parser("learn", help="learn the target with a method and compare with a baseline",
+    p = sub.add_parser("learn", help=_SUMMARIES["learn"],
                        description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
                                    "report steps to threshold against a baseline (default ql). "
                                    "'qmanip methods' lists the learners.")
@@ -485,7 +548,7 @@ def _add_reproduce(sub) -> None:
     from .experiments.runner import BACKENDS
     from .experiments.specs import spec_names
 
-    p = sub.add_parser("reproduce", help="run the paper's evaluation (resumable) into a result store",
+    p = sub.add_parser("reproduce", help=_SUMMARIES["reproduce"],
                        description="Compute every unit of the named specs (default: all) into a Parquet store. "
                                    "Finished units are kept, so a killed run resumes where it stopped. "
                                    f"Specs: {', '.join(spec_names())}.")
@@ -503,7 +566,7 @@ def _add_reproduce(sub) -> None:
 
 
 def _add_report(sub) -> None:
-    p = sub.add_parser("report", help="write DIR/REPORT.md with figures and tables from a result store",
+    p = sub.add_parser("report", help=_SUMMARIES["report"],
                        description="Draw every figure and table from the stored results only (nothing is "
                                    "rerun) and write DIR/REPORT.md.")
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
@@ -512,18 +575,34 @@ def _add_report(sub) -> None:
 
 
 def _add_demo(sub) -> None:
-    p = sub.add_parser("demo", help="bounds and pruning on a small built-in problem",
+    p = sub.add_parser("demo", help=_SUMMARIES["demo"],
                        description="Build a small built-in reward-adaptation problem (Dollar-Euro, SBF 2), "
                                    "compute Q-M and M-Q-M bounds, prune, and print a summary.")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed of the built-in problem (default %(default)s)")
     p.set_defaults(func=cmd_demo)
 
 
-_COMMANDS = (_add_solve, _add_bounds, _add_domains, _add_methods, _add_make, _add_learn, _add_reproduce, _add_report,
-             _add_demo)
+_COMMANDS = {"solve": _add_solve, "bounds": _add_bounds, "domains": _add_domains, "methods": _add_methods,
+             "make": _add_make, "learn": _add_learn, "reproduce": _add_reproduce, "report": _add_report,
+             "demo": _add_demo}
+
+#: One line per command for 'qmanip --help' (the commands' own parsers add the rest).
+_SUMMARIES = {
+    "solve": "exact Q* of the target and Q*, Q^mu of every source",
+    "bounds": "Q-M or M-Q-M bounds of the target Q* and the pruned actions",
+    "domains": "list the built-in domains",
+    "methods": "list the learners",
+    "make": "write a built-in domain as a Problem file",
+    "learn": "learn the target with a method and compare with a baseline",
+    "reproduce": "run the paper's evaluation (resumable) into a result store",
+    "report": "write DIR/REPORT.md with figures and tables from a result store",
+    "demo": "bounds and pruning on a small built-in problem",
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = "*") -> argparse.ArgumentParser:
+    """The parser. ``command``: the one command whose arguments are built ("*": all of them;
+    None: none, which is what 'qmanip --help' needs)."""
     parser = argparse.ArgumentParser(
         prog="qmanip",
         description="Reward adaptation by Q-Manipulation: sound bounds of a target Q* from source "
@@ -532,13 +611,23 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"qmanip {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for add in _COMMANDS:
-        add(sub)
+    for name, add in _COMMANDS.items():
+        if command == "*" or name == command:
+            add(sub)
+        else:
+            sub.add_parser(name, help=_SUMMARIES[name])
     return parser
 
 
+def _command_of(argv) -> str | None:
+    """The command named in ``argv`` (its first word not starting with '-'), if any."""
+    return next((a for a in argv if not a.startswith("-")), None)
+
+
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    command = _command_of(argv)
+    parser = build_parser(command if command in _COMMANDS else None)
     args = parser.parse_args(argv)
     try:
         return int(args.func(args) or 0)

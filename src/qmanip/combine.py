@@ -226,7 +226,9 @@ def combination_from_spec(spec: Combination | dict | str) -> Combination:
         try:
             spec = json.loads(spec)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise ProblemError(f"combination: not valid JSON ({exc.msg if hasattr(exc, 'msg') else exc})") from exc
+            raise ProblemError(f"combination: {spec!r:.60} is not valid JSON ({exc.msg if hasattr(exc, 'msg') else exc}); "
+                               f"expected a Combination, a JSON object such as "
+                               f"'{{\"kind\": \"linear\", \"weights\": [1, 1]}}', or 'sum'") from exc
     if not isinstance(spec, dict):
         raise ProblemError(f"combination: expected a JSON object, got {type(spec).__name__}")
     kind = spec.get("kind")

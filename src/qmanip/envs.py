@@ -1,8 +1,9 @@
 """The paper's domains as registered Gymnasium environments.
 
-``gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2, seed=0)`` builds the domain with
+``gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0", sbf=2, seed=0)`` builds the domain with
 :func:`qmanip.domains.make` and simulates it with :class:`qmanip.gym.ProblemEnv`. This module
-sits above both (the adapter in :mod:`qmanip.gym` never imports the domains).
+sits above both (the adapter in :mod:`qmanip.gym` never imports the domains), and importing it
+registers the ids, so the ``qmanip.envs:`` prefix works whatever was imported before.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from .gym import ProblemEnv
 
 __all__ = ["ENV_IDS", "make_env", "register_envs"]
 
-#: Gymnasium ids of the paper's domains (``gymnasium.make("qmanip:qmanip/DollarEuro-v0", sbf=2)``).
+#: Gymnasium ids of the paper's domains (``gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0", sbf=2)``).
 ENV_IDS = {
     "qmanip/DollarEuro-v0": "dollar-euro",
     "qmanip/FrozenLake6x6-v0": "frozen-lake",
@@ -34,3 +35,6 @@ def register_envs() -> None:
     for env_id, domain in ENV_IDS.items():
         if env_id not in gymnasium.registry:
             gymnasium.register(id=env_id, entry_point="qmanip.envs:make_env", kwargs={"domain": domain})
+
+
+register_envs()

@@ -96,8 +96,11 @@ def from_gymnasium(env, source_rewards=None, terminal=None, *, gamma: float = 0.
       not ``P`` makes them absorbing (CliffWalking's goal is not); a terminal state also
       entered without ``terminated`` from a state reachable from the start is an error
       unless ``terminal`` is given.
-    - ``source_rewards``: ``None`` (the env's own reward is the single source) or an array
-      ``(n, S, A, S)`` of ``R_i(s, a, s')``.
+    - ``source_rewards``: ``None`` (the env's own reward is the single source); an array
+      ``(n, S, A, S)`` of ``R_i(s, a, s')``; a callable ``f(s, a, s_next)`` taking equal-shaped
+      int arrays and returning ``(n, *shape)`` rewards (vectorised; one call for every slot); or
+      an array ``(n, S, A, K)`` already in this conversion's slot order (what a previous
+      conversion's ``source_rewards`` look like).
     - ``initial`` defaults to ``env.unwrapped.initial_state_distrib``; ``max_steps`` to the
       ``TimeLimit`` of a wrapped env (else 100); wrappers are looked through.
     """
@@ -193,14 +196,28 @@ def _padded_slots(rows, terminal, S: int, A: int):
 
 
 def _given_rewards(source_rewards, nxt: np.ndarray, prob: np.ndarray) -> np.ndarray:
-    """Per-slot source rewards ``(n, S, A, K)`` from dense ``(n, S, A, S)`` ones."""
-    S, A, _ = nxt.shape
+    """Per-slot source rewards ``(n, S, A, K)`` from a callable, dense ``(n, S, A, S)`` ones, or
+    slot-ordered ``(n, S, A, K)`` ones."""
+    S, A, K = nxt.shape
+    s_idx = np.broadcast_to(np.arange(S)[:, None, None], nxt.shape)
+    a_idx = np.broadcast_to(np.arange(A)[None, :, None], nxt.shape)
+    if callable(source_rewards):
+        try:
+            got = np.asarray(source_rewards(s_idx, a_idx, nxt), dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ProblemError(f"source_rewards: the callable failed on the slot arrays ({exc})") from exc
+        if got.ndim == 3:
+            got = got[None]
+        if got.shape[1:] != nxt.shape:
+            raise ProblemError(f"source_rewards: the callable returned shape {got.shape}, expected (n, {S}, {A}, {K})")
+        return np.where(prob > 0, got, 0.0)
     given = np.asarray(source_rewards, dtype=np.float64)
-    if given.ndim != 4 or given.shape[1:] != (S, A, S):
-        raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}), got {given.shape}")
-    s_idx = np.arange(S)[:, None, None]
-    a_idx = np.arange(A)[None, :, None]
-    return np.where(prob > 0, given[:, s_idx, a_idx, nxt], 0.0)
+    if given.ndim == 4 and given.shape[1:] == (S, A, S):
+        return np.where(prob > 0, given[:, s_idx, a_idx, nxt], 0.0)
+    if given.ndim == 4 and given.shape[1:] == (S, A, K):
+        return np.where(prob > 0, given, 0.0)
+    raise ProblemError(f"source_rewards: expected shape (n, {S}, {A}, {S}) or (n, {S}, {A}, {K}) (this conversion's "
+                       f"slots) or a callable, got {given.shape}")
 
 
 class ProblemEnv(gymnasium.Env):

@@ -21,7 +21,7 @@ from numba import njit
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform
 from .problem import Problem
-from .prune import Pruning, prune
+from .pruning import Pruning, prune
 from .solve import Variants
 
 __all__ = ["Estimate", "estimate", "practice_bounds"]

@@ -12,7 +12,7 @@ field               dtype, shape          meaning
 ``terminal``        bool ``(S,)``         absorbing states: value 0, never updated
 ``initial``         float64 ``(S,)``      start-state distribution, on non-terminal states only
 ``gamma``           float in (0, 1)       discount
-``combination``     JSON / Combination    ``{"kind": "linear", "weights": [1, 1]}`` ...
+``combination``     JSON / Combination    ``{"kind": "linear", "weights": [1, 1]}`` ...; ``"sum"`` or None: the sum
 ``max_steps``       int >= 1              episode cap (learning, evaluation, noise margin)
 ``name``            str                   for reports
 ==================  ====================  ==================================================
@@ -43,6 +43,8 @@ __all__ = ["Problem", "ROW_SUM_TOL"]
 
 #: Non-terminal probability rows and the start distribution must sum to 1 within this.
 ROW_SUM_TOL = 1e-9
+#: ``combination=`` spellings of the plain sum of the sources (besides None and a JSON spec).
+SUM_SPELLINGS = ("sum", "linear")
 #: The largest episode cap (it is stored as int64).
 MAX_STEPS = 2**62
 
@@ -232,7 +234,10 @@ class Problem:
         if not isinstance(name, str):
             raise ProblemError(f"name: expected a string, got {type(name).__name__}")
         comb = self.combination
-        comb = Linear([1.0] * rew.shape[0]) if comb is None else combination_from_spec(comb)
+        if comb is None or (isinstance(comb, str) and comb.strip().lower() in SUM_SPELLINGS):
+            comb = Linear([1.0] * rew.shape[0])
+        else:
+            comb = combination_from_spec(comb)
         comb.check_sources(rew.shape[0])
 
         for k, v in dict(next_state=ns, prob=prob, source_rewards=rew, terminal=term, initial=init,

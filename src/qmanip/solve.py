@@ -28,8 +28,7 @@ __all__ = [
     "DEFAULT_TOL",
 ]
 
-#: Default stopping tolerance (sup-norm change of Q between sweeps).
-DEFAULT_TOL = 1e-10
+from ._defaults import DEFAULT_TOL  # noqa: E402
 _EPS = np.finfo(np.float64).eps
 
 

@@ -8,6 +8,7 @@ file, atomically, so the store never holds a partial unit and a rerun skips fini
 from __future__ import annotations
 
 import os
+import sys
 import time
 from pathlib import Path
 from collections import defaultdict
@@ -156,12 +157,15 @@ class _NoBar:
 
 
 class _Bar:
+    """A live progress bar on stderr (a terminal)."""
+
     def __init__(self, total, done):
+        from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
             TimeRemainingColumn
 
         self.p = Progress(TextColumn("units"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                          TextColumn("ETA"), TimeRemainingColumn())
+                          TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True))
         self.p.start()
         self.task = self.p.add_task("units", total=total, completed=done)
 
@@ -172,5 +176,31 @@ class _Bar:
         self.p.stop()
 
 
+class _Lines:
+    """Progress as lines on stderr (not a terminal: logs, CI): one every 10% or 15 seconds."""
+
+    def __init__(self, total, done):
+        self.total, self.done, self.t0 = total, done, time.perf_counter()
+        self.last_pct, self.last_t = -1, self.t0
+        self._line(force=True)
+
+    def _line(self, force=False):
+        pct = 100 * self.done // max(self.total, 1)
+        now = time.perf_counter()
+        if force or pct // 10 > self.last_pct // 10 or now - self.last_t >= 15:
+            print(f"units: {self.done}/{self.total} ({pct}%), {now - self.t0:.0f} s", file=sys.stderr, flush=True)
+            self.last_pct, self.last_t = pct, now
+
+    def advance(self, n):
+        self.done += n
+        self._line()
+
+    def stop(self):
+        if self.done < self.total or self.last_pct < 100:
+            self._line(force=True)
+
+
 def _progress(enabled: bool, total: int, done: int):
-    return _Bar(total, done) if enabled else _NoBar()
+    if not enabled:
+        return _NoBar()
+    return _Bar(total, done) if sys.stderr.isatty() else _Lines(total, done)

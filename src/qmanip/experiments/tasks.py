@@ -21,7 +21,7 @@ from ..bounds import compute_bounds
 from ..errors import ApproximateBoundsWarning
 from ..learn import hyperparameters, learn
 from ..learn.fidelity import fidelity
-from ..prune import prune
+from ..pruning import prune
 from .specs import QUICK_STEPS_FRACTION, Unit, variant_options
 
 __all__ = ["run_group", "budget", "curves"]

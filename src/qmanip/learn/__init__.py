@@ -1,5 +1,12 @@
 """Target learners: a registry of methods (:mod:`.methods`) run by one batched Q-learning loop
-(:mod:`.loop`) through :func:`learn` (:mod:`.train`)."""
+(:mod:`.loop`) through :func:`learn` (:mod:`.train`).
+
+This package is callable: ``qmanip.learn(problem, "mqm", seeds=30)`` is :func:`learn`, and its
+submodules and names stay reachable as ``qmanip.learn.hyperparameters`` and so on.
+"""
+
+import sys as _sys
+import types as _types
 
 from .hyper import Hyper, hyperparameters
 from .methods import REGISTRY, Method, Setup, setup, successor_features
@@ -11,3 +18,13 @@ METHODS = tuple(REGISTRY)
 
 __all__ = ["Hyper", "hyperparameters", "THRESHOLD", "normalised_score", "steps_to_threshold", "METHODS", "REGISTRY",
            "Method", "LearnResult", "Setup", "learn", "setup", "successor_features", "true_reward"]
+
+
+class _Callable(_types.ModuleType):
+    """The package module, callable as :func:`learn`."""
+
+    def __call__(self, *args, **kwargs):
+        return learn(*args, **kwargs)
+
+
+_sys.modules[__name__].__class__ = _Callable

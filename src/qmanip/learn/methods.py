@@ -26,7 +26,7 @@ from ..combine import Linear, Noisy
 from ..errors import ApproximateBoundsWarning
 from ..practice import estimate, practice_bounds
 from ..problem import Problem
-from ..prune import prune
+from ..pruning import prune
 from ..solve import evaluate_policy, greedy_policy, source_variants
 from . import loop
 from .hyper import Hyper

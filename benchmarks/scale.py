@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import resource
 import statistics
+import sys
 import time
 
 import numba
@@ -84,6 +85,14 @@ def _gathers_only(nchunks, next_state, v):
     return out.sum()
 
 
+_T0 = time.perf_counter()
+
+
+def stage(what: str) -> None:
+    """A progress line on stderr: the stage that starts and the time so far."""
+    print(f"[scale.py {time.perf_counter() - _T0:6.0f} s] {what}", file=sys.stderr, flush=True)
+
+
 def _timed(fn):
     t = time.perf_counter()
     fn()
@@ -109,6 +118,7 @@ def main():
     ap.add_argument("--sweeps", type=int, default=5)
     ap.add_argument("--sweeps-only", action="store_true", help="skip the whole mqm_bounds call and learning")
     args = ap.parse_args()
+    stage("copy bandwidth")
     bw = copy_bandwidth(args.repeats)
     ref = max(bw.values())
     print("| copy | GB/s |\n|---|---|")
@@ -116,6 +126,7 @@ def main():
         print(f"| {k} | {v:.1f} |")
 
     S, A, K = args.states, 9, 9
+    stage(f"building the random problem, S = {S:,}")
     t = time.perf_counter()
     p = domains.make("random", S=S, A=A, K=K, seed=0)
     t_make = time.perf_counter() - t
@@ -148,6 +159,7 @@ def main():
     b_bytes = slots * (idx + 1 + 8) + pairs * 32 + S * 32
     for name, fn, nbytes in (("value iteration", vi, vi_bytes), ("Q-M", bound(False), b_bytes),
                              ("M-Q-M", bound(True), b_bytes)):
+        stage(f"{name} sweeps")
         fn(1)
         ts = sweep_time(fn, args.sweeps, args.repeats)
         rows.append((name, nbytes / GB, ts, nbytes / ts / GB))
@@ -180,6 +192,7 @@ def main():
     print("\nwhole mqm_bounds call (source value iterations + M-Q-M to convergence); tol also stops the sources'")
     print("| tol | seconds | M-Q-M sweeps | margin | actions pruned |\n|---|---|---|---|---|")
     for tol in (DEFAULT_TOL, 1e-6):
+        stage(f"whole mqm_bounds, tol {tol:g}")
         t = time.perf_counter()
         b = qm.mqm_bounds(p, tol=tol)
         elapsed = time.perf_counter() - t
@@ -190,6 +203,7 @@ def main():
     # exact finite-horizon evaluations per seed (steps 0 and the last), which dominate at 10^6
     print("\n| learning | S | seeds | loop s, 200,000 steps/seed | loop s, 2,200,000 steps/seed | "
           "steps/s (marginal) |\n|---|---|---|---|---|---|")
+    stage("learning")
     small = domains.make("random", S=10_000, A=A, K=K, seed=0)
     qm.learn(small, "ql", seeds=range(2), steps=1000, eval_every=1000, horizon=100)  # compile
     for prob in (small, p):

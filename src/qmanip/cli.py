@@ -158,10 +158,31 @@ def _load_kernels(run, problem) -> float:
     from .errors import ApproximateBoundsWarning
 
     t = time.perf_counter()
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(), _numba_without_blas():
         warnings.simplefilter("ignore", ApproximateBoundsWarning)
         run(_twin(problem))
     return time.perf_counter() - t
+
+
+class _numba_without_blas:
+    """While numba sets up its typing on the first dispatch of a process, hide SciPy's BLAS
+    bindings: numba probes them once (``numba.np.arraymath._HAVE_BLAS``), importing
+    ``scipy.linalg`` for 0.1-0.15 s, and qmanip's kernels use no BLAS. Only the CLI's solve and
+    bounds commands do this, in a process that runs no other compiled code; the module is
+    importable again afterwards."""
+
+    name = "scipy.linalg.cython_blas"
+
+    def __enter__(self):
+        self.hidden = self.name not in sys.modules and "numba.np.arraymath" not in sys.modules
+        if self.hidden:
+            sys.modules[self.name] = None  # an import of it raises ImportError
+        return self
+
+    def __exit__(self, *exc):
+        if self.hidden and sys.modules.get(self.name, 0) is None:
+            del sys.modules[self.name]
+        return False
 
 
 def cmd_solve(args) -> int:

@@ -1,27 +1,44 @@
-"""Compare two qmanip result stores unit by unit (timing columns aside): python tools/compare_stores.py A B"""
+"""Compare two qmanip result stores unit by unit, timing columns aside:
+python tools/compare_stores.py A B  (exit status 1 if they differ)."""
+
 import sys
-from pathlib import Path
+
+import numpy as np
 import pandas as pd
-import pyarrow.parquet as pq
+
+from qmanip.experiments import Store
 
 TIMING = {"seconds"}
-a, b = Path(sys.argv[1]), Path(sys.argv[2])
-fa = sorted((a / "units").rglob("*.parquet"))
-fb = {f.relative_to(b): f for f in (b / "units").rglob("*.parquet")}
-bad = 0
-missing = 0
-for f in fa:
-    rel = f.relative_to(a)
-    if rel not in fb:
-        missing += 1
-        continue
-    x = pq.read_table(f).to_pandas()
-    y = pq.read_table(fb[rel]).to_pandas()
-    cols = [c for c in x.columns if c not in TIMING]
-    try:
-        pd.testing.assert_frame_equal(x[cols], y[[c for c in cols]], check_exact=True)
-    except AssertionError as e:
-        bad += 1
-        if bad <= 5:
-            print("DIFF", rel, str(e)[:300])
-print(f"{len(fa)} units in A, {len(fb)} in B, {missing} missing from B, {bad} differ")
+
+
+def tables(root):
+    s = Store(root)
+    out = {}
+    for kind in ("learn", "bounds", "runtime"):
+        df = s.read(kind)
+        if df.empty:
+            continue
+        if "returns" in df:
+            df["returns"] = df["returns"].map(lambda a: tuple(np.asarray(a).tolist()))
+        cols = [c for c in df.columns if c not in TIMING]
+        out[kind] = df[cols].sort_values([c for c in ("unit", "state") if c in cols]).reset_index(drop=True)
+    return out
+
+
+def main(a, b) -> int:
+    ta, tb = tables(a), tables(b)
+    bad = 0
+    for kind in sorted(set(ta) | set(tb)):
+        x, y = ta.get(kind, pd.DataFrame()), tb.get(kind, pd.DataFrame())
+        units = (x["unit"].nunique() if len(x) else 0, y["unit"].nunique() if len(y) else 0)
+        try:
+            pd.testing.assert_frame_equal(x, y, check_exact=True)
+            print(f"{kind}: {units[0]} units in A, {units[1]} in B: equal")
+        except AssertionError as e:
+            bad += 1
+            print(f"{kind}: {units[0]} units in A, {units[1]} in B: DIFFER ({str(e)[:300]})")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1], sys.argv[2]))

@@ -137,7 +137,7 @@ def test_paper_three_state_example_has_two_mqm_fixed_points():
     np.testing.assert_allclose(lo.ub[:2, 0], [1.5, 1.5], atol=1e-9)  # from 3/2: stays
     # Q-M has one fixed point whatever the start
     for s0 in (3.0, 1.5, -10.0):
-        np.testing.assert_allclose(qm.qm_bounds(p, start=(np.full((3, 1), s0), lb)).ub[:2, 0], [2, 2], atol=1e-8)
+        np.testing.assert_allclose(qm.qm_bounds(p, start=(np.full((3, 1), s0), lb), stop="tolerance").ub[:2, 0], [2, 2], atol=1e-8)
 
 
 def test_power_bounds_warn_and_are_marked_unsound():

@@ -187,3 +187,42 @@ class _nowarn:
 
     def __exit__(self, *a):
         return False
+
+
+def _grid_step(n, r, c, a):
+    """One move of the scalable grid by hand: off the grid stays put."""
+    dr, dc = [(-1, 0), (1, 0), (0, -1), (0, 1)][a]
+    return min(max(r + dr, 0), n - 1) * n + min(max(c + dc, 0), n - 1)
+
+
+def test_grid_world_moves_rewards_and_terminals_by_hand():
+    n, sp = 9, 4
+    p = domains.make("grid", n=n, spacing=sp)
+    assert (p.S, p.A, p.K, p.n_sources, p.gamma) == (81, 4, 2, 2, 0.95)
+    cells = [(r, c) for r in range(n) for c in range(n) if r % sp == sp // 2 and c % sp == sp // 2]
+    assert sorted(np.flatnonzero(p.terminal)) == sorted(r * n + c for r, c in cells)
+    kinds = {r * n + c: ((r // sp) + (c // sp)) % 3 for r, c in cells}
+    pays = {0: (1.0, 0.0), 1: (0.0, 1.0), 2: (0.6, 0.6)}
+    clockwise = {0: 3, 3: 1, 1: 2, 2: 0}
+    for s in np.flatnonzero(~p.terminal):
+        r, c = divmod(s, n)
+        for a in range(4):
+            for k, (a2, pr) in enumerate([(a, 0.8), (clockwise[a], 0.2)]):
+                s2 = _grid_step(n, r, c, a2)
+                assert p.next_state[s, a, k] == s2 and p.prob[s, a, k] == pytest.approx(pr)
+                want = pays[kinds[s2]] if s2 in kinds else (-0.0001, -0.0001)
+                np.testing.assert_allclose(p.source_rewards[:, s, a, k], want)
+    assert p.initial[4 * n + 4] == 1.0  # the centre
+    assert domains.make("grid", n=8, spacing=8).initial[4 * 8 + 5] == 1.0  # the centre is a reward cell: its right
+    assert p.next_state.dtype == np.int32
+
+
+def test_grid_world_bounds_prune_and_contain_q_star():
+    p = domains.make("grid", n=20, spacing=5)
+    Q = brute_vi(p, p.target_reward)
+    b = qm.mqm_bounds(p)
+    assert (b.ub >= Q - 1e-9).all() and (b.lb <= Q + 1e-9).all()
+    pr = qm.prune(p, b)
+    assert pr.keep[optimal_actions(Q)].all() and pr.pruned_fraction > 0.05
+    with pytest.raises(ValueError, match="spacing"):
+        domains.make("grid", n=5, spacing=9)

@@ -98,7 +98,7 @@ def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
     np.testing.assert_array_equal(plain[1], trace)
     assert plain[0].iterations == shown.iterations and plain[0].margin == shown.margin
     stages = list(dict.fromkeys(c[0] for c in calls))
-    assert stages == ["source 1/2: Q* and Q^mu", "source 2/2: Q* and Q^mu", "M-Q-M"]
+    assert stages == ["2 sources: Q* and Q^mu", "M-Q-M"]
     assert calls[-1] == ("M-Q-M", shown.iterations, shown.residual)
     calls.clear()
     q = qm.qm_bounds(p, progress=progress)

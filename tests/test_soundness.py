@@ -208,3 +208,37 @@ def test_the_loop_never_takes_nor_reads_a_pruned_action():
     assert (b[1][0][live] == 1e6).all(), "a pruned action was taken (its value changed)"
     np.testing.assert_array_equal(a[1][0][keep], b[1][0][keep])  # never read either
     np.testing.assert_array_equal(a[0], b[0])
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=problems(combination=_linear), delta=st.sampled_from([0.0, 0.01, 0.5]))
+def test_stopping_on_settled_decisions_keeps_what_full_precision_keeps(method, p, delta):
+    """stop="decisions" ends early only when no prune decision can change: same kept set and
+    zero-shot verdict as iterating to the tolerance, and still sound."""
+    early = qm.compute_bounds(p, method, delta=delta)
+    full = qm.compute_bounds(p, method, delta=delta, stop="tolerance")
+    a, b = qm.prune(p, early, delta), qm.prune(p, full, delta)
+    np.testing.assert_array_equal(a.keep, b.keep)
+    assert a.zero_shot == b.zero_shot
+    _claims(p, early, brute_vi(p, p.target_reward))
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@pytest.mark.parametrize("name,kw", [("grid", {"n": 24, "spacing": 6}), ("random", {"S": 400, "A": 4, "K": 3})])
+def test_stopping_on_settled_decisions_saves_sweeps_on_larger_problems(method, name, kw):
+    p = domains.make(name, seed=3, **kw)
+    early = qm.compute_bounds(p, method)
+    full = qm.compute_bounds(p, method, stop="tolerance")
+    np.testing.assert_array_equal(qm.prune(p, early).keep, qm.prune(p, full).keep)
+    assert early.iterations <= full.iterations
+    if method == "qm" and name == "random":  # wide bounds, nothing to prune: settles within a few sweeps
+        assert early.iterations < full.iterations / 2
+    if method == "mqm":  # the sources stop at a coarse tolerance: a wider proven margin
+        assert early.margin > full.margin
+    _claims(p, early, brute_vi(p, p.target_reward))
+
+
+def test_stop_must_be_named():
+    p = domains.make("random", S=10, A=2, K=2, seed=0)
+    with pytest.raises(ValueError, match="stop"):
+        qm.qm_bounds(p, stop="early")

@@ -41,8 +41,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["SlotModel", "LiteModel", "IntervalArrays", "BoundParams", "slot_model", "lite_model",
-           "interval_arrays", "expect_iterate", "pm_iterate", "bound_iterate", "interval_iterate",
+__all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "slot_model", "lite_model",
+           "interval_arrays", "source_model", "expect_iterate", "pm_iterate", "bound_iterate", "interval_iterate",
            "reachable_states", "chunks_for"]
 
 #: NumPy advises transparent huge pages from this array size up (Linux); smaller work tables
@@ -612,103 +612,127 @@ def _interval_loop(m, bp, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, 
 
 
 # --------------------------------------------------------------------------------------
-# Q* of R and of -R in one pass (Q^mu_R = -Q*_{-R}): the slot arrays are read once
+# Q* of R_i and of -R_i for every source in one pass (Q^mu_R = -Q*_{-R}): the slot arrays
+# are read once per sweep for all 2n value functions, and one successor's 2n values share
+# a cache line of the interleaved value table, so the random gathers are paid once
 # --------------------------------------------------------------------------------------
+class SourceModel(NamedTuple):
+    """What the sources' value iteration reads: ``rewards`` float64 ``(n, S, A, K)``."""
+
+    next_state: np.ndarray
+    prob: np.ndarray
+    rewards: np.ndarray
+    terminal: np.ndarray
+
+
+def source_model(next_state, prob, rewards, terminal) -> SourceModel:
+    """A :class:`SourceModel`, shapes and dtypes checked."""
+    _check_slots(next_state, terminal, prob=(prob, _F64))
+    _check("rewards", rewards, _F64, (rewards.shape[0],) + next_state.shape if isinstance(rewards, np.ndarray)
+           and rewards.ndim == 4 else (-1,))
+    return SourceModel(next_state, prob, rewards, terminal)
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
-def _pm_rows(lo, hi, m, gamma, q_in, v_in, q_out, v_out):
-    # q_*: (2, S, A) for +R and -R; v_*: (S, 2) gamma * V of each, interleaved
+def _pm_rows(lo, hi, m, gamma, q_in, v_in, q_out, v_out, changes):
+    # q_*: (2n, S, A): channel 2i is Q* of R_i, 2i + 1 Q* of -R_i; v_*: (S, 2n) gamma * V of each
+    n = m.rewards.shape[0]
+    C = 2 * n
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
-    cp = 0.0
-    cm = 0.0
+    acc = np.empty(C)
+    best = np.empty(C)
+    for c in range(C):
+        changes[c] = 0.0
     for s in range(lo, hi):
         if m.terminal[s]:
-            for a in range(A):
-                q_out[0, s, a] = 0.0
-                q_out[1, s, a] = 0.0
-            v_out[s, 0] = 0.0
-            v_out[s, 1] = 0.0
+            for c in range(C):
+                for a in range(A):
+                    q_out[c, s, a] = 0.0
+                v_out[s, c] = 0.0
             continue
-        bp = -np.inf
-        bm = -np.inf
+        for c in range(C):
+            best[c] = -np.inf
         ns = m.next_state[s]
         pr = m.prob[s]
-        rw = m.reward[s]
         for a in range(A):
-            qp = 0.0
-            qn = 0.0
+            for c in range(C):
+                acc[c] = 0.0
             for k in range(K):
                 p = pr[a, k]
                 if p != 0.0:
                     j = ns[a, k]
-                    r = rw[a, k]
-                    qp += p * (r + v_in[j, 0])
-                    qn += p * (-r + v_in[j, 1])
-            cp = max(cp, abs(qp - q_in[0, s, a]))
-            cm = max(cm, abs(qn - q_in[1, s, a]))
-            q_out[0, s, a] = qp
-            q_out[1, s, a] = qn
-            bp = max(bp, qp)
-            bm = max(bm, qn)
-        v_out[s, 0] = gamma * bp
-        v_out[s, 1] = gamma * bm
-    return cp, cm
+                    for i in range(n):
+                        r = m.rewards[i, s, a, k]
+                        acc[2 * i] += p * (r + v_in[j, 2 * i])
+                        acc[2 * i + 1] += p * (-r + v_in[j, 2 * i + 1])
+            for c in range(C):
+                x = acc[c]
+                changes[c] = max(changes[c], abs(x - q_in[c, s, a]))
+                q_out[c, s, a] = x
+                best[c] = max(best[c], x)
+        for c in range(C):
+            v_out[s, c] = gamma * best[c]
 
 
 @njit(cache=True, parallel=True)
 def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
     S = m.next_state.shape[0]
-    cps = np.zeros(nchunks)
-    cms = np.zeros(nchunks)
+    C = q_in.shape[0]
+    per = np.zeros((nchunks, C))
     for c in prange(nchunks):
-        a, b = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, q_in, v_in, q_out, v_out)
-        cps[c] = a
-        cms[c] = b
-    return cps.max(), cms.max()
+        _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, q_in, v_in, q_out, v_out, per[c])
+    out = np.zeros(C)
+    for c in range(nchunks):
+        for i in range(C):
+            out[i] = max(out[i], per[c, i])
+    return out
 
 
-def pm_iterate(m: SlotModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None):
-    """Value iteration of ``m.reward`` and of ``-m.reward`` together, from 0, until both sweeps
-    change Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
-    Returns ``(q (2, S, A), sweeps, change_plus, change_minus)``."""
+def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None):
+    """Value iteration of every source's reward and of its negation together, from 0 (or from
+    ``q0`` ``(2n, S, A)``, to continue an earlier run), until every one of the ``2n`` sweeps
+    changes Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
+    Returns ``(q (2n, S, A), sweeps, changes (2n,))``: channel ``2i`` is ``Q*_{R_i}``, ``2i + 1``
+    is ``Q*_{-R_i}``."""
     S, A, K = m.next_state.shape
+    C = 2 * m.rewards.shape[0]
+    start = np.zeros((C, S, A)) if q0 is None else np.array(q0, dtype=np.float64)
     if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
-        return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks)
-    v = np.zeros((S, 2)), np.empty((S, 2))  # recomputed from q at the start of every call
+        return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, start)
+    v = np.zeros((S, C)), np.empty((S, C))  # recomputed from q at the start of every call
+    last = {}
 
     def run(cur, spare, n, _):
-        return _pm_loop(m, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
-    return _chunked(run, [(np.zeros((2, S, A)), np.empty((2, S, A)))], max_sweeps, tol, m.next_state.size, progress)
+        q, sweeps, last["changes"] = _pm_loop(m, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
+        return q, sweeps, float(last["changes"].max())
+    q, sweeps, _ = _chunked(run, [(start, np.empty_like(start))], max_sweeps, tol, m.next_state.size, progress)
+    return q, sweeps, last["changes"]
 
 
 @njit(cache=True)
-def _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks):
-    S, A, K = m.next_state.shape
-    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, np.zeros((2, S, A)), np.zeros((S, 2)), np.empty((2, S, A)),
-                    np.empty((S, 2)))
+def _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, q0):
+    C, S, A = q0.shape
+    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, q0.copy(), np.zeros((S, C)), np.empty((C, S, A)),
+                    np.empty((S, C)))
 
 
 @njit(cache=True)
 def _pm_loop(m, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
-    S = m.next_state.shape[0]
+    C, S, A = q_in.shape
     for s in range(S):  # gamma * V of the start (restartable from any q_in)
-        if m.terminal[s]:
-            v_in[s, 0] = 0.0
-            v_in[s, 1] = 0.0
-        else:
-            v_in[s, 0] = gamma * q_in[0, s].max()
-            v_in[s, 1] = gamma * q_in[1, s].max()
-    cp = np.inf
-    cm = np.inf
+        for c in range(C):
+            v_in[s, c] = 0.0 if m.terminal[s] else gamma * q_in[c, s].max()
+    changes = np.full(C, np.inf)
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
-            cp, cm = _pm_rows(0, S, m, gamma, q_in, v_in, q_out, v_out)
+            _pm_rows(0, S, m, gamma, q_in, v_in, q_out, v_out, changes)
         else:
-            cp, cm = _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out)
+            changes = _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out)
         sweeps += 1
         q_in, q_out = q_out, q_in
         v_in, v_out = v_out, v_in
-        if cp <= tol and cm <= tol:
+        if changes.max() <= tol:
             break
-    return q_in, sweeps, cp, cm
+    return q_in, sweeps, changes

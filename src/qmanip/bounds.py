@@ -223,9 +223,53 @@ def _check(tol, max_sweeps):
     return tol, int(max_sweeps)
 
 
+#: Sweeps between two checks of whether the pruning decisions have settled (:func:`_settled`).
+SETTLE_EVERY = 8
+
+
+def _settled(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float, meet_tol: float) -> bool:
+    """Whether no finer computation can prune a pair these bounds keep, and the bounds do not
+    meet on the greedy policy's states (a zero-shot claim needs the full precision).
+
+    ``ub``, ``lb``: the bounds as returned (widened); a pair is pruned when ``G = max_a' lb(s, a')
+    - ub(s, a) > delta``; ``slack`` bounds how much a finer computation's ``G`` can exceed this
+    one's. Settled when every kept pair has ``G + slack <= delta`` and the bounds do not meet
+    within ``meet_tol`` (at least the tolerance :func:`qmanip.pruning.zero_shot` would give these
+    bounds, so that no zero-shot claim rests on a coarse margin)."""
+    live = ~problem.terminal
+    if not live.any():
+        return True
+    gap = (lb.max(axis=1, keepdims=True) - ub)[live]
+    if ((gap <= delta) & (gap + slack > delta)).any():
+        return False
+    scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
+    return not greedy_bounds_meet(problem, ub, lb, meet_tol + 1e-9 * scale)[0]
+
+
+def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: float, keep: np.ndarray | None = None,
+                       lite_model: np.ndarray | None = None) -> tuple[bool, np.ndarray]:
+    """``(meet, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions, and whether
+    ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every live state reachable from the start
+    under ``policy`` through the lite model (default the problem's)."""
+    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
+    policy = np.argmax(lbk, axis=1).astype(np.int64)
+    lite = problem.lite_model if lite_model is None else lite_model
+    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
+    live = seen & ~problem.terminal
+    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
+    return bool((gap[live] <= tol).all()), policy
+
+
+def _source_schedule(problem: Problem, tol: float) -> list[float]:
+    """The source value iterations' tolerances, coarse to fine, ending at ``tol``."""
+    r = problem.target_reward
+    scale = max(float(r.max()), -float(r.min()), 1e-300) if r.size else 1.0
+    return [t for t in (scale * 1e-2, scale * 1e-4, scale * 1e-6) if t > 100 * tol] + [tol]
+
+
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
               lite_model: np.ndarray | None = None, allow_unknown: bool = False, intervals=None,
-              progress=None) -> Bounds:
+              progress=None, stop: str = "decisions", delta: float = 0.0) -> Bounds:
     """Q-M bounds: the unique fixed point of the Q-M operators, widened by its proven error.
 
     ``start`` ``(ub0, lb0)`` may be anything finite (default :func:`reward_range_start` of the
@@ -235,9 +279,18 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     with no known successor keeps its start bounds (so a user ``start`` there makes the result
     ``sound=False``: qmanip cannot check it). ``progress(stage, sweeps, change)``, if
     given, is called every few sweeps; the bounds are the same with or without it.
+
+    ``stop="decisions"`` (default) also stops as soon as no pruning decision at threshold
+    ``delta`` can change: with ``m`` the iterate's proven distance to the fixed point, every
+    pair is then either pruned by the widened bounds or has ``max lb - ub + 2m <= delta``, so
+    the fixed point, and any run to a finer ``tol``, keeps it too (the kept set is never larger
+    than ``stop="tolerance"``'s, which iterates until the change is ``<= tol``). A state whose
+    bounds meet (exact ties, zero-shot) never settles early.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
+    if stop not in ("decisions", "tolerance"):
+        raise ValueError(f"stop: expected 'decisions' or 'tolerance', got {stop!r}")
     lite = _lite(problem, lite_model, allow_unknown)
     g = problem.gamma
     high, low = noise_shifts(problem)
@@ -249,8 +302,23 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     else:
         ub0, lb0 = _start(problem, start)
         sound = not unknown  # a pair without successors keeps the user's start: not checked
-    ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, max_sweeps, False, intervals,
-                                         progress)
+    step = SETTLE_EVERY if stop == "decisions" else max_sweeps
+    sweeps = 0
+    while True:
+        ub, lb, n, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, min(step, max_sweeps - sweeps), False,
+                                        intervals, progress)
+        sweeps += n
+        if change <= tol or sweeps >= max_sweeps:
+            break
+        # the fixed point F is within m of this iterate; a finer run's widened G is at most
+        # G(F) <= G(iterate) + 2m, and ours, widened by m, is G(iterate) - 2m: slack 4m
+        m = g * change / (1 - g)
+        terms = 2 if intervals is None else problem.K + 1
+        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g)
+        # zero_shot's tolerance for the result is 4 margin + 2 m, margin about m + rnd: 8 (m + rnd) covers it
+        if _settled(problem, ub + m + rnd, lb - m - rnd, 4 * (m + rnd), delta, 8 * (m + rnd)):
+            break
+        ub0, lb0 = ub, lb
     margin = _widen(problem, ub, lb, g * change / (1 - g), intervals)
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
                   margin=margin, sound=sound, seconds=time.perf_counter() - t0)
@@ -259,7 +327,8 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
-               trace: bool = False, intervals=None, progress=None) -> Bounds | tuple[Bounds, np.ndarray]:
+               trace: bool = False, intervals=None, progress=None, stop: str = "decisions",
+               delta: float = 0.0) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
@@ -269,9 +338,23 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     method ``"imqm"``). With ``trace=True`` also returns the change of every sweep.
     ``progress(stage, sweeps, change)``, if given, is called every few sweeps of the source
     value iterations and of M-Q-M; the bounds are the same with or without it.
+
+    ``stop="decisions"`` (default; linear combinations, no interval model, computed start)
+    runs the sources' value iterations to a coarse tolerance first and refines them only while a
+    pruning decision at threshold ``delta`` could still change: M-Q-M from a start ``D`` away
+    from the finest one ends within ``D`` of its result (its operator is monotone and
+    non-expansive, and a stage counts only when M-Q-M has reached an exact fixed point), so a
+    pair kept with room ``2D`` is kept at full precision too. The kept set is never larger than
+    ``stop="tolerance"``'s; a state whose bounds meet (ties, zero-shot) never settles early.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
+    if stop not in ("decisions", "tolerance"):
+        raise ValueError(f"stop: expected 'decisions' or 'tolerance', got {stop!r}")
+    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    if (stop == "decisions" and start is None and variants is None and intervals is None and not trace
+            and isinstance(base, Linear)):
+        return _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unknown, progress, delta, t0)
     if intervals is not None:
         intervals.validate(problem)
         lite = intervals.hi > 0
@@ -284,17 +367,42 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
         ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,
                                                   progress=progress)
         if not sound:
-            why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
-                   if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
-                   else "the episode noise horizon does not bound the infinite-horizon Q*")
-            warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
-                          ApproximateBoundsWarning, stacklevel=2)
+            _warn_unsound(problem)
     ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals,
                                           progress)
     rounding = _widen(problem, ub, lb, 0.0, intervals)
     out = Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
     return (out, tr) if trace else out
+
+
+def _warn_unsound(problem: Problem) -> None:
+    why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
+           if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
+           else "the episode noise horizon does not bound the infinite-horizon Q*")
+    warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
+                  ApproximateBoundsWarning, stacklevel=3)
+
+
+def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unknown, progress, delta, t0) -> Bounds:
+    """M-Q-M with the sources refined only while a pruning decision could change (see
+    :func:`mqm_bounds`, ``stop="decisions"``)."""
+    lite = _lite(problem, lite_model, allow_unknown)
+    var = None
+    for tol_s in _source_schedule(problem, tol):
+        var = source_variants(problem, tol=tol_s, start=var, progress=progress)
+        ub0, lb0, margin0, sound = initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
+        ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, False, None, progress)
+        rounding = _widen(problem, ub, lb, 0.0, None)
+        # a finer start is within D = 2 (margin0 + rounding) of this one, so its M-Q-M fixed point
+        # (and any iterate above it) is within D too: G moves by at most 2D
+        if tol_s == tol or (change == 0.0 and _settled(problem, ub, lb, 4 * (margin0 + rounding), delta,
+                                                               8 * (margin0 + rounding))):
+            break
+    if not sound:
+        _warn_unsound(problem)
+    return Bounds(ub=ub, lb=lb, method="mqm", iterations=sweeps, residual=change, margin=float(margin0 + rounding),
+                  sound=sound, seconds=time.perf_counter() - t0)
 
 
 def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:

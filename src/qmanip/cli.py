@@ -253,12 +253,13 @@ def cmd_bounds(args) -> int:
             from .intervals import IntervalModel
 
             extra["intervals"] = IntervalModel.widened(p, args.width or 0.05)
-        prune(p, compute_bounds(p, args.method, tol=args.tol, **extra))
+        prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop, delta=args.delta, **extra))
     load = _load_kernels(run, problem)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
         with _bar(args, problem) as bar:
-            b = compute_bounds(problem, args.method, tol=args.tol, progress=bar.callback, **kw)
+            b = compute_bounds(problem, args.method, tol=args.tol, progress=bar.callback, stop=args.stop,
+                               delta=args.delta, **kw)
     for w in caught:
         print(f"qmanip: warning: {w.message}", file=sys.stderr)
     pr = prune(problem, b, args.delta)
@@ -492,6 +493,9 @@ def _add_bounds(sub) -> None:
                    help="iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default 0.05)")
     p.add_argument("--delta", type=_nonnegative, default=0.0,
                    help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
+    p.add_argument("--stop", choices=("decisions", "tolerance"), default="decisions",
+                   help="decisions: stop as soon as no prune decision at DELTA can change (same kept set, "
+                        "wider margin); tolerance: iterate until a sweep changes <= TOL (default %(default)s)")
     p.set_defaults(func=cmd_bounds)
 
 

@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels
-from .bounds import Bounds
+from .bounds import Bounds, greedy_bounds_meet
 from .problem import Problem
 
 __all__ = ["Pruning", "action_mask", "prune", "zero_shot"]
@@ -75,16 +75,11 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
     Then ``Q*(s, policy(s)) >= V*(s) - tol`` there, so ``policy`` is ``tol/(1-gamma)``-optimal.
     """
     ub, lb = bounds.ub, bounds.lb
-    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
-    policy = np.argmax(lbk, axis=1).astype(np.int64)
     scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
     g = problem.gamma
     tol = 4.0 * bounds.margin + 2.0 * g * bounds.residual / (1.0 - g) + 1e-9 * scale
-    lite = problem.lite_model if lite_model is None else lite_model
-    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
-    live = seen & ~problem.terminal
-    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
-    return bool((gap[live] <= tol).all()), policy, tol
+    meet, policy = greedy_bounds_meet(problem, ub, lb, tol, keep, lite_model)
+    return meet, policy, tol
 
 
 def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.ndarray | None = None) -> Pruning:

@@ -7,7 +7,7 @@ of its fixed point, plus an allowance for float rounding (:func:`rounding_allowa
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -138,6 +138,7 @@ class Variants:
     error_star: np.ndarray
     error_mu: np.ndarray
     q_abs: np.ndarray | None = None
+    sweeps: int = 0
 
 
 def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
@@ -146,41 +147,49 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
     are streamed once per sweep for both); each with its own proven error bound.
     ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
     r = _reward(problem, reward)
-    tol = _check_tol(tol)
-    S, A, K = problem.next_state.shape
-    q, sweeps, cp, cm = _kernels.pm_iterate(_slots(problem, r), problem.gamma, tol, int(max_sweeps),
-                                           _kernels.chunks_for(S, A, K), _stage(progress, "Q* and Q^mu"))
-    g = problem.gamma
-    rnd = rounding_allowance(_abs_max(r) / (1 - g), K, g)
+    var = _variants(problem, r[None], _check_tol(tol), int(max_sweeps), _stage(progress, "Q* and Q^mu"))
     live = ~problem.terminal
-    star = Solution(q=q[0], v=np.where(live, q[0].max(axis=1), 0.0), sweeps=int(sweeps),
-                    error=float(g * cp / (1 - g) + rnd))
-    mu_q = -q[1]
-    mu = Solution(q=mu_q, v=np.where(live, mu_q.min(axis=1), 0.0), sweeps=int(sweeps),
-                  error=float(g * cm / (1 - g) + rnd))
+    star = Solution(q=var.q_star[0], v=np.where(live, var.q_star[0].max(axis=1), 0.0), sweeps=var.sweeps,
+                    error=float(var.error_star[0]))
+    mu = Solution(q=var.q_mu[0], v=np.where(live, var.q_mu[0].min(axis=1), 0.0), sweeps=var.sweeps,
+                  error=float(var.error_mu[0]))
     return star, mu
 
 
+def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
+              start: "Variants | None" = None) -> "Variants":
+    """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by one fused iteration
+    (continued from ``start``'s tables when given), with proven errors."""
+    S, A, K = problem.next_state.shape
+    m = _kernels.source_model(problem.next_state, problem.prob, rewards, problem.terminal)
+    q0 = None
+    if start is not None:
+        q0 = np.empty((2 * len(rewards), S, A))
+        q0[0::2], q0[1::2] = start.q_star, -start.q_mu
+    q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
+                                             q0=q0)
+    g = problem.gamma
+    rnd = np.array([rounding_allowance(_abs_max(r) / (1 - g), K, g) for r in rewards])
+    return Variants(q_star=q[0::2].copy(), q_mu=-q[1::2], error_star=g * changes[0::2] / (1 - g) + rnd,
+                    error_mu=g * changes[1::2] / (1 - g) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
+
+
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
-                    progress=None) -> Variants:
-    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward.
-    ``progress(stage, sweeps, change)`` as :func:`value_iteration`, one stage per pass."""
-    stars, mus, absq = [], [], []
-    n = problem.n_sources
-    for i, R in enumerate(problem.source_rewards):
-        star, mu = star_and_mu(problem, R, tol=tol,
-                               progress=_relabel(progress, f"source {i + 1}/{n}: Q* and Q^mu"))
-        stars.append(star)
-        mus.append(mu)
-        if absolute:
-            absq.append(value_iteration(problem, np.abs(R), tol=tol,
-                                        progress=_relabel(progress, f"source {i + 1}/{n}: Q* of |R|")))
-    stack = lambda sols: np.stack([x.q for x in sols])  # noqa: E731
-    errs = lambda sols: np.array([x.error for x in sols])  # noqa: E731
-    return Variants(
-        q_star=stack(stars), q_mu=stack(mus), error_star=errs(stars), error_mu=errs(mus),
-        q_abs=stack(absq) if absolute else None,
-    )
+                    progress=None, start: "Variants | None" = None) -> Variants:
+    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward, by one
+    value iteration of all ``2n`` of them together (the slot arrays and each successor's values
+    are read once per sweep for all). ``start``: an earlier result to continue from (to a finer
+    ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
+    tol = _check_tol(tol)
+    var = _variants(problem, problem.source_rewards, tol, 1_000_000,
+                    _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), start)
+    if absolute:
+        n = problem.n_sources
+        absq = np.stack([value_iteration(problem, np.abs(R), tol=tol,
+                                         progress=_relabel(progress, f"source {i + 1}/{n}: Q* of |R|")).q
+                         for i, R in enumerate(problem.source_rewards)])
+        var = replace(var, q_abs=absq)
+    return var
 
 
 def _policy_weights(problem: Problem, policy) -> np.ndarray:

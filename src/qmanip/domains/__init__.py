@@ -20,7 +20,7 @@ import numpy as np
 
 from ..combine import Linear, Power
 from ..problem import Problem
-from . import autogen, dollar_euro, frozen_lake, race_track
+from . import autogen, dollar_euro, frozen_lake, grid_world, race_track
 from .grid import GridLayout
 from .random_mdp import random_problem
 from .sbf import apply_sbf
@@ -56,6 +56,8 @@ _DOMAINS = {
     "autogen-linear": (_autogen_linear, True, "random 60-state, 9-action MDP, 3 terminals; target R1+R2", None),
     "autogen-cubic": (_autogen_cubic, True, "random 60-state, 9-action MDP, 3 terminals; target (R1+R2)^3", None),
     "random": (_random, True, "random MDP of any size (S, A, K, terminals, sources); target sum of sources", None),
+    "grid": (grid_world.build, False, "n x n gridworld, Dollar-Euro's rules, reward cells every `spacing` cells; "
+             "target R1+R2 (scalable: n = 1000 is 10^6 states)", None),
 }
 
 #: The SBF values of the paper's evaluation, per domain.

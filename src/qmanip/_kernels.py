@@ -635,44 +635,51 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _pm_rows(lo, hi, m, gamma, q_in, v_in, q_out, v_out, changes):
-    # q_*: (2n, S, A): channel 2i is Q* of R_i, 2i + 1 Q* of -R_i; v_*: (S, 2n) gamma * V of each
+    # q_*: (2n, S, A): channel 2i is Q* of R_i, 2i + 1 Q* of -R_i; v_*: (S, 2n) gamma * V of each.
+    # One source at a time per state-action, in scalars: its K slots are in L1 after the first
+    # source, and a successor's 2n values share one cache line, so only the first source pays
+    # the random load
     n = m.rewards.shape[0]
-    C = 2 * n
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
-    acc = np.empty(C)
-    best = np.empty(C)
-    for c in range(C):
-        changes[c] = 0.0
+    chg = np.zeros(2 * n)  # this thread's own
     for s in range(lo, hi):
         if m.terminal[s]:
-            for c in range(C):
+            for c in range(2 * n):
                 for a in range(A):
                     q_out[c, s, a] = 0.0
                 v_out[s, c] = 0.0
             continue
-        for c in range(C):
-            best[c] = -np.inf
         ns = m.next_state[s]
         pr = m.prob[s]
-        for a in range(A):
-            for c in range(C):
-                acc[c] = 0.0
-            for k in range(K):
-                p = pr[a, k]
-                if p != 0.0:
-                    j = ns[a, k]
-                    for i in range(n):
-                        r = m.rewards[i, s, a, k]
-                        acc[2 * i] += p * (r + v_in[j, 2 * i])
-                        acc[2 * i + 1] += p * (-r + v_in[j, 2 * i + 1])
-            for c in range(C):
-                x = acc[c]
-                changes[c] = max(changes[c], abs(x - q_in[c, s, a]))
-                q_out[c, s, a] = x
-                best[c] = max(best[c], x)
-        for c in range(C):
-            v_out[s, c] = gamma * best[c]
+        for i in range(n):
+            rw = m.rewards[i, s]
+            bp = -np.inf
+            bm = -np.inf
+            cp = chg[2 * i]
+            cm = chg[2 * i + 1]
+            for a in range(A):
+                qp = 0.0
+                qn = 0.0
+                for k in range(K):
+                    p = pr[a, k]
+                    if p != 0.0:
+                        j = ns[a, k]
+                        r = rw[a, k]
+                        qp += p * (r + v_in[j, 2 * i])
+                        qn += p * (-r + v_in[j, 2 * i + 1])
+                cp = max(cp, abs(qp - q_in[2 * i, s, a]))
+                cm = max(cm, abs(qn - q_in[2 * i + 1, s, a]))
+                q_out[2 * i, s, a] = qp
+                q_out[2 * i + 1, s, a] = qn
+                bp = max(bp, qp)
+                bm = max(bm, qn)
+            chg[2 * i] = cp
+            chg[2 * i + 1] = cm
+            v_out[s, 2 * i] = gamma * bp
+            v_out[s, 2 * i + 1] = gamma * bm
+    for c in range(2 * n):
+        changes[c] = chg[c]
 
 
 @njit(cache=True, parallel=True)

@@ -228,8 +228,15 @@ SETTLE_EVERY = 8
 
 
 def _settled(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float, meet_tol: float) -> bool:
-    """Whether no finer computation can prune a pair these bounds keep, and the bounds do not
-    meet on the greedy policy's states (a zero-shot claim needs the full precision).
+    """Whether no finer computation can prune a pair these bounds keep (see :func:`_room`)."""
+    return _room(problem, ub, lb, slack, delta, meet_tol) is None
+
+
+def _room(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float,
+          meet_tol: float) -> float | None:
+    """``None`` when no finer computation can prune a pair these bounds keep and the bounds do
+    not meet on the greedy policy's states; else the slack under which the nearest undecided
+    pair would be decided (0.0 when the bounds meet: a zero-shot claim needs full precision).
 
     ``ub``, ``lb``: the bounds as returned (widened); a pair is pruned when ``G = max_a' lb(s, a')
     - ub(s, a) > delta``; ``slack`` bounds how much a finer computation's ``G`` can exceed this
@@ -238,12 +245,13 @@ def _settled(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, del
     bounds, so that no zero-shot claim rests on a coarse margin)."""
     live = ~problem.terminal
     if not live.any():
-        return True
+        return None
     gap = (lb.max(axis=1, keepdims=True) - ub)[live]
-    if ((gap <= delta) & (gap + slack > delta)).any():
-        return False
+    open_ = (gap <= delta) & (gap + slack > delta)
+    if open_.any():
+        return float((delta - gap[open_]).min())
     scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
-    return not greedy_bounds_meet(problem, ub, lb, meet_tol + 1e-9 * scale)[0]
+    return 0.0 if greedy_bounds_meet(problem, ub, lb, meet_tol + 1e-9 * scale)[0] else None
 
 
 def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: float, keep: np.ndarray | None = None,
@@ -260,11 +268,19 @@ def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: fl
     return bool((gap[live] <= tol).all()), policy
 
 
-def _source_schedule(problem: Problem, tol: float) -> list[float]:
-    """The source value iterations' tolerances, coarse to fine, ending at ``tol``."""
+def _first_source_tol(problem: Problem, tol: float) -> float:
+    """The sources' first, coarse tolerance: 1% of the target reward's scale (at least ``tol``)."""
     r = problem.target_reward
     scale = max(float(r.max()), -float(r.min()), 1e-300) if r.size else 1.0
-    return [t for t in (scale * 1e-2, scale * 1e-4, scale * 1e-6) if t > 100 * tol] + [tol]
+    return max(scale * 1e-2, tol)
+
+
+def _next_source_tol(tol_s: float, slack: float, room: float, tol: float) -> float:
+    """The next source tolerance: the slack shrinks with it (linearly), aimed at half the room of
+    the nearest undecided pair, by a factor between 3 and 1000; ``tol`` once within 100x of it."""
+    factor = min(max(0.5 * room / slack, 1e-3), 1 / 3) if slack > 0 else 1e-3
+    nxt = tol_s * factor
+    return tol if nxt <= 100 * tol else nxt
 
 
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
@@ -389,16 +405,21 @@ def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unkno
     :func:`mqm_bounds`, ``stop="decisions"``)."""
     lite = _lite(problem, lite_model, allow_unknown)
     var = None
-    for tol_s in _source_schedule(problem, tol):
+    tol_s = _first_source_tol(problem, tol)
+    while True:
         var = source_variants(problem, tol=tol_s, start=var, progress=progress)
         ub0, lb0, margin0, sound = initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
         ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, False, None, progress)
         rounding = _widen(problem, ub, lb, 0.0, None)
-        # a finer start is within D = 2 (margin0 + rounding) of this one, so its M-Q-M fixed point
-        # (and any iterate above it) is within D too: G moves by at most 2D
-        if tol_s == tol or (change == 0.0 and _settled(problem, ub, lb, 4 * (margin0 + rounding), delta,
-                                                               8 * (margin0 + rounding))):
+        if tol_s <= tol:
             break
+        # a finer start's ub is at most 2 (margin0 + rounding) below this one's and its lb at most
+        # that above; M-Q-M is monotone and non-expansive, so G rises by at most 4 (margin0 + rounding)
+        slack = 4 * (margin0 + rounding)
+        room = _room(problem, ub, lb, slack, delta, 2 * slack) if change == 0.0 else 0.0
+        if room is None:
+            break
+        tol_s = _next_source_tol(tol_s, slack, room, tol)
     if not sound:
         _warn_unsound(problem)
     return Bounds(ub=ub, lb=lb, method="mqm", iterations=sweeps, residual=change, margin=float(margin0 + rounding),

@@ -612,9 +612,10 @@ def _interval_loop(m, bp, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, 
 
 
 # --------------------------------------------------------------------------------------
-# Q* of R_i and of -R_i for every source in one pass (Q^mu_R = -Q*_{-R}): the slot arrays
-# are read once per sweep for all 2n value functions, and one successor's 2n values share
-# a cache line of the interleaved value table, so the random gathers are paid once
+# Q* of R_i and of -R_i for every source (Q^mu_R = -Q*_{-R}): per sweep, one pass per source
+# that reads the slot arrays once for both signs; each source has its own (S, 2) table of
+# gamma * V, since the random loads of V(s') cost most and a table twice the size (all 2n
+# values interleaved) falls out of the L3 cache at 10^6 states (1.8 s a sweep against 0.9 s)
 # --------------------------------------------------------------------------------------
 class SourceModel(NamedTuple):
     """What the sources' value iteration reads: ``rewards`` float64 ``(n, S, A, K)``."""
@@ -634,65 +635,62 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _pm_rows(lo, hi, m, gamma, q_in, v_in, q_out, v_out, changes):
-    # q_*: (2n, S, A): channel 2i is Q* of R_i, 2i + 1 Q* of -R_i; v_*: (S, 2n) gamma * V of each.
-    # One source at a time per state-action, in scalars: its K slots are in L1 after the first
-    # source, and a successor's 2n values share one cache line, so only the first source pays
-    # the random load
-    n = m.rewards.shape[0]
-    A = m.next_state.shape[1]
-    K = m.next_state.shape[2]
-    chg = np.zeros(2 * n)  # this thread's own
+def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
+    # one source: q_* (2, S, A) for +R and -R; v_* (S, 2) gamma * V of each, interleaved
+    A = next_state.shape[1]
+    K = next_state.shape[2]
+    cp = 0.0
+    cm = 0.0
     for s in range(lo, hi):
-        if m.terminal[s]:
-            for c in range(2 * n):
-                for a in range(A):
-                    q_out[c, s, a] = 0.0
-                v_out[s, c] = 0.0
-            continue
-        ns = m.next_state[s]
-        pr = m.prob[s]
-        for i in range(n):
-            rw = m.rewards[i, s]
-            bp = -np.inf
-            bm = -np.inf
-            cp = chg[2 * i]
-            cm = chg[2 * i + 1]
+        if terminal[s]:
             for a in range(A):
-                qp = 0.0
-                qn = 0.0
-                for k in range(K):
-                    p = pr[a, k]
-                    if p != 0.0:
-                        j = ns[a, k]
-                        r = rw[a, k]
-                        qp += p * (r + v_in[j, 2 * i])
-                        qn += p * (-r + v_in[j, 2 * i + 1])
-                cp = max(cp, abs(qp - q_in[2 * i, s, a]))
-                cm = max(cm, abs(qn - q_in[2 * i + 1, s, a]))
-                q_out[2 * i, s, a] = qp
-                q_out[2 * i + 1, s, a] = qn
-                bp = max(bp, qp)
-                bm = max(bm, qn)
-            chg[2 * i] = cp
-            chg[2 * i + 1] = cm
-            v_out[s, 2 * i] = gamma * bp
-            v_out[s, 2 * i + 1] = gamma * bm
-    for c in range(2 * n):
-        changes[c] = chg[c]
+                q_out[0, s, a] = 0.0
+                q_out[1, s, a] = 0.0
+            v_out[s, 0] = 0.0
+            v_out[s, 1] = 0.0
+            continue
+        bp = -np.inf
+        bm = -np.inf
+        ns = next_state[s]
+        pr = prob[s]
+        rw = reward[s]
+        for a in range(A):
+            qp = 0.0
+            qn = 0.0
+            for k in range(K):
+                p = pr[a, k]
+                if p != 0.0:
+                    j = ns[a, k]
+                    r = rw[a, k]
+                    qp += p * (r + v_in[j, 0])
+                    qn += p * (-r + v_in[j, 1])
+            cp = max(cp, abs(qp - q_in[0, s, a]))
+            cm = max(cm, abs(qn - q_in[1, s, a]))
+            q_out[0, s, a] = qp
+            q_out[1, s, a] = qn
+            bp = max(bp, qp)
+            bm = max(bm, qn)
+        v_out[s, 0] = gamma * bp
+        v_out[s, 1] = gamma * bm
+    return cp, cm
 
 
 @njit(cache=True, parallel=True)
 def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
+    # q_*: (2n, S, A), channel 2i Q* of R_i and 2i + 1 Q* of -R_i; v_*: (n, S, 2)
     S = m.next_state.shape[0]
-    C = q_in.shape[0]
-    per = np.zeros((nchunks, C))
-    for c in prange(nchunks):
-        _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, q_in, v_in, q_out, v_out, per[c])
-    out = np.zeros(C)
-    for c in range(nchunks):
-        for i in range(C):
-            out[i] = max(out[i], per[c, i])
+    n = m.rewards.shape[0]
+    per = np.zeros((n, nchunks, 2))
+    for i in range(n):
+        qi, qo, vi, vo, rw = q_in[2 * i:2 * i + 2], q_out[2 * i:2 * i + 2], v_in[i], v_out[i], m.rewards[i]
+        for c in prange(nchunks):
+            per[i, c, 0], per[i, c, 1] = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m.next_state, m.prob, rw,
+                                                  m.terminal, gamma, qi, vi, qo, vo)
+    out = np.zeros(2 * n)
+    for i in range(n):
+        for c in range(nchunks):
+            out[2 * i] = max(out[2 * i], per[i, c, 0])
+            out[2 * i + 1] = max(out[2 * i + 1], per[i, c, 1])
     return out
 
 
@@ -707,7 +705,7 @@ def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunk
     start = np.zeros((C, S, A)) if q0 is None else np.array(q0, dtype=np.float64)
     if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
         return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, start)
-    v = np.zeros((S, C)), np.empty((S, C))  # recomputed from q at the start of every call
+    v = np.zeros((C // 2, S, 2)), np.empty((C // 2, S, 2))  # recomputed from q at the start of every call
     last = {}
 
     def run(cur, spare, n, _):
@@ -720,8 +718,8 @@ def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunk
 @njit(cache=True)
 def _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, q0):
     C, S, A = q0.shape
-    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, q0.copy(), np.zeros((S, C)), np.empty((C, S, A)),
-                    np.empty((S, C)))
+    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, q0.copy(), np.zeros((C // 2, S, 2)), np.empty((C, S, A)),
+                    np.empty((C // 2, S, 2)))
 
 
 @njit(cache=True)
@@ -729,12 +727,15 @@ def _pm_loop(m, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
     C, S, A = q_in.shape
     for s in range(S):  # gamma * V of the start (restartable from any q_in)
         for c in range(C):
-            v_in[s, c] = 0.0 if m.terminal[s] else gamma * q_in[c, s].max()
+            v_in[c // 2, s, c % 2] = 0.0 if m.terminal[s] else gamma * q_in[c, s].max()
     changes = np.full(C, np.inf)
     sweeps = 0
     while sweeps < max_sweeps:
         if nchunks == 1:
-            _pm_rows(0, S, m, gamma, q_in, v_in, q_out, v_out, changes)
+            for i in range(C // 2):
+                changes[2 * i], changes[2 * i + 1] = _pm_rows(0, S, m.next_state, m.prob, m.rewards[i], m.terminal,
+                                                              gamma, q_in[2 * i:2 * i + 2], v_in[i],
+                                                              q_out[2 * i:2 * i + 2], v_out[i])
         else:
             changes = _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out)
         sweeps += 1

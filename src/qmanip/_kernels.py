@@ -696,13 +696,14 @@ def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
 
 def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None):
     """Value iteration of every source's reward and of its negation together, from 0 (or from
-    ``q0`` ``(2n, S, A)``, to continue an earlier run), until every one of the ``2n`` sweeps
+    ``q0`` ``(2n, S, A)``, to continue an earlier run; a float64 C-ordered ``q0`` is used as a
+    work table and overwritten), until every one of the ``2n`` sweeps
     changes Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
     Returns ``(q (2n, S, A), sweeps, changes (2n,))``: channel ``2i`` is ``Q*_{R_i}``, ``2i + 1``
     is ``Q*_{-R_i}``."""
     S, A, K = m.next_state.shape
     C = 2 * m.rewards.shape[0]
-    start = np.zeros((C, S, A)) if q0 is None else np.array(q0, dtype=np.float64)
+    start = np.zeros((C, S, A)) if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
     if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
         return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, start)
     v = np.zeros((C // 2, S, 2)), np.empty((C // 2, S, 2))  # recomputed from q at the start of every call

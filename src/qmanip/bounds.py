@@ -27,7 +27,7 @@ from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
 from .problem import Problem
-from .solve import DEFAULT_TOL, Variants, _stage, rounding_allowance, source_variants
+from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts",
            "reward_range_start", "METHODS"]
@@ -153,13 +153,27 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     if variants.q_star.shape != (n, problem.S, problem.A):
         raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
     if linear:
-        c = np.asarray(base.weights)[:, None, None]
-        best = np.where(c >= 0, c * variants.q_star, c * variants.q_mu)   # each >= c_i Q*_{R_i}-part
-        worst = np.where(c >= 0, c * variants.q_mu, c * variants.q_star)
-        ub0 = best.sum(axis=0)
-        lb0 = (best - worst + worst.sum(axis=0)).max(axis=0)
+        c = np.asarray(base.weights, dtype=np.float64)
+        # one source at a time, (S, A) temporaries only; the sums run in source order, as a
+        # sum over axis 0 of the stacked terms would
+        def best(i):  # >= the c_i R_i part of Q*
+            return c[i] * (variants.q_star[i] if c[i] >= 0 else variants.q_mu[i])
+
+        def worst(i):
+            return c[i] * (variants.q_mu[i] if c[i] >= 0 else variants.q_star[i])
+        ub0, total_worst = best(0), worst(0)
+        for i in range(1, n):
+            ub0 += best(i)
+            total_worst += worst(i)
+        lb0 = None
+        for i in range(n):
+            term = best(i)
+            term -= worst(i)
+            term += total_worst
+            lb0 = term if lb0 is None else np.maximum(lb0, term, out=lb0)
+        del total_worst
         err = np.maximum(variants.error_star, variants.error_mu)
-        margin = float((np.abs(c.ravel()) * err).sum())
+        margin = float((np.abs(c) * err).sum())
         sound = True
     else:
         if variants.q_abs is None:
@@ -407,7 +421,9 @@ def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unkno
     var = None
     tol_s = _first_source_tol(problem, tol)
     while True:
-        var = source_variants(problem, tol=tol_s, start=var, progress=progress)
+        # continues in the previous stage's table (no second copy of the 2n Q tables)
+        var = _variants(problem, problem.source_rewards, tol_s, 1_000_000,
+                        _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), var, consume=True)
         ub0, lb0, margin0, sound = initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
         ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, False, None, progress)
         rounding = _widen(problem, ub, lb, 0.0, None)

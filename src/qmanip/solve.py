@@ -157,20 +157,28 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
 
 
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
-              start: "Variants | None" = None) -> "Variants":
+              start: "Variants | None" = None, consume: bool = False) -> "Variants":
     """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by one fused iteration
-    (continued from ``start``'s tables when given), with proven errors."""
+    (continued from ``start``'s tables when given), with proven errors. ``consume=True``
+    continues in ``start``'s own table when it has one (``start`` is then overwritten)."""
     S, A, K = problem.next_state.shape
     m = _kernels.source_model(problem.next_state, problem.prob, rewards, problem.terminal)
     q0 = None
     if start is not None:
-        q0 = np.empty((2 * len(rewards), S, A))
-        q0[0::2], q0[1::2] = start.q_star, -start.q_mu
+        block = start.q_star.base
+        if consume and block is not None and block is start.q_mu.base and block.shape == (2 * len(rewards), S, A):
+            q0 = block
+            np.negative(q0[1::2], out=q0[1::2])
+        else:
+            q0 = np.empty((2 * len(rewards), S, A))
+            q0[0::2] = start.q_star
+            np.negative(start.q_mu, out=q0[1::2])
     q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
                                              q0=q0)
     g = problem.gamma
     rnd = np.array([rounding_allowance(_abs_max(r) / (1 - g), K, g) for r in rewards])
-    return Variants(q_star=q[0::2].copy(), q_mu=-q[1::2], error_star=g * changes[0::2] / (1 - g) + rnd,
+    np.negative(q[1::2], out=q[1::2])  # Q^mu = -Q*_{-R}, in place: both are views of one table
+    return Variants(q_star=q[0::2], q_mu=q[1::2], error_star=g * changes[0::2] / (1 - g) + rnd,
                     error_mu=g * changes[1::2] / (1 - g) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
 
 

@@ -612,10 +612,10 @@ def _interval_loop(m, bp, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, 
 
 
 # --------------------------------------------------------------------------------------
-# Q* of R_i and of -R_i for every source (Q^mu_R = -Q*_{-R}): per sweep, one pass per source
-# that reads the slot arrays once for both signs; each source has its own (S, 2) table of
-# gamma * V, since the random loads of V(s') cost most and a table twice the size (all 2n
-# values interleaved) falls out of the L3 cache at 10^6 states (1.8 s a sweep against 0.9 s)
+# Q* of R_i and of -R_i for every source (Q^mu_R = -Q*_{-R}), one source at a time: a pass
+# reads the slot arrays once for both signs, and each source has its own (S, 2) table of
+# gamma * V (the random loads of V(s') cost most; one table of all 2n values interleaved
+# falls out of the L3 cache at 10^6 states: 1.82 s a sweep for two sources against 1.68 s)
 # --------------------------------------------------------------------------------------
 class SourceModel(NamedTuple):
     """What the sources' value iteration reads: ``rewards`` float64 ``(n, S, A, K)``."""
@@ -695,18 +695,33 @@ def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
 
 
 def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None):
-    """Value iteration of every source's reward and of its negation together, from 0 (or from
-    ``q0`` ``(2n, S, A)``, to continue an earlier run; a float64 C-ordered ``q0`` is used as a
-    work table and overwritten), until every one of the ``2n`` sweeps
-    changes Q by ``<= tol``; ``progress(sweeps, change)``, if given, is called every few sweeps.
-    Returns ``(q (2n, S, A), sweeps, changes (2n,))``: channel ``2i`` is ``Q*_{R_i}``, ``2i + 1``
-    is ``Q*_{-R_i}``."""
+    """Value iteration of every source's reward and of its negation, one source after the other
+    (each until both its sweeps change Q by ``<= tol``, so a source's result does not depend on
+    the others), from 0 or from ``q0`` ``(2n, S, A)`` to continue an earlier run (a float64
+    C-ordered ``q0`` is used as the work table and overwritten). ``progress(sweeps, change)``,
+    if given, is called every few sweeps of each source.
+    Returns ``(q (2n, S, A), sweeps of the slowest source, changes (2n,))``: channel ``2i`` is
+    ``Q*_{R_i}``, ``2i + 1`` is ``Q*_{-R_i}``."""
     S, A, K = m.next_state.shape
-    C = 2 * m.rewards.shape[0]
-    start = np.zeros((C, S, A)) if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
+    n = m.rewards.shape[0]
+    q = np.zeros((2 * n, S, A)) if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
+    changes = np.empty(2 * n)
+    most = 0
+    for i in range(n):
+        one = SourceModel(m.next_state, m.prob, m.rewards[i:i + 1], m.terminal)
+        qi, sweeps, ch = _one_source(one, gamma, tol, max_sweeps, nchunks, progress, q[2 * i:2 * i + 2])
+        if qi.ctypes.data != q[2 * i:2 * i + 2].ctypes.data:
+            q[2 * i:2 * i + 2] = qi
+        changes[2 * i:2 * i + 2] = ch
+        most = max(most, int(sweeps))
+    return q, most, changes
+
+
+def _one_source(m: SourceModel, gamma, tol, max_sweeps, nchunks, progress, start):
+    S, A, K = m.next_state.shape
     if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
         return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, start)
-    v = np.zeros((C // 2, S, 2)), np.empty((C // 2, S, 2))  # recomputed from q at the start of every call
+    v = np.zeros((1, S, 2)), np.empty((1, S, 2))  # recomputed from q at the start of every call
     last = {}
 
     def run(cur, spare, n, _):

@@ -346,7 +346,7 @@ def main():
         print(f"| ql, epsilon-greedy | {prob.S:,} | 4 | {loops[0]:.2f} | {loops[1]:.2f} | {rate / 1e6:.1f} M |")
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(f"\npeak resident memory of this process: {peak:.2f} GB "
-          f"(the S = {S:,} problem's own arrays: {(p.next_state.nbytes + p.prob.nbytes + p.source_rewards.nbytes + r.nbytes + lite.nbytes) / GB:.2f} GB)")
+          f"(the S = {S:,} problem's own arrays: {(p.next_state.nbytes + p.prob.nbytes + p.source_rewards.nbytes + p.target_reward.nbytes + p.lite_model.nbytes) / GB:.2f} GB)")
     _targets(targets)
 
 

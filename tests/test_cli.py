@@ -5,6 +5,7 @@ import sys
 import numpy as np
 import pytest
 
+import qmanip as qm
 from qmanip.cli import main
 from brute import brute_vi, make_problem
 
@@ -162,3 +163,21 @@ def test_ctrl_c_stops_a_run_at_once_and_keeps_what_finished(tmp_path):
     assert proc.returncode == 130 and time.time() - t < 5, err
     assert "finished result is kept" in err and "Traceback" not in err
     assert list(units.glob("*.parquet"))
+
+
+def test_make_grid_and_bounds_stop_options(tmp_path, capsys):
+    out = tmp_path / "g.npz"
+    assert main(["make", "grid", "--side", "40", "--spacing", "8", "--out", str(out)]) == 0
+    p = qm.Problem.load(out)
+    assert p.S == 1600 and p.terminal.sum() == 25
+    capsys.readouterr()
+    got = {}
+    for stop in ("decisions", "tolerance"):
+        assert main(["bounds", str(out), "--json", "--stop", stop, "--no-progress"]) == 0
+        got[stop] = json.loads(capsys.readouterr().out)
+    assert got["decisions"]["kept"] == got["tolerance"]["kept"] < got["tolerance"]["total"]
+    assert got["decisions"]["margin"] > got["tolerance"]["margin"]
+    for argv, message in ((["make", "random", "--side", "5"], "--side: only for the 'grid' domain"),
+                          (["make", "grid", "--side", "5", "--spacing", "9"], "--spacing: 9 is larger")):
+        assert main(argv + ["--out", str(tmp_path / "x.npz")]) == 2
+        assert message in capsys.readouterr().err

@@ -237,26 +237,22 @@ def _check(tol, max_sweeps):
     return tol, int(max_sweeps)
 
 
-#: Sweeps between two checks of whether the pruning decisions have settled (:func:`_settled`).
+#: Fewest Q-M sweeps between two checks of whether the pruning decisions have settled (:func:`_room`).
 SETTLE_EVERY = 8
-
-
-def _settled(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float, meet_tol: float) -> bool:
-    """Whether no finer computation can prune a pair these bounds keep (see :func:`_room`)."""
-    return _room(problem, ub, lb, slack, delta, meet_tol) is None
 
 
 def _room(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float,
           meet_tol: float) -> float | None:
     """``None`` when no finer computation can prune a pair these bounds keep and the bounds do
-    not meet on the greedy policy's states; else the slack under which the nearest undecided
-    pair would be decided (0.0 when the bounds meet: a zero-shot claim needs full precision).
+    not meet on the greedy policy's states; else the slack under which this check could pass
+    (0.0 when the bounds meet exactly: a zero-shot claim needs full precision).
 
     ``ub``, ``lb``: the bounds as returned (widened); a pair is pruned when ``G = max_a' lb(s, a')
     - ub(s, a) > delta``; ``slack`` bounds how much a finer computation's ``G`` can exceed this
     one's. Settled when every kept pair has ``G + slack <= delta`` and the bounds do not meet
     within ``meet_tol`` (at least the tolerance :func:`qmanip.pruning.zero_shot` would give these
-    bounds, so that no zero-shot claim rests on a coarse margin)."""
+    bounds, so that no zero-shot claim rests on a coarse margin; ``meet_tol`` is taken to shrink
+    with ``slack``)."""
     live = ~problem.terminal
     if not live.any():
         return None
@@ -265,7 +261,24 @@ def _room(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta:
     if open_.any():
         return float((delta - gap[open_]).min())
     scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
-    return 0.0 if greedy_bounds_meet(problem, ub, lb, meet_tol + 1e-9 * scale)[0] else None
+    widest = _greedy_gaps(problem, ub, lb)[0].max(initial=0.0) - 1e-9 * scale
+    if widest > meet_tol:
+        return None
+    return max(0.0, widest * slack / meet_tol) if meet_tol > 0 else 0.0
+
+
+def _greedy_gaps(problem: Problem, ub: np.ndarray, lb: np.ndarray, keep: np.ndarray | None = None,
+                 lite_model: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(gaps, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions and
+    ``max_a ub(s, a) - lb(s, policy(s))`` at every live state reachable from the start under
+    ``policy`` through the lite model (default the problem's)."""
+    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
+    policy = np.argmax(lbk, axis=1).astype(np.int64)
+    lite = problem.lite_model if lite_model is None else lite_model
+    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
+    live = seen & ~problem.terminal
+    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
+    return gap[live], policy
 
 
 def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: float, keep: np.ndarray | None = None,
@@ -273,13 +286,8 @@ def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: fl
     """``(meet, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions, and whether
     ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every live state reachable from the start
     under ``policy`` through the lite model (default the problem's)."""
-    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
-    policy = np.argmax(lbk, axis=1).astype(np.int64)
-    lite = problem.lite_model if lite_model is None else lite_model
-    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
-    live = seen & ~problem.terminal
-    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
-    return bool((gap[live] <= tol).all()), policy
+    gaps, policy = _greedy_gaps(problem, ub, lb, keep, lite_model)
+    return bool((gaps <= tol).all()), policy
 
 
 def _first_source_tol(problem: Problem, tol: float) -> float:
@@ -292,8 +300,9 @@ def _first_source_tol(problem: Problem, tol: float) -> float:
 def _next_source_tol(tol_s: float, slack: float, room: float, tol: float) -> float:
     """The next source tolerance: the slack shrinks with it (linearly), aimed at half the room of
     the nearest undecided pair, by a factor between 3 and 1000; ``tol`` once within 100x of it."""
-    factor = min(max(0.5 * room / slack, 1e-3), 1 / 3) if slack > 0 else 1e-3
-    nxt = tol_s * factor
+    if room <= 0.0 or slack <= 0.0:  # the bounds meet, or a pair sits on the threshold: full precision
+        return tol
+    nxt = tol_s * min(max(0.5 * room / slack, 1e-3), 1 / 3)
     return tol if nxt <= 100 * tol else nxt
 
 
@@ -334,6 +343,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
         sound = not unknown  # a pair without successors keeps the user's start: not checked
     step = SETTLE_EVERY if stop == "decisions" else max_sweeps
     sweeps = 0
+    last_ratio = None
     while True:
         ub, lb, n, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, min(step, max_sweeps - sweeps), False,
                                         intervals, progress)
@@ -346,8 +356,20 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
         terms = 2 if intervals is None else problem.K + 1
         rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g)
         # zero_shot's tolerance for the result is 4 margin + 2 m, margin about m + rnd: 8 (m + rnd) covers it
-        if _settled(problem, ub + m + rnd, lb - m - rnd, 4 * (m + rnd), delta, 8 * (m + rnd)):
+        slack = 4 * (m + rnd)
+        room = _room(problem, ub + m + rnd, lb - m - rnd, slack, delta, 2 * slack)
+        if room is None:
             break
+        # the slack shrinks about gamma-fold a sweep: check again once it may be below the room.
+        # Never again when the bounds meet, or when the room shrank about as fast as the slack
+        # since the last check (room / slack not growing: a pair converging onto the threshold,
+        # a tie no precision decides): then iterate to tol, as stop="tolerance" would
+        ratio = room / slack
+        if room <= 0.0 or (last_ratio is not None and ratio < 1.2 * last_ratio):
+            step = max_sweeps
+        else:
+            step = max(SETTLE_EVERY, int(np.ceil(np.log(ratio) / np.log(g))))
+        last_ratio = ratio
         ub0, lb0 = ub, lb
     margin = _widen(problem, ub, lb, g * change / (1 - g), intervals)
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,

@@ -343,6 +343,15 @@ def cmd_make(args) -> int:
         raise UsageError(f"--{next(iter(sizes))}: only for the 'random' domain")
     names = {"states": "S", "actions": "A", "successors": "K", "terminals": "terminals", "sources": "sources"}
     kw = {names[k]: v for k, v in sizes.items()}
+    grid = {k: getattr(args, k) for k in ("side", "spacing") if getattr(args, k) is not None}
+    if grid and args.domain != "grid":
+        raise UsageError(f"--{next(iter(grid))}: only for the 'grid' domain")
+    if "side" in grid:
+        kw["n"] = grid["side"]
+    if "spacing" in grid:
+        if grid["spacing"] > kw.get("n", 100):
+            raise UsageError(f"--spacing: {grid['spacing']} is larger than the grid's side {kw.get('n', 100)}")
+        kw["spacing"] = grid["spacing"]
     if args.gamma is not None:
         kw["gamma"] = args.gamma
     out = _check_out(args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz", args.force, ".npz")
@@ -533,6 +542,9 @@ def _add_make(sub) -> None:
     g.add_argument("--successors", type=_int_at_least(1), help="K, successors per state-action")
     g.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
     g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
+    g = p.add_argument_group("grid domain only")
+    g.add_argument("--side", type=_int_at_least(2), help="n: an n x n grid (n * n states)")
+    g.add_argument("--spacing", type=_int_at_least(2), help="reward cells every SPACING cells (default 16)")
     p.set_defaults(func=cmd_make)
 
 

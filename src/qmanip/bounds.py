@@ -436,6 +436,10 @@ def _warn_unsound(problem: Problem) -> None:
                   ApproximateBoundsWarning, stacklevel=3)
 
 
+#: Most M-Q-M sweeps of a coarse stage of ``stop="decisions"`` (see :func:`_staged_mqm`).
+STAGE_MQM_SWEEPS = 32
+
+
 def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unknown, progress, delta, t0) -> Bounds:
     """M-Q-M with the sources refined only while a pruning decision could change (see
     :func:`mqm_bounds`, ``stop="decisions"``)."""
@@ -447,9 +451,15 @@ def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unkno
         var = _variants(problem, problem.source_rewards, tol_s, 1_000_000,
                         _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), var, consume=True)
         ub0, lb0, margin0, sound = initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
-        ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, False, None, progress)
+        # a coarse stage only asks whether the decisions have settled, which needs M-Q-M's exact
+        # fixed point: a coarse start can take M-Q-M hundreds of sweeps (10^6-cell grid: 321),
+        # so a stage that does not get there within STAGE_MQM_SWEEPS goes to full precision
+        final = tol_s <= tol
+        ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol,
+                                             max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), False, None,
+                                             progress)
         rounding = _widen(problem, ub, lb, 0.0, None)
-        if tol_s <= tol:
+        if final:
             break
         # a finer start's ub is at most 2 (margin0 + rounding) below this one's and its lb at most
         # that above; M-Q-M is monotone and non-expansive, so G rises by at most 4 (margin0 + rounding)

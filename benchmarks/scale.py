@@ -160,10 +160,14 @@ def sweep_kernels(p, next_state, nch):
     return out
 
 
-def end_to_end(p):
-    """Each bound method with stop="decisions" and "tolerance": rows and the kept-set check."""
+def end_to_end(p, warm):
+    """Each bound method with stop="decisions" and "tolerance": rows and the kept-set check.
+    ``warm`` is a small problem of the same family (same dtypes): each method and stop runs
+    on it first, so no timed call pays for loading its compiled kernels."""
     rows = []
     for method in ("qm", "mqm"):
+        for stop in ("decisions", "tolerance"):
+            qm.compute_bounds(warm, method, stop=stop)
         res = {}
         for stop in ("decisions", "tolerance"):
             stage(f"{method}_bounds, stop={stop}, S = {p.S:,}")
@@ -282,7 +286,7 @@ def main():
 
     print("\nwhole qm_bounds / mqm_bounds calls, source value iterations included; 'same kept' compares "
           "the two stops pair by pair")
-    rows = end_to_end(p)
+    rows = end_to_end(p, domains.make("random", S=50, A=A, K=K, seed=1))
     ok, err = contains(p, rows)
     print(f"\n| method | stop | seconds | sweeps | margin | kept | pruned pairs | same kept | contains Q* "
           f"(+-{err:.1e}) |\n|---|---|---|---|---|---|---|---|---|")
@@ -304,7 +308,7 @@ def main():
     for n in sides:
         stage(f"grid n = {n}")
         g = domains.make("grid", n=n)
-        rows = end_to_end(g)
+        rows = end_to_end(g, domains.make("grid", n=100))
         for dec, full in zip(rows[0::2], rows[1::2]):
             print(f"| {g.S:,} | {dec['method']} | {dec['seconds']:.2f} | {full['seconds']:.2f} | "
                   f"{100 * dec['pruned']:.1f} | {'yes' if dec['same'] else 'no'} |")

@@ -8,7 +8,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip import domains
@@ -130,6 +130,17 @@ def test_reward_range_starts_bound_q_star_for_one_sign_rewards():
     u, l = qm.bounds.reward_range_start(p.target_reward[p.lite_model], p.gamma)
     assert u >= Q[~p.terminal].max() and l <= Q[~p.terminal].min()
     assert u == pytest.approx(-0.5)  # R_max / (1 - gamma) = -5 would sit below Q* = -0.95
+
+
+@given(st.integers(0, 2**31), st.sampled_from(["none", "some", "all"]))
+@settings(max_examples=50, deadline=None)
+def test_reward_range_start_where_equals_the_copied_entries(seed, mask):
+    rng = np.random.default_rng(seed)
+    r = rng.normal(size=(5, 3, 4)) * 10.0 ** rng.integers(-3, 4)
+    where = {"none": np.zeros(r.shape, bool), "all": np.ones(r.shape, bool),
+             "some": rng.random(r.shape) < 0.3}[mask]
+    g, high, low = float(rng.uniform(0.01, 0.99)), float(rng.uniform(0, 1)), float(-rng.uniform(0, 1))
+    assert qm.bounds.reward_range_start(r, g, high, low, where=where) == qm.bounds.reward_range_start(r[where], g, high, low)
 
 
 def test_practice_wide_start_with_negative_rewards_prunes_no_optimal_action():

@@ -92,7 +92,8 @@ def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, n
     return out[0], out[1]
 
 
-def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:
+def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
+                       where: np.ndarray | None = None) -> tuple[float, float]:
     """``(ub, lb)`` that bound every Q* whose per-step rewards lie in ``[min(rewards) + low,
     max(rewards) + high]``, with terminal states or without: ``ub = r_hi + gamma max(r_hi, 0) / (1 - gamma)``
     and ``lb = r_lo + gamma min(r_lo, 0) / (1 - gamma)``.
@@ -100,11 +101,20 @@ def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low
     With ``U`` the largest Q* of a non-terminal pair, ``Q* <= r_hi + gamma max(0, U)`` (a terminal
     successor is worth 0); for ``r_hi >= 0`` that gives ``U <= r_hi / (1 - gamma)``, for ``r_hi < 0``
     it gives ``U <= 0`` and so ``U <= r_hi`` (``R_max / (1 - gamma)`` would then be below Q*).
-    Empty ``rewards`` count as ``[0, 0]``.
+    Empty ``rewards`` count as ``[0, 0]``. ``where`` (bool, ``rewards``' shape) limits the range
+    to those entries without copying them out (``rewards[where]`` would copy a 10^6-state
+    problem's 648 MB target reward).
     """
     r = np.asarray(rewards, dtype=np.float64)
-    hi = (float(r.max()) if r.size else 0.0) + high
-    lo = (float(r.min()) if r.size else 0.0) + low
+    if where is None:
+        any_ = r.size > 0
+        hi = float(r.max()) if any_ else 0.0
+        lo = float(r.min()) if any_ else 0.0
+    else:
+        any_ = bool(where.any())
+        hi = float(r.max(where=where, initial=-np.inf)) if any_ else 0.0
+        lo = float(r.min(where=where, initial=np.inf)) if any_ else 0.0
+    hi, lo = hi + high, lo + low
     return hi + gamma * max(hi, 0.0) / (1 - gamma), lo + gamma * min(lo, 0.0) / (1 - gamma)
 
 
@@ -336,7 +346,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
     sound = True
     if start is None:
-        u, l = reward_range_start(problem.target_reward[lite], g, high, low)
+        u, l = reward_range_start(problem.target_reward, g, high, low, where=lite)
         ub0, lb0 = np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l)
     else:
         ub0, lb0 = _start(problem, start)
@@ -347,6 +357,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     while True:
         ub, lb, n, change, _ = _iterate(problem, lite, ub0, lb0, False, tol, min(step, max_sweeps - sweeps), False,
                                         intervals, progress)
+        del ub0, lb0  # the next stage starts from ub, lb: no third and fourth (S, A) table during the check
         sweeps += n
         if change <= tol or sweeps >= max_sweeps:
             break

@@ -143,7 +143,7 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     visits = est.counts.sum(axis=3).min(axis=0)
     unknown = ((visits < min_visits) | ~est.lite_model.any(axis=2)) & ~problem.terminal[:, None]
     high, low = noise_shifts(problem)
-    ub0[unknown], lb0[unknown] = reward_range_start(guess.target_reward[est.lite_model], problem.gamma, high, low)
+    ub0[unknown], lb0[unknown] = reward_range_start(guess.target_reward, problem.gamma, high, low, where=est.lite_model)
     b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
     b = replace(b, method="mqm-practice", sound=False)
     return b, prune(guess, b, delta, lite_model=est.lite_model)

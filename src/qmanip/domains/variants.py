@@ -30,6 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields, replace
 
 from ..problem import Problem
+from .._named import from_spec
 
 __all__ = ["Variant", "Task", "PAPER", "REFERENCE", "SWITCHES", "variant", "REFERENCE_GAMMA", "SINGLE_MDP"]
 
@@ -76,17 +77,7 @@ SINGLE_MDP = ("frozen-lake",)
 
 def variant(spec) -> Variant:
     """A :class:`Variant` from itself, ``"paper"``, ``"reference"`` or ``"paper+rewards+gamma"``."""
-    if isinstance(spec, Variant):
-        return spec
-    if not isinstance(spec, str) or not spec:
-        raise ValueError(f"variant: expected 'paper', 'reference' or 'paper+SWITCH...', got {spec!r}")
-    head, *switches = spec.split("+")
-    if head not in ("paper", "reference"):
-        raise ValueError(f"variant: expected 'paper' or 'reference' before any '+', got {head!r}")
-    out = PAPER if head == "paper" else REFERENCE
-    for s in switches:
-        out = out.with_switch(s)
-    return out
+    return from_spec(spec, Variant, PAPER, REFERENCE, "variant")
 
 
 @dataclass(frozen=True, eq=False)

@@ -30,6 +30,7 @@ field           ``paper``                               ``reference``
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from .._named import from_spec
 
 __all__ = ["Protocol", "PAPER", "REFERENCE", "SWITCHES", "protocol", "SQB_SCHEDULE", "RANDOM_TIES"]
 
@@ -88,14 +89,4 @@ REFERENCE = Protocol("reference", evaluation="sampled", train_cap=False, td_max=
 
 def protocol(spec) -> Protocol:
     """A :class:`Protocol` from itself, ``"paper"``, ``"reference"`` or ``"paper+evaluation+..."``."""
-    if isinstance(spec, Protocol):
-        return spec
-    if not isinstance(spec, str) or not spec:
-        raise ValueError(f"protocol: expected 'paper', 'reference' or 'paper+SWITCH...', got {spec!r}")
-    head, *switches = spec.split("+")
-    if head not in ("paper", "reference"):
-        raise ValueError(f"protocol: expected 'paper' or 'reference' before any '+', got {head!r}")
-    out = PAPER if head == "paper" else REFERENCE
-    for s in switches:
-        out = out.with_switch(s)
-    return out
+    return from_spec(spec, Protocol, PAPER, REFERENCE, "protocol")

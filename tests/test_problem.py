@@ -46,6 +46,25 @@ def test_indices_in_range(base):
     _bad(base, "next_state", ns.astype(float), r"next_state: dtype float64")
 
 
+@pytest.mark.parametrize("block", [1, 7, 1 << 22])
+def test_large_array_checks_scan_in_blocks_and_name_the_first_bad_entry(base, block, monkeypatch):
+    """The checks scan big arrays block by block (no temporary of the array's size); the
+    first bad entry named is the same whatever the block size, also when several are bad."""
+    import qmanip.problem as problem_module
+    monkeypatch.setattr(problem_module, "CHECK_BLOCK", block)
+    live = [int(s) for s in np.flatnonzero(~base.terminal)]
+    ns = np.array(base.next_state)
+    ns[live[-1], 2, 1], ns[live[0], 1, 0] = 9, -3
+    _bad(base, "next_state", ns, rf"next_state\[{live[0]}, 1, 0\]: -3 is out of range")
+    rew = np.array(base.source_rewards)
+    rew[1, live[0], 0, 1], rew[0, live[-1], 2, 0] = np.inf, np.nan
+    _bad(base, "source_rewards", rew, rf"source_rewards\[0, {live[-1]}, 2, 0\]: nan is not finite")
+    pr = np.array(base.prob)
+    pr[live[-1], 0] = [1.5, -0.5]
+    _bad(base, "prob", pr, rf"prob\[{live[-1]}, 0, 1\]: negative")
+    qm.Problem(**_fields(base))  # a valid problem passes at every block size
+
+
 def test_probabilities(base):
     live = int(np.flatnonzero(~base.terminal)[0])
     pr = np.array(base.prob)

@@ -85,11 +85,33 @@ def _array(value: Any, name: str, kinds: str, dtype, ndim: int) -> np.ndarray:
     return out
 
 
+#: Elements per block when a check scans a large array (the check's bool temporaries stay this small).
+CHECK_BLOCK = 1 << 22
+
+
+def _first_bad(arr: np.ndarray, bad) -> tuple[int, ...] | None:
+    """Index of the first entry (C order) where ``bad(block)`` is True, or None; scans a
+    C-contiguous array block by block, so no temporary of ``arr``'s size is made."""
+    if arr.size <= CHECK_BLOCK or not arr.flags.c_contiguous:
+        mask = bad(arr)
+        return tuple(int(i) for i in np.unravel_index(int(np.flatnonzero(mask.ravel())[0]), arr.shape)) \
+            if mask.any() else None
+    flat = arr.reshape(-1)
+    for start in range(0, flat.size, CHECK_BLOCK):
+        mask = bad(flat[start:start + CHECK_BLOCK])
+        if mask.any():
+            return tuple(int(i) for i in np.unravel_index(start + int(np.flatnonzero(mask)[0]), arr.shape))
+    return None
+
+
+def _at(index: tuple[int, ...]) -> str:
+    return "[" + ", ".join(str(i) for i in index) + "]"
+
+
 def _finite(arr: np.ndarray, name: str) -> None:
-    bad = ~np.isfinite(arr)
-    if bad.any():
-        where = _first(bad)
-        raise ProblemError(f"{name}{where}: {arr[np.unravel_index(np.flatnonzero(bad.ravel())[0], arr.shape)]} is not finite")
+    i = _first_bad(arr, lambda b: ~np.isfinite(b))
+    if i is not None:
+        raise ProblemError(f"{name}{_at(i)}: {arr[i]} is not finite")
 
 
 def _scalar(value: Any, name: str) -> Any:
@@ -196,13 +218,13 @@ class Problem:
         if init.shape != (S,):
             raise ProblemError(f"initial: expected shape ({S},), got {init.shape}")
 
-        bad = (ns < 0) | (ns >= S)
-        if bad.any():
-            i = np.unravel_index(int(np.flatnonzero(bad.ravel())[0]), bad.shape)
-            raise ProblemError(f"next_state{_first(bad)}: {ns[i]} is out of range 0..{S - 1}")
+        i = _first_bad(ns, lambda b: (b < 0) | (b >= S))
+        if i is not None:
+            raise ProblemError(f"next_state{_at(i)}: {ns[i]} is out of range 0..{S - 1}")
         _finite(prob, "prob")
-        if (prob < 0).any():
-            raise ProblemError(f"prob{_first(prob < 0)}: negative probability")
+        i = _first_bad(prob, lambda b: b < 0)
+        if i is not None:
+            raise ProblemError(f"prob{_at(i)}: negative probability")
         sums = prob.sum(axis=2)
         off = (np.abs(sums - 1.0) > ROW_SUM_TOL) & ~term[:, None]
         if off.any():

@@ -151,8 +151,15 @@ def test_ctrl_c_stops_a_run_at_once_and_keeps_what_finished(tmp_path):
     import signal
     import time
 
+    def deliverable():  # in the child, before exec: a SIGINT mask or SIG_IGN left by this test
+        # process (threads that block signals while they spawn) would be inherited across exec
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    here = (signal.pthread_sigmask(signal.SIG_BLOCK, []), signal.getsignal(signal.SIGINT))
     proc = subprocess.Popen([sys.executable, "-m", "qmanip.cli", "reproduce", "gridworlds", "--out",
-                             str(tmp_path / "s"), "--no-progress"], stderr=subprocess.PIPE, text=True)
+                             str(tmp_path / "s"), "--no-progress"], stderr=subprocess.PIPE, text=True,
+                            preexec_fn=deliverable)
     units = tmp_path / "s" / "units" / "learn"
     deadline = time.time() + 120
     while time.time() < deadline and not (units.exists() and list(units.glob("*.parquet"))):
@@ -160,7 +167,7 @@ def test_ctrl_c_stops_a_run_at_once_and_keeps_what_finished(tmp_path):
     t = time.time()
     proc.send_signal(signal.SIGINT)
     err = proc.communicate(timeout=30)[1]
-    assert proc.returncode == 130 and time.time() - t < 5, err
+    assert proc.returncode == 130 and time.time() - t < 5, (here, err)
     assert "finished result is kept" in err and "Traceback" not in err
     assert list(units.glob("*.parquet"))
 

@@ -250,6 +250,19 @@ def _check(tol, max_sweeps):
 #: Fewest Q-M sweeps between two checks of whether the pruning decisions have settled (:func:`_room`).
 SETTLE_EVERY = 8
 
+#: Fewest slots (``S * A * K``) for which ``stop="decisions"`` checks the decisions at all: below
+#: it a sweep costs microseconds and a check more than the sweeps it can save (the paper's
+#: domains: 0.09 against 0.17 ms for Q-M, 0.5 against 0.9 ms for M-Q-M), so the iteration runs
+#: to ``tol`` exactly as with ``stop="tolerance"``.
+SETTLE_MIN_SLOTS = 1 << 16
+
+
+def _settles(problem: Problem, stop: str) -> bool:
+    """Whether ``stop`` asks for the decisions check and the problem is large enough for it."""
+    if stop not in ("decisions", "tolerance"):
+        raise ValueError(f"stop: expected 'decisions' or 'tolerance', got {stop!r}")
+    return stop == "decisions" and problem.next_state.size >= SETTLE_MIN_SLOTS
+
 
 def _room(problem: Problem, ub: np.ndarray, lb: np.ndarray, slack: float, delta: float,
           meet_tol: float) -> float | None:
@@ -334,12 +347,12 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     pair is then either pruned by the widened bounds or has ``max lb - ub + 2m <= delta``, so
     the fixed point, and any run to a finer ``tol``, keeps it too (the kept set is never larger
     than ``stop="tolerance"``'s, which iterates until the change is ``<= tol``). A state whose
-    bounds meet (exact ties, zero-shot) never settles early.
+    bounds meet (exact ties, zero-shot) never settles early. Problems of fewer than
+    :data:`SETTLE_MIN_SLOTS` slots iterate to ``tol`` either way.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
-    if stop not in ("decisions", "tolerance"):
-        raise ValueError(f"stop: expected 'decisions' or 'tolerance', got {stop!r}")
+    settle = _settles(problem, stop)
     lite = _lite(problem, lite_model, allow_unknown)
     g = problem.gamma
     high, low = noise_shifts(problem)
@@ -351,7 +364,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     else:
         ub0, lb0 = _start(problem, start)
         sound = not unknown  # a pair without successors keeps the user's start: not checked
-    step = SETTLE_EVERY if stop == "decisions" else max_sweeps
+    step = SETTLE_EVERY if settle else max_sweeps
     sweeps = 0
     last_ratio = None
     while True:
@@ -409,13 +422,12 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     non-expansive, and a stage counts only when M-Q-M has reached an exact fixed point), so a
     pair kept with room ``2D`` is kept at full precision too. The kept set is never larger than
     ``stop="tolerance"``'s; a state whose bounds meet (ties, zero-shot) never settles early.
+    Problems of fewer than :data:`SETTLE_MIN_SLOTS` slots iterate to ``tol`` either way.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = _check(tol, max_sweeps)
-    if stop not in ("decisions", "tolerance"):
-        raise ValueError(f"stop: expected 'decisions' or 'tolerance', got {stop!r}")
     base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
-    if (stop == "decisions" and start is None and variants is None and intervals is None and not trace
+    if (_settles(problem, stop) and start is None and variants is None and intervals is None and not trace
             and isinstance(base, Linear)):
         return _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unknown, progress, delta, t0)
     if intervals is not None:

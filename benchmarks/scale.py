@@ -286,7 +286,7 @@ def main():
 
     print("\nwhole qm_bounds / mqm_bounds calls, source value iterations included; 'same kept' compares "
           "the two stops pair by pair")
-    rows = end_to_end(p, domains.make("random", S=50, A=A, K=K, seed=1))
+    rows = end_to_end(p, domains.make("random", S=1000, A=A, K=K, seed=1))  # >= SETTLE_MIN_SLOTS: the settling path warms too
     ok, err = contains(p, rows)
     print(f"\n| method | stop | seconds | sweeps | margin | kept | pruned pairs | same kept | contains Q* "
           f"(+-{err:.1e}) |\n|---|---|---|---|---|---|---|---|---|")

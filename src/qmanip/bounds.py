@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from .problem import Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts",
-           "reward_range_start", "METHODS"]
+           "reward_range", "range_start", "reward_range_start", "METHODS"]
 
 #: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
 METHODS = BOUND_METHODS
@@ -92,30 +92,38 @@ def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, n
     return out[0], out[1]
 
 
-def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
-                       where: np.ndarray | None = None) -> tuple[float, float]:
-    """``(ub, lb)`` that bound every Q* whose per-step rewards lie in ``[min(rewards) + low,
-    max(rewards) + high]``, with terminal states or without: ``ub = r_hi + gamma max(r_hi, 0) / (1 - gamma)``
-    and ``lb = r_lo + gamma min(r_lo, 0) / (1 - gamma)``.
+def reward_range(rewards: np.ndarray, where: np.ndarray | None = None) -> tuple[float, float]:
+    """``(min, max)`` of ``rewards`` (of the entries where ``where`` is True, read in place:
+    ``rewards[where]`` would copy a 10^6-state problem's 648 MB target reward); ``(inf, -inf)``
+    when there are none."""
+    r = np.asarray(rewards, dtype=np.float64)
+    if r.size == 0 or (where is not None and not where.any()):
+        return np.inf, -np.inf
+    w = True if where is None else where
+    return float(r.min(where=w, initial=np.inf)), float(r.max(where=w, initial=-np.inf))
+
+
+def range_start(r_lo: float, r_hi: float, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:
+    """``(ub, lb)`` that bound every Q* whose per-step rewards lie in ``[r_lo + low, r_hi + high]``,
+    with terminal states or without: ``ub = r_hi + gamma max(r_hi, 0) / (1 - gamma)`` and
+    ``lb = r_lo + gamma min(r_lo, 0) / (1 - gamma)`` (``high``, ``low`` added first).
 
     With ``U`` the largest Q* of a non-terminal pair, ``Q* <= r_hi + gamma max(0, U)`` (a terminal
     successor is worth 0); for ``r_hi >= 0`` that gives ``U <= r_hi / (1 - gamma)``, for ``r_hi < 0``
     it gives ``U <= 0`` and so ``U <= r_hi`` (``R_max / (1 - gamma)`` would then be below Q*).
-    Empty ``rewards`` count as ``[0, 0]``. ``where`` (bool, ``rewards``' shape) limits the range
-    to those entries without copying them out (``rewards[where]`` would copy a 10^6-state
-    problem's 648 MB target reward).
     """
-    r = np.asarray(rewards, dtype=np.float64)
-    if where is None:
-        any_ = r.size > 0
-        hi = float(r.max()) if any_ else 0.0
-        lo = float(r.min()) if any_ else 0.0
-    else:
-        any_ = bool(where.any())
-        hi = float(r.max(where=where, initial=-np.inf)) if any_ else 0.0
-        lo = float(r.min(where=where, initial=np.inf)) if any_ else 0.0
-    hi, lo = hi + high, lo + low
+    hi, lo = r_hi + high, r_lo + low
     return hi + gamma * max(hi, 0.0) / (1 - gamma), lo + gamma * min(lo, 0.0) / (1 - gamma)
+
+
+def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
+                       where: np.ndarray | None = None) -> tuple[float, float]:
+    """:func:`range_start` over the range of ``rewards`` (:func:`reward_range`, ``where`` as
+    there); no rewards count as ``[0, 0]``."""
+    lo, hi = reward_range(rewards, where)
+    if lo > hi:
+        lo = hi = 0.0
+    return range_start(lo, hi, gamma, high, low)
 
 
 def noise_shifts(problem: Problem) -> tuple[float, float]:
@@ -443,20 +451,27 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                                                   progress=progress)
         if not sound:
             _warn_unsound(problem)
-    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals,
-                                          progress)
-    rounding = _widen(problem, ub, lb, 0.0, intervals)
-    out = Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
-                 margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0)
+    out, tr = _mqm_from(problem, lite, ub0, lb0, margin0, sound, tol, max_sweeps, trace, intervals, progress, t0)
     return (out, tr) if trace else out
 
 
-def _warn_unsound(problem: Problem) -> None:
+def _mqm_from(problem, lite, ub0, lb0, margin0, sound, tol, max_sweeps, trace, intervals, progress, t0):
+    """``(Bounds, trace)``: M-Q-M iterated from ``(ub0, lb0)``, whose own error is ``margin0``,
+    widened by the rounding allowance."""
+    ub, lb, sweeps, change, tr = _iterate(problem, lite, ub0, lb0, True, tol, max_sweeps, trace, intervals,
+                                          progress)
+    rounding = _widen(problem, ub, lb, 0.0, intervals)
+    return Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
+                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0), tr
+
+
+def _warn_unsound(problem: Problem, stacklevel: int = 3) -> None:
+    """Warn that M-Q-M's start is not proven (``stacklevel`` 3: the caller of ``mqm_bounds``)."""
     why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
            if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
            else "the episode noise horizon does not bound the infinite-horizon Q*")
     warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
-                  ApproximateBoundsWarning, stacklevel=3)
+                  ApproximateBoundsWarning, stacklevel=stacklevel)
 
 
 #: Most M-Q-M sweeps of a coarse stage of ``stop="decisions"`` (see :func:`_staged_mqm`).
@@ -478,23 +493,20 @@ def _staged_mqm(problem, tol, max_sweeps, noise_horizon, lite_model, allow_unkno
         # fixed point: a coarse start can take M-Q-M hundreds of sweeps (10^6-cell grid: 321),
         # so a stage that does not get there within STAGE_MQM_SWEEPS goes to full precision
         final = tol_s <= tol
-        ub, lb, sweeps, change, _ = _iterate(problem, lite, ub0, lb0, True, tol,
-                                             max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), False, None,
-                                             progress)
-        rounding = _widen(problem, ub, lb, 0.0, None)
+        b, _ = _mqm_from(problem, lite, ub0, lb0, margin0, sound, tol,
+                         max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), False, None, progress, t0)
         if final:
             break
-        # a finer start's ub is at most 2 (margin0 + rounding) below this one's and its lb at most
-        # that above; M-Q-M is monotone and non-expansive, so G rises by at most 4 (margin0 + rounding)
-        slack = 4 * (margin0 + rounding)
-        room = _room(problem, ub, lb, slack, delta, 2 * slack) if change == 0.0 else 0.0
+        # a finer start's ub is at most 2 b.margin below this one's and its lb at most that above;
+        # M-Q-M is monotone and non-expansive, so G rises by at most 4 b.margin
+        slack = 4 * b.margin
+        room = _room(problem, b.ub, b.lb, slack, delta, 2 * slack) if b.residual == 0.0 else 0.0
         if room is None:
             break
         tol_s = _next_source_tol(tol_s, slack, room, tol)
     if not sound:
-        _warn_unsound(problem)
-    return Bounds(ub=ub, lb=lb, method="mqm", iterations=sweeps, residual=change, margin=float(margin0 + rounding),
-                  sound=sound, seconds=time.perf_counter() - t0)
+        _warn_unsound(problem, stacklevel=4)
+    return replace(b, seconds=time.perf_counter() - t0)
 
 
 def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:

@@ -186,6 +186,8 @@ class _numba_without_blas:
 
 
 def cmd_solve(args) -> int:
+    import time
+
     import numpy as np
 
     from .problem import Problem
@@ -193,8 +195,6 @@ def cmd_solve(args) -> int:
 
     if args.out:
         _check_out(args.out, args.force, ".npz")
-    import time
-
     problem = Problem.load(args.problem)
     load = _load_kernels(lambda p: (value_iteration(p, tol=args.tol), source_variants(p, tol=args.tol)), problem)
     t0 = time.perf_counter()
@@ -239,22 +239,20 @@ def cmd_bounds(args) -> int:
     if args.out:
         _check_out(args.out, args.force, ".npz")
     problem = Problem.load(args.problem)
-    kw = {}
-    if args.method in ("iqm", "imqm"):
+    interval = args.method in ("iqm", "imqm")
+    if args.width is not None and not interval:
+        raise UsageError("--width: only for the interval methods iqm and imqm")
+    width = 0.05 if args.width is None else args.width
+
+    def intervals_of(p):  # the interval model the method needs (none for qm, mqm)
+        if not interval:
+            return {}
         from .intervals import IntervalModel
 
-        kw["intervals"] = IntervalModel.widened(problem, 0.05 if args.width is None else args.width)
-    elif args.width is not None:
-        raise UsageError("--width: only for the interval methods iqm and imqm")
-
-    def run(p):
-        extra = {}
-        if "intervals" in kw:
-            from .intervals import IntervalModel
-
-            extra["intervals"] = IntervalModel.widened(p, args.width or 0.05)
-        prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop, delta=args.delta, **extra))
-    load = _load_kernels(run, problem)
+        return {"intervals": IntervalModel.widened(p, width)}
+    kw = intervals_of(problem)
+    load = _load_kernels(lambda p: prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop,
+                                                           delta=args.delta, **intervals_of(p))), problem)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
         with _bar(args, problem) as bar:

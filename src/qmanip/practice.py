@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
-from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, reward_range_start
+from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, range_start, reward_range, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform
 from .problem import Problem
 from .pruning import Pruning, prune
@@ -152,8 +152,8 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
 def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:
     """The reward-range start (:func:`~qmanip.bounds.reward_range_start`) over the rewards the
     intervals can reach, unseen transitions' ``[r_lo, r_hi]`` included."""
-    r = problem.target_reward[iv.hi > 0]
+    lo, hi = reward_range(problem.target_reward, where=iv.hi > 0)
     high, low = noise_shifts(problem)
-    u, l = reward_range_start(np.concatenate([r, [iv.r_lo, iv.r_hi]]), problem.gamma, high, low)
+    u, l = range_start(min(lo, iv.r_lo), max(hi, iv.r_hi), problem.gamma, high, low)
     shape = (problem.S, problem.A)
     return np.full(shape, u), np.full(shape, l)

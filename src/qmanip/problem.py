@@ -63,8 +63,7 @@ _FIELDS = (
 
 def _first(mask: np.ndarray) -> str:
     """Index of the first True entry of ``mask``, formatted as ``[i, j, ...]``."""
-    idx = np.unravel_index(int(np.flatnonzero(mask.ravel())[0]), mask.shape)
-    return "[" + ", ".join(str(int(i)) for i in idx) + "]"
+    return _at(_first_bad(mask, lambda b: b))
 
 
 def _array(value: Any, name: str, kinds: str, dtype, ndim: int) -> np.ndarray:
@@ -90,17 +89,18 @@ CHECK_BLOCK = 1 << 22
 
 
 def _first_bad(arr: np.ndarray, bad) -> tuple[int, ...] | None:
-    """Index of the first entry (C order) where ``bad(block)`` is True, or None; scans a
-    C-contiguous array block by block, so no temporary of ``arr``'s size is made."""
-    if arr.size <= CHECK_BLOCK or not arr.flags.c_contiguous:
-        mask = bad(arr)
-        return tuple(int(i) for i in np.unravel_index(int(np.flatnonzero(mask.ravel())[0]), arr.shape)) \
-            if mask.any() else None
-    flat = arr.reshape(-1)
-    for start in range(0, flat.size, CHECK_BLOCK):
-        mask = bad(flat[start:start + CHECK_BLOCK])
-        if mask.any():
-            return tuple(int(i) for i in np.unravel_index(start + int(np.flatnonzero(mask)[0]), arr.shape))
+    """Index of the first entry (C order) where ``bad(block)`` is True, or None. A C-contiguous
+    array is scanned in blocks of :data:`CHECK_BLOCK` entries, so no temporary of ``arr``'s size
+    is made; another is checked whole."""
+    if arr.flags.c_contiguous:
+        flat = arr.reshape(-1)
+        blocks = ((i, flat[i:i + CHECK_BLOCK]) for i in range(0, flat.size, CHECK_BLOCK))
+    else:
+        blocks = ((0, arr),)
+    for start, block in blocks:
+        hits = np.flatnonzero(bad(block))
+        if hits.size:
+            return tuple(int(i) for i in np.unravel_index(start + int(hits[0]), arr.shape))
     return None
 
 

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import _kernels
 from .bounds import Bounds, greedy_bounds_meet
 from .problem import Problem
 

@@ -158,8 +158,9 @@ def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TO
 
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
               start: "Variants | None" = None, consume: bool = False) -> "Variants":
-    """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by one fused iteration
-    (continued from ``start``'s tables when given), with proven errors. ``consume=True``
+    """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by value iteration, one
+    reward after the other, each pass computing Q*_R and Q*_{-R} together (continued from
+    ``start``'s tables when given), with proven errors. ``consume=True``
     continues in ``start``'s own table when it has one (``start`` is then overwritten)."""
     S, A, K = problem.next_state.shape
     m = _kernels.source_model(problem.next_state, problem.prob, rewards, problem.terminal)
@@ -184,10 +185,10 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
 
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
                     progress=None, start: "Variants | None" = None) -> Variants:
-    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward, by one
-    value iteration of all ``2n`` of them together (the slot arrays and each successor's values
-    are read once per sweep for all). ``start``: an earlier result to continue from (to a finer
-    ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
+    """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward: one
+    source after the other, Q*_i and Q^mu_i in one pass (the slot arrays are read once a sweep
+    for both; see :func:`qmanip._kernels.pm_iterate`). ``start``: an earlier result to continue
+    from (to a finer ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
     tol = _check_tol(tol)
     var = _variants(problem, problem.source_rewards, tol, 1_000_000,
                     _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), start)

@@ -7,29 +7,26 @@ copy bandwidth and the gather-only kernel measured in the same run.
 
 1. Copy bandwidth: a 2-thread numba copy and numpy's copy of a 1 GiB float64 array
    (bytes read + bytes written per second; the faster of the two is the reference).
-2. ``domains.make("random", S, A=9, K=9)``: one sweep of value iteration, of Q-M and of
-   M-Q-M (marginal time per sweep, medians over repeats). The bytes a sweep must move are counted
-   from the arrays it streams: per slot the successor index, the probability (VI) or the
-   reachability flag (Q-M / M-Q-M) and the reward; per state-action the values read and
-   written; per state the (gamma-scaled) values read and written. Achieved GB/s is that
-   count over the sweep time, reported as a fraction of the copy bandwidth.
-3. Where the M-Q-M sweep's time goes: the same compiled sweep on the same arrays with every
-   successor index replaced by the state itself (the same bytes streamed, no random access:
-   the streaming ceiling), with successors drawn within +-1,000 states (a grid-like, local
-   problem), and a kernel that does nothing but the sweep's random loads of ``V(s')``.
-4. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP):
-   the loop time at two budgets, the difference over the extra steps, so the two exact
-   finite-horizon evaluations of the greedy policy per seed (at the first and last step; 100
-   sweeps each) do not count as learning time.
-5. Peak resident memory of the process (``resource.getrusage``).
-6. ``qm_bounds`` and ``mqm_bounds`` end to end (source value iterations included) with the
-   default ``stop="decisions"`` and with ``stop="tolerance"`` (iterate to ``tol``, the
-   defaults before this release): seconds, sweeps, kept sets compared pair by pair, and the
-   bounds checked against Q* from value iteration (to its own proven error).
-7. The scalable gridworld (``domains.make("grid", n=...)``: Dollar-Euro's rules on an n x n
+2. ``domains.make("random", S, A=9, K=9)`` and a kernel that does nothing but a sweep's random
+   loads of ``V(s')`` (the gather-only floor).
+3. One sweep of value iteration, Q-M, M-Q-M, interval M-Q-M and the sources' value iteration
+   (marginal time per sweep, medians over repeats) on the problem's uniform successors, against
+   the gather-only floor, and on successors drawn within +-1,000 states (a grid-like, local
+   family), against the copy bandwidth. The bytes a sweep must move are counted from the arrays
+   it streams: per slot the successor index, the probability or reachability flag and the
+   reward; per state-action the values read and written; per state the values read and written.
+4. ``qm_bounds`` and ``mqm_bounds`` end to end (source value iterations included) with the
+   default ``stop="decisions"`` and with ``stop="tolerance"`` (iterate to ``tol``): seconds,
+   sweeps, kept sets compared pair by pair, and the bounds checked against Q* from value
+   iteration (to its own proven error). Each runs first on a small problem of the same family.
+5. The scalable gridworld (``domains.make("grid", n=...)``: Dollar-Euro's rules on an n x n
    grid, two sources, linear target) at 10^4, 10^5 and 10^6 cells: time and pruned fraction.
-8. Peak memory of ``Problem.load`` + bounds at S in a fresh child process, against the
-   Problem's array bytes.
+6. Peak memory (``VmHWM``) of ``Problem.load`` + bounds at S in a fresh child process, against
+   the Problem's array bytes.
+7. The batched learning loop's steps per second at S = 10^4 and S (4 seeds sharing the MDP):
+   the loop time at two budgets, the difference over the extra steps, so the two exact
+   finite-horizon evaluations of the greedy policy per seed do not count as learning time;
+   then this process's peak resident memory (``resource.getrusage``).
 """
 
 from __future__ import annotations

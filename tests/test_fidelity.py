@@ -33,11 +33,13 @@ def test_dollar_euro_reference_has_two_problems():
     # the learner is paid on entering: 1.2 at (4, 4), -0.0001 in an ordinary cell
     assert lr.target_reward[31, down, _slot(lr, 31, down, 40)] == pytest.approx(1.2)
     assert lr.target_reward[20, right, _slot(lr, 20, right, 21)] == pytest.approx(-1e-4)
-    # the bounds' sources pay only on the seven intended moves into the terminals
-    paying = np.argwhere(np.abs(p.source_rewards).sum(axis=0) > 0)
-    assert len(paying) == 7
+    # the bounds' sources pay the living reward except on the seven intended moves into the
+    # terminals and one slip into (4, 4), as the authors' data file (with their code's overrides)
+    paying = np.argwhere((p.source_rewards != -1e-4).any(axis=0) & p.lite_model)
+    assert len(paying) == 8
     np.testing.assert_allclose(p.source_rewards[:, 1, left, _slot(p, 1, left, 0)], [1, 0])
     np.testing.assert_allclose(p.source_rewards[:, L.state(4, 5), left, _slot(p, 41, left, 40)], [0.6, 0.6])
+    np.testing.assert_allclose(p.source_rewards[:, L.state(3, 4), left, _slot(p, 31, left, 40)], [0.65, 0.65])
     np.testing.assert_array_equal(p.next_state, lr.next_state)
     np.testing.assert_array_equal(p.prob, lr.prob)
     # an SBF draw keeps the two problems on the same dynamics
@@ -119,7 +121,13 @@ def test_fidelity_labels_and_errors():
         fidelity("paper+colour")
     with pytest.raises(ValueError, match="protocol.td_max"):
         protocol("paper").__class__(td_max="some")
-    assert REFERENCE.random_ties("dollar-euro") and not REFERENCE.random_ties("race-track")
+    # the authors' ties: their M-Q-M learner at random everywhere, the baselines by lowest index but
+    # in Dollar-Euro's training
+    assert REFERENCE.random_ties("race-track", masked=True) == (True, True)
+    assert REFERENCE.random_ties("race-track", masked=False) == (False, False)
+    assert REFERENCE.random_ties("dollar-euro", masked=False) == (True, False)
+    assert protocol("paper").random_ties("dollar-euro", masked=True) == (False, False)
+    assert protocol("paper+ties").ties == "reference" and protocol("paper+terminal").terminal == "initial"
     with pytest.raises(ValueError, match="combination"):
         domains.task("dollar-euro", variant="reference", combination={"kind": "linear", "weights": [1, -1]})
 
@@ -260,3 +268,74 @@ def test_cli_learn_reference_json_and_curves(tmp_path, capsys):
     assert {"seed", "step", "return", "score"} <= set(df.columns)
     assert main(args) == 2 and "exists" in capsys.readouterr().err
     assert main(args + ["--force", "--departure", "gamma"]) == 0
+
+
+def _stored_run_dynamics_rows():
+    """Rows of the authors' stored Dollar-Euro runs, as reference-code.md gives them: interior
+    0.84585 / 0.051383, a corner moving in 0.772563 / 0.180505 / 0.046931, off 0.884956 / 0.057522."""
+    return {(2, 4, 0): {(1, 4): 0.84585, (3, 4): 0.051383, (2, 3): 0.051383, (2, 5): 0.051383},
+            (0, 0 + 4, 0): {(0, 4): 0.84585, (1, 4): 0.051383, (0, 3): 0.051383, (0, 5): 0.051383},
+            (4, 8, 0): {(3, 8): 0.772563, (4, 8): 0.180505, (4, 7): 0.046931},
+            (4, 8, 1): {(4, 8): 0.884956, (3, 8): 0.057522, (4, 7): 0.057522}}
+
+
+def test_dollar_euro_reference_dynamics_are_the_stored_runs_base():
+    base = domains.make("dollar-euro", variant="paper+dynamics")
+    T = dense(base)
+    L = domains.layout("dollar-euro")
+    for (r, c, a), row in _stored_run_dynamics_rows().items():
+        s = L.state(r, c)
+        got = {tuple(int(x) for x in L.cell(j)): T[s, a, j] for j in np.flatnonzero(T[s, a] > 0)}
+        assert got.keys() == row.keys()
+        for cell, p in row.items():
+            assert got[cell] == pytest.approx(p, abs=1e-6)
+    assert np.allclose(T[~base.terminal].sum(axis=2), 1.0)
+    # the text's base is untouched
+    paper = dense(domains.make("dollar-euro"))
+    assert paper[L.state(2, 4), 0, L.state(1, 4)] == pytest.approx(0.7)
+
+
+def _chain(q_init_terminal_reward=1.0):
+    """State 0 moves into the terminal state 1 with reward 1 (one action)."""
+    nxt = np.array([[[1]], [[1]]])
+    rew = np.zeros((1, 2, 1, 1))
+    rew[0, 0, 0, 0] = q_init_terminal_reward
+    return qm.Problem(nxt, np.ones((2, 1, 1)), rew, np.array([False, True]), np.array([1.0, 0.0]), 0.8, max_steps=5)
+
+
+def test_terminal_rows_keep_their_start_value_under_the_authors_protocol():
+    p = _chain()
+    zero = qm.learn(p, "ql", seeds=1, steps=400, q_init=-0.5)
+    kept = qm.learn(p, "ql", seeds=1, steps=400, q_init=-0.5, protocol="paper+terminal")
+    assert zero.q[0, 0, 0] == pytest.approx(1.0, abs=1e-9)
+    assert kept.q[0, 0, 0] == pytest.approx(1.0 + 0.8 * -0.5, abs=1e-9)  # bootstraps on the untouched -0.5
+    assert kept.q[0, 1, 0] == -0.5
+
+
+def _flat_problem():
+    """From the start, both actions reach the goal (reward 1) or a pit (0), both terminal: action 0
+    with probability 0.1, action 1 with 0.9. Q-M sees only the support, so it keeps both."""
+    nxt = np.array([[[1, 2], [1, 2]], [[1, 1], [1, 1]], [[2, 2], [2, 2]]])
+    prob = np.array([[[0.1, 0.9], [0.9, 0.1]], [[1, 0], [1, 0]], [[1, 0], [1, 0]]])
+    rew = np.zeros((1, 3, 2, 2))
+    rew[0, 0, :, 0] = 1.0
+    return qm.Problem(nxt, prob, rew, np.array([False, True, True]), np.array([1.0, 0, 0]), 0.9, max_steps=3)
+
+
+def _at_start(p, method, protocol):
+    """The first evaluation (step 0: Q flat at 0, every action tied)."""
+    return qm.learn(p, method, seeds=1, steps=1, eval_every=1, protocol=protocol).returns[0, 0]
+
+
+def test_exact_evaluation_with_random_ties_is_the_uniform_tie_policy():
+    p = _flat_problem()
+    assert qm.prune(p, qm.qm_bounds(p)).keep[0].all()
+    assert _at_start(p, "qm", "paper") == pytest.approx(0.1)            # lowest index: action 0
+    assert _at_start(p, "qm", "paper+ties") == pytest.approx(0.5)       # the authors' M-Q-M: both, half each
+    assert _at_start(p, "ql", "paper+ties") == pytest.approx(0.1)       # their baselines: lowest index
+
+
+def test_sampled_evaluation_with_random_ties_averages_the_tied_actions():
+    p = _flat_problem()
+    assert 0.3 < _at_start(p, "qm", "paper+evaluation+ties") < 0.7     # 30 episodes, each action half the time
+    assert _at_start(p, "ql", "paper+evaluation+ties") < 0.3

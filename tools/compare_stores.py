@@ -1,7 +1,12 @@
 """Compare two qmanip result stores unit by unit, timing columns aside:
-python tools/compare_stores.py A B  (exit status 1 if they differ)."""
+python tools/compare_stores.py A B  (exit status 1 if a unit both hold differs).
+
+Prints, per kind: the units both stores hold and how many of them are equal, the units only one
+holds, and the differing units counted by (fidelity, domain, method), so that a change meant to
+touch one variant can be checked to touch nothing else."""
 
 import sys
+from collections import Counter
 
 import numpy as np
 import pandas as pd
@@ -25,18 +30,29 @@ def tables(root):
     return out
 
 
+def _by_unit(df):
+    return {u: g.reset_index(drop=True) for u, g in df.groupby("unit", sort=True)} if len(df) else {}
+
+
 def main(a, b) -> int:
     ta, tb = tables(a), tables(b)
     bad = 0
     for kind in sorted(set(ta) | set(tb)):
-        x, y = ta.get(kind, pd.DataFrame()), tb.get(kind, pd.DataFrame())
-        units = (x["unit"].nunique() if len(x) else 0, y["unit"].nunique() if len(y) else 0)
-        try:
-            pd.testing.assert_frame_equal(x, y, check_exact=True)
-            print(f"{kind}: {units[0]} units in A, {units[1]} in B: equal")
-        except AssertionError as e:
-            bad += 1
-            print(f"{kind}: {units[0]} units in A, {units[1]} in B: DIFFER ({str(e)[:300]})")
+        x, y = _by_unit(ta.get(kind, pd.DataFrame())), _by_unit(tb.get(kind, pd.DataFrame()))
+        both = sorted(set(x) & set(y))
+        differ = []
+        for u in both:
+            try:
+                pd.testing.assert_frame_equal(x[u], y[u], check_exact=True)
+            except AssertionError:
+                differ.append(u)
+        bad += bool(differ)
+        print(f"{kind}: {len(both)} units in both, {len(both) - len(differ)} equal, {len(differ)} differ; "
+              f"{len(set(x) - set(y))} only in A, {len(set(y) - set(x))} only in B")
+        if differ:
+            rows = pd.concat([x[u].iloc[:1] for u in differ])
+            for (fid, dom, m), n in sorted(Counter(zip(rows.fidelity, rows.domain, rows.method)).items()):
+                print(f"  differ: {n} units of fidelity {fid}, {dom}, {m}")
     return 1 if bad else 0
 
 

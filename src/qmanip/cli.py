@@ -185,17 +185,63 @@ class _numba_without_blas:
         return False
 
 
+def _is_domain(target: str) -> bool:
+    from . import domains
+
+    return target in domains.names()
+
+
+def _domain_flags(args) -> list[str]:
+    """The domain options given on the command line (they need a built-in domain, not a file)."""
+    given = [("--sbf", args.sbf is not None), ("--seed", args.seed != 0), ("--variant", args.variant != "paper"),
+             ("--published", args.published is not None)]
+    return [flag for flag, on in given if on]
+
+
+def _task(args):
+    """The :class:`~qmanip.domains.Task` a solve or bounds command works on: a Problem file as it is,
+    or a built-in domain built from --sbf, --seed and --variant (or read with --published)."""
+    from . import domains
+    from .problem import Problem
+
+    if _is_domain(args.problem):
+        if args.published is not None:
+            if args.sbf is None:
+                raise UsageError(f"--sbf: the authors' runs are stored per SBF "
+                                 f"({', '.join(map(str, domains.authors.DOMAINS.get(args.problem, ('?',))[1]))}); "
+                                 f"give one")
+            return domains.published(args.published, args.problem, args.seed, args.sbf)
+        return domains.task(args.problem, sbf=args.sbf, seed=args.seed, variant=args.variant)
+    flags = _domain_flags(args)
+    if flags:
+        raise UsageError(f"{flags[0]}: only for a built-in domain ('qmanip domains'); {args.problem} is used as it is")
+    if not args.problem.endswith(".npz") and not Path(args.problem).exists():
+        raise UsageError(f"PROBLEM: {args.problem!r} is neither a built-in domain ('qmanip domains') nor a file")
+    p = Problem.load(args.problem)
+    return domains.Task(p, p, domains.PAPER)
+
+
+def _print_task_note(task) -> None:
+    """Say on stderr where a built-in task's problem came from, and when the learner meets another."""
+    if task.note:
+        print(f"qmanip: note: {task.note}", file=sys.stderr)
+    if not task.consistent:
+        print(f"qmanip: note: the learner of this variant meets another problem ({task.describe()}); these are the "
+              f"bounds' problem's numbers", file=sys.stderr)
+
+
 def cmd_solve(args) -> int:
     import time
 
     import numpy as np
 
-    from .problem import Problem
     from .solve import source_variants, value_iteration
 
     if args.out:
         _check_out(args.out, args.force, ".npz")
-    problem = Problem.load(args.problem)
+    task = _task(args)
+    _print_task_note(task)
+    problem = task.problem
     load = _load_kernels(lambda p: (value_iteration(p, tol=args.tol), source_variants(p, tol=args.tol)), problem)
     t0 = time.perf_counter()
     with _bar(args, problem) as bar:
@@ -233,12 +279,13 @@ def cmd_bounds(args) -> int:
 
     from .bounds import compute_bounds
     from .errors import ApproximateBoundsWarning
-    from .problem import Problem
     from .pruning import prune
 
     if args.out:
         _check_out(args.out, args.force, ".npz")
-    problem = Problem.load(args.problem)
+    task = _task(args)
+    _print_task_note(task)
+    problem = task.problem
     interval = args.method in ("iqm", "imqm")
     if args.width is not None and not interval:
         raise UsageError("--width: only for the interval methods iqm and imqm")
@@ -384,11 +431,20 @@ def cmd_learn(args) -> int:
     else:
         raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains') nor a .npz Problem file")
     variant, protocol = _fidelity_args(args)
+    if args.published is not None:
+        from .domains.variants import SWITCHES
+
+        if not isinstance(target, str):
+            raise UsageError("--published: reads the authors' stored runs of a built-in domain, not a Problem file")
+        fixed = [d for d in args.departure or [] if d in SWITCHES]
+        if fixed:
+            raise UsageError(f"--departure {fixed[0]}: the published MDPs are the authors' own; only the protocol's "
+                             f"departures apply to them")
     if args.curves:
         _check_out(args.curves, args.force, ".parquet")
     hyper = {k: v for k, v in (("steps", args.steps), ("eval_every", args.eval_every)) if v is not None}
     seeds = range(args.seed, args.seed + args.seeds)
-    kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, **hyper)
+    kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, published=args.published, **hyper)
     res = learn(target, args.method, seeds, delta=args.delta, **kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
     summary = compare(res, base)
@@ -418,6 +474,8 @@ def cmd_learn(args) -> int:
     if not summary["bounds_match_learner"]:
         print("  note: the bounds were computed on another problem than the learner meets (the variant's rewards "
               "or gamma differ); its pruning is not proven sound for the learner")
+    if res.note:
+        print(f"  note: {res.note}")
     print(f"  {summary['seconds']:.2f} s")
     return 0
 
@@ -444,9 +502,15 @@ def cmd_reproduce(args) -> int:
     if unknown:
         raise UsageError(f"SPEC: unknown spec {unknown[0]!r}; expected any of {', '.join(spec_names())}")
     seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else 30)
+    fidelities = VARIANTS[args.variant]
+    if args.published is not None:
+        if "reference" not in fidelities:
+            raise UsageError("--published: the published MDPs run under the authors' protocol; give --variant "
+                             "reference or both")
+        fidelities = fidelities + ("published",)
     res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
                     ray_address=args.ray_address, out=args.out, progress=not args.no_progress,
-                    fidelities=VARIANTS[args.variant])
+                    fidelities=fidelities, published=args.published)
     print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored) in "
           f"{res['seconds']:.1f} s on {res['workers']} {res['backend']} workers; results in {args.out}/")
     print(f"next: qmanip report {args.out}")
@@ -470,9 +534,24 @@ def _progress_flag(p) -> None:
                    help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
 
 
+def _domain_args(p, seed_help: str) -> None:
+    """How a built-in domain is built: --sbf, --seed, --variant, --published."""
+    p.add_argument("--sbf", type=_int_at_least(1), help="a built-in domain's stochastic branching factor "
+                                                        "(default: its base dynamics)")
+    p.add_argument("--seed", type=_int_at_least(0), default=0, help=seed_help)
+    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+                   help="a built-in domain as the paper's text gives it (default) or as the authors' code builds it")
+    p.add_argument("--published", metavar="ROOT",
+                   help="read the authors' stored MDP of run --seed (0..29) from ROOT, a clone of "
+                        "kevin-jatin-vora/Reward-Adaptation-Via-QM (Frozen Lake: their folder 10 for every run)")
+
+
 def _problem_args(p, out_help: str) -> None:
-    """The arguments every command on a Problem file takes: the file, --out, --tol, --json, --no-progress."""
-    p.add_argument("problem", metavar="PROBLEM.npz", help="a Problem file (Problem.save / qmanip make)")
+    """The arguments every command on a problem takes: a file or a built-in domain, the domain's
+    options, --out, --tol, --json, --no-progress."""
+    p.add_argument("problem", metavar="PROBLEM", help="a Problem file (.npz, from Problem.save or 'qmanip make') or a "
+                                                      "built-in domain ('qmanip domains')")
+    _domain_args(p, "a built-in domain's seed, or with --published the authors' run folder (default %(default)s)")
     p.add_argument("--out", metavar="FILE.npz", help=out_help)
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL,
@@ -572,6 +651,10 @@ def _add_learn(sub) -> None:
     p.add_argument("--eval-every", type=_int_at_least(1), help="steps between evaluations (default: the domain's)")
     p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default 0)")
     _variant_args(p)
+    p.add_argument("--published", metavar="ROOT",
+                   help="learn on the authors' stored MDPs read from ROOT, a clone of "
+                        "kevin-jatin-vora/Reward-Adaptation-Via-QM: seed s is their run folder s (0..29; Frozen Lake: "
+                        "folder 10 for every seed, as their code does)")
     p.add_argument("--curves", metavar="FILE.parquet",
                    help="write every evaluation of both methods (method, seed, step, return, score) as Parquet")
     p.add_argument("--force", action="store_true", help="replace an existing --curves file")
@@ -595,6 +678,10 @@ def _add_reproduce(sub) -> None:
     p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")
     p.add_argument("--variant", choices=("paper", "reference", "both"), default="paper",
                    help="run the specs on the paper's text (default), the authors' code, or both")
+    p.add_argument("--published", metavar="ROOT",
+                   help="with --variant reference or both: also run every spec under the authors' protocol on their "
+                        "stored MDPs, read from ROOT, a clone of kevin-jatin-vora/Reward-Adaptation-Via-QM (the "
+                        "report's 'published' column)")
     p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_reproduce)

@@ -1,10 +1,15 @@
 """Errors and warnings raised by qmanip."""
 
-__all__ = ["ProblemError", "ApproximateBoundsWarning", "StoreError"]
+__all__ = ["ProblemError", "PublishedError", "ApproximateBoundsWarning", "StoreError"]
 
 
 class ProblemError(ValueError):
     """Invalid reward-adaptation problem: the message names the field and the first bad index."""
+
+
+class PublishedError(ProblemError):
+    """A folder is not a clone of the authors' repository, or lacks or garbles a file the stored runs
+    need (the message names its path)."""
 
 
 class ApproximateBoundsWarning(UserWarning):

@@ -9,6 +9,8 @@ or a builder option (``intended``, ``success_rate``, ``S``, ``A``, ``K``, ...; s
 
 :func:`task` returns both Problems of a variant whose bounds and learner read different
 rewards or discounts (the authors' Dollar-Euro); :func:`make` returns the one the bounds read.
+:func:`published` reads the authors' own stored MDPs from a clone of their repository
+(:mod:`.authors`).
 """
 
 from __future__ import annotations
@@ -20,14 +22,14 @@ import numpy as np
 
 from ..combine import Linear, Power
 from ..problem import Problem
-from . import autogen, dollar_euro, frozen_lake, grid_world, race_track
+from . import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
 from .grid import GridLayout
 from .random_mdp import random_problem
 from .sbf import apply_sbf
-from .variants import PAPER, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
+from .variants import PAPER, PUBLISHED, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
 
-__all__ = ["make", "task", "max_sbf", "names", "describe", "layout", "apply_sbf", "random_problem", "demo_problem",
-           "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "variant"]
+__all__ = ["make", "task", "published", "max_sbf", "names", "describe", "layout", "apply_sbf", "random_problem",
+           "demo_problem", "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "PUBLISHED", "variant"]
 
 
 def _autogen_linear(rng, dynamics="paper", rewards="paper"):
@@ -138,13 +140,15 @@ def task(name: str, sbf: int | None = None, seed: int = 0, variant: Variant | st
         problem = apply_sbf(problem, sbf, rng, mode=mode)
         if learner is not None:
             learner = apply_sbf(learner, sbf, twin, mode=mode)
-    if field_kw:
-        if learner is not None and "combination" in field_kw:
-            raise ValueError(f"combination: the {v.name} variant of {name!r} pays the learner its own reward; "
-                             f"a combination override needs a variant whose bounds and learner agree")
-        problem = problem.replace(**field_kw)
-        learner = None if learner is None else learner.replace(**field_kw)
-    return Task(problem, problem if learner is None else learner, v)
+    return Task(problem, problem if learner is None else learner, v).with_fields(**field_kw)
+
+
+def published(root, name: str, run: int, sbf: int, **overrides) -> Task:
+    """The authors' stored MDP of domain ``name``, run folder ``run`` (0..29), at ``sbf``, read
+    from a clone of their repository at ``root`` (:func:`qmanip.domains.authors.published`);
+    ``overrides`` may set Problem fields as in :func:`make`."""
+    _, field_kw = _split(overrides, set(), name)
+    return authors.published(root, name, run, sbf).with_fields(**field_kw)
 
 
 def max_sbf(name: str, problem: Problem | None = None) -> int:

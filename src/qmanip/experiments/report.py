@@ -193,35 +193,48 @@ def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: b
     return f"## {name} ({fid}): {spec.title}\n\n{body}"
 
 
+#: The side-by-side table's columns: fidelity -> heading.
+_SIDE_BY_SIDE = {"paper": "paper's text", "reference": "authors' code, regenerated MDPs",
+                 "published": "authors' code, their stored MDPs"}
+#: What the published column says when the store holds no published units.
+HOW_TO_PUBLISH = ("run `qmanip reproduce --variant reference --published ROOT` with ROOT a clone of "
+                  "kevin-jatin-vora/Reward-Adaptation-Via-QM (DEVELOPERS.md says how to get one)")
+
+
 def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
-    """M-Q-M on the paper's text and on the authors' code, with the authors' published ratios."""
-    m = t[(t.method == "mqm") & (t.variant == "") & t.fidelity.isin(["paper", "reference"])]
-    if m.fidelity.nunique() < 2:
+    """M-Q-M on the paper's text, on the authors' code with regenerated MDPs and on their stored
+    MDPs, with the authors' published ratios."""
+    m = t[(t.method == "mqm") & (t.variant == "") & t.fidelity.isin(list(_SIDE_BY_SIDE))]
+    if "reference" not in set(m.fidelity):
         return ""
+    have_published = "published" in set(m.fidelity)
     rows = []
     for (d, sbf), g in m.groupby(["domain", "sbf"], sort=True):
         cells = []
-        for fid in ("paper", "reference"):
+        for fid in _SIDE_BY_SIDE:
             r = g[g.fidelity == fid]
             if r.empty:
-                cells.append("- | - | -")
+                cells.append("- | -" if fid != "published" or have_published else "see below | see below")
                 continue
             r = r.iloc[0]
             area = _ratio(r.area_ratio)
             if area and not quick:
                 lo, hi = analysis.area_ratio_ci(learn, fid, d, sbf, "", "mqm")
                 area += f" ({lo:.2f} to {hi:.2f})" if np.isfinite(lo) else ""
-            cells.append(f"{r.pruned_pct:.0f} | {_ratio(r.ratio_to_ql)} | {area}")
+            cells.append(f"{r.pruned_pct:.1f} | {area}")
         pub = AUTHORS_AREA_RATIO.get((d, int(sbf)))
         rows.append(f"| {d} | {sbf} | " + " | ".join(cells) + f" | {'' if pub is None else f'{pub:.2f}'} |")
-    return ("## The paper's text against the authors' code\n\nM-Q-M against QL on each variant: actions pruned, the "
-            "ratio of median steps to threshold, and the ratio of area deficits (steps lost to the better plateau "
-            f"of the two mean curves, the plateau being the mean of the last {PLATEAU_TAIL:.0%} of evaluations; "
-            "lower is better; bootstrap 95% interval over seeds). The authors' column is the area ratio from their "
-            "stored result curves (`../shared/reference-code.md`).\n\n"
-            "| domain | SBF | paper: pruned % | paper: steps ratio | paper: area ratio | reference: pruned % | "
-            "reference: steps ratio | reference: area ratio | authors' area ratio |\n|---|---|---|---|---|---|---|---|---|\n"
-            + "\n".join(rows) + "\n")
+    heads = " | ".join(f"{h}: pruned % | {h}: area ratio" for h in _SIDE_BY_SIDE.values())
+    missing = "" if have_published else f"\nThe stored-MDP columns are empty: {HOW_TO_PUBLISH}.\n"
+    return ("## The paper's text against the authors' code\n\nM-Q-M against QL: actions pruned and the ratio of area "
+            "deficits (steps lost to the better plateau of the two mean curves, the plateau being the mean of the last "
+            f"{PLATEAU_TAIL:.0%} of evaluations; lower is better; bootstrap 95% interval over seeds), on the paper's "
+            "text, on the authors' code with MDPs qmanip regenerates, and on the authors' code with the MDPs they stored "
+            "(read from a clone of their repository; seed s is their run folder s, and Frozen Lake is their folder 10 "
+            "for every seed, as their code does). The last column is the area ratio from their stored result curves "
+            "(`../shared/reference-code.md`).\n\n"
+            f"| domain | SBF | {heads} | authors' area ratio |\n|---|---|" + "---|" * (2 * len(_SIDE_BY_SIDE) + 1) + "\n"
+            + "\n".join(rows) + "\n" + missing)
 
 
 def _departures_section(t: pd.DataFrame) -> str:

@@ -45,16 +45,16 @@ def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
     return sorted(tasks, key=lambda t: (-weight[t[0].kind] * sampled(t[0]) * len(t), t[0].key))
 
 
-def _serial(tasks):
+def _serial(tasks, published):
     for t in tasks:
-        yield run_group(t)
+        yield run_group(t, published)
 
 
-def _loky(tasks, workers):
+def _loky(tasks, workers, published):
     from loky import as_completed, get_reusable_executor
 
     ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, timeout=60)
-    futures = [ex.submit(run_group, t) for t in tasks]
+    futures = [ex.submit(run_group, t, published) for t in tasks]
     try:
         for f in as_completed(futures):
             yield f.result()
@@ -63,7 +63,7 @@ def _loky(tasks, workers):
         raise
 
 
-def _ray(tasks, workers, address):
+def _ray(tasks, workers, address, published):
     import ray
 
     started = not ray.is_initialized()
@@ -72,7 +72,7 @@ def _ray(tasks, workers, address):
         ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
     try:
         remote = ray.remote(num_cpus=1)(_ray_task)
-        pending = [remote.remote(t) for t in tasks]
+        pending = [remote.remote(t, published) for t in tasks]
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             yield ray.get(ready[0])
@@ -81,9 +81,9 @@ def _ray(tasks, workers, address):
             ray.shutdown()
 
 
-def _ray_task(task):
+def _ray_task(task, published):
     _init_worker()
-    return run_group(task)
+    return run_group(task, published)
 
 
 def _check_store_kind(store: Store, quick: bool) -> None:
@@ -97,9 +97,10 @@ def _check_store_kind(store: Store, quick: bool) -> None:
 
 def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | None = None, backend: str = "loky",
               ray_address: str | None = None, out: str | os.PathLike = "runs", chunk: int = 10,
-              progress: bool = True, fidelities=("paper",)) -> dict:
+              progress: bool = True, fidelities=("paper",), published=None) -> dict:
     """Compute every missing unit of ``specs`` at each of ``fidelities`` into the store at ``out``;
-    returns counts and time."""
+    returns counts and time. The fidelity ``"published"`` reads the authors' stored MDPs from
+    ``published``, a clone of their repository (every file is checked before any unit runs)."""
     if backend not in BACKENDS:
         raise ValueError(f"--backend: expected one of {BACKENDS}, got {backend!r}")
     if seeds < 1:
@@ -114,9 +115,18 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
             raise ValueError("--backend: 'ray' needs the ray extra (pip install 'qmanip[ray]')") from None
     if Path(out).exists() and not Path(out).is_dir():
         raise ValueError(f"--out: {out} is a file, not a result store folder")
+    if ("published" in fidelities) != (published is not None):
+        raise ValueError("--published: the 'published' fidelity and a clone of the authors' repository go together")
     store = Store(out)
     _check_store_kind(store, quick)
     units = units_for(specs, seeds, quick, tuple(fidelities))
+    if published is not None:
+        from ..domains import authors
+
+        want = sorted({(u.domain, u.seed, u.sbf) for u in units if u.fidelity == "published"})
+        if any(s >= authors.RUNS for _, s, _ in want):
+            raise ValueError(f"--seeds: the authors stored {authors.RUNS} runs per setting; give at most {authors.RUNS}")
+        authors.check(published, want)
     store.root.mkdir(parents=True, exist_ok=True)
     store.clean_temporaries()
     done = store.done()
@@ -126,11 +136,11 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     if not tasks:
         results = iter(())
     elif backend == "serial" or (backend == "loky" and workers == 1):
-        results = _serial(tasks)
+        results = _serial(tasks, published)
     elif backend == "loky":
-        results = _loky(tasks, workers)
+        results = _loky(tasks, workers, published)
     else:
-        results = _ray(tasks, workers, ray_address)
+        results = _ray(tasks, workers, ray_address, published)
     computed = 0
     bar = _progress(progress, len(units), len(units) - len(todo))
     try:
@@ -142,7 +152,8 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
         bar.stop()
     seconds = time.perf_counter() - t0
     config = {"specs": list(specs), "seeds": seeds, "quick": quick, "workers": workers, "backend": backend,
-              "fidelities": list(fidelities), "units": len(units), "computed": computed,
+              "fidelities": list(fidelities), "published": None if published is None else str(published),
+              "units": len(units), "computed": computed,
               "skipped": len(units) - len(todo), "seconds": seconds}
     store.record_run(config)
     return config

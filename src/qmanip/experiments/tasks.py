@@ -41,11 +41,21 @@ def _meta(u: Unit) -> dict:
             "seed": u.seed, "quick": u.quick, "fidelity": u.fidelity}
 
 
-def _learn(units: list[Unit]):
+def _published(u: Unit, published):
+    """The clone of the authors' repository a ``published`` unit reads (None for the others)."""
+    if u.fidelity != "published":
+        return None
+    if published is None:
+        raise ValueError(f"{u.key}: a 'published' unit reads the authors' stored MDPs; give published= (--published)")
+    return published
+
+
+def _learn(units: list[Unit], published=None):
     u0 = units[0]
     v, p = fidelity(u0.fidelity)
     r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
-              domain_options=variant_options(u0.variant, u0.domain), **budget(u0.domain, u0.quick))
+              domain_options=variant_options(u0.variant, u0.domain), published=_published(u0, published),
+              **budget(u0.domain, u0.quick))
     out = []
     for i, u in enumerate(units):
         row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),
@@ -75,15 +85,19 @@ def curves(df: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _problem(u: Unit):
+def _problem(u: Unit, published=None):
     v, _ = fidelity(u.fidelity)
-    return domains.make(u.domain, sbf=u.sbf, seed=u.seed, variant=v, **variant_options(u.variant, u.domain))
+    options = variant_options(u.variant, u.domain)
+    root = _published(u, published)
+    if root is not None:
+        return domains.published(root, u.domain, u.seed, u.sbf, **options).problem
+    return domains.make(u.domain, sbf=u.sbf, seed=u.seed, variant=v, **options)
 
 
-def _bounds(units: list[Unit]):
+def _bounds(units: list[Unit], published=None):
     out = []
     for u in units:
-        p = _problem(u)
+        p = _problem(u, published)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             b = compute_bounds(p, u.method)
@@ -100,10 +114,10 @@ def _bounds(units: list[Unit]):
     return out
 
 
-def _runtime(units: list[Unit], repeats: int = 3):
+def _runtime(units: list[Unit], published=None, repeats: int = 3):
     out = []
     for u in units:
-        p = _problem(u)
+        p = _problem(u, published)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             compute_bounds(p, u.method)  # load the compiled kernels
@@ -120,8 +134,9 @@ def _runtime(units: list[Unit], repeats: int = 3):
 _KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime}
 
 
-def run_group(units: list[Unit]):
-    """Compute a group of units (all with the same :attr:`Unit.group`)."""
+def run_group(units: list[Unit], published=None):
+    """Compute a group of units (all with the same :attr:`Unit.group`); ``published``: the clone of
+    the authors' repository that units of fidelity ``published`` read."""
     if len({u.group for u in units}) != 1:
         raise ValueError("units: a group must share kind, domain, sbf, method, variant and fidelity")
-    return _KINDS[units[0].kind](list(units))
+    return _KINDS[units[0].kind](list(units), published)

@@ -38,4 +38,5 @@ def compare(res: LearnResult, base: LearnResult, resamples: int = 1000) -> dict:
         "zero_shot_unproven": float(res.zero_shot_unproven.mean()), "bounds_match_learner": bool(res.consistent),
         "final_score": float(res.score[:, -1].mean()), "budget": int(res.hyper.steps),
         "source_steps": int(res.source_steps.mean()), "seconds": res.seconds + (0 if base is res else base.seconds),
+        "mdps": res.note or "built by qmanip",
     }

@@ -6,12 +6,17 @@ seed's curve is the same alone or in any batch, on any number of threads. Per st
 epsilon-greedy over the kept actions, a successor drawn from the true dynamics, the TD
 target's max over kept actions (or, with ``td_all``, over every action), an optional clip of
 the updated value into ``[L, U]`` (static, or SQB's bounds recomputed from the empirical
-model every ``refresh`` steps). Epsilon decays once per episode; episodes end at a terminal
-state or, with ``train_cap``, after ``horizon`` steps. Greedy ties go to the lowest action
-index, or at random with ``random_ties``. Every ``eval_every`` steps the greedy policy's
-undiscounted return over ``horizon`` steps is evaluated exactly by finite-horizon dynamic
-programming (only when the greedy policy has changed since the last evaluation), or as the
-mean of ``mc_rollouts`` sampled episodes (the authors' protocol: 30).
+model every ``refresh`` steps). A TD target into a terminal state is the reward alone, or,
+with ``terminal_init``, the reward plus gamma times the max of the terminal's Q row, which no
+update touches and so keeps its start value (the authors' code). Epsilon decays once per
+episode; episodes end at a terminal state or, with ``train_cap``, after ``horizon`` steps.
+Greedy ties go to the lowest action index, or uniformly at random among the tied kept
+actions: in training with ``ties_train``, in evaluation with ``ties_eval``. Every
+``eval_every`` steps the greedy policy's undiscounted return over ``horizon`` steps is
+evaluated exactly by finite-horizon dynamic programming (only when the greedy policy, or with
+``ties_eval`` the Q table, has changed since the last evaluation; with ``ties_eval`` the
+policy that draws uniformly among tied greedy actions), or as the mean of ``mc_rollouts``
+sampled episodes (the authors' protocol: 30).
 
 The loop reads three records, built and checked by :func:`batch`, :func:`starts` and
 :func:`schedule`:
@@ -73,7 +78,9 @@ class Schedule(NamedTuple):
     step; ``clip_gate``: the authors' SQB clips only when the TD error exceeds it;
     ``sqb_beta``: their soft backup's inverse temperature); ``horizon``: evaluation horizon and,
     with ``train_cap``, episode cap; ``mc_rollouts``: 0 for exact evaluation, else sampled
-    episodes per evaluation; ``td_all``: the TD max over every action; ``random_ties``."""
+    episodes per evaluation; ``td_all``: the TD max over every action; ``ties_train``,
+    ``ties_eval``: greedy ties at random in training, in evaluation; ``terminal_init``: TD
+    targets bootstrap on the terminal states' untouched Q rows."""
 
     gamma: float
     alpha: float
@@ -91,7 +98,9 @@ class Schedule(NamedTuple):
     sqb_beta: float
     train_cap: bool
     td_all: bool
-    random_ties: bool
+    ties_train: bool
+    ties_eval: bool
+    terminal_init: bool
 
 
 def _stack(xs) -> np.ndarray:
@@ -129,13 +138,13 @@ def starts(keep, q0, gpi, clip_lo, clip_hi) -> Starts:
 
 def schedule(*, gamma, alpha, eps_decay, eps_min, steps, eval_every, horizon, mc_rollouts=0, use_gpi=False,
              clip_mode=CLIP_NONE, refresh=100, refresh_after=0, clip_gate=None, sqb_beta=5.0, train_cap=True,
-             td_all=False, random_ties=False) -> Schedule:
+             td_all=False, ties_train=False, ties_eval=False, terminal_init=False) -> Schedule:
     """A :class:`Schedule` with every scalar cast to the type the loop reads (``clip_gate``
     None: no gate)."""
     return Schedule(float(gamma), float(alpha), float(eps_decay), float(eps_min), int(steps), int(eval_every),
                     int(horizon), int(mc_rollouts), bool(use_gpi), int(clip_mode), int(refresh), int(refresh_after),
                     -np.inf if clip_gate is None else float(clip_gate), float(sqb_beta), bool(train_cap),
-                    bool(td_all), bool(random_ties))
+                    bool(td_all), bool(ties_train), bool(ties_eval), bool(terminal_init))
 
 
 # ---- helpers ---------------------------------------------------------------------------
@@ -188,35 +197,70 @@ def _act_greedy(q, g, use_gpi, kept, n, policy_s, random_ties, st):
     return policy_s
 
 
-@njit
+@njit(cache=True)
 def exact_return(mdp, policy, horizon, v0, v1):
-    """Undiscounted expected return of ``policy`` over ``horizon`` steps from ``mdp.init`` (DP);
-    ``v0``, ``v1`` ``(S,)`` are work tables."""
+    """Undiscounted expected return of ``policy`` ``(S,)`` over ``horizon`` steps from ``mdp.init``
+    (finite-horizon DP); ``v0``, ``v1`` ``(S,)`` are work tables."""
+    S = mdp.next_state.shape[0]
+    acts = np.empty((S, 1), dtype=np.int64)
+    n = np.ones(S, dtype=np.int64)
+    for s in range(S):
+        acts[s, 0] = policy[s]
+    return _mixed_return(mdp, acts, n, horizon, v0, v1)
+
+
+@njit
+def _tied_return(mdp, q, g, use_gpi, kp, nk, horizon, v0, v1):
+    """Undiscounted expected return over ``horizon`` steps of the greedy policy that draws
+    uniformly among the kept actions tied at the greedy value (DP)."""
+    S, A = q.shape
+    acts = np.empty((S, A), dtype=np.int64)
+    n = np.zeros(S, dtype=np.int64)
+    for s in range(S):
+        best = _greedy(q[s], g[s], use_gpi, kp[s], nk[s])
+        bv = max(q[s, best], g[s, best]) if use_gpi else q[s, best]
+        for i in range(nk[s]):
+            a = kp[s, i]
+            v = max(q[s, a], g[s, a]) if use_gpi else q[s, a]
+            if v == bv:
+                acts[s, n[s]] = a
+                n[s] += 1
+    return _mixed_return(mdp, acts, n, horizon, v0, v1)
+
+
+@njit
+def _mixed_return(mdp, acts, n, horizon, v0, v1):
+    """Undiscounted expected return over ``horizon`` steps of the policy that takes each of the
+    ``n[s]`` actions ``acts[s, :n[s]]`` with probability ``1 / n[s]`` (DP)."""
     S = mdp.next_state.shape[0]
     K = mdp.next_state.shape[2]
-    # the policy's rows, gathered once: (S, K) successor, probability and reward
-    js = np.empty((S, K), dtype=np.int64)
-    ps = np.zeros((S, K))
-    rs = np.zeros((S, K))
+    m = acts.shape[1]
+    # the policy's rows, gathered once: (S, m K) successor, weighted probability and reward
+    js = np.zeros((S, m * K), dtype=np.int64)
+    ps = np.zeros((S, m * K))
+    rs = np.zeros((S, m * K))
     for s in range(S):
         v0[s] = 0.0
         if mdp.terminal[s]:
             continue
-        a = policy[s]
-        for k in range(K):
-            js[s, k] = mdp.next_state[s, a, k]
-            ps[s, k] = mdp.prob[s, a, k]
-            rs[s, k] = mdp.prob[s, a, k] * mdp.reward[s, a, k]
+        w = 1.0 / n[s]
+        for i in range(n[s]):
+            a = acts[s, i]
+            for k in range(K):
+                p = w * mdp.prob[s, a, k]
+                js[s, i * K + k] = mdp.next_state[s, a, k]
+                ps[s, i * K + k] = p
+                rs[s, i * K + k] = p * mdp.reward[s, a, k]
     for _ in range(horizon):
         for s in range(S):
             if mdp.terminal[s]:
                 v1[s] = 0.0
                 continue
             acc = 0.0
-            for k in range(K):
-                p = ps[s, k]
+            for c in range(n[s] * K):
+                p = ps[s, c]
                 if p != 0.0:
-                    acc += rs[s, k] + p * v0[js[s, k]]
+                    acc += rs[s, c] + p * v0[js[s, c]]
             v1[s] = acc
         for s in range(S):
             v0[s] = v1[s]
@@ -380,10 +424,11 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     rw = mdp.reward
     term = mdp.terminal
     gamma = sc.gamma
-    for s in range(S):
-        if term[s]:
-            for a in range(A):
-                q[s, a] = 0.0
+    if not sc.terminal_init:
+        for s in range(S):
+            if term[s]:
+                for a in range(A):
+                    q[s, a] = 0.0
     sqb = sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE
     counts = np.zeros((S, A, K)) if sqb else np.zeros((1, 1, 1))
     rtab = np.zeros((S, A)) if sqb else np.zeros((1, 1))
@@ -405,10 +450,13 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
         if t % sc.eval_every == 0:
             if sc.mc_rollouts > 0:
                 last = _mc_return(mdp, policy, sc.horizon, sc.mc_rollouts, est, q, g, sc.use_gpi, kp, nk,
-                                  sc.random_ties)
+                                  sc.ties_eval)
                 computed += 1
             elif dirty:
-                last = exact_return(mdp, policy, sc.horizon, v0, v1)
+                if sc.ties_eval:
+                    last = _tied_return(mdp, q, g, sc.use_gpi, kp, nk, sc.horizon, v0, v1)
+                else:
+                    last = exact_return(mdp, policy, sc.horizon, v0, v1)
                 computed += 1
                 dirty = False
             curve[e] = last
@@ -420,7 +468,7 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
         if uniform(st) < eps:
             a = kp[s, int(uniform(st) * n)]
         else:
-            a = _act_greedy(q[s], g[s], sc.use_gpi, kp[s], n, policy[s], sc.random_ties, st)
+            a = _act_greedy(q[s], g[s], sc.use_gpi, kp[s], n, policy[s], sc.ties_train, st)
         k = sample_slot(cm[s, a], uniform(st))
         s2 = ns[s, a, k]
         r = rw[s, a, k]
@@ -431,9 +479,13 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
                 target += gamma * q[s2].max()
             else:
                 target += gamma * q[s2, _greedy(q[s2], g[s2], False, kp[s2], nk[s2])]
+        elif sc.terminal_init:  # the terminal's row keeps its start value (never updated)
+            target += gamma * q[s2].max()
         new = q[s, a] + sc.alpha * (target - q[s, a])
         if sc.clip_mode != CLIP_NONE:
             new = _refresh_and_clip(t, s, a, k, r, target - q[s, a], new, mdp, q, lo, hi, counts, rtab, sc)
+        if sc.ties_eval and new != q[s, a]:
+            dirty = True  # the tied set may have changed
         q[s, a] = new
         ga = _greedy(q[s], g[s], sc.use_gpi, kp[s], nk[s])
         if ga != policy[s]:

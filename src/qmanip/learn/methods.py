@@ -101,7 +101,9 @@ class Context:
 class Method:
     """One learner. ``build(context) -> Setup``; ``linear_only``: the method needs a linear
     combination; ``per_seed``: the set-up depends on the seed (else one set-up serves every seed
-    of a shared MDP); ``color``: its line in figures."""
+    of a shared MDP); ``masked``: it learns on the actions some bounds keep (the authors' code
+    runs these with their ``QM.py`` learner, whose greedy ties differ from the baselines');
+    ``color``: its line in figures."""
 
     name: str
     title: str
@@ -109,6 +111,7 @@ class Method:
     build: Callable[[Context], Setup]
     linear_only: bool = False
     per_seed: bool = False
+    masked: bool = False
     color: str = "#000000"
 
     def check(self, problem: Problem) -> None:
@@ -269,9 +272,9 @@ def _practice(intervals: bool):
 for _m in (
     Method("ql", "Q-learning, no transfer, all actions", "Evaluation", _no_transfer, color="#7f7f7f"),
     Method("qm", "Q-M pruning, then Q-learning on the kept actions", "Q-M Bellman operators",
-           _pruned("qm"), color="#1f77b4"),
+           _pruned("qm"), masked=True, color="#1f77b4"),
     Method("mqm", "M-Q-M pruning, then Q-learning on the kept actions", "Monotonic Q-M",
-           _pruned("mqm"), color="#d62728"),
+           _pruned("mqm"), masked=True, color="#d62728"),
     Method("gpi", "the paper's SFQL baseline: Q starts at max_i Q^{pi_i}, the source optimal policies "
            "evaluated exactly on the target reward (reference protocol: the authors' re-evaluation), then "
            "Q-learning", "Evaluation (SFQL)", _gpi_start, color="#9467bd"),
@@ -283,14 +286,14 @@ for _m in (
            "protocol: the authors' soft-backup bounds on their schedule)", "Evaluation (SQB)", _sqb,
            per_seed=True, color="#e377c2"),
     Method("mqm-clip", "M-Q-M pruning and every update clipped into the M-Q-M bounds", "ours (beyond the paper)",
-           _pruned("mqm", clip=True), color="#ff7f0e"),
+           _pruned("mqm", clip=True), masked=True, color="#ff7f0e"),
     Method("mqm-practice", "practice mode: sources learned by interaction, M-Q-M on the estimates",
-           "Learning with Q-variant in practice", _practice(False), per_seed=True, color="#2ca02c"),
+           "Learning with Q-variant in practice", _practice(False), per_seed=True, masked=True, color="#2ca02c"),
     Method("imqm", "interval M-Q-M on the true probabilities rounded outward by `width` ([p - width, p + width], "
            "default 0.05), then Q-learning", "ours (beyond the paper)", _pruned("imqm", intervals=True),
-           color="#17becf"),
+           masked=True, color="#17becf"),
     Method("imqm-practice", "practice mode with count-based probability intervals", "ours (beyond the paper)",
-           _practice(True), per_seed=True, color="#bcbd22"),
+           _practice(True), per_seed=True, masked=True, color="#bcbd22"),
 ):
     register(_m)
 del _m

@@ -16,8 +16,16 @@ field           ``paper``                               ``reference``
                 per episode                             there
 ``td_max``      ``"kept"``: the TD target's max over    ``"all"``: over every action, pruned ones (at
                 the kept actions                        their initial value) included
-``ties``        ``"first"``: greedy ties to the lowest  ``"domain"``: at random where the authors'
-                action index                            code does (Dollar-Euro), else the lowest
+``ties``        ``"first"``: greedy ties to the lowest  ``"reference"``: per learner and phase, as the
+                action index, in training and           authors' code: the learners on pruned actions
+                evaluation                              (their ``QM.py``) at random among the kept
+                                                        actions, in training and evaluation, on every
+                                                        domain; the baselines (QL, SFQL, SQB) by lowest
+                                                        index in evaluation, and in training too except
+                                                        on Dollar-Euro, where they draw at random
+``terminal``    ``"zero"``: a terminal state's Q row    ``"initial"``: the row is never updated, so it
+                is 0, a TD target into it is the        keeps the start value (-0.5 on Race Track), and
+                reward alone                            a TD target into it bootstraps on that value
 ``gpi``         the source policies evaluated exactly   the authors' re-evaluation (only each state's
                 on the target (``gpi``'s start)         source-greedy entry updated, bootstrapping on
                                                         the max over all entries)
@@ -32,7 +40,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from .._named import from_spec
 
-__all__ = ["Protocol", "PAPER", "REFERENCE", "SWITCHES", "protocol", "SQB_SCHEDULE", "RANDOM_TIES"]
+__all__ = ["Protocol", "PAPER", "REFERENCE", "SWITCHES", "protocol", "SQB_SCHEDULE", "BASELINE_RANDOM_TIES"]
 
 
 @dataclass(frozen=True)
@@ -45,11 +53,13 @@ class Protocol:
     train_cap: bool = True
     td_max: str = "kept"
     ties: str = "first"
+    terminal: str = "zero"
     gpi: str = "paper"
     sqb: str = "paper"
 
     def __post_init__(self):
-        checks = {"evaluation": ("exact", "sampled"), "td_max": ("kept", "all"), "ties": ("first", "random", "domain"),
+        checks = {"evaluation": ("exact", "sampled"), "td_max": ("kept", "all"),
+                  "ties": ("first", "random", "reference"), "terminal": ("zero", "initial"),
                   "gpi": ("paper", "reference"), "sqb": ("paper", "reference")}
         for f, allowed in checks.items():
             if getattr(self, f) not in allowed:
@@ -57,25 +67,30 @@ class Protocol:
         if int(self.eval_episodes) < 1:
             raise ValueError(f"protocol.eval_episodes: expected an integer >= 1, got {self.eval_episodes!r}")
 
-    def random_ties(self, domain: str) -> bool:
-        """Whether greedy ties are broken at random on ``domain``."""
-        return self.ties == "random" or (self.ties == "domain" and domain in RANDOM_TIES)
+    def random_ties(self, domain: str, masked: bool) -> tuple[bool, bool]:
+        """``(in training, in evaluation)``: whether greedy ties are broken at random on ``domain``
+        by a learner on pruned actions (``masked``, the authors' ``QM.py``) or by a baseline."""
+        if self.ties == "first":
+            return False, False
+        if self.ties == "random" or masked:
+            return True, True
+        return domain in BASELINE_RANDOM_TIES, False
 
     def with_switch(self, switch: str) -> "Protocol":
         """This protocol with one more of the authors' departures switched on (:data:`SWITCHES`)."""
         changes = {"evaluation": {"evaluation": "sampled"}, "epsilon": {"train_cap": False},
-                   "td-max": {"td_max": "all"}, "ties": {"ties": "domain"}, "gpi": {"gpi": "reference"},
-                   "sqb": {"sqb": "reference"}}
+                   "td-max": {"td_max": "all"}, "ties": {"ties": "reference"}, "terminal": {"terminal": "initial"},
+                   "gpi": {"gpi": "reference"}, "sqb": {"sqb": "reference"}}
         if switch not in changes:
             raise ValueError(f"departure: {switch!r} is not a protocol switch; expected one of {', '.join(SWITCHES)}")
         return replace(self, **changes[switch], name=f"{self.name}+{switch}")
 
 
 #: The protocol switches, by their departure names.
-SWITCHES = ("evaluation", "epsilon", "td-max", "ties", "gpi", "sqb")
+SWITCHES = ("evaluation", "epsilon", "td-max", "ties", "terminal", "gpi", "sqb")
 
-#: Domains on which the authors' code breaks greedy ties at random.
-RANDOM_TIES = ("dollar-euro",)
+#: Domains on which the authors' baselines (QL, SFQL, SQB) break greedy ties at random in training.
+BASELINE_RANDOM_TIES = ("dollar-euro",)
 
 #: The authors' SQB schedule per domain: (refresh every, only after step, clip only when the TD
 #: error exceeds); other domains refresh every 5,000 steps from the start, without a TD gate.
@@ -83,8 +98,8 @@ SQB_SCHEDULE = {"dollar-euro": (5000, 5500, 0.1), "frozen-lake": (100, 0, None),
                 "autogen-linear": (5000, 0, None), "autogen-cubic": (5000, 0, None)}
 
 PAPER = Protocol()
-REFERENCE = Protocol("reference", evaluation="sampled", train_cap=False, td_max="all", ties="domain", gpi="reference",
-                     sqb="reference")
+REFERENCE = Protocol("reference", evaluation="sampled", train_cap=False, td_max="all", ties="reference",
+                     terminal="initial", gpi="reference", sqb="reference")
 
 
 def protocol(spec) -> Protocol:

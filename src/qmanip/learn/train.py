@@ -70,6 +70,7 @@ class LearnResult:
     variant: str = "paper"
     protocol: str = "paper"
     consistent: bool = True
+    note: str = ""
 
     def curve_arrays(self) -> dict[str, np.ndarray]:
         """The tidy columns of :meth:`curve_table` as NumPy arrays (no pandas)."""
@@ -99,11 +100,37 @@ class LearnResult:
         }
 
 
-def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides) -> list:
-    """One :class:`~qmanip.domains.Task` per seed: the given Problem (the same object, or per-seed
-    SBF draws) or the domain's, built per seed (a new MDP every run, as in the paper)."""
+def _published_tasks(root, domain, seeds, sbf, overrides) -> list:
+    """The authors' stored run ``s`` for every seed ``s`` (every file checked before any is read);
+    Frozen Lake's one folder is read once and shared."""
     from .. import domains
 
+    if not isinstance(domain, str):
+        raise ValueError(f"published: the authors' stored runs are read for a domain name, got "
+                         f"{type(domain).__name__}")
+    if domain not in domains.authors.DOMAINS:
+        raise ValueError(f"published: the authors' stored runs cover {', '.join(domains.authors.DOMAINS)}; "
+                         f"got {domain!r}")
+    if sbf is None:
+        raise ValueError(f"sbf: the authors' runs are stored per SBF "
+                         f"({', '.join(map(str, domains.authors.DOMAINS[domain][1]))}); give one")
+    if (seeds >= domains.authors.RUNS).any():
+        raise ValueError(f"seeds: the authors stored runs 0 to {domains.authors.RUNS - 1} (a seed is a run folder); "
+                         f"got seed {int(seeds.max())}")
+    domains.authors.check(root, [(domain, int(s), sbf) for s in seeds])
+    if domain == "frozen-lake":
+        return [domains.published(root, domain, int(seeds[0]), sbf, **overrides)] * len(seeds)
+    return [domains.published(root, domain, int(s), sbf, **overrides) for s in seeds]
+
+
+def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides, published=None) -> list:
+    """One :class:`~qmanip.domains.Task` per seed: the given Problem (the same object, or per-seed
+    SBF draws), the domain's, built per seed (a new MDP every run, as in the paper), or with
+    ``published`` (a clone of the authors' repository) their stored run folder ``seed``."""
+    from .. import domains
+
+    if published is not None:
+        return _published_tasks(published, problem_or_domain, seeds, sbf, overrides)
     if isinstance(problem_or_domain, Problem):
         if sbf is not None:
             probs = [domains.apply_sbf(problem_or_domain, sbf, s, mode=sbf_mode or "paper") for s in seeds]
@@ -134,10 +161,22 @@ def _setups(method: methods.Method, tasks, seeds, hyper, options: methods.Option
     return [build(t, s) for t, s in zip(tasks, seeds)]
 
 
+def _padded(a: np.ndarray, K: int, fill) -> np.ndarray:
+    """``a`` ``(S, A, k)`` padded to ``K`` slots along its last axis with ``fill`` (``"first"``: slot 0)."""
+    if a.shape[2] == K:
+        return a
+    pad = np.broadcast_to(a[:, :, :1] if fill == "first" else np.asarray(fill, dtype=a.dtype),
+                          a.shape[:2] + (K - a.shape[2],))
+    return np.concatenate([a, pad], axis=2)
+
+
 def _batch(mdps, rewards) -> loop.Mdp:
-    return loop.batch([p.next_state for p in mdps], [p.prob for p in mdps], [cumulative(p.prob) for p in mdps],
-                      rewards, [p.terminal for p in mdps], [p.initial for p in mdps],
-                      [cumulative(p.initial) for p in mdps])
+    """The loop's stacked MDPs; MDPs with fewer slots than the widest are padded with
+    probability-0 slots (never drawn: their cumulative probability is 1)."""
+    K = max(p.K for p in mdps)
+    return loop.batch([_padded(p.next_state, K, "first") for p in mdps], [_padded(p.prob, K, 0.0) for p in mdps],
+                      [_padded(cumulative(p.prob), K, 1.0) for p in mdps], [_padded(r, K, 0.0) for r in rewards],
+                      [p.terminal for p in mdps], [p.initial for p in mdps], [cumulative(p.initial) for p in mdps])
 
 
 def _starts(setups) -> loop.Starts:
@@ -180,7 +219,8 @@ def _seeds(seeds) -> np.ndarray:
 def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] | int = range(30), *,
           sbf: int | None = None, sbf_mode: str | None = None, variant="paper", protocol=None, delta: float = 0.0,
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
-          confidence: float = 0.05, domain_options: dict | None = None, **hyper_overrides) -> LearnResult:
+          confidence: float = 0.05, domain_options: dict | None = None, published=None,
+          **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
     ``problem_or_domain``: a Problem (same dynamics for every seed; with ``sbf`` the SBF
@@ -191,31 +231,42 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     (:mod:`qmanip.learn.protocol`; default the variant's name when that is ``"paper"`` or
     ``"reference"``, else the paper's). Hyperparameters default to the domain's
     (:func:`hyperparameters`); keywords override them (``steps``, ``eval_every``, ...).
+
+    ``published``: the root of a clone of the authors' repository. Seed ``s`` then runs on their
+    stored MDP of run folder ``s`` (0..29) at ``sbf`` (:func:`qmanip.domains.published`; Frozen Lake
+    reads folder 10 for every seed, as their code does), ``variant`` is ignored, the protocol
+    defaults to the authors' and the hyperparameters to those of their stored runs.
     """
     from ..domains import variant as as_variant
 
     t0 = time.perf_counter()
     seeds = _seeds(seeds)
     m = methods.get(method)
-    v = as_variant(variant)
-    proto = as_protocol(protocol if protocol is not None else (v.name if v.name in ("paper", "reference") else "paper"))
+    from ..domains import PUBLISHED, authors
+
+    v = PUBLISHED if published is not None else as_variant(variant)
+    proto = as_protocol(protocol if protocol is not None else
+                        "reference" if v.name in ("reference", "published") else "paper")
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
                               confidence=confidence)
-    tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {})
+    tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
     learners = [t.learner for t in tasks]
     domain = learners[0].name
-    hyper = hyperparameters(domain, **hyper_overrides)
+    stored = authors.hyper_overrides(domain) if published is not None else {}
+    hyper = hyperparameters(domain, **{**stored, **hyper_overrides})
     H = int(hyper.horizon or learners[0].max_steps)
     setups = _setups(m, tasks, seeds, hyper, options, proto)
     rewards = [true_reward(p, int(s)) for p, s in zip(learners, seeds)]
     shared = all(p is learners[0] for p in learners) and not isinstance(learners[0].combination, Noisy)
     mdps = learners[:1] if shared else learners   # one MDP for every seed: no per-seed copies
     su = _starts(setups)
+    ties_train, ties_eval = proto.random_ties(domain, m.masked)
     sc = loop.schedule(gamma=learners[0].gamma, alpha=hyper.alpha, eps_decay=hyper.eps_decay, eps_min=hyper.eps_min,
                        steps=hyper.steps, eval_every=hyper.eval_every, horizon=H,
                        mc_rollouts=proto.eval_episodes if proto.evaluation == "sampled" else hyper.mc_rollouts,
                        use_gpi=setups[0].gpi is not None, clip_mode=setups[0].clip_mode, train_cap=proto.train_cap,
-                       td_all=proto.td_max == "all", random_ties=proto.random_ties(domain),
+                       td_all=proto.td_max == "all", terminal_init=proto.terminal == "initial",
+                       ties_train=ties_train, ties_eval=ties_eval,
                        **methods.sqb_schedule(domain, proto, hyper.refresh))
     t_setup = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -237,4 +288,19 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
         sound=np.array([st.sound for st in setups]),
         source_steps=np.array([st.source_steps for st in setups], dtype=np.int64), episodes=episodes,
         evaluations=evaluations, q=q, seconds=time.perf_counter() - t0, setup_seconds=t_setup, loop_seconds=t_loop,
-        variant=v.name, protocol=proto.name, consistent=bool(all(t.consistent for t in tasks)))
+        variant=v.name, protocol=proto.name, consistent=bool(all(t.consistent for t in tasks)),
+        note=_note(tasks, seeds, published))
+
+
+def _note(tasks, seeds, published) -> str:
+    """Where the MDPs came from, when it is not qmanip's own generator."""
+    if published is None:
+        return ""
+    from ..domains import authors
+
+    domain = tasks[0].learner.name
+    folder = authors.DOMAINS[domain][0]
+    if domain == "frozen-lake":
+        return (f"the authors' stored Frozen Lake MDP of folder {authors.FROZEN_LAKE_RUN} ({folder}/"
+                f"{authors.FROZEN_LAKE_RUN}) for every seed, as their code reads that one folder for all 30 runs")
+    return f"the authors' stored MDPs, {folder}/<run> for runs {int(seeds.min())} to {int(seeds.max())} (run = seed)"

@@ -26,7 +26,12 @@ def _commands(text: str):
 
 @pytest.mark.slow
 def test_readme_snippets_run_as_written(tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
+    import authors_clone
+
+    # the README's clone of the authors' repository sits at ../authors: a fixture in its layout
+    authors_clone.write(tmp_path / "authors", runs=range(30), which=("dollar-euro", "race-track"))
+    (tmp_path / "work").mkdir()
+    monkeypatch.chdir(tmp_path / "work")
     ns: dict = {}
     ran = 0
     for kind, text in BLOCKS:

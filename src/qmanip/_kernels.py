@@ -9,20 +9,25 @@ The arrays a sweep reads are grouped into one record, checked once at the Python
   which read only which slots are reachable;
 - :class:`IntervalArrays` ``(next_state, lo, hi, miss, reward, terminal)``: interval Q-M / M-Q-M;
 - :class:`BoundParams` ``(gamma, ub_shift, lb_shift, monotone, r_lo, r_hi)``: the scalars of
-  a bound sweep (noise shifts, M-Q-M's clamp, the rewards of unseen transitions).
+  a bound sweep (noise shifts, M-Q-M's clamp, the rewards of unseen transitions);
+- :class:`Stop` ``(tol, max_sweeps, nchunks)``: when a loop stops and how a sweep is split.
 
-Every sweep is synchronous (Jacobi): it reads ``*_in`` and writes ``*_out``, so states are
-independent and the result does not depend on the number of threads. Each backup comes as a
-serial row function (``_*_rows``), a parallel wrapper that splits the states into chunks
-(``_*_par``) and a loop of sweeps (``_*_loop``); the Python entry points (``*_iterate``) pick
-one by the number of chunks.
+An iterate is a record too: :class:`ValueTables` ``(q, v)`` or :class:`BoundTables`
+``(ub, lb, v)``, ``v`` holding gamma times the state values. Every sweep is synchronous (Jacobi):
+it reads one record and writes its spare, so states are independent and the result does not
+depend on the number of threads. Each backup comes as a serial row function (``_*_rows``), a
+parallel wrapper that splits the states into chunks (``_*_par``), one sweep (``_*_sweep``) and a
+loop of sweeps (``_*_loop``) that calls that sweep. The Python entry points are the loops
+(``*_iterate``) and the single sweeps (``expect_sweep``, ``bound_sweep``, ``interval_sweep``,
+``pm_sweep``: what :mod:`qmanip.operators` exposes and the tests compare with dense twins), so a
+sweep under test is the sweep the loops run.
 
 Why four loops and not one skeleton parameterised by the backup: numba can take a compiled
 function as an argument, but it then compiles the taking function anew in every process (its
 cache key holds the dispatcher's identity: a two-line skeleton called with two backups missed
 the cache on every run, four fresh compilations each time), which would add about half a
 second to every first call. The loops therefore stay one per backup; they share the start
-(:func:`_bound_start`), the row helpers (:func:`_zero_state`, :func:`_settle`) and the
+(:func:`_bound_values`), the row helpers (:func:`_zero_state`, :func:`_store`) and the
 Python driver (:func:`_chunked`).
 
 Work tables: for large problems the entry points allocate them with NumPy and pass them to
@@ -41,9 +46,10 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-__all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "slot_model", "lite_model",
-           "interval_arrays", "source_model", "expect_iterate", "pm_iterate", "bound_iterate", "interval_iterate",
-           "reachable_states", "chunks_for"]
+__all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",
+           "BoundTables", "slot_model", "lite_model", "interval_arrays", "source_model", "stop", "expect_iterate",
+           "pm_iterate", "bound_iterate", "interval_iterate", "expect_sweep", "bound_sweep", "interval_sweep",
+           "pm_sweep", "reachable_states", "chunks_for"]
 
 #: NumPy advises transparent huge pages from this array size up (Linux); smaller work tables
 #: are allocated inside numba.
@@ -141,34 +147,59 @@ def interval_arrays(next_state, lo, hi, miss, reward, terminal) -> IntervalArray
     _check_slots(next_state, terminal, lo=(lo, _F64), hi=(hi, _F64), reward=(reward, _F64))
     _check("miss", miss, _F64, next_state.shape[:2])
     return IntervalArrays(next_state, lo, hi, miss, reward, terminal)
+class Stop(NamedTuple):
+    """When a compiled loop stops: after ``max_sweeps`` sweeps or once a sweep changes the values
+    by at most ``tol``; ``nchunks``: state chunks per sweep (1: serial)."""
+
+    tol: float
+    max_sweeps: int
+    nchunks: int
+
+
+class ValueTables(NamedTuple):
+    """An expectation iterate: ``q`` ``(S, A)`` (or ``(2, S, A)``: Q of ``R`` and of ``-R``) and ``v``,
+    gamma times its state values, ``(S,)`` (or ``(S, 2)``, both interleaved)."""
+
+    q: np.ndarray
+    v: np.ndarray
+
+
+class BoundTables(NamedTuple):
+    """A bound iterate: ``ub``, ``lb`` ``(S, A)`` and ``v`` ``(S, 2)``: gamma times ``max_a ub`` and
+    ``max_a lb``, interleaved so that one successor's two values share a cache line."""
+
+    ub: np.ndarray
+    lb: np.ndarray
+    v: np.ndarray
+
+
+def stop(tol: float, max_sweeps: int, nchunks: int) -> Stop:
+    """A :class:`Stop` with the types the loops read."""
+    return Stop(float(tol), int(max_sweeps), int(nchunks))
 
 
 # --------------------------------------------------------------------------------------
 # The Python driver shared by every loop
 # --------------------------------------------------------------------------------------
-def _chunked(run, pairs, max_sweeps, tol, slots, progress, trace=None):
+def _chunked(run, cur, nxt, max_sweeps, tol, slots, progress, trace=None):
     """Drive a restartable compiled loop, in one call or, with ``progress``, in chunks of
     sweeps with ``progress(sweeps, change)`` after each (the sweeps are the same either way).
 
-    ``pairs``: ``(current, spare)`` buffers, one pair per iterate. ``run(current, spare, n,
-    trace)`` runs up to ``n`` sweeps from ``current`` and returns ``(*latest, sweeps,
-    *changes)``, one latest array per pair (it is one of the pair's two buffers).
+    ``cur``, ``nxt``: the iterate's tables and their spare. ``run(cur, nxt, n, trace)`` runs up
+    to ``n`` sweeps from ``cur`` and returns ``(latest, spare, sweeps, change)``, where
+    ``change`` is the last sweep's (a scalar, or one per iterate). Returns ``(latest, sweeps, change)``.
     """
     step = max_sweeps if progress is None else max(1, PROGRESS_SLOTS // max(slots, 1))
-    cur, spare = [a for a, _ in pairs], [b for _, b in pairs]
     done = 0
     while True:
         n = min(step, max_sweeps - done)
-        out = run(cur, spare, n, None if trace is None else trace[done:])
-        latest, sweeps, changes = out[:len(cur)], out[len(cur)], out[len(cur) + 1:]
+        cur, nxt, sweeps, change = run(cur, nxt, n, None if trace is None else trace[done:])
         done += sweeps
-        spare = [b if x.ctypes.data == a.ctypes.data else a for x, a, b in zip(latest, cur, spare)]
-        cur = list(latest)
-        change = max(changes)
+        worst = float(np.max(change))
         if progress is not None:
-            progress(done, change)
-        if change <= tol or done >= max_sweeps or sweeps < n:
-            return (*cur, done, *changes)
+            progress(done, worst)
+        if worst <= tol or done >= max_sweeps or sweeps < n:
+            return cur, done, change
 
 
 def chunks_for(S: int, A: int, K: int) -> int:
@@ -187,10 +218,12 @@ def _small(*tables) -> bool:
 # Expectation backups: value iteration (greedy) and policy evaluation (given weights)
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
-def _expect_rows(lo, hi, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out):
-    # v_in / v_out hold gamma * V (one multiply per state instead of one per slot)
+def _expect_rows(lo, hi, m, gamma, policy, cur, nxt):
+    # policy: (S, A) weights, or (0, 0) for the greedy backup
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
+    use_policy = policy.shape[0] > 0
+    q_in, v_in, q_out, v_out = cur.q, cur.v, nxt.q, nxt.v
     change = 0.0
     for s in range(lo, hi):
         if m.terminal[s]:
@@ -220,16 +253,63 @@ def _expect_rows(lo, hi, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
 
 
 @njit(cache=True, parallel=True)
-def _expect_par(nchunks, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out):
+def _expect_par(nchunks, m, gamma, policy, cur, nxt):
     S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _expect_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, policy, use_policy,
-                                  q_in, v_in, q_out, v_out)
+        changes[c] = _expect_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, policy, cur, nxt)
     return changes.max()
 
 
-_NO_POLICY = np.zeros((1, 1))
+@njit(cache=True)
+def _expect_sweep(m, gamma, policy, nchunks, cur, nxt):
+    """One synchronous expectation sweep from ``cur`` into ``nxt``; returns its sup-norm change."""
+    if nchunks == 1:
+        return _expect_rows(0, m.next_state.shape[0], m, gamma, policy, cur, nxt)
+    return _expect_par(nchunks, m, gamma, policy, cur, nxt)
+
+
+@njit(cache=True)
+def _expect_values(m, gamma, policy, t):
+    """Zero ``t.q``'s terminal rows and fill ``t.v`` from ``t.q`` (any start: the loops restart)."""
+    S, A = t.q.shape
+    use_policy = policy.shape[0] > 0
+    for s in range(S):
+        if m.terminal[s]:
+            for a in range(A):
+                t.q[s, a] = 0.0
+            t.v[s] = 0.0
+        elif use_policy:
+            acc = 0.0
+            for a in range(A):
+                acc += policy[s, a] * t.q[s, a]
+            t.v[s] = gamma * acc
+        else:
+            t.v[s] = gamma * t.q[s].max()
+
+
+@njit(cache=True)
+def _expect_loop(m, gamma, policy, stp, cur, nxt):
+    _expect_values(m, gamma, policy, cur)
+    change = np.inf
+    sweeps = 0
+    while sweeps < stp.max_sweeps:
+        change = _expect_sweep(m, gamma, policy, stp.nchunks, cur, nxt)
+        sweeps += 1
+        cur, nxt = nxt, cur
+        if change <= stp.tol:
+            break
+    return cur, nxt, sweeps, change
+
+
+@njit(cache=True)
+def _expect_alloc_loop(m, gamma, policy, stp, q0):
+    S, A = q0.shape
+    cur = ValueTables(q0.copy(), np.zeros(S))
+    return _expect_loop(m, gamma, policy, stp, cur, ValueTables(np.empty((S, A)), np.empty(S)))
+
+
+_NO_POLICY = np.zeros((0, 0))
 
 
 def expect_iterate(m: SlotModel, gamma: float, q0, tol: float, max_sweeps: int, nchunks: int, policy=None,
@@ -241,122 +321,93 @@ def expect_iterate(m: SlotModel, gamma: float, q0, tol: float, max_sweeps: int, 
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
-    use_policy = policy is not None
     policy = _NO_POLICY if policy is None else policy
+    stp = stop(tol, max_sweeps, nchunks)
     if progress is None and _small(q0):
-        return _expect_alloc_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks,
-                                  np.asarray(q0, dtype=np.float64))
-    q_in = np.array(q0, dtype=np.float64)
-    v = np.zeros(S), np.empty(S)  # recomputed from q at the start of every call
-    last = {}
+        cur, _, sweeps, change = _expect_alloc_loop(m, gamma, policy, stp, np.asarray(q0, dtype=np.float64))
+        return cur.q, cur.v, sweeps, change
+    cur = ValueTables(np.array(q0, dtype=np.float64), np.zeros(S))  # v is recomputed from q at every call
+    nxt = ValueTables(np.empty((S, A)), np.empty(S))
 
-    def run(cur, spare, n, _):
-        q, last["gv"], sweeps, change = _expect_loop(m, gamma, policy, use_policy, tol, n, nchunks, cur[0], v[0],
-                                                     spare[0], v[1])
-        return q, sweeps, change
-    q, sweeps, change = _chunked(run, [(q_in, np.empty_like(q_in))], max_sweeps, tol, m.next_state.size, progress)
-    return q, last["gv"], sweeps, change
+    def run(c, n_, k, _):
+        return _expect_loop(m, gamma, policy, stp._replace(max_sweeps=k), c, n_)
+    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress)
+    return cur.q, cur.v, sweeps, change
 
 
-@njit(cache=True)
-def _expect_alloc_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0):
-    S, A = q0.shape
-    return _expect_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q0.copy(), np.zeros(S),
-                        np.empty((S, A)), np.empty(S))
-
-
-@njit(cache=True)
-def _expect_loop(m, gamma, policy, use_policy, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
-    S, A = q_in.shape
-    for s in range(S):
-        if m.terminal[s]:
-            for a in range(A):
-                q_in[s, a] = 0.0
-        elif use_policy:
-            acc = 0.0
-            for a in range(A):
-                acc += policy[s, a] * q_in[s, a]
-            v_in[s] = gamma * acc
-        else:
-            v_in[s] = gamma * q_in[s].max()
-    change = np.inf
-    sweeps = 0
-    while sweeps < max_sweeps:
-        if nchunks == 1:
-            change = _expect_rows(0, S, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
-        else:
-            change = _expect_par(nchunks, m, gamma, policy, use_policy, q_in, v_in, q_out, v_out)
-        sweeps += 1
-        q_in, q_out = q_out, q_in
-        v_in, v_out = v_out, v_in
-        if change <= tol:
-            break
-    return q_in, v_in, sweeps, change
+def expect_sweep(m: SlotModel, gamma: float, q, policy=None, nchunks: int = 1):
+    """One synchronous expectation sweep of ``q`` ``(S, A)``: ``q'(s, a) = sum_k p_k [R_k + gamma V(s'_k)]``
+    with ``V = max_a q`` (or ``sum_a policy(s, a) q(s, a)``), 0 at terminal states. Returns ``q'``."""
+    S, A = q.shape
+    policy = _NO_POLICY if policy is None else policy
+    cur = ValueTables(np.array(q, dtype=np.float64), np.zeros(S))
+    nxt = ValueTables(np.empty((S, A)), np.empty(S))
+    _expect_values(m, gamma, policy, cur)
+    _expect_sweep(m, gamma, policy, int(nchunks), cur, nxt)
+    return nxt.q
 
 
 # --------------------------------------------------------------------------------------
 # Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep)
 # --------------------------------------------------------------------------------------
-def _bound_buffers(ub0, lb0):
-    """NumPy work tables for the bound iterations: the ``(current, spare)`` pairs of ``ub`` and
-    ``lb`` ``(S, A)`` (current holds the start), and the two interleaved ``gamma * V`` tables
-    ``(S, 2)`` (recomputed from ``ub``/``lb`` at the start of every call)."""
+def _bound_tables(ub0, lb0):
+    """NumPy work tables of the bound iterations: the start (its ``v`` recomputed from ``ub``, ``lb``
+    at the start of every call) and a spare."""
     S, A = ub0.shape
-    pairs = [(np.array(ub0, dtype=np.float64), np.empty((S, A))), (np.array(lb0, dtype=np.float64), np.empty((S, A)))]
-    return pairs, (np.zeros((S, 2)), np.empty((S, 2)))
+    return (BoundTables(np.array(ub0, dtype=np.float64), np.array(lb0, dtype=np.float64), np.zeros((S, 2))),
+            BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
 @njit(cache=True)
-def _bound_start(ub, lb, v, terminal, gamma):
-    """Zero the terminal rows of the start ``ub``/``lb`` (in place) and fill ``v`` ``(S, 2)``
-    with the interleaved ``gamma * V`` of both."""
-    S, A = ub.shape
+def _bound_values(t, terminal, gamma):
+    """Zero the terminal rows of ``t.ub``, ``t.lb`` (in place) and fill ``t.v`` with gamma times
+    the state values of both."""
+    S, A = t.ub.shape
     for s in range(S):
         if terminal[s]:
             for a in range(A):
-                ub[s, a] = 0.0
-                lb[s, a] = 0.0
-            v[s, 0] = 0.0
-            v[s, 1] = 0.0
+                t.ub[s, a] = 0.0
+                t.lb[s, a] = 0.0
+            t.v[s, 0] = 0.0
+            t.v[s, 1] = 0.0
         else:
-            v[s, 0] = gamma * ub[s].max()
-            v[s, 1] = gamma * lb[s].max()
+            t.v[s, 0] = gamma * t.ub[s].max()
+            t.v[s, 1] = gamma * t.lb[s].max()
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _zero_state(s, ub_out, lb_out, v_out):
+def _zero_state(s, nxt):
     """A terminal state's row of a bound sweep: bounds and values exactly 0."""
-    for a in range(ub_out.shape[1]):
-        ub_out[s, a] = 0.0
-        lb_out[s, a] = 0.0
-    v_out[s, 0] = 0.0
-    v_out[s, 1] = 0.0
+    for a in range(nxt.ub.shape[1]):
+        nxt.ub[s, a] = 0.0
+        nxt.lb[s, a] = 0.0
+    nxt.v[s, 0] = 0.0
+    nxt.v[s, 1] = 0.0
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _settle(u, l, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl):
+def _store(s, a, u, l, monotone, cur, nxt):
     """Store one pair's backed-up bounds (M-Q-M clamps them by the previous iterate); returns
-    the sweep's running ``change`` and the state's running ``max_a`` of both bounds."""
+    ``(change, ub, lb)`` of the pair as stored."""
     if monotone:
-        u = min(u, ub_in[s, a])
-        l = max(l, lb_in[s, a])
-    ub_out[s, a] = u
-    lb_out[s, a] = l
-    return max(change, abs(u - ub_in[s, a]), abs(l - lb_in[s, a])), max(vu, u), max(vl, l)
+        u = min(u, cur.ub[s, a])
+        l = max(l, cur.lb[s, a])
+    nxt.ub[s, a] = u
+    nxt.lb[s, a] = l
+    return max(abs(u - cur.ub[s, a]), abs(l - cur.lb[s, a])), u, l
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _bound_rows(lo, hi, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    # v_in / v_out: (S, 2) gamma * V of the upper and lower bound, interleaved so that one
-    # successor's two values share a cache line (one gather instead of two)
+def _bound_rows(lo, hi, m, bp, cur, nxt):
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
     ub_shift = bp.ub_shift
     lb_shift = bp.lb_shift
+    v_in = cur.v
     change = 0.0
     for s in range(lo, hi):
         if m.terminal[s]:
-            _zero_state(s, ub_out, lb_out, v_out)
+            _zero_state(s, nxt)
             continue
         vu = -np.inf
         vl = -np.inf
@@ -373,22 +424,56 @@ def _bound_rows(lo, hi, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
                     u = max(u, (r + ub_shift) + v_in[j, 0])
                     l = min(l, (r + lb_shift) + v_in[j, 1])
             if u == -np.inf:  # no known successor (estimated lite models): keep the start
-                u = ub_in[s, a]
-                l = lb_in[s, a]
-            change, vu, vl = _settle(u, l, s, a, bp.monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
-        v_out[s, 0] = bp.gamma * vu
-        v_out[s, 1] = bp.gamma * vl
+                u = cur.ub[s, a]
+                l = cur.lb[s, a]
+            d, u, l = _store(s, a, u, l, bp.monotone, cur, nxt)
+            change = max(change, d)
+            vu = max(vu, u)
+            vl = max(vl, l)
+        nxt.v[s, 0] = bp.gamma * vu
+        nxt.v[s, 1] = bp.gamma * vl
     return change
 
 
 @njit(cache=True, parallel=True)
-def _bound_par(nchunks, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _bound_par(nchunks, m, bp, cur, nxt):
     S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, ub_in, lb_in, v_in,
-                                 ub_out, lb_out, v_out)
+        changes[c] = _bound_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, cur, nxt)
     return changes.max()
+
+
+@njit(cache=True)
+def _bound_sweep(m, bp, nchunks, cur, nxt):
+    """One synchronous Q-M (``bp.monotone`` False) or M-Q-M sweep from ``cur`` into ``nxt``;
+    returns its sup-norm change."""
+    if nchunks == 1:
+        return _bound_rows(0, m.next_state.shape[0], m, bp, cur, nxt)
+    return _bound_par(nchunks, m, bp, cur, nxt)
+
+
+@njit(cache=True)
+def _bound_loop(m, bp, stp, trace, cur, nxt):
+    _bound_values(cur, m.terminal, bp.gamma)
+    change = np.inf
+    sweeps = 0
+    while sweeps < stp.max_sweeps:
+        change = _bound_sweep(m, bp, stp.nchunks, cur, nxt)
+        if trace.shape[0] > sweeps:
+            trace[sweeps] = change
+        sweeps += 1
+        cur, nxt = nxt, cur
+        if change <= stp.tol:
+            break
+    return cur, nxt, sweeps, change
+
+
+@njit(cache=True)
+def _bound_alloc_loop(m, bp, stp, trace, ub0, lb0):
+    S, A = ub0.shape
+    cur = BoundTables(ub0.copy(), lb0.copy(), np.zeros((S, 2)))
+    return _bound_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
 def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, trace,
@@ -402,42 +487,24 @@ def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweep
     if given, is called every few sweeps.
     Returns ``(ub, lb, sweeps, last_change)``.
     """
+    stp = stop(tol, max_sweeps, nchunks)
     if progress is None and _small(ub0):  # small: allocate inside numba (shorter dispatch)
-        return _bound_alloc_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0, lb0)
-    pairs, v = _bound_buffers(ub0, lb0)
+        cur, _, sweeps, change = _bound_alloc_loop(m, bp, stp, trace, ub0, lb0)
+        return cur.ub, cur.lb, sweeps, change
+    cur, nxt = _bound_tables(ub0, lb0)
 
-    def run(cur, spare, n, tr):
-        return _bound_loop(m, bp, tol, n, nchunks, tr, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
-    return _chunked(run, pairs, max_sweeps, tol, m.next_state.size, progress, trace)
-
-
-@njit(cache=True)
-def _bound_alloc_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0, lb0):
-    S, A = ub0.shape
-    return _bound_loop(m, bp, tol, max_sweeps, nchunks, trace, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
-                       np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
+    def run(c, n_, k, tr):
+        return _bound_loop(m, bp, stp._replace(max_sweeps=k), tr, c, n_)
+    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress, trace)
+    return cur.ub, cur.lb, sweeps, change
 
 
-@njit(cache=True)
-def _bound_loop(m, bp, tol, max_sweeps, nchunks, trace, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    S, A = ub_in.shape
-    _bound_start(ub_in, lb_in, v_in, m.terminal, bp.gamma)
-    change = np.inf
-    sweeps = 0
-    while sweeps < max_sweeps:
-        if nchunks == 1:
-            change = _bound_rows(0, S, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
-        else:
-            change = _bound_par(nchunks, m, bp, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
-        if trace.shape[0] > sweeps:
-            trace[sweeps] = change
-        sweeps += 1
-        ub_in, ub_out = ub_out, ub_in
-        lb_in, lb_out = lb_out, lb_in
-        v_in, v_out = v_out, v_in
-        if change <= tol:
-            break
-    return ub_in, lb_in, sweeps, change
+def bound_sweep(m: LiteModel, bp: BoundParams, ub, lb, nchunks: int = 1):
+    """One Q-M (``bp.monotone=False``) or M-Q-M sweep of ``(ub, lb)`` ``(S, A)``; returns ``(ub', lb')``."""
+    cur, nxt = _bound_tables(ub, lb)
+    _bound_values(cur, m.terminal, bp.gamma)
+    _bound_sweep(m, bp, int(nchunks), cur, nxt)
+    return nxt.ub, nxt.lb
 
 
 @njit(cache=True)
@@ -502,9 +569,11 @@ def greedy_mass(vals, width, order, n, rest, best_first):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _interval_rows(lo_s, hi_s, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
+    # unseen: (2,) the backed-up values of unseen successors, for UB and LB
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
+    v_in = cur.v
     bu = np.empty(K + 1)
     bl = np.empty(K + 1)
     w = np.empty(K + 1)
@@ -512,7 +581,7 @@ def _interval_rows(lo_s, hi_s, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_o
     change = 0.0
     for s in range(lo_s, hi_s):
         if m.terminal[s]:
-            _zero_state(s, ub_out, lb_out, v_out)
+            _zero_state(s, nxt)
             continue
         vu = -np.inf
         vl = -np.inf
@@ -537,31 +606,66 @@ def _interval_rows(lo_s, hi_s, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_o
                     mass += p
                     n += 1
             if m.miss[s, a] > 0.0:
-                bu[n] = bu_miss
-                bl[n] = bl_miss
+                bu[n] = unseen[0]
+                bl[n] = unseen[1]
                 w[n] = m.miss[s, a]
                 n += 1
             if n == 0:  # nothing known: keep the start
-                u = ub_in[s, a]
-                l = lb_in[s, a]
+                u = cur.ub[s, a]
+                l = cur.lb[s, a]
             else:
                 rest = 1.0 - mass
                 u = base_u + greedy_mass(bu, w, order, n, rest, True)
                 l = base_l + greedy_mass(bl, w, order, n, rest, False)
-            change, vu, vl = _settle(u, l, s, a, bp.monotone, ub_in, lb_in, ub_out, lb_out, change, vu, vl)
-        v_out[s, 0] = bp.gamma * vu
-        v_out[s, 1] = bp.gamma * vl
+            d, u, l = _store(s, a, u, l, bp.monotone, cur, nxt)
+            change = max(change, d)
+            vu = max(vu, u)
+            vl = max(vl, l)
+        nxt.v[s, 0] = bp.gamma * vu
+        nxt.v[s, 1] = bp.gamma * vl
     return change
 
 
 @njit(cache=True, parallel=True)
-def _interval_par(nchunks, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
+def _interval_par(nchunks, m, bp, unseen, cur, nxt):
     S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
-        changes[c] = _interval_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, bu_miss, bl_miss,
-                                    ub_in, lb_in, v_in, ub_out, lb_out, v_out)
+        changes[c] = _interval_rows(c * S // nchunks, (c + 1) * S // nchunks, m, bp, unseen, cur, nxt)
     return changes.max()
+
+
+@njit(cache=True)
+def _interval_sweep(m, bp, nchunks, cur, nxt):
+    """One synchronous interval Q-M / M-Q-M sweep from ``cur`` into ``nxt``; an unseen successor
+    is worth the extremes ``r_hi + gamma max V_UB`` and ``r_lo + gamma min V_LB``."""
+    unseen = np.empty(2)
+    unseen[0] = (bp.r_hi + bp.ub_shift) + cur.v[:, 0].max()
+    unseen[1] = (bp.r_lo + bp.lb_shift) + cur.v[:, 1].min()
+    if nchunks == 1:
+        return _interval_rows(0, m.next_state.shape[0], m, bp, unseen, cur, nxt)
+    return _interval_par(nchunks, m, bp, unseen, cur, nxt)
+
+
+@njit(cache=True)
+def _interval_loop(m, bp, stp, cur, nxt):
+    _bound_values(cur, m.terminal, bp.gamma)
+    change = np.inf
+    sweeps = 0
+    while sweeps < stp.max_sweeps:
+        change = _interval_sweep(m, bp, stp.nchunks, cur, nxt)
+        sweeps += 1
+        cur, nxt = nxt, cur
+        if change <= stp.tol:
+            break
+    return cur, nxt, sweeps, change
+
+
+@njit(cache=True)
+def _interval_alloc_loop(m, bp, stp, ub0, lb0):
+    S, A = ub0.shape
+    cur = BoundTables(ub0.copy(), lb0.copy(), np.zeros((S, 2)))
+    return _interval_loop(m, bp, stp, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
 def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int,
@@ -571,44 +675,24 @@ def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, m
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
+    stp = stop(tol, max_sweeps, nchunks)
     if progress is None and _small(ub0):
-        return _interval_alloc_loop(m, bp, tol, max_sweeps, nchunks, ub0, lb0)
-    pairs, v = _bound_buffers(ub0, lb0)
+        cur, _, sweeps, change = _interval_alloc_loop(m, bp, stp, ub0, lb0)
+        return cur.ub, cur.lb, sweeps, change
+    cur, nxt = _bound_tables(ub0, lb0)
 
-    def run(cur, spare, n, _):
-        return _interval_loop(m, bp, tol, n, nchunks, cur[0], cur[1], v[0], spare[0], spare[1], v[1])
-    return _chunked(run, pairs, max_sweeps, tol, m.next_state.size, progress)
-
-
-@njit(cache=True)
-def _interval_alloc_loop(m, bp, tol, max_sweeps, nchunks, ub0, lb0):
-    S, A = ub0.shape
-    return _interval_loop(m, bp, tol, max_sweeps, nchunks, ub0.copy(), lb0.copy(), np.zeros((S, 2)),
-                          np.empty((S, A)), np.empty((S, A)), np.empty((S, 2)))
+    def run(c, n_, k, _):
+        return _interval_loop(m, bp, stp._replace(max_sweeps=k), c, n_)
+    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress)
+    return cur.ub, cur.lb, sweeps, change
 
 
-@njit(cache=True)
-def _interval_loop(m, bp, tol, max_sweeps, nchunks, ub_in, lb_in, v_in, ub_out, lb_out, v_out):
-    S, A = ub_in.shape
-    _bound_start(ub_in, lb_in, v_in, m.terminal, bp.gamma)
-    change = np.inf
-    sweeps = 0
-    while sweeps < max_sweeps:
-        vmax = v_in[:, 0].max()
-        vmin = v_in[:, 1].min()
-        bu_miss = (bp.r_hi + bp.ub_shift) + vmax
-        bl_miss = (bp.r_lo + bp.lb_shift) + vmin
-        if nchunks == 1:
-            change = _interval_rows(0, S, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
-        else:
-            change = _interval_par(nchunks, m, bp, bu_miss, bl_miss, ub_in, lb_in, v_in, ub_out, lb_out, v_out)
-        sweeps += 1
-        ub_in, ub_out = ub_out, ub_in
-        lb_in, lb_out = lb_out, lb_in
-        v_in, v_out = v_out, v_in
-        if change <= tol:
-            break
-    return ub_in, lb_in, sweeps, change
+def interval_sweep(m: IntervalArrays, bp: BoundParams, ub, lb, nchunks: int = 1):
+    """One interval Q-M (``bp.monotone=False``) or M-Q-M sweep of ``(ub, lb)``; returns ``(ub', lb')``."""
+    cur, nxt = _bound_tables(ub, lb)
+    _bound_values(cur, m.terminal, bp.gamma)
+    _interval_sweep(m, bp, int(nchunks), cur, nxt)
+    return nxt.ub, nxt.lb
 
 
 # --------------------------------------------------------------------------------------
@@ -635,14 +719,15 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_out, v_out):
-    # one source: q_* (2, S, A) for +R and -R; v_* (S, 2) gamma * V of each, interleaved
-    A = next_state.shape[1]
-    K = next_state.shape[2]
+def _pm_rows(lo, hi, m, gamma, cur, nxt):
+    # one source (m: a SlotModel of its reward): q (2, S, A) for +R and -R; v (S, 2) gamma * V of each
+    A = m.next_state.shape[1]
+    K = m.next_state.shape[2]
+    q_in, v_in, q_out, v_out = cur.q, cur.v, nxt.q, nxt.v
     cp = 0.0
     cm = 0.0
     for s in range(lo, hi):
-        if terminal[s]:
+        if m.terminal[s]:
             for a in range(A):
                 q_out[0, s, a] = 0.0
                 q_out[1, s, a] = 0.0
@@ -651,9 +736,9 @@ def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
             continue
         bp = -np.inf
         bm = -np.inf
-        ns = next_state[s]
-        pr = prob[s]
-        rw = reward[s]
+        ns = m.next_state[s]
+        pr = m.prob[s]
+        rw = m.reward[s]
         for a in range(A):
             qp = 0.0
             qn = 0.0
@@ -676,22 +761,61 @@ def _pm_rows(lo, hi, next_state, prob, reward, terminal, gamma, q_in, v_in, q_ou
 
 
 @njit(cache=True, parallel=True)
-def _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out):
-    # q_*: (2n, S, A), channel 2i Q* of R_i and 2i + 1 Q* of -R_i; v_*: (n, S, 2)
+def _pm_par(nchunks, m, gamma, cur, nxt):
     S = m.next_state.shape[0]
-    n = m.rewards.shape[0]
-    per = np.zeros((n, nchunks, 2))
-    for i in range(n):
-        qi, qo, vi, vo, rw = q_in[2 * i:2 * i + 2], q_out[2 * i:2 * i + 2], v_in[i], v_out[i], m.rewards[i]
-        for c in prange(nchunks):
-            per[i, c, 0], per[i, c, 1] = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m.next_state, m.prob, rw,
-                                                  m.terminal, gamma, qi, vi, qo, vo)
-    out = np.zeros(2 * n)
-    for i in range(n):
-        for c in range(nchunks):
-            out[2 * i] = max(out[2 * i], per[i, c, 0])
-            out[2 * i + 1] = max(out[2 * i + 1], per[i, c, 1])
+    per = np.zeros((nchunks, 2))
+    for c in prange(nchunks):
+        per[c, 0], per[c, 1] = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, cur, nxt)
+    out = np.zeros(2)
+    for c in range(nchunks):
+        out[0] = max(out[0], per[c, 0])
+        out[1] = max(out[1], per[c, 1])
     return out
+
+
+@njit(cache=True)
+def _pm_sweep(m, gamma, nchunks, cur, nxt):
+    """One synchronous sweep of Q*_R and Q*_{-R} from ``cur`` into ``nxt``; returns both changes ``(2,)``."""
+    if nchunks == 1:
+        out = np.empty(2)
+        out[0], out[1] = _pm_rows(0, m.next_state.shape[0], m, gamma, cur, nxt)
+        return out
+    return _pm_par(nchunks, m, gamma, cur, nxt)
+
+
+@njit(cache=True)
+def _pm_values(m, gamma, t):
+    """Fill ``t.v`` with gamma times the state values of ``t.q``'s two tables (0 at terminal states)."""
+    S = t.q.shape[1]
+    for s in range(S):
+        for c in range(2):
+            t.v[s, c] = 0.0 if m.terminal[s] else gamma * t.q[c, s].max()
+
+
+@njit(cache=True)
+def _pm_loop(m, gamma, stp, cur, nxt):
+    _pm_values(m, gamma, cur)
+    changes = np.full(2, np.inf)
+    sweeps = 0
+    while sweeps < stp.max_sweeps:
+        changes = _pm_sweep(m, gamma, stp.nchunks, cur, nxt)
+        sweeps += 1
+        cur, nxt = nxt, cur
+        if changes.max() <= stp.tol:
+            break
+    return cur, nxt, sweeps, changes
+
+
+@njit(cache=True)
+def _pm_alloc_loop(m, gamma, stp, q0):
+    C, S, A = q0.shape
+    cur = ValueTables(q0.copy(), np.zeros((S, 2)))
+    return _pm_loop(m, gamma, stp, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))))
+
+
+def _one_source(m: SourceModel, i: int):
+    """Source ``i`` of ``m`` as the :class:`SlotModel` its value iteration reads."""
+    return SlotModel(m.next_state, m.prob, m.rewards[i], m.terminal)
 
 
 def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None):
@@ -707,56 +831,30 @@ def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunk
     q = np.zeros((2 * n, S, A)) if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
     changes = np.empty(2 * n)
     most = 0
+    stp = stop(tol, max_sweeps, nchunks)
     for i in range(n):
-        one = SourceModel(m.next_state, m.prob, m.rewards[i:i + 1], m.terminal)
-        qi, sweeps, ch = _one_source(one, gamma, tol, max_sweeps, nchunks, progress, q[2 * i:2 * i + 2])
-        if qi.ctypes.data != q[2 * i:2 * i + 2].ctypes.data:
-            q[2 * i:2 * i + 2] = qi
+        one, start = _one_source(m, i), q[2 * i:2 * i + 2]
+        if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
+            cur, _, sweeps, ch = _pm_alloc_loop(one, gamma, stp, start)
+        else:
+            def run(c, n_, k, _, one=one):
+                return _pm_loop(one, gamma, stp._replace(max_sweeps=k), c, n_)
+            cur, sweeps, ch = _chunked(run, ValueTables(start, np.zeros((S, 2))),
+                                       ValueTables(np.empty_like(start), np.empty((S, 2))), max_sweeps, tol,
+                                       m.next_state.size, progress)
+        if cur.q.ctypes.data != start.ctypes.data:
+            start[...] = cur.q
         changes[2 * i:2 * i + 2] = ch
         most = max(most, int(sweeps))
     return q, most, changes
 
 
-def _one_source(m: SourceModel, gamma, tol, max_sweeps, nchunks, progress, start):
-    S, A, K = m.next_state.shape
-    if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
-        return _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, start)
-    v = np.zeros((1, S, 2)), np.empty((1, S, 2))  # recomputed from q at the start of every call
-    last = {}
-
-    def run(cur, spare, n, _):
-        q, sweeps, last["changes"] = _pm_loop(m, gamma, tol, n, nchunks, cur[0], v[0], spare[0], v[1])
-        return q, sweeps, float(last["changes"].max())
-    q, sweeps, _ = _chunked(run, [(start, np.empty_like(start))], max_sweeps, tol, m.next_state.size, progress)
-    return q, sweeps, last["changes"]
-
-
-@njit(cache=True)
-def _pm_alloc_loop(m, gamma, tol, max_sweeps, nchunks, q0):
-    C, S, A = q0.shape
-    return _pm_loop(m, gamma, tol, max_sweeps, nchunks, q0.copy(), np.zeros((C // 2, S, 2)), np.empty((C, S, A)),
-                    np.empty((C // 2, S, 2)))
-
-
-@njit(cache=True)
-def _pm_loop(m, gamma, tol, max_sweeps, nchunks, q_in, v_in, q_out, v_out):
-    C, S, A = q_in.shape
-    for s in range(S):  # gamma * V of the start (restartable from any q_in)
-        for c in range(C):
-            v_in[c // 2, s, c % 2] = 0.0 if m.terminal[s] else gamma * q_in[c, s].max()
-    changes = np.full(C, np.inf)
-    sweeps = 0
-    while sweeps < max_sweeps:
-        if nchunks == 1:
-            for i in range(C // 2):
-                changes[2 * i], changes[2 * i + 1] = _pm_rows(0, S, m.next_state, m.prob, m.rewards[i], m.terminal,
-                                                              gamma, q_in[2 * i:2 * i + 2], v_in[i],
-                                                              q_out[2 * i:2 * i + 2], v_out[i])
-        else:
-            changes = _pm_par(nchunks, m, gamma, q_in, v_in, q_out, v_out)
-        sweeps += 1
-        q_in, q_out = q_out, q_in
-        v_in, v_out = v_out, v_in
-        if changes.max() <= tol:
-            break
-    return q_in, sweeps, changes
+def pm_sweep(m: SlotModel, gamma: float, q, nchunks: int = 1):
+    """One sweep of one source's ``q`` ``(2, S, A)`` (Q of ``R`` and of ``-R``, ``R`` = ``m.reward``);
+    returns the next ``(2, S, A)``."""
+    C, S, A = q.shape
+    cur = ValueTables(np.array(q, dtype=np.float64), np.zeros((S, 2)))
+    _pm_values(m, gamma, cur)
+    nxt = ValueTables(np.empty((C, S, A)), np.empty((S, 2)))
+    _pm_sweep(m, gamma, int(nchunks), cur, nxt)
+    return nxt.q

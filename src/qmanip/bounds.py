@@ -26,6 +26,7 @@ from . import _kernels
 from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
+from .operators import mqm_start, nonlinear_start, qm_start
 from .problem import Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
@@ -103,17 +104,8 @@ def reward_range(rewards: np.ndarray, where: np.ndarray | None = None) -> tuple[
     return float(r.min(where=w, initial=np.inf)), float(r.max(where=w, initial=-np.inf))
 
 
-def range_start(r_lo: float, r_hi: float, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:
-    """``(ub, lb)`` that bound every Q* whose per-step rewards lie in ``[r_lo + low, r_hi + high]``,
-    with terminal states or without: ``ub = r_hi + gamma max(r_hi, 0) / (1 - gamma)`` and
-    ``lb = r_lo + gamma min(r_lo, 0) / (1 - gamma)`` (``high``, ``low`` added first).
-
-    With ``U`` the largest Q* of a non-terminal pair, ``Q* <= r_hi + gamma max(0, U)`` (a terminal
-    successor is worth 0); for ``r_hi >= 0`` that gives ``U <= r_hi / (1 - gamma)``, for ``r_hi < 0``
-    it gives ``U <= 0`` and so ``U <= r_hi`` (``R_max / (1 - gamma)`` would then be below Q*).
-    """
-    hi, lo = r_hi + high, r_lo + low
-    return hi + gamma * max(hi, 0.0) / (1 - gamma), lo + gamma * min(lo, 0.0) / (1 - gamma)
+#: Q-M's reward-range start (:func:`qmanip.operators.qm_start`).
+range_start = qm_start
 
 
 def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
@@ -172,32 +164,14 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
         raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
     if linear:
         c = np.asarray(base.weights, dtype=np.float64)
-        # one source at a time, (S, A) temporaries only; the sums run in source order, as a
-        # sum over axis 0 of the stacked terms would
-        def best(i):  # >= the c_i R_i part of Q*
-            return c[i] * (variants.q_star[i] if c[i] >= 0 else variants.q_mu[i])
-
-        def worst(i):
-            return c[i] * (variants.q_mu[i] if c[i] >= 0 else variants.q_star[i])
-        ub0, total_worst = best(0), worst(0)
-        for i in range(1, n):
-            ub0 += best(i)
-            total_worst += worst(i)
-        lb0 = None
-        for i in range(n):
-            term = best(i)
-            term -= worst(i)
-            term += total_worst
-            lb0 = term if lb0 is None else np.maximum(lb0, term, out=lb0)
-        del total_worst
+        ub0, lb0 = mqm_start(c, variants.q_star, variants.q_mu)
         err = np.maximum(variants.error_star, variants.error_mu)
         margin = float((np.abs(c) * err).sum())
         sound = True
     else:
         if variants.q_abs is None:
             raise ValueError("variants: a nonlinear combination needs Q*_|R_i| (source_variants(..., absolute=True))")
-        ub0 = np.asarray(base(np.maximum(variants.q_abs, 0.0)), dtype=np.float64)
-        lb0 = -ub0
+        ub0, lb0 = nonlinear_start(base, variants.q_abs)
         margin = 0.0
         sound = False
     high, low = noise_shifts(problem)

@@ -1,0 +1,170 @@
+"""Every operator against its dense twin (``twins.py``), on the awkward problems of
+``brute.problems`` (one-sign rewards, probability-0 terminal rows, unreachable states, A = 1,
+K = 1, gamma near 0 and 1): each sweep from arbitrary iterates, each start, each fixed point the
+drivers reach, and the kept sets and zero-shot decisions that follow, to 1e-12 relative."""
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+import qmanip as qm
+from qmanip import _kernels, operators
+from qmanip.intervals import IntervalModel
+from brute import dense, expected_reward, problems
+import twins
+
+REL = 1e-12
+
+
+def _close(got, want, what):
+    got, want = np.asarray(got, dtype=float), np.asarray(want, dtype=float)
+    scale = max(1.0, float(np.abs(want).max(initial=0.0)))
+    err = float(np.abs(got - want).max(initial=0.0))
+    assert err <= REL * scale, f"{what}: differs from its twin by {err:.3g} (scale {scale:.3g})"
+
+
+def _linear(draw, n):
+    return qm.Linear(draw(st.lists(st.floats(-2, 2, allow_nan=False).map(lambda x: round(x, 3)), min_size=n,
+                                   max_size=n)))
+
+
+def _noisy(draw, n):
+    return qm.Noisy(_linear(draw, n), draw(st.floats(-0.5, 0.0)), draw(st.floats(0.0, 0.5)))
+
+
+def _iterates(p, seed, scale=5.0):
+    rng = np.random.default_rng(seed)
+    return rng.normal(scale=scale, size=(p.S, p.A)), rng.normal(scale=scale, size=(p.S, p.A))
+
+
+def _lite(p):
+    return _kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
+
+
+def _params(p, monotone=False):
+    high, low = qm.bounds.noise_shifts(p)
+    return _kernels.BoundParams(p.gamma, float(high), float(low), monotone)
+
+
+@given(p=problems(), seed=st.integers(0, 2**31), weighted=st.booleans())
+def test_expectation_sweep_is_the_bellman_backup(p, seed, weighted):
+    q, _ = _iterates(p, seed)
+    pol = None
+    if weighted:
+        pol = np.random.default_rng(seed + 1).dirichlet(np.ones(p.A), size=p.S)
+    m = _kernels.slot_model(p.next_state, p.prob, p.target_reward, p.terminal)
+    want = twins.bellman(dense(p), expected_reward(p, p.target_reward), p.gamma, p.terminal, q, pol)
+    _close(operators.expectation_sweep(m, p.gamma, q, pol), want, "expectation sweep")
+
+
+@given(p=problems(), seed=st.integers(0, 2**31))
+def test_source_sweep_backs_up_the_reward_and_its_negation(p, seed):
+    a, b = _iterates(p, seed)
+    R = p.source_rewards[0]
+    m = _kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(R), p.terminal)
+    want = twins.source_pair(dense(p), expected_reward(p, R), p.gamma, p.terminal, np.stack([a, b]))
+    _close(operators.source_sweep(m, p.gamma, np.stack([a, b])), want, "source sweep")
+
+
+@pytest.mark.parametrize("monotone", [False, True])
+@given(p=problems(combination=_noisy), seed=st.integers(0, 2**31))
+def test_qm_and_mqm_sweeps(monotone, p, seed):
+    ub, lb = _iterates(p, seed)
+    high, low = qm.bounds.noise_shifts(p)
+    sweep = operators.mqm_sweep if monotone else operators.qm_sweep
+    got = sweep(_lite(p), _params(p), ub, lb)
+    want = twins.qm(p.next_state, p.lite_model, p.target_reward, p.gamma, p.terminal, ub, lb, high, low, monotone)
+    _close(got[0], want[0], "UB sweep")
+    _close(got[1], want[1], "LB sweep")
+
+
+@pytest.mark.parametrize("monotone", [False, True])
+@given(p=problems(combination=_noisy), seed=st.integers(0, 2**31), width=st.sampled_from([0.0, 0.05, 0.3, 1.0]),
+       counts=st.booleans())
+def test_interval_sweeps(monotone, p, seed, width, counts):
+    ub, lb = _iterates(p, seed)
+    if counts:  # unseen mass and reward bounds of unseen transitions
+        c = np.random.default_rng(seed).integers(0, 4, size=p.next_state.shape) * (p.prob > 0)
+        iv = qm.intervals.count_intervals(p, c, 0.1)
+    else:
+        iv = IntervalModel.widened(p, width)
+    high, low = qm.bounds.noise_shifts(p)
+    arrays = _kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
+    params = _kernels.BoundParams(p.gamma, float(high), float(low), monotone, float(iv.r_lo), float(iv.r_hi))
+    sweep = operators.interval_mqm_sweep if monotone else operators.interval_qm_sweep
+    got = sweep(arrays, params, ub, lb)
+    want = twins.interval(p, iv, p.gamma, ub, lb, high, low, monotone)
+    _close(got[0], want[0], "interval UB sweep")
+    _close(got[1], want[1], "interval LB sweep")
+
+
+@given(p=problems(combination=_noisy))
+def test_qm_start_is_the_reward_range_start(p):
+    high, low = qm.bounds.noise_shifts(p)
+    got = qm.bounds.reward_range_start(p.target_reward, p.gamma, high, low, where=p.lite_model)
+    want = twins.qm_start(p.target_reward, p.lite_model, p.gamma, high, low)
+    _close(got, want, "Q-M start")
+
+
+@given(p=problems(combination=_linear))
+def test_mqm_start_is_the_lemma(p):
+    var = qm.source_variants(p)
+    c = p.combination.weights
+    got = operators.mqm_start(c, var.q_star, var.q_mu)
+    want = twins.mqm_start(c, var.q_star, var.q_mu)
+    _close(got[0], want[0], "M-Q-M UB start")
+    _close(got[1], want[1], "M-Q-M LB start")
+    # and the start initial_bounds returns is that, widened by its margin, terminal rows 0
+    ub0, lb0, margin, _ = qm.initial_bounds(p)
+    live = ~p.terminal
+    _close(ub0[live] - margin, want[0][live], "initial_bounds UB")
+    _close(lb0[live] + margin, want[1][live], "initial_bounds LB")
+
+
+def _raw(b, p):
+    """The iterate the driver stopped at, before its widening."""
+    live = (~p.terminal)[:, None]
+    return b.ub - b.margin * live, b.lb + b.margin * live
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=problems(combination=_linear))
+def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
+    b = qm.compute_bounds(p, method, tol=1e-14, stop="tolerance")
+    reach, R, term, g = p.lite_model, p.target_reward, p.terminal, p.gamma
+    if method == "qm":
+        start = twins.qm_start(R, reach, g)
+        start = (np.full((p.S, p.A), start[0]), np.full((p.S, p.A), start[1]))
+    else:
+        var = qm.source_variants(p, tol=1e-14)
+        start = twins.mqm_start(p.combination.weights, var.q_star, var.q_mu)
+    fp = twins.fixed_point(lambda u, l: twins.qm(p.next_state, reach, R, g, term, u, l, monotone=method == "mqm"),
+                           start)
+    ub, lb = _raw(b, p)
+    scale = max(1.0, float(np.abs(fp[0]).max()), float(np.abs(fp[1]).max()))
+    slack = 2 * g * b.residual / (1 - g) + (b.margin if method == "mqm" else 0.0) + REL * scale
+    for got, want, what in ((ub, fp[0], "UB"), (lb, fp[1], "LB")):
+        err = float(np.abs(got - want).max())
+        assert err <= slack, f"{method} {what} fixed point differs from the twin's by {err:.3g} (> {slack:.3g})"
+    # the twin's fixed point, widened as qmanip widens: the same decisions, away from exact ties
+    live = (~term)[:, None]
+    tu, tl = fp[0] + b.margin * live, fp[1] - b.margin * live
+    pr = qm.prune(p, b)
+    clear = twins.decision_margin(tu, tl) > 4 * slack + 1e-9 * scale
+    clear[term] = False
+    np.testing.assert_array_equal(pr.keep[clear], twins.keep(tu, tl)[clear])
+
+
+@given(p=problems(combination=_linear), seed=st.integers(0, 2**31))
+def test_the_drivers_iterate_the_sweeps(p, seed):
+    """k sweeps of the driver equal k applications of the twin, for k = 1..4."""
+    ub0, lb0 = _iterates(p, seed)
+    ub0[p.terminal] = lb0[p.terminal] = 0.0
+    for k in range(1, 5):
+        b = qm.qm_bounds(p, start=(ub0, lb0), max_sweeps=k, tol=1e-300, stop="tolerance")
+        x = (ub0, lb0)
+        for _ in range(k):
+            x = twins.qm(p.next_state, p.lite_model, p.target_reward, p.gamma, p.terminal, *x)
+        got = _raw(b, p)   # the driver's iterate, its widening taken back off
+        _close(got[0], x[0], f"{k} Q-M sweeps (UB)")
+        _close(got[1], x[1], f"{k} Q-M sweeps (LB)")

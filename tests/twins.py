@@ -1,0 +1,134 @@
+"""Dense NumPy twins of qmanip's operators (``qmanip.operators``), written from the paper's
+equations in plain, vectorised NumPy, with no qmanip code: each is what the compiled sweep it
+twins must compute. ``T`` dense transition probabilities ``(S, A, S)``, ``r`` the expected
+reward ``(S, A)``; the bound operators read slots: ``next_state``, ``reach`` (the lite model)
+and ``R`` ``(S, A, K)``; ``term`` the terminal states (value 0, never backed up)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def state_values(Q: np.ndarray, term: np.ndarray, policy=None) -> np.ndarray:
+    """``V(s) = max_a Q(s, a)`` (or ``sum_a policy(s, a) Q(s, a)``), 0 at terminal states."""
+    V = Q.max(axis=1) if policy is None else (policy * Q).sum(axis=1)
+    return np.where(term, 0.0, V)
+
+
+def bellman(T, r, gamma, term, Q, policy=None):
+    """``Q'(s, a) = r(s, a) + gamma sum_s' T(s, a, s') V(s')`` with ``r`` the expected reward
+    ``(S, A)`` and ``T`` dense ``(S, A, S)``; terminal rows 0."""
+    V = state_values(Q, term, policy)
+    return np.where(term[:, None], 0.0, r + gamma * T @ V)
+
+
+def source_pair(T, r, gamma, term, Q2):
+    """The expectation sweep of ``r`` and of ``-r`` on ``Q2`` ``(2, S, A)``."""
+    return np.stack([bellman(T, r, gamma, term, Q2[0]), bellman(T, -r, gamma, term, Q2[1])])
+
+
+def qm(next_state, reach, R, gamma, term, UB, LB, high=0.0, low=0.0, monotone=False):
+    """The Q-M operators (M-Q-M with ``monotone``) over the slots ``(S, A, K)``: ``UB' = max`` over
+    reachable slots of ``R + high + gamma max_a UB(s')``, ``LB' = min`` of ``R + low + gamma max_a
+    LB(s')``; a pair with no reachable slot keeps its bounds; M-Q-M clamps by ``UB``, ``LB``;
+    terminal rows 0."""
+    VU, VL = state_values(UB, term), state_values(LB, term)
+    up = np.where(reach, R + high + gamma * VU[next_state], -np.inf).max(axis=2)
+    down = np.where(reach, R + low + gamma * VL[next_state], np.inf).min(axis=2)
+    none = ~reach.any(axis=2)
+    up, down = np.where(none, UB, up), np.where(none, LB, down)
+    if monotone:
+        up, down = np.minimum(UB, up), np.maximum(LB, down)
+    return np.where(term[:, None], 0.0, up), np.where(term[:, None], 0.0, down)
+
+
+def _extreme(values, lo, hi, miss, miss_value, best):
+    """``max`` (``best``) or ``min`` of ``sum_k p_k values_k + p_miss miss_value`` over
+    ``lo <= p <= hi``, ``0 <= p_miss <= miss``, ``sum p + p_miss = 1``: the lower ends first, the
+    rest of the mass to the best (worst) values first."""
+    vals = np.append(values, miss_value)
+    width = np.append(hi - lo, miss)
+    order = np.argsort(-vals if best else vals, kind="stable")
+    rest = 1.0 - lo.sum()
+    total = float(lo @ values)
+    for k in order:
+        if rest <= 0:
+            break
+        give = min(width[k], rest)
+        total += give * vals[k]
+        rest -= give
+    if rest > 0:
+        total += rest * vals[order[0]]
+    return total
+
+
+def interval(p, iv, gamma, UB, LB, high=0.0, low=0.0, monotone=False):
+    """Interval Q-M (M-Q-M with ``monotone``) on ``p``'s slots with intervals ``iv``: each pair's
+    bounds are the best and worst expected backups over the distributions inside its intervals, an
+    unseen successor worth ``r_hi + high + gamma max V_UB`` (``r_lo + low + gamma min V_LB``)."""
+    S, A, K = p.next_state.shape
+    term = p.terminal
+    VU, VL = state_values(UB, term), state_values(LB, term)
+    R = p.target_reward
+    up, down = np.array(UB, dtype=float), np.array(LB, dtype=float)
+    miss_u, miss_l = iv.r_hi + high + gamma * VU.max(), iv.r_lo + low + gamma * VL.min()
+    for s in range(S):
+        for a in range(A):
+            if term[s]:
+                continue
+            on = iv.hi[s, a] > 0
+            if not on.any() and iv.miss_hi[s, a] <= 0:
+                continue
+            j = p.next_state[s, a][on]
+            xu = R[s, a][on] + high + gamma * VU[j]
+            xl = R[s, a][on] + low + gamma * VL[j]
+            lo, hi = iv.lo[s, a][on], iv.hi[s, a][on]
+            up[s, a] = _extreme(xu, lo, hi, iv.miss_hi[s, a], miss_u, True)
+            down[s, a] = _extreme(xl, lo, hi, iv.miss_hi[s, a], miss_l, False)
+    if monotone:
+        up, down = np.minimum(UB, up), np.maximum(LB, down)
+    return np.where(term[:, None], 0.0, up), np.where(term[:, None], 0.0, down)
+
+
+def qm_start(R, reach, gamma, high=0.0, low=0.0):  # R, reach: slots
+    """The reward-range start: with ``r`` the target reward over reachable transitions (``[0, 0]``
+    when there are none), ``ub = r_max + high + gamma max(r_max + high, 0) / (1 - gamma)`` and
+    ``lb = r_min + low + gamma min(r_min + low, 0) / (1 - gamma)``."""
+    r = R[reach]
+    hi, lo = (r.max(), r.min()) if r.size else (0.0, 0.0)
+    hi, lo = hi + high, lo + low
+    return hi + gamma * max(hi, 0) / (1 - gamma), lo + gamma * min(lo, 0) / (1 - gamma)
+
+
+def mqm_start(c, Qstar, Qmu):
+    """The Lemma: ``UB0 = sum_i c_i X_i``, ``LB0 = max_i [c_i X_i + sum_{j != i} c_j Y_j]``, with
+    ``X, Y = Q*, Q^mu`` for ``c_i >= 0`` and ``Q^mu, Q*`` for ``c_i < 0``."""
+    c = np.asarray(c, dtype=float)
+    X = np.where(c[:, None, None] >= 0, Qstar, Qmu) * c[:, None, None]
+    Y = np.where(c[:, None, None] >= 0, Qmu, Qstar) * c[:, None, None]
+    ub0 = X.sum(axis=0)
+    lb0 = np.max([X[i] + Y.sum(axis=0) - Y[i] for i in range(len(c))], axis=0)
+    return ub0, lb0
+
+
+def fixed_point(step, start, tol=1e-15, max_iter=200_000):
+    """Iterate ``step`` from ``start`` (a tuple of arrays) until nothing changes by more than ``tol``."""
+    x = start
+    for _ in range(max_iter):
+        y = step(*x)
+        if max(float(np.abs(a - b).max(initial=0.0)) for a, b in zip(x, y)) <= tol:
+            return y
+        x = y
+    raise AssertionError("the twin did not converge")
+
+
+def keep(UB, LB, delta=0.0):
+    """Kept actions: ``UB(s, a) >= max_a' LB(s, a') - delta`` (the action of largest UB always)."""
+    out = UB >= LB.max(axis=1, keepdims=True) - delta
+    out[np.arange(UB.shape[0]), UB.argmax(axis=1)] = True
+    return out
+
+
+def decision_margin(UB, LB, delta=0.0):
+    """``|max_a' LB(s, a') - UB(s, a) - delta|`` per pair: how far each pruning decision is from flipping."""
+    return np.abs(LB.max(axis=1, keepdims=True) - UB - delta)

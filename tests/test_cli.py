@@ -172,8 +172,7 @@ def test_ctrl_c_stops_a_run_at_once_and_keeps_what_finished(tmp_path):
     assert list(units.glob("*.parquet"))
 
 
-def test_make_grid_and_bounds_stop_options(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(qm.bounds, "SETTLE_MIN_SLOTS", 0)  # a small grid: check the decisions anyway
+def test_make_grid_and_bounds_stop_options(tmp_path, capsys):
     out = tmp_path / "g.npz"
     assert main(["make", "grid", "--side", "40", "--spacing", "8", "--out", str(out)]) == 0
     p = qm.Problem.load(out)

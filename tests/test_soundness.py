@@ -227,9 +227,7 @@ def test_stopping_on_settled_decisions_keeps_what_full_precision_keeps(method, p
     """stop="decisions" ends early only when no prune decision can change: same kept set and
     zero-shot verdict as iterating to the tolerance, and still sound (checked on every size:
     the size threshold is lifted)."""
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(qm.bounds, "SETTLE_MIN_SLOTS", 0)
-        early = qm.compute_bounds(p, method, delta=delta)
+    early = qm.compute_bounds(p, method, delta=delta, stop="decisions")
     full = qm.compute_bounds(p, method, delta=delta, stop="tolerance")
     a, b = qm.prune(p, early, delta), qm.prune(p, full, delta)
     np.testing.assert_array_equal(a.keep, b.keep)
@@ -239,10 +237,9 @@ def test_stopping_on_settled_decisions_keeps_what_full_precision_keeps(method, p
 
 @pytest.mark.parametrize("method", ["qm", "mqm"])
 @pytest.mark.parametrize("name,kw", [("grid", {"n": 24, "spacing": 6}), ("random", {"S": 400, "A": 4, "K": 3})])
-def test_stopping_on_settled_decisions_saves_sweeps_on_larger_problems(method, name, kw, monkeypatch):
+def test_stopping_on_settled_decisions_saves_sweeps_on_larger_problems(method, name, kw):
     p = domains.make(name, seed=3, **kw)
-    monkeypatch.setattr(qm.bounds, "SETTLE_MIN_SLOTS", 0)
-    early = qm.compute_bounds(p, method)
+    early = qm.compute_bounds(p, method, stop="decisions")
     full = qm.compute_bounds(p, method, stop="tolerance")
     np.testing.assert_array_equal(qm.prune(p, early).keep, qm.prune(p, full).keep)
     if method == "qm":  # (M-Q-M's own sweeps may be more from its coarser start)
@@ -255,17 +252,16 @@ def test_stopping_on_settled_decisions_saves_sweeps_on_larger_problems(method, n
 
 
 @pytest.mark.parametrize("method", ["qm", "mqm"])
-def test_small_problems_iterate_to_tol_with_either_stop(method, monkeypatch):
-    """Below SETTLE_MIN_SLOTS the decisions check is skipped: the same bounds bit for bit; at or
-    above it, the check runs (a coarser margin)."""
+def test_small_problems_iterate_to_tol_with_either_stop(method):
+    """Below SETTLE_MIN_SLOTS stop="auto" skips the decisions check: the same bounds bit for bit as
+    stop="tolerance"; stop="decisions" checks at any size (a coarser margin)."""
     p = domains.make("random", S=400, A=4, K=3, seed=3)
     assert p.next_state.size < qm.bounds.SETTLE_MIN_SLOTS
     a, b = qm.compute_bounds(p, method), qm.compute_bounds(p, method, stop="tolerance")
     np.testing.assert_array_equal(a.ub, b.ub)
     np.testing.assert_array_equal(a.lb, b.lb)
     assert (a.iterations, a.margin) == (b.iterations, b.margin)
-    monkeypatch.setattr(qm.bounds, "SETTLE_MIN_SLOTS", p.next_state.size)
-    assert qm.compute_bounds(p, method).margin > b.margin
+    assert qm.compute_bounds(p, method, stop="decisions").margin > b.margin
 
 
 def test_stop_must_be_named():

@@ -33,7 +33,7 @@ _WHERE = {
     "q_star": "solve", "source_variants": "solve", "value_iteration": "solve",
 }
 _MODULES = ("domains", "learn", "gym", "envs", "intervals", "practice", "experiments", "bounds", "solve", "pruning",
-            "combine", "problem", "errors", "sampling", "stats")
+            "combine", "problem", "errors", "sampling", "stats", "operators", "iteration", "settle")
 
 __all__ = sorted(set(_WHERE) | {"learn", "domains", "__version__"})
 

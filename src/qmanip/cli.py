@@ -579,9 +579,10 @@ def _add_bounds(sub) -> None:
                    help="iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default 0.05)")
     p.add_argument("--delta", type=_nonnegative, default=0.0,
                    help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
-    p.add_argument("--stop", choices=("decisions", "tolerance"), default="decisions",
+    p.add_argument("--stop", choices=("auto", "decisions", "tolerance"), default="auto",
                    help="decisions: stop as soon as no prune decision at DELTA can change (same kept set, "
-                        "wider margin); tolerance: iterate until a sweep changes <= TOL (default %(default)s)")
+                        "wider margin); tolerance: iterate until a sweep changes <= TOL; auto: decisions from "
+                        "2^16 slots up, tolerance below (default %(default)s)")
     p.set_defaults(func=cmd_bounds)
 
 

@@ -1,9 +1,10 @@
-"""Action pruning from bounds (paper, "Action Pruning in Q-M") and zero-shot detection.
+"""Action pruning from bounds (paper, "Action Pruning in Q-M") and zero-shot detection: the
+prune rule and the zero-shot rule, each defined here once (:mod:`qmanip.settle` reads both).
 
-Action ``a`` is pruned at ``s`` when some ``a'`` has ``LB(s, a') - UB(s, a) > delta``.
-With sound bounds an optimal action is never pruned (paper, Theorem "Optimality"), and at
-least one action always survives. The bounds already carry their proven error margins,
-so ``delta = 0`` is safe; ``delta > 0`` prunes less.
+Action ``a`` is pruned at ``s`` when some ``a'`` has ``LB(s, a') - UB(s, a) > delta``
+(:func:`prune_gaps`). With sound bounds an optimal action is never pruned (paper, Theorem
+"Optimality"), and at least one action always survives. The bounds already carry their proven
+error margins, so ``delta = 0`` is safe; ``delta > 0`` prunes less.
 """
 
 from __future__ import annotations
@@ -12,14 +13,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .bounds import Bounds, greedy_bounds_meet
+from . import _kernels
+from .iteration import Bounds
 from .problem import Problem
 
-__all__ = ["Pruning", "action_mask", "prune", "zero_shot"]
+__all__ = ["Pruning", "action_mask", "prune", "prune_gaps", "zero_shot", "zero_shot_tolerance", "greedy_gaps",
+           "greedy_bounds_meet", "bound_scale"]
+
+
+def prune_gaps(ub: np.ndarray, lb: np.ndarray) -> np.ndarray:
+    """``G(s, a) = max_a' lb(s, a') - ub(s, a)`` ``(S, A)``: ``a`` is pruned at threshold ``delta``
+    when ``G > delta``, i.e. when ``ub(s, a) < max_a' lb(s, a') - delta`` (:func:`action_mask`)."""
+    return lb.max(axis=1, keepdims=True) - ub
 
 
 def action_mask(ub: np.ndarray, lb: np.ndarray, delta: float = 0.0) -> np.ndarray:
-    """Kept actions, bool ``(S, A)``: ``ub(s, a) >= max_a' lb(s, a') - delta``.
+    """Kept actions, bool ``(S, A)``: ``ub(s, a) >= max_a' lb(s, a') - delta`` (the prune rule of
+    :func:`prune_gaps`, compared without the subtraction's rounding).
 
     The action with the largest ``ub`` is always kept, so no state is left without one
     even when (unsound) bounds cross.
@@ -34,6 +44,40 @@ def action_mask(ub: np.ndarray, lb: np.ndarray, delta: float = 0.0) -> np.ndarra
     keep = ub >= lb.max(axis=1, keepdims=True) - delta
     keep[np.arange(ub.shape[0]), ub.argmax(axis=1)] = True
     return keep
+
+
+def bound_scale(ub: np.ndarray, lb: np.ndarray) -> float:
+    """``max(1, |ub|, |lb|)``: the scale of the float-rounding slack in the zero-shot rule."""
+    return max(1.0, float(np.abs(ub).max(initial=0.0)), float(np.abs(lb).max(initial=0.0)))
+
+
+def zero_shot_tolerance(margin: float, residual: float, gamma: float, scale: float) -> float:
+    """How far apart bounds may be and still be said to meet: ``4 margin + 2 gamma residual /
+    (1 - gamma) + 1e-9 scale``. Each bound is widened by ``margin`` and its iterate may sit up to
+    ``gamma residual / (1 - gamma)`` short of its fixed point."""
+    return 4.0 * margin + 2.0 * gamma * residual / (1.0 - gamma) + 1e-9 * scale
+
+
+def greedy_gaps(problem: Problem, ub: np.ndarray, lb: np.ndarray, keep: np.ndarray | None = None,
+                lite_model: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """``(gaps, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions and
+    ``max_a ub(s, a) - lb(s, policy(s))`` at every live state reachable from the start under
+    ``policy`` through the lite model (default the problem's)."""
+    lbk = lb if keep is None else np.where(keep, lb, -np.inf)
+    policy = np.argmax(lbk, axis=1).astype(np.int64)
+    lite = problem.lite_model if lite_model is None else lite_model
+    seen = _kernels.reachable_states(problem.next_state, lite, problem.terminal, problem.initial > 0, policy)
+    live = seen & ~problem.terminal
+    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
+    return gap[live], policy
+
+
+def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: float, keep: np.ndarray | None = None,
+                       lite_model: np.ndarray | None = None) -> tuple[bool, np.ndarray]:
+    """``(meet, policy)``: whether ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state the
+    greedy policy of ``lb`` reaches (:func:`greedy_gaps`)."""
+    gaps, policy = greedy_gaps(problem, ub, lb, keep, lite_model)
+    return bool((gaps <= tol).all()), policy
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,10 +102,6 @@ class Pruning:
     delta: float
     bounds_meet: bool = False
 
-    @property
-    def kept_per_state(self) -> np.ndarray:
-        return self.keep.sum(axis=1)
-
 
 def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
               lite_model: np.ndarray | None = None) -> tuple[bool, np.ndarray, float]:
@@ -69,14 +109,11 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
 
     ``policy(s) = argmax_a lb(s, a)`` over kept actions; zero-shot when
     ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state reachable from the start
-    under ``policy`` (through the lite model), with ``tol = 4 margin + 2 gamma residual / (1 - gamma) + 1e-9 max(1, |Q|)``
-    (each bound is widened by ``margin`` and may itself sit short of its fixed point).
+    under ``policy`` (through the lite model), with ``tol`` from :func:`zero_shot_tolerance`.
     Then ``Q*(s, policy(s)) >= V*(s) - tol`` there, so ``policy`` is ``tol/(1-gamma)``-optimal.
     """
     ub, lb = bounds.ub, bounds.lb
-    scale = max(1.0, float(np.abs(ub).max()), float(np.abs(lb).max()))
-    g = problem.gamma
-    tol = 4.0 * bounds.margin + 2.0 * g * bounds.residual / (1.0 - g) + 1e-9 * scale
+    tol = zero_shot_tolerance(bounds.margin, bounds.residual, problem.gamma, bound_scale(ub, lb))
     meet, policy = greedy_bounds_meet(problem, ub, lb, tol, keep, lite_model)
     return meet, policy, tol
 

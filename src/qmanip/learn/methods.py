@@ -177,7 +177,7 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             # clipping uses the bounds' values, not only the decisions: full precision there
-            b = compute_bounds(p, method, delta=ctx.options.delta, stop="tolerance" if clip else "decisions", **kw)
+            b = compute_bounds(p, method, delta=ctx.options.delta, stop="tolerance" if clip else "auto", **kw)
         pr = prune(p, b, ctx.options.delta)
         q0 = ctx.constant_q()
         proven = pr.zero_shot and ctx.experienced is p

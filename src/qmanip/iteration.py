@@ -1,0 +1,287 @@
+"""Iterating the Q-M and M-Q-M operators to a tolerance, with proven soundness margins.
+
+This module runs the operators of :mod:`qmanip.operators` to a fixed tolerance and widens the
+result by its proven error; :mod:`qmanip.settle` schedules the same iterations until no pruning
+decision can change, and :mod:`qmanip.bounds` is the public front of both.
+
+Both iterate over the lite model only (reachable slots, no probabilities). With
+``B(s,a,k) = R(s,a,k) + gamma V(s'_k)`` and ``V(s) = max_a Q(s, a)`` (0 at terminals):
+
+- **Q-M** (paper, "Q-M Bellman Operators"): ``UB <- max_k B_UB``, ``LB <- min_k B_LB``.
+  A gamma-contraction with a unique fixed point that bounds Q*; stopped at change ``eps``
+  the iterate is within ``gamma eps / (1 - gamma)`` of it, and is widened by that.
+- **M-Q-M** (paper, "M-Q-M Bellman Operators"): ``UB <- min(UB, max_k B_UB)``,
+  ``LB <- max(LB, min_k B_LB)`` from a *valid* start; every iterate is a valid bound, so
+  only the start's own error (from the source value iterations) is added as a margin.
+
+Noisy combinations ``f + N, N in [low, high]`` back up ``R + high`` for UB and ``R + low``
+for LB (paper, "Noisy Combination Function").
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from . import _kernels
+from ._defaults import BOUND_METHODS
+from .combine import Linear, Noisy
+from .errors import ApproximateBoundsWarning
+from .operators import mqm_start, nonlinear_start, qm_start
+from .problem import Problem
+from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
+
+__all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
+           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "METHODS"]
+
+#: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
+METHODS = BOUND_METHODS
+
+
+@dataclass(frozen=True, eq=False)
+class Bounds:
+    """Upper and lower bounds of the target Q*.
+
+    ``ub``, ``lb``: float64 ``(S, A)``, already widened by ``margin``. ``iterations``: sweeps
+    run; ``residual``: sup-norm change of the last sweep; ``margin``: total widening applied
+    (proven error of the computation plus a float-rounding allowance); ``sound``: whether
+    ``lb <= Q* <= ub`` is proven (False for the approximate nonlinear initialisation);
+    ``seconds``: wall time including the source value iterations.
+    """
+
+    ub: np.ndarray
+    lb: np.ndarray
+    method: str
+    iterations: int
+    residual: float
+    margin: float
+    sound: bool
+    seconds: float
+
+    @property
+    def gap(self) -> np.ndarray:
+        return self.ub - self.lb
+
+
+def lite_of(problem: Problem, lite_model, allow_unknown: bool = False) -> np.ndarray:
+    if lite_model is None:
+        return problem.lite_model
+    m = np.ascontiguousarray(lite_model)
+    if m.shape != problem.next_state.shape or m.dtype != np.bool_:
+        raise ValueError(f"lite_model: expected bool array of shape {problem.next_state.shape}, got {m.dtype} {m.shape}")
+    empty = ~m.any(axis=2) & ~problem.terminal[:, None]
+    if empty.any() and not allow_unknown:
+        s, a = np.argwhere(empty)[0]
+        raise ValueError(f"lite_model[{s}, {a}]: no reachable successor for a non-terminal state-action")
+    return m
+
+
+def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
+    try:
+        ub0, lb0 = start
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{field}: expected a pair (ub0, lb0)") from exc
+    shape = (problem.S, problem.A)
+    out = []
+    for name, x in (("ub0", ub0), ("lb0", lb0)):
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != shape:
+            x = np.broadcast_to(x, shape)
+        x = np.ascontiguousarray(x)  # the kernels copy their start; no copy needed here
+        if not np.isfinite(x.max() + x.min()):
+            raise ValueError(f"{field}.{name}: contains non-finite values")
+        out.append(x)
+    return out[0], out[1]
+
+
+def reward_range(rewards: np.ndarray, where: np.ndarray | None = None) -> tuple[float, float]:
+    """``(min, max)`` of ``rewards`` (of the entries where ``where`` is True, read in place:
+    ``rewards[where]`` would copy a 10^6-state problem's 648 MB target reward); ``(inf, -inf)``
+    when there are none."""
+    r = np.asarray(rewards, dtype=np.float64)
+    if r.size == 0 or (where is not None and not where.any()):
+        return np.inf, -np.inf
+    w = True if where is None else where
+    return float(r.min(where=w, initial=np.inf)), float(r.max(where=w, initial=-np.inf))
+
+
+#: Q-M's reward-range start (:func:`qmanip.operators.qm_start`).
+range_start = qm_start
+
+
+def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
+                       where: np.ndarray | None = None) -> tuple[float, float]:
+    """:func:`range_start` over the range of ``rewards`` (:func:`reward_range`, ``where`` as
+    there); no rewards count as ``[0, 0]``."""
+    lo, hi = reward_range(rewards, where)
+    if lo > hi:
+        lo = hi = 0.0
+    return range_start(lo, hi, gamma, high, low)
+
+
+def noise_shifts(problem: Problem) -> tuple[float, float]:
+    """``(high, low)`` added to the reward in the UB and LB backups (0, 0 without noise)."""
+    c = problem.combination
+    return (c.high, c.low) if isinstance(c, Noisy) else (0.0, 0.0)
+
+
+def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float, bool]:
+    """Multipliers ``(h_high, h_low)`` of ``high`` and ``low`` in the start, and soundness."""
+    g = problem.gamma
+    if noise_horizon == "episode":  # the paper's (1 - gamma^T) / (1 - gamma)
+        h = (1 - g ** problem.max_steps) / (1 - g)
+        return h, h, False
+    if noise_horizon == "infinite":
+        # Q* includes the first reward and then up to 1/(1-gamma) discounted steps: the
+        # extreme noise contribution is h * N with h in [1, 1/(1-gamma)].
+        high, low = noise_shifts(problem)
+        return (1 / (1 - g) if high > 0 else 1.0), (1 / (1 - g) if low < 0 else 1.0), True
+    raise ValueError(f"noise_horizon: expected 'infinite' or 'episode', got {noise_horizon!r}")
+
+
+def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: float = DEFAULT_TOL,
+                   noise_horizon: str = "infinite", progress=None) -> tuple[np.ndarray, np.ndarray, float, bool]:
+    """M-Q-M start from the sources' Q-variants (paper, "Initializing the Bounds").
+
+    Linear ``sum_i c_i R_i``: ``UB0 = sum_i c_i X_i`` and
+    ``LB0 = max_i [c_i X_i + sum_{j != i} c_j Y_j]`` with ``X = Q*, Y = Q^mu`` where
+    ``c >= 0`` and ``X = Q^mu, Y = Q*`` where ``c < 0`` (``c Q*_R = |c| Q^mu_{-R}``, Lemma 1).
+    Monotone nonlinear ``f``: ``UB0 = f(Q*_{|R_1|}, ...)``, ``LB0 = -UB0``. That start is
+    approximate (``sound=False``), and its margin is the float-rounding allowance only: it
+    carries no error from the source value iterations, since it is not a proven bound anyway.
+    Noisy: shifted by ``high * h`` and ``low * h``.
+
+    Returns ``(ub0, lb0, margin, sound)``; ``margin`` (already applied) bounds the error
+    of the start that comes from the source value iterations (``progress`` as
+    :func:`qmanip.solve.source_variants`).
+    """
+    comb = problem.combination
+    base = comb.base if isinstance(comb, Noisy) else comb
+    linear = isinstance(base, Linear)
+    if variants is None:
+        variants = source_variants(problem, tol=tol, absolute=not linear, progress=progress)
+    n = problem.n_sources
+    if variants.q_star.shape != (n, problem.S, problem.A):
+        raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
+    if linear:
+        c = np.asarray(base.weights, dtype=np.float64)
+        ub0, lb0 = mqm_start(c, variants.q_star, variants.q_mu)
+        err = np.maximum(variants.error_star, variants.error_mu)
+        margin = float((np.abs(c) * err).sum())
+        sound = True
+    else:
+        if variants.q_abs is None:
+            raise ValueError("variants: a nonlinear combination needs Q*_|R_i| (source_variants(..., absolute=True))")
+        ub0, lb0 = nonlinear_start(base, variants.q_abs)
+        margin = 0.0
+        sound = False
+    high, low = noise_shifts(problem)
+    h_hi, h_lo, noise_sound = _noise_horizons(problem, noise_horizon)
+    ub0 = ub0 + high * h_hi
+    lb0 = lb0 + low * h_lo
+    sound = sound and (noise_sound or not isinstance(comb, Noisy))
+    margin += rounding_allowance(max(np.abs(ub0).max(), np.abs(lb0).max()), n, problem.gamma)
+    ub0 = ub0 + margin
+    lb0 = lb0 - margin
+    ub0[problem.terminal] = 0.0
+    lb0[problem.terminal] = 0.0
+    return ub0, lb0, margin, sound
+
+
+def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, intervals=None, progress=None):
+    """``(ub, lb, sweeps, last change, trace)``: Q-M (M-Q-M when ``monotone``) sweeps from
+    ``(ub0, lb0)`` until a sweep changes the bounds by at most ``tol``, unwidened."""
+    stage = ("interval " if intervals is not None else "") + ("M-Q-M" if monotone else "Q-M")
+    high, low = noise_shifts(problem)
+    S, A, K = problem.next_state.shape
+    nchunks = _kernels.chunks_for(S, A, K)
+    if intervals is not None:
+        arrays = _kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
+                                          problem.target_reward, problem.terminal)
+        params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
+                                      float(intervals.r_hi))
+        ub, lb, sweeps, change = _kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
+                                                           nchunks, _stage(progress, stage))
+        return ub, lb, int(sweeps), float(change), np.zeros(0)
+    tr = np.zeros(max_sweeps if trace else 0)
+    model = _kernels.lite_model(problem.next_state, lite, problem.target_reward, problem.terminal)
+    params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
+    ub, lb, sweeps, change = _kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,
+                                                    tr, _stage(progress, stage))
+    return ub, lb, int(sweeps), float(change), tr[:sweeps]
+
+
+def widen(problem: Problem, ub: np.ndarray, lb: np.ndarray, error: float, intervals) -> float:
+    """Widen ``ub``/``lb`` in place by ``error`` plus the float-rounding allowance of the
+    backups (terminal rows stay exactly 0); returns the total widening."""
+    terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
+    scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
+    margin = error + rounding_allowance(scale, terms, problem.gamma)
+    live = (~problem.terminal)[:, None]
+    ub += margin * live
+    lb -= margin * live
+    return float(margin)
+
+
+def check_stop(tol, max_sweeps):
+    tol = float(tol)
+    if not (np.isfinite(tol) and tol > 0):
+        raise ValueError(f"tol: expected a finite number > 0, got {tol!r}")
+    if int(max_sweeps) < 1:
+        raise ValueError(f"max_sweeps: expected an integer >= 1, got {max_sweeps!r}")
+    return tol, int(max_sweeps)
+
+
+def qm_start_tables(problem: Problem, start, lite: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """``(ub0, lb0, sound)``: Q-M's start, the user's ``start`` or the reward-range start of the
+    target reward over ``lite``'s slots (noise included). A user start is unchecked where a pair
+    has no known successor (it keeps its start there), so the result is then not proven sound."""
+    if start is None:
+        high, low = noise_shifts(problem)
+        u, l = reward_range_start(problem.target_reward, problem.gamma, high, low, where=lite)
+        return np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l), True
+    unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
+    ub0, lb0 = _start(problem, start)
+    return ub0, lb0, not unknown
+
+
+def qm_to_tolerance(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_sweeps: int, intervals=None,
+                    progress=None, t0: float) -> Bounds:
+    """Q-M from ``(ub0, lb0)`` until a sweep changes the bounds by at most ``tol``, widened by the
+    iterate's proven distance to the fixed point, ``gamma change / (1 - gamma)``, and rounding."""
+    ub, lb, sweeps, change, _ = iterate(problem, lite, ub0, lb0, False, tol=tol, max_sweeps=max_sweeps,
+                                        intervals=intervals, progress=progress)
+    return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0)
+
+
+def qm_result(problem: Problem, ub, lb, *, sweeps: int, change: float, sound: bool, intervals, t0: float) -> Bounds:
+    """The :class:`Bounds` of a Q-M iterate ``(ub, lb)`` (widened in place)."""
+    g = problem.gamma
+    margin = widen(problem, ub, lb, g * change / (1 - g), intervals)
+    return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
+                  margin=margin, sound=sound, seconds=time.perf_counter() - t0)
+
+
+def mqm_from(problem, lite, ub0, lb0, *, margin0, sound, tol, max_sweeps, trace=False, intervals=None, progress=None,
+             t0):
+    """``(Bounds, trace)``: M-Q-M iterated from ``(ub0, lb0)``, whose own error is ``margin0``,
+    widened by the rounding allowance."""
+    ub, lb, sweeps, change, tr = iterate(problem, lite, ub0, lb0, True, tol=tol, max_sweeps=max_sweeps, trace=trace,
+                                         intervals=intervals, progress=progress)
+    rounding = widen(problem, ub, lb, 0.0, intervals)
+    return Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
+                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0), tr
+
+
+def warn_unsound(problem: Problem, stacklevel: int = 4) -> None:
+    """Warn that M-Q-M's start is not proven (``stacklevel`` 4: the caller of ``mqm_bounds``)."""
+    why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
+           if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
+           else "the episode noise horizon does not bound the infinite-horizon Q*")
+    warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
+                  ApproximateBoundsWarning, stacklevel=stacklevel)
+
+

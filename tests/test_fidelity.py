@@ -339,3 +339,15 @@ def test_sampled_evaluation_with_random_ties_averages_the_tied_actions():
     p = _flat_problem()
     assert 0.3 < _at_start(p, "qm", "paper+evaluation+ties") < 0.7     # 30 episodes, each action half the time
     assert _at_start(p, "ql", "paper+evaluation+ties") < 0.3
+
+
+def test_a_method_against_itself_on_the_same_seeds_has_an_interval_of_exactly_one():
+    from qmanip.learn.compare import compare
+    from qmanip.learn.metrics import deficit_ratio_ci
+
+    r = qm.learn("dollar-euro", "ql", seeds=6, sbf=2, steps=1200)
+    c = compare(r, r)
+    assert c["area_ratio"] == 1.0 and c["area_ratio_ci"] == [1.0, 1.0]
+    floor = float(r.v_rand.mean())
+    lo, hi = deficit_ratio_ci(r.returns, r.returns, floor, 12, paired=False)
+    assert lo < 1.0 < hi  # resampled apart, the same curves look different

@@ -20,7 +20,6 @@ __all__ = [
     "value_iteration",
     "q_star",
     "q_mu",
-    "star_and_mu",
     "source_variants",
     "evaluate_policy",
     "greedy_policy",
@@ -139,21 +138,6 @@ class Variants:
     error_mu: np.ndarray
     q_abs: np.ndarray | None = None
     sweeps: int = 0
-
-
-def star_and_mu(problem: Problem, reward: np.ndarray, *, tol: float = DEFAULT_TOL,
-                max_sweeps: int = 1_000_000, progress=None) -> tuple[Solution, Solution]:
-    """``(Q*_R, Q^mu_R)`` by one fused value iteration of ``R`` and ``-R`` (the slot arrays
-    are streamed once per sweep for both); each with its own proven error bound.
-    ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
-    r = _reward(problem, reward)
-    var = _variants(problem, r[None], _check_tol(tol), int(max_sweeps), _stage(progress, "Q* and Q^mu"))
-    live = ~problem.terminal
-    star = Solution(q=var.q_star[0], v=np.where(live, var.q_star[0].max(axis=1), 0.0), sweeps=var.sweeps,
-                    error=float(var.error_star[0]))
-    mu = Solution(q=var.q_mu[0], v=np.where(live, var.q_mu[0].min(axis=1), 0.0), sweeps=var.sweeps,
-                  error=float(var.error_mu[0]))
-    return star, mu
 
 
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,

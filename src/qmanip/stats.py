@@ -1,65 +1,62 @@
-"""Student-t confidence intervals over seeds (scipy): the one place qmanip computes them."""
+"""Bootstrap confidence intervals over seeds: the one place qmanip computes them."""
 
 from __future__ import annotations
 
 import numpy as np
-from scipy import stats
 
-__all__ = ["t_band", "t_interval", "median_ci", "mean_ci", "fmt_steps", "fmt_range"]
-
-
-def t_band(values, level: float = 0.95, axis: int = 0):
-    """Mean and Student-t interval of the mean along ``axis`` (seeds): ``(mean, low, high)``.
-    With fewer than two values the interval is the mean itself."""
-    values = np.asarray(values, dtype=np.float64)
-    m = values.mean(axis=axis)
-    n = values.shape[axis]
-    if n < 2:
-        return m, m, m
-    half = float(stats.t.ppf(0.5 + level / 2, n - 1)) * values.std(axis=axis, ddof=1) / np.sqrt(n)
-    return m, m - half, m + half
+__all__ = ["RESAMPLES", "bootstrap_ci", "median_ci", "mean_ci", "fmt_steps", "fmt_range"]
 
 
-def t_interval(x, level: float = 0.95) -> tuple[float, float]:
-    """Student-t interval of the mean of ``x`` (``(mean, mean)`` for fewer than two values
-    or no spread)."""
-    _, lo, hi = t_band(np.ravel(x), level)
-    return float(lo), float(hi)
+#: Bootstrap resamples of every interval qmanip reports (the CLI's, the API's and the report's).
+RESAMPLES = 1000
 
 
-def _resample_index(n: int, resamples: int, seed: int) -> np.ndarray:
-    return np.random.default_rng(seed).integers(0, n, size=(resamples, n))
+def bootstrap_ci(statistic, *samples, paired: bool = False, level: float = 0.95, resamples: int = RESAMPLES,
+                 seed: int = 0) -> tuple:
+    """``(value, low, high)``: ``statistic(*samples, axis=-1)`` and its percentile-bootstrap interval
+    over seeds, by :func:`scipy.stats.bootstrap` (``numpy.random.default_rng(seed)``).
+
+    Each sample has its seeds on axis 0; ``statistic`` receives them on the last axis. ``paired``:
+    the samples come from the same seeds and are resampled together, so a method against itself
+    gets an interval of exactly its value. With fewer than two seeds the interval is the value."""
+    from scipy import stats
+
+    data = tuple(np.moveaxis(np.asarray(x, dtype=np.float64), 0, -1) for x in samples)
+    value = statistic(*data, axis=-1)
+    if min(x.shape[-1] for x in data) < 2:
+        return value, value, value
+    with np.errstate(invalid="ignore", divide="ignore"):
+        res = stats.bootstrap(data, statistic, n_resamples=resamples, vectorized=True, paired=paired,
+                              confidence_level=level, method="percentile", rng=np.random.default_rng(seed))
+    return value, res.confidence_interval.low, res.confidence_interval.high
 
 
-def median_ci(values, censored=None, level: float = 0.95, resamples: int = 2000, seed: int = 0):
-    """Median and percentile-bootstrap interval of ``values`` where ``censored`` entries are
-    "not reached" (+inf), so no statistic is ever averaged in at the budget: ``(median, low,
-    high)``, each a data value or ``inf`` (``numpy.random.default_rng(seed)``). The median is
-    the lower one of an even count (``inverted_cdf``), so it is always an observed value."""
+def _median(x, axis=-1):
+    return np.quantile(x, 0.5, axis=axis, method="inverted_cdf")
+
+
+def median_ci(values, censored=None, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0):
+    """Median and bootstrap interval (:func:`bootstrap_ci`) of ``values`` where ``censored``
+    entries are "not reached" (+inf), so no statistic is ever averaged in at the budget:
+    ``(median, low, high)``, ``inf`` where not reached. The median is the lower one of an even count
+    (``inverted_cdf``), so it is always an observed value."""
     x = np.asarray(values, dtype=np.float64).copy()
     if censored is not None:
         x[np.asarray(censored, dtype=bool)] = np.inf
-    med = float(np.quantile(x, 0.5, method="inverted_cdf"))
-    if x.size < 2:
-        return med, med, med
-    boot = np.quantile(x[_resample_index(x.size, resamples, seed)], 0.5, axis=1, method="inverted_cdf")
-    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2], method="inverted_cdf")
-    return med, float(lo), float(hi)
+    med, lo, hi = bootstrap_ci(_median, x, level=level, resamples=resamples, seed=seed)
+    return float(med), float(lo), float(hi)
 
 
-def mean_ci(values, level: float = 0.95, resamples: int = 2000, seed: int = 0, axis: int = 0):
-    """Mean and percentile-bootstrap interval of the mean along ``axis`` (seeds): ``(mean, low,
-    high)``. Resampled means stay inside the values' range, so a bounded quantity (a fraction,
-    a normalised score) gets a bounded interval."""
+def _mean(x, axis=-1):
+    return x.mean(axis=axis)
+
+
+def mean_ci(values, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0, axis: int = 0):
+    """Mean and bootstrap interval of the mean along ``axis`` (seeds): ``(mean, low, high)``.
+    Resampled means stay inside the values' range, so a bounded quantity (a fraction, a
+    normalised score) gets a bounded interval."""
     x = np.moveaxis(np.asarray(values, dtype=np.float64), axis, 0)
-    n = x.shape[0]
-    m = x.mean(axis=0)
-    if n < 2:
-        return m, m, m
-    w = np.random.default_rng(seed).multinomial(n, np.full(n, 1.0 / n), size=resamples) / n
-    boot = np.tensordot(w, x, axes=(1, 0))
-    lo, hi = np.quantile(boot, [(1 - level) / 2, (1 + level) / 2], axis=0)
-    return m, lo, hi
+    return bootstrap_ci(_mean, x, level=level, resamples=resamples, seed=seed)
 
 
 def fmt_steps(x: float) -> str:

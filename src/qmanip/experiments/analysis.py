@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from ..learn.fidelity import baseline_fidelity
-from ..learn.metrics import bootstrap_deficit_ratio, deficit_ratio
+from ..learn.metrics import deficit_ratio, deficit_ratio_ci
 from ..stats import mean_ci, median_ci
 
 __all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios"]
@@ -77,10 +77,10 @@ def with_ratios(t: pd.DataFrame, df: pd.DataFrame) -> pd.DataFrame:
     return t
 
 
-def area_ratio_ci(df: pd.DataFrame, fidelity: str, domain: str, sbf: int, variant: str, method: str,
-                  resamples: int = 500) -> tuple[float, float]:
-    """Bootstrap 95% interval of one setting's area-deficit ratio to QL (``nan`` if undefined)."""
-    return _ci(_Frame(df), fidelity, domain, int(sbf), variant, method, resamples)
+def area_ratio_ci(df: pd.DataFrame, fidelity: str, domain: str, sbf: int, variant: str, method: str) -> tuple[float, float]:
+    """Bootstrap 95% interval of one setting's area-deficit ratio to QL (``nan`` if undefined),
+    paired when the two share their seeds: the interval ``qmanip learn`` gives for the same curves."""
+    return _ci(_Frame(df), fidelity, domain, int(sbf), variant, method)
 
 
 class _Frame:
@@ -97,7 +97,7 @@ class _Frame:
 
 
 @lru_cache(maxsize=4096)
-def _ci(frame, fidelity, domain, sbf, variant, method, resamples):
+def _ci(frame, fidelity, domain, sbf, variant, method):
     df = frame.df
     sel = (df.fidelity == fidelity) & (df.domain == domain) & (df.sbf == sbf) & (df.variant == variant)
     a, b = df[sel & (df.method == method)], df[sel & (df.method == "ql")]
@@ -107,5 +107,7 @@ def _ci(frame, fidelity, domain, sbf, variant, method, resamples):
         b = df[base & (df.method == "ql")]
     if a.empty or b.empty:
         return float("nan"), float("nan")
+    a, b = a.sort_values("seed"), b.sort_values("seed")
     floor = 0.5 * (a.v_rand.mean() + b.v_rand.mean())
-    return bootstrap_deficit_ratio(curves_of(a), curves_of(b), floor, int(a.eval_every.iloc[0]), resamples=resamples)
+    paired = a.seed.tolist() == b.seed.tolist()
+    return deficit_ratio_ci(curves_of(a), curves_of(b), floor, int(a.eval_every.iloc[0]), paired=paired)

@@ -82,7 +82,6 @@ class Spec:
     grid: tuple = ()
     uses: tuple = ()           # other specs whose units this one reads (summary)
     figure: str = "curves"     # curves | heatmaps | noise | table
-    notes: str = ""
     seeds_cap: int | None = None  # runtime: a few seeds are enough
 
     def units(self, seeds: int, quick: bool, fidelity: str = "paper") -> list[Unit]:

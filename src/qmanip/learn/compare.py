@@ -5,19 +5,20 @@ from __future__ import annotations
 import numpy as np
 
 from ..stats import median_ci
-from .metrics import bootstrap_deficit_ratio, deficit_ratio
+from .metrics import deficit_ratio, deficit_ratio_ci
 from .train import LearnResult
 
 __all__ = ["compare"]
 
 
-def compare(res: LearnResult, base: LearnResult, resamples: int = 1000) -> dict:
+def compare(res: LearnResult, base: LearnResult) -> dict:
     """Summary of ``res`` against ``base`` (JSON-ready; ``None`` where undefined).
 
     Steps to threshold: the median over seeds with a bootstrap 95% interval, censored seeds
     counted as "not reached" (``None``), never as the budget. Area deficit (steps lost to the
     better plateau of the two mean curves, :func:`~qmanip.learn.metrics.area_deficit`) and its
-    ratio to the baseline's, with a bootstrap 95% interval over seeds.
+    ratio to the baseline's, with a bootstrap 95% interval over seeds, paired when the two ran on
+    the same seeds.
     """
     fin = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
     med, lo, hi = median_ci(res.steps_to_threshold, res.censored)
@@ -25,7 +26,7 @@ def compare(res: LearnResult, base: LearnResult, resamples: int = 1000) -> dict:
     floor = float(np.concatenate([res.v_rand, base.v_rand]).mean())
     every = int(res.hyper.eval_every)
     d, db, ratio = deficit_ratio(res.returns, base.returns, floor, every)
-    rlo, rhi = bootstrap_deficit_ratio(res.returns, base.returns, floor, every, resamples=resamples)
+    rlo, rhi = deficit_ratio_ci(res.returns, base.returns, floor, every, paired=_same_seeds(res, base))
     return {
         "domain": res.domain, "sbf": res.sbf, "seeds": int(len(res.seeds)), "method": res.method,
         "baseline": base.method, "variant": res.variant, "protocol": res.protocol,
@@ -40,3 +41,7 @@ def compare(res: LearnResult, base: LearnResult, resamples: int = 1000) -> dict:
         "source_steps": int(res.source_steps.mean()), "seconds": res.seconds + (0 if base is res else base.seconds),
         "mdps": res.note or "built by qmanip",
     }
+
+
+def _same_seeds(a: LearnResult, b: LearnResult) -> bool:
+    return a.seeds.shape == b.seeds.shape and bool((a.seeds == b.seeds).all())

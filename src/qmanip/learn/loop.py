@@ -209,7 +209,7 @@ def exact_return(mdp, policy, horizon, v0, v1):
     return _mixed_return(mdp, acts, n, horizon, v0, v1)
 
 
-@njit
+@njit(cache=True)
 def _tied_return(mdp, q, g, use_gpi, kp, nk, horizon, v0, v1):
     """Undiscounted expected return over ``horizon`` steps of the greedy policy that draws
     uniformly among the kept actions tied at the greedy value (DP)."""
@@ -228,7 +228,7 @@ def _tied_return(mdp, q, g, use_gpi, kp, nk, horizon, v0, v1):
     return _mixed_return(mdp, acts, n, horizon, v0, v1)
 
 
-@njit
+@njit(cache=True)
 def _mixed_return(mdp, acts, n, horizon, v0, v1):
     """Undiscounted expected return over ``horizon`` steps of the policy that takes each of the
     ``n[s]`` actions ``acts[s, :n[s]]`` with probability ``1 / n[s]`` (DP)."""
@@ -270,7 +270,7 @@ def _mixed_return(mdp, acts, n, horizon, v0, v1):
     return total
 
 
-@njit
+@njit(cache=True)
 def _mc_return(mdp, policy, horizon, rollouts, st, q, g, use_gpi, kp, nk, random_ties):
     """Mean undiscounted return of ``rollouts`` greedy episodes of at most ``horizon`` steps."""
     total = 0.0
@@ -288,7 +288,7 @@ def _mc_return(mdp, policy, horizon, rollouts, st, q, g, use_gpi, kp, nk, random
     return total / rollouts
 
 
-@njit
+@njit(cache=True)
 def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
     """SQB's bounds (Adamczyk et al. 2024, hard-max case) from the Bellman residual of ``q``
     on the empirical model ``counts`` ``(S, A, K)`` (transition counts, or true probabilities),
@@ -343,7 +343,7 @@ def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
                 hi[s, a] = np.inf
 
 
-@njit
+@njit(cache=True)
 def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo, hi):
     """The authors' SQB bounds, in place (replaced at every call), as their code computes them.
 
@@ -394,7 +394,7 @@ def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo,
 
 
 # ---- the loop --------------------------------------------------------------------------
-@njit
+@njit(cache=True)
 def _refresh_and_clip(t, s, a, k, r, td, new, mdp, q, lo, hi, counts, rtab, sc):
     """SQB's bookkeeping for one update (model counts, refreshes) and the clipped value."""
     if sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE:
@@ -414,7 +414,7 @@ def _refresh_and_clip(t, s, a, k, r, td, new, mdp, q, lo, hi, counts, rtab, sc):
     return new
 
 
-@njit
+@njit(cache=True)
 def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     """One seed's training run: updates ``q`` (and SQB's ``lo``/``hi``) in place, writes the
     evaluations into ``curve``; returns ``(episodes, evaluations computed)``."""

@@ -14,7 +14,6 @@ with ``w`` is exactly the Q-learning update of ``Q = psi.w`` on the reward ``phi
 
 from __future__ import annotations
 
-import time
 import warnings
 from dataclasses import dataclass, field
 from typing import Callable
@@ -42,8 +41,7 @@ class Setup:
 
     ``keep`` bool ``(S, A)``; ``q0`` ``(S, A)``; ``gpi`` ``(S, A)`` values acted on greedily
     beside Q (``sfql``) or None; ``clip`` ``(lo, hi)`` ``(S, A)`` or None, used as ``clip_mode``
-    says; ``setup_seconds``: wall time of the set-up (bounds, source evaluations);
-    ``source_steps``: environment steps spent learning the sources (practice mode).
+    says; ``source_steps``: environment steps spent learning the sources (practice mode).
     """
 
     keep: np.ndarray
@@ -54,7 +52,6 @@ class Setup:
     pruned_fraction: float = 0.0
     zero_shot: bool = False
     sound: bool = True
-    setup_seconds: float = 0.0
     source_steps: int = 0
     zero_shot_unproven: bool = False
 
@@ -181,7 +178,7 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
         pr = prune(p, b, ctx.options.delta)
         q0 = ctx.constant_q()
         proven = pr.zero_shot and ctx.experienced is p
-        common = dict(pruned_fraction=pr.pruned_fraction, zero_shot=proven, sound=b.sound, setup_seconds=b.seconds,
+        common = dict(pruned_fraction=pr.pruned_fraction, zero_shot=proven, sound=b.sound,
                       zero_shot_unproven=pr.bounds_meet and not proven)
         if clip:
             return Setup(pr.keep, np.clip(q0, b.lb, b.ub), None, (b.lb, b.ub), loop.CLIP_STATIC, **common)
@@ -194,13 +191,12 @@ def _source_policies(p: Problem):
 
 
 def _gpi_start(ctx: Context) -> Setup:
-    t0 = time.perf_counter()
     if ctx.protocol.gpi == "reference":
         q0 = _authors_gpi_start(_authors_sources(ctx))
     else:
         p = ctx.problem
         q0 = np.max([evaluate_policy(p, pi).q for pi in _source_policies(p)], axis=0)
-    return Setup(ctx.all_actions(), q0, setup_seconds=time.perf_counter() - t0)
+    return Setup(ctx.all_actions(), q0)
 
 
 def _authors_sources(ctx: Context) -> Problem:
@@ -232,11 +228,10 @@ def _authors_gpi_start(p: Problem, tol: float = 1e-12) -> np.ndarray:
 
 
 def _sfql(ctx: Context) -> Setup:
-    t0 = time.perf_counter()
     p = ctx.problem
     w = np.asarray(_base(p).weights)
     g = np.max([np.tensordot(w, successor_features(p, pi), axes=(0, 0)) for pi in _source_policies(p)], axis=0)
-    return Setup(ctx.all_actions(), ctx.constant_q(), g, setup_seconds=time.perf_counter() - t0)
+    return Setup(ctx.all_actions(), ctx.constant_q(), g)
 
 
 def _sqb(ctx: Context) -> Setup:
@@ -264,7 +259,7 @@ def _practice(intervals: bool):
         est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
         b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, confidence=o.confidence)
         return Setup(pr.keep, ctx.constant_q(), pruned_fraction=pr.pruned_fraction, sound=False,
-                     setup_seconds=b.seconds, source_steps=est.steps, zero_shot_unproven=pr.bounds_meet)
+                     source_steps=est.steps, zero_shot_unproven=pr.bounds_meet)
     return build
 
 

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 
 from .. import _kernels
+from ..stats import RESAMPLES, bootstrap_ci
 
 __all__ = ["normalised_score", "steps_to_threshold", "uniform_return", "THRESHOLD", "PLATEAU_TAIL", "plateau",
-           "area_deficit", "deficit_ratio", "bootstrap_deficit_ratio"]
+           "area_deficit", "deficit_ratio", "deficit_ratio_ci"]
 
 THRESHOLD = 0.99
 
@@ -86,26 +87,23 @@ def deficit_ratio(returns: np.ndarray, baseline: np.ndarray, floor: float, eval_
     return d, db, (d / db if db > 0 else float("nan"))
 
 
-def bootstrap_deficit_ratio(returns: np.ndarray, baseline: np.ndarray, floor: float, eval_every: int,
-                            resamples: int = 1000, level: float = 0.95, seed: int = 0,
-                            tail: float = PLATEAU_TAIL) -> tuple[float, float]:
-    """Percentile bootstrap interval of :func:`deficit_ratio`'s ratio: the seeds of each method
-    resampled with replacement, independently (``numpy.random.default_rng(seed)``)."""
-    rng = np.random.default_rng(seed)
+def deficit_ratio_ci(returns: np.ndarray, baseline: np.ndarray, floor: float, eval_every: int, *,
+                     paired: bool, resamples: int = RESAMPLES, level: float = 0.95, seed: int = 0,
+                     tail: float = PLATEAU_TAIL) -> tuple[float, float]:
+    """Bootstrap interval (:func:`qmanip.stats.bootstrap_ci`) of :func:`deficit_ratio`'s ratio over
+    seeds; ``paired`` when both sets of curves come from the same seeds (resampled together: a
+    method against itself gets exactly 1). ``nan`` where undefined."""
     x, y = np.asarray(returns, dtype=np.float64), np.asarray(baseline, dtype=np.float64)
-
-    def means(a):  # (resamples, E) mean curves of resampled seeds, by a weight matrix
-        w = rng.multinomial(a.shape[0], np.full(a.shape[0], 1.0 / a.shape[0]), size=resamples) / a.shape[0]
-        return w @ a
-    mx, my = means(x), means(y)
     n = max(1, int(np.ceil(tail * x.shape[1])))
-    best = np.maximum(mx[:, -n:].mean(axis=1), my[:, -n:].mean(axis=1))
-    span = np.where(best - floor > 0, best - floor, 1.0)
-    dx = eval_every * np.maximum(0.0, best[:, None] - mx).sum(axis=1) / span
-    dy = eval_every * np.maximum(0.0, best[:, None] - my).sum(axis=1) / span
-    ratio = np.where(dy > 0, dx / np.where(dy > 0, dy, 1.0), np.nan)
-    ratio = ratio[np.isfinite(ratio)]
-    if ratio.size == 0:
-        return float("nan"), float("nan")
-    lo, hi = np.quantile(ratio, [(1 - level) / 2, (1 + level) / 2])
+
+    def ratio(a, b, axis=-1):  # a, b: (..., E, seeds)
+        ma, mb = a.mean(axis=axis), b.mean(axis=axis)
+        best = np.maximum(ma[..., -n:].mean(axis=-1), mb[..., -n:].mean(axis=-1))
+        span = np.where(best - floor > 0, best - floor, 1.0)
+        da = eval_every * np.maximum(0.0, best[..., None] - ma).sum(axis=-1) / span
+        db = eval_every * np.maximum(0.0, best[..., None] - mb).sum(axis=-1) / span
+        return np.where(db > 0, da / np.where(db > 0, db, 1.0), np.nan)
+    if paired and x.shape[0] != y.shape[0]:
+        raise ValueError(f"paired: {x.shape[0]} and {y.shape[0]} seeds; paired curves share their seeds")
+    _, lo, hi = bootstrap_ci(ratio, x, y, paired=paired, level=level, resamples=resamples, seed=seed)
     return float(lo), float(hi)

@@ -20,56 +20,12 @@ def _linear(draw, n):
                                    min_size=n, max_size=n)))
 
 
-def _nonneg(draw, n):
-    return qm.Linear(draw(st.lists(st.floats(0, 2).map(lambda x: round(x, 3)), min_size=n, max_size=n)))
-
-
 @given(problems(combination=_linear))
 def test_lemma_initial_bounds_contain_q_star_signed(p):
     Q = brute_vi(p, p.target_reward)
     ub0, lb0, margin, sound = qm.initial_bounds(p)
     assert sound and margin > 0
     assert (ub0 >= Q - TOL).all() and (lb0 <= Q + TOL).all()
-
-
-@given(problems(combination=_nonneg))
-def test_lemma_initial_bounds_contain_q_star_nonnegative(p):
-    Q = brute_vi(p, p.target_reward)
-    ub0, lb0, _, _ = qm.initial_bounds(p)
-    assert (ub0 >= Q - TOL).all() and (lb0 <= Q + TOL).all()
-
-
-@pytest.mark.parametrize("method", ["qm", "mqm"])
-@given(p=problems(combination=_linear))
-def test_bounds_contain_q_star_and_keep_optimal_actions(method, p):
-    Q = brute_vi(p, p.target_reward)
-    b = qm.compute_bounds(p, method)
-    assert b.sound
-    _contains(b, Q)
-    pr = qm.prune(p, b)
-    opt = optimal_actions(Q)
-    assert pr.keep[opt].all(), "an optimal action was pruned"
-    assert pr.keep.any(axis=1).all()
-
-
-def _noisy(draw, n):
-    lo = draw(st.floats(-0.5, 0.0))
-    hi = draw(st.floats(0.0, 0.5))
-    return qm.Noisy(_linear(draw, n), lo, hi)
-
-
-@pytest.mark.parametrize("method", ["qm", "mqm"])
-@given(p=problems(combination=_noisy), seed=st.integers(0, 2**31))
-def test_noisy_bounds_contain_q_star_of_any_noise(method, p, seed):
-    c = p.combination
-    rng = np.random.default_rng(seed)
-    noise = rng.uniform(c.low, c.high, size=p.next_state.shape)
-    extreme = np.where(rng.random(p.next_state.shape) < 0.5, c.low, c.high)  # worst cases sit at the ends
-    b = qm.compute_bounds(p, method)
-    for N in (noise, extreme, np.full_like(noise, c.low), np.full_like(noise, c.high)):
-        Q = brute_vi(p, p.target_reward + N)
-        _contains(b, Q)
-        assert qm.prune(p, b).keep[optimal_actions(Q)].all()
 
 
 @pytest.mark.parametrize("method", ["qm", "mqm"])

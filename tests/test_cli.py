@@ -46,21 +46,17 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, capsys):
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"PK\x03\x04 not really")
     out = tmp_path / "never.npz"
-    for argv in (["bounds", str(bad), "--out", str(out)], ["solve", str(tmp_path / "none.npz")],
-                 ["bounds", str(bad), "--method", "vi"], ["bounds", str(bad), "--delta", "nan"]):
-        with pytest.raises(SystemExit) if "--method" in argv or "--delta" in argv else _nothing():
-            assert main(argv) == 2
+    for argv in (["bounds", str(bad), "--out", str(out)], ["solve", str(tmp_path / "none.npz")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "Traceback" not in err[0]
+    for argv in (["bounds", str(bad), "--method", "vi"], ["bounds", str(bad), "--delta", "nan"]):
+        with pytest.raises(SystemExit) as exc:   # argparse's own errors exit from inside main
+            main(argv)
+        assert exc.value.code == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert err and "Traceback" not in "\n".join(err)
     assert not out.exists()
-
-
-class _nothing:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *a):
-        return False
 
 
 @pytest.mark.slow

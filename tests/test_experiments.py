@@ -176,3 +176,12 @@ def test_departures_spec_has_each_departure_and_paper_baselines():
     assert fids == {f"paper+{d}" for d in DEPARTURES} | {"paper"}
     assert not any(u.method == "ql" and u.fidelity == f"paper+{d}" for u in units for d in KEEPS_QL)
     assert {u.domain for u in units if u.fidelity == "paper+single-mdp"} == {"frozen-lake"}
+
+
+def test_importing_the_experiments_loads_no_matplotlib():
+    import subprocess
+    import sys
+
+    code = "import sys, qmanip.experiments; print('matplotlib' in sys.modules)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"

@@ -34,18 +34,21 @@ def test_loop_converges_to_value_iteration(det):
 @given(problems())
 @settings(max_examples=200)
 def test_kept_actions_keep_the_optimal_value(p):
-    b = qm.mqm_bounds(p)
-    keep = qm.prune(p, b).keep
-    T = np.zeros((p.S, p.A, p.S))
-    r = (p.prob * p.target_reward).sum(2)
-    # value iteration of the restricted MDP: max over kept actions only
     from brute import dense
+
+    keep = qm.prune(p, qm.mqm_bounds(p)).keep
+    r = (p.prob * p.target_reward).sum(2)
     T = dense(p)
+    # value iteration of the restricted MDP (max over kept actions only), run to convergence
     Q = np.zeros((p.S, p.A))
-    for _ in range(5000):
+    for _ in range(200_000):
         V = np.where(keep, Q, -np.inf).max(1)
         V[p.terminal] = 0
-        Q = np.where(p.terminal[:, None], 0, r + p.gamma * T @ V)
+        Q, before = np.where(p.terminal[:, None], 0, r + p.gamma * T @ V), Q
+        if np.abs(Q - before).max() <= 1e-13:
+            break
+    else:
+        raise AssertionError("the restricted value iteration did not converge")
     full = brute_vi(p, p.target_reward).max(1)
     assert np.allclose(np.where(keep, Q, -np.inf).max(1)[~p.terminal], full[~p.terminal], atol=1e-9)
 

@@ -63,7 +63,8 @@ def test_noisy_bounds_are_sound_for_every_noise(method, p, seed):
     c = p.combination
     b = qm.compute_bounds(p, method)
     rng = np.random.default_rng(seed)
-    for N in (rng.uniform(c.low, c.high, size=p.next_state.shape), np.full(p.next_state.shape, c.high),
+    extreme = np.where(rng.random(p.next_state.shape) < 0.5, c.low, c.high)  # worst cases sit at the ends
+    for N in (rng.uniform(c.low, c.high, size=p.next_state.shape), extreme, np.full(p.next_state.shape, c.high),
               np.full(p.next_state.shape, c.low)):
         Q = brute_vi(p, p.target_reward + N)
         live = ~p.terminal

@@ -10,20 +10,33 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import matplotlib
+import numpy as np
+import pandas as pd
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-import pandas as pd  # noqa: E402
-from matplotlib.ticker import MaxNLocator  # noqa: E402
-
-from .. import domains  # noqa: E402
-from ..learn.methods import REGISTRY  # noqa: E402
-from ..learn.metrics import THRESHOLD, normalised_score  # noqa: E402
-from ..stats import mean_ci, median_ci  # noqa: E402
+from .. import domains
+from ..learn.methods import REGISTRY
+from ..learn.metrics import THRESHOLD, normalised_score
+from ..stats import mean_ci, median_ci
 
 __all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color", "style", "FEW_SEEDS"]
+
+
+def _pyplot():
+    """matplotlib's pyplot on the Agg backend, loaded when a figure is first drawn (importing
+    :mod:`qmanip.experiments` loads no matplotlib)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _ticks(n: int | None = None):
+    """A tick locator: at most ``n`` ticks, or integer ticks when ``n`` is None."""
+    from matplotlib.ticker import MaxNLocator
+
+    return MaxNLocator(integer=True) if n is None else MaxNLocator(n)
 
 #: Below this many seeds, curves are drawn seed by seed instead of a mean and band.
 FEW_SEEDS = 5
@@ -83,6 +96,7 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
     cells = _panels(df, panels)
     ncol = min(ncols, len(cells))
     nrow = int(np.ceil(len(cells) / ncol))
+    plt = _pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.7 * nrow + 0.9), squeeze=False)
     few = int(df.groupby(["domain", "variant", "sbf", "method"]).size().min()) < FEW_SEEDS
     for i, (d, v, sbf) in enumerate(cells):
@@ -96,7 +110,7 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
         ax.set_ylim(min(-0.05, low - 0.05), 1.08)
         ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}", fontsize=9)
         ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":", label=f"threshold {THRESHOLD:g}")
-        ax.xaxis.set_major_locator(MaxNLocator(4))
+        ax.xaxis.set_major_locator(_ticks(4))
         ax.tick_params(labelsize=7)
         if i % ncol == 0:
             ax.set_ylabel("normalised return", fontsize=8)
@@ -130,6 +144,7 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
     lay = domains.layout(domain)
     sbfs = sorted(df.sbf.unique())
     methods = [m for m in ("qm", "mqm") if m in set(df.method)]
+    plt = _pyplot()
     fig, axes = plt.subplots(len(methods), len(sbfs), figsize=(3.6 * len(sbfs), 2.4 * len(methods)), squeeze=False)
     im = None
     for r, method in enumerate(methods):
@@ -166,6 +181,7 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
 def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     """Percentage of actions pruned against the noise half-width (learn unit rows)."""
     widths = sorted({float(v.split("=")[1]) for v in df.variant})
+    plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.2))
     x = np.arange(len(widths))
     present = [m for m in ("mqm", "qm") if m in set(df.method)]
@@ -194,6 +210,7 @@ def sbf_lines(df: pd.DataFrame, path: Path, title: str) -> Path:
     (median, bootstrap 95% interval; censored seeds count as not reached, drawn at the budget
     with an open marker) against SBF, one line per method. ``df``: learn unit rows."""
     doms = list(dict.fromkeys(df.domain))
+    plt = _pyplot()
     fig, axes = plt.subplots(2, len(doms), figsize=(3.5 * len(doms), 5.6), squeeze=False)
     for c, d in enumerate(doms):
         sub = df[df.domain == d]
@@ -222,7 +239,7 @@ def sbf_lines(df: pd.DataFrame, path: Path, title: str) -> Path:
         axes[1, c].set_xlabel("SBF", fontsize=8)
         axes[1, c].axhline(budget, color="k", lw=0.5, ls=":")
         for r in range(2):
-            axes[r, c].xaxis.set_major_locator(MaxNLocator(integer=True))
+            axes[r, c].xaxis.set_major_locator(_ticks())
             axes[r, c].tick_params(labelsize=7)
         axes[0, c].set_ylim(0, 100)
     handles, labels = axes[1, 0].get_legend_handles_labels()

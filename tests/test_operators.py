@@ -153,6 +153,14 @@ def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
     clear = twins.decision_margin(tu, tl) > 4 * slack + 1e-9 * scale
     clear[term] = False
     np.testing.assert_array_equal(pr.keep[clear], twins.keep(tu, tl)[clear])
+    # the zero-shot rule: the same tolerance, and the same claim unless the widest gap sits on it
+    tol = twins.zero_shot_tolerance(b.margin, b.residual, g, b.ub, b.lb)
+    assert pr.zero_shot_tol == pytest.approx(tol, rel=1e-12, abs=1e-300)
+    claim, policy, widest = twins.zero_shot(p, b.ub, b.lb, pr.keep, tol)
+    if abs(widest - tol) > 1e-9 * scale:
+        assert pr.bounds_meet == claim and pr.zero_shot == (claim and b.sound)
+    if claim:
+        np.testing.assert_array_equal(pr.policy[~term], policy[~term])
 
 
 @given(p=problems(combination=_linear), seed=st.integers(0, 2**31))

@@ -19,13 +19,14 @@ from brute import brute_vi, linear_solve, optimal_actions, problems
 TOL = 1e-9
 
 
-def _claims(p, b, Q):
-    """The three claims, against the exact Q* ``Q``."""
+def _claims(p, b, Q, opt_tol=1e-8):
+    """The three claims, against the exact Q* ``Q`` (an action within ``opt_tol`` of the best counts
+    as optimal)."""
     live = ~p.terminal
     assert (b.ub[live] >= Q[live] - TOL).all(), f"ub below Q* by {(Q - b.ub)[live].max()}"
     assert (b.lb[live] <= Q[live] + TOL).all(), f"lb above Q* by {(b.lb - Q)[live].max()}"
     pr = qm.prune(p, b)
-    assert pr.keep[optimal_actions(Q, 1e-8) & live[:, None]].all(), "an optimal action was pruned"
+    assert pr.keep[optimal_actions(Q, opt_tol) & live[:, None]].all(), "an optimal action was pruned"
     if pr.zero_shot:
         V = np.where(p.terminal, 0.0, Q.max(axis=1))
         got = linear_solve(p, p.target_reward, pr.policy)
@@ -269,3 +270,46 @@ def test_stop_must_be_named():
     p = domains.make("random", S=10, A=2, K=2, seed=0)
     with pytest.raises(ValueError, match="stop"):
         qm.qm_bounds(p, stop="early")
+
+
+# ---- zero-shot claims where they can go wrong: near ties, near-deterministic dynamics ----------
+@st.composite
+def boundary_problems(draw):
+    """Problems near the decision boundary: near-deterministic dynamics (a second successor of
+    tiny probability, so the bounds almost meet) and an action that copies another's successors
+    with its rewards shifted by a tiny ``eps`` (so the best actions nearly tie)."""
+    from brute import make_problem
+
+    S = draw(st.integers(2, 6))
+    A = draw(st.integers(2, 4))
+    n = draw(st.integers(1, 2))
+    gamma = draw(st.sampled_from([0.5, 0.9, 0.99]))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    base = make_problem(rng, S, 1, 1, n, gamma, draw(st.integers(0, S - 1)), deterministic=True,
+                        signed=draw(st.sampled_from(["signed", "positive", "negative"])))
+    small = draw(st.sampled_from([0.0, 1e-12, 1e-9, 1e-6, 1e-3]))
+    eps = draw(st.sampled_from([0.0, 1e-12, 1e-9, 1e-6]))
+    nxt = np.zeros((S, A, 2), np.int64)
+    prob = np.zeros((S, A, 2))
+    rew = np.zeros((n, S, A, 2))
+    nxt[:, :, 0] = rng.integers(0, S, size=(S, A))
+    nxt[:, :, 1] = rng.integers(0, S, size=(S, A))
+    prob[:, :, 0], prob[:, :, 1] = 1.0 - small, small
+    rew[...] = rng.normal(size=rew.shape)
+    nxt[:, 1], prob[:, 1], rew[:, :, 1] = nxt[:, 0], prob[:, 0], rew[:, :, 0] + eps   # action 1: action 0 plus eps
+    prob[prob == 0.0] = 0.0
+    weights = draw(st.lists(st.sampled_from([1.0, 0.5, -1.0]), min_size=n, max_size=n))
+    return qm.Problem(nxt, prob, rew, base.terminal, base.initial, gamma, combination=qm.Linear(weights),
+                      max_steps=50, name="boundary")
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=boundary_problems(), tol=st.sampled_from([1e-10, 1e-6, 1e-3]),
+       stop=st.sampled_from(["auto", "decisions", "tolerance"]))
+def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance(method, p, tol, stop):
+    Q = brute_vi(p, p.target_reward)
+    b = qm.compute_bounds(p, method, tol=tol, stop=stop)
+    # every claim against the exact V* and the tolerance the Pruning states; the near ties are real
+    # (eps down to 1e-12), so only actions within 1e-13 of the best count as optimal
+    _claims(p, b, Q, opt_tol=1e-13 * max(1.0, float(np.abs(Q).max())))

@@ -132,3 +132,33 @@ def keep(UB, LB, delta=0.0):
 def decision_margin(UB, LB, delta=0.0):
     """``|max_a' LB(s, a') - UB(s, a) - delta|`` per pair: how far each pruning decision is from flipping."""
     return np.abs(LB.max(axis=1, keepdims=True) - UB - delta)
+
+
+def zero_shot_tolerance(margin, residual, gamma, UB, LB):
+    """Bounds meet when apart by at most ``4 margin + 2 gamma residual / (1 - gamma) + 1e-9 scale``
+    (each is widened by ``margin``, and sits up to ``gamma residual / (1 - gamma)`` from its fixed
+    point), ``scale = max(1, |UB|, |LB|)``."""
+    scale = max(1.0, np.abs(UB).max(), np.abs(LB).max())
+    return 4 * margin + 2 * gamma * residual / (1 - gamma) + 1e-9 * scale
+
+
+def zero_shot(p, UB, LB, kept, tol):
+    """``(claim, policy, widest gap)``: the greedy policy of ``LB`` over kept actions, and whether
+    ``max_a UB(s, a) - LB(s, policy(s)) <= tol`` at every live state it reaches from the start
+    through the lite model (a breadth-first walk)."""
+    policy = np.argmax(np.where(kept, LB, -np.inf), axis=1)
+    seen = set(np.flatnonzero(p.initial > 0).tolist())
+    todo = list(seen)
+    while todo:
+        s = todo.pop()
+        if p.terminal[s]:
+            continue
+        for k in np.flatnonzero(p.lite_model[s, policy[s]]):
+            j = int(p.next_state[s, policy[s], k])
+            if j not in seen:
+                seen.add(j)
+                todo.append(j)
+    live = [s for s in seen if not p.terminal[s]]
+    gaps = [UB[s].max() - LB[s, policy[s]] for s in live]
+    widest = max(gaps, default=-np.inf)
+    return widest <= tol, policy, widest

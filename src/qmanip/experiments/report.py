@@ -8,6 +8,8 @@ quick (smoke) store is reported as such: numbers, not findings.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -101,28 +103,49 @@ def _runtime_section(df: pd.DataFrame) -> str:
             "between runs; every other number in this report is exact and reproducible from the seeds.\n")
 
 
-def _heatmap_section(name, df, figs, tag) -> str:
-    f = plots.heatmaps(df, figs / f"{name}-{tag}.png")
-    s = df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
+@dataclass
+class _Part:
+    """What a part of a spec's section is drawn from: the spec, its stored rows at one fidelity
+    (``df``), where figures go (``figs``, file suffix ``tag``) and whether the store is a smoke run."""
+
+    name: str
+    spec: object
+    df: pd.DataFrame
+    figs: Path
+    tag: str
+    quick: bool
+
+    @cached_property
+    def table(self) -> pd.DataFrame:
+        return summary_table(self.df)
+
+    def figure(self, stem: str) -> Path:
+        return self.figs / f"{stem}-{self.tag}.png"
+
+
+def _heatmaps(x: _Part) -> str:
+    f = plots.heatmaps(x.df, x.figure(x.name))
+    s = x.df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
     lines = [f"- {m}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, bounds meet (zero-shot) in "
              f"{100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
-    return (f"![{name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
+    return (f"![{x.name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
             "per cell.\n\n" + "\n".join(lines) + "\n")
 
 
-def _noise_section(spec, sub, t, figs, tag, quick) -> str:
-    f = plots.noise_bars(sub, figs / f"noise_pruned-{tag}.png")
-    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda x: float(x[1].split("=")[1]))
-    g = plots.convergence_grid(sub, figs / f"noise_curves-{tag}.png", spec.title, panels=panels)
+def _noise(x: _Part) -> str:
+    sub, t = x.df, x.table
+    f = plots.noise_bars(sub, x.figure("noise_pruned"))
+    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda v: float(v[1].split("=")[1]))
+    g = plots.convergence_grid(sub, x.figure("noise_curves"), x.spec.title, panels=panels)
     pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
-    widths = sorted(pr.index, key=lambda x: float(x.split("=")[1]))
+    widths = sorted(pr.index, key=lambda v: float(v.split("=")[1]))
     text = "Actions pruned by noise half-width: " + "; ".join(
         f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
-    return (f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}\n"
-            f"{_learn_paragraph(t, quick)}\n")
+    return f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}"
 
 
-def _practice_paragraph(t) -> str:
+def _practice(x: _Part) -> str:
+    t = x.table
     pp = t[t.method == "mqm-practice"]
     ref = t.set_index(["domain", "sbf", "variant", "method"])
     parts = []
@@ -135,12 +158,12 @@ def _practice_paragraph(t) -> str:
             + ". Practice-mode bounds are estimates, not proven sound.\n")
 
 
-def _interval_paragraph(t: pd.DataFrame) -> str:
+def _intervals(x: _Part) -> str:
     """At each domain's largest SBF: pruned fraction and steps of the interval methods vs M-Q-M."""
     head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold, median (95% CI) | censored "
             "| area ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
     lines = []
-    for d, g in t.groupby("domain", sort=False):
+    for d, g in x.table.groupby("domain", sort=False):
         top = g[g.sbf == g.sbf.max()].set_index("method")
         if "mqm" not in top.index:
             continue
@@ -148,8 +171,8 @@ def _interval_paragraph(t: pd.DataFrame) -> str:
         for m in ("mqm", "imqm", "imqm-practice", "ql"):
             if m in top.index:
                 r = top.loc[m]
-                x = r.pruned_pct / base if base > 0 else np.nan
-                lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {_ratio(x)} | "
+                ratio = r.pruned_pct / base if base > 0 else np.nan
+                lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {_ratio(ratio)} | "
                              f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {int(r.censored)} "
                              f"| {_ratio(r.area_ratio)} |")
     return (head + "\n".join(lines) + "\n\nInterval M-Q-M with probabilities known to within 0.05 is proven sound "
@@ -158,38 +181,39 @@ def _interval_paragraph(t: pd.DataFrame) -> str:
             "counts, holding jointly with probability >= 0.95) is sound with that probability.\n")
 
 
-def _learn_section(name, spec, sub, figs, tag, quick) -> str:
-    t = summary_table(sub)
-    if name == "summary":
-        return _md_table(t[t.method.isin(PAPER_METHODS)], sub, with_ci=not quick)
-    if name == "intervals":
-        f = plots.sbf_lines(sub, figs / f"{name}-{tag}.png", spec.title)
-        return f"![{name}](figures/{f.name})\n\n" + _interval_paragraph(t)
-    if name == "noise":
-        return _noise_section(spec, sub, t, figs, tag, quick)
-    f = plots.convergence_grid(sub, figs / f"{name}-{tag}.png", spec.title)
-    out = f"![{name}](figures/{f.name})\n\n{_learn_paragraph(t, quick)}\n"
-    if name == "practice":
-        out += "\n" + _practice_paragraph(t)
-    if name == "ours":
-        out += "\n" + _md_table(t, sub, with_ci=False)
-    return out
+def _curves(x: _Part) -> str:
+    f = plots.convergence_grid(x.df, x.figure(x.name), x.spec.title)
+    return f"![{x.name}](figures/{f.name})\n"
+
+
+def _sbf_lines(x: _Part) -> str:
+    f = plots.sbf_lines(x.df, x.figure(x.name), x.spec.title)
+    return f"![{x.name}](figures/{f.name})\n"
+
+
+#: The parts a spec's section can be made of (``Spec.report``), each drawn from the stored rows only.
+PARTS = {
+    "curves": _curves,
+    "sbf_lines": _sbf_lines,
+    "heatmaps": _heatmaps,
+    "noise": _noise,
+    "paragraph": lambda x: _learn_paragraph(x.table, x.quick) + "\n",
+    "practice": _practice,
+    "intervals": _intervals,
+    "table": lambda x: _md_table(x.table, x.df, with_ci=False),
+    "summary_table": lambda x: _md_table(x.table[x.table.method.isin(PAPER_METHODS)], x.df, with_ci=not x.quick),
+    "runtime": lambda x: _runtime_section(x.df),
+}
 
 
 def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:
     """One spec's part of the report at one fidelity, from the stored tables only."""
     spec = SPECS[name]
-    kind = "bounds" if spec.figure == "heatmaps" else "runtime" if name == "runtime" else "learn"
-    df = _select(tables[kind], spec.units(seeds, quick, fid))
+    df = _select(tables[spec.kind], spec.units(seeds, quick, fid))
     body = "No stored units.\n"
-    tag = fid.replace("+", "_")
     if not df.empty:
-        if kind == "bounds":
-            body = _heatmap_section(name, df, figs, tag)
-        elif kind == "runtime":
-            body = _runtime_section(df)
-        else:
-            body = _learn_section(name, spec, df, figs, tag, quick)
+        x = _Part(name, spec, df, figs, fid.replace("+", "_"), quick)
+        body = "\n".join(PARTS[part](x) for part in spec.report)
     return f"## {name} ({fid}): {spec.title}\n\n{body}"
 
 

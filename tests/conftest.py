@@ -2,7 +2,8 @@ import os
 
 from hypothesis import HealthCheck, settings
 
-# Property tests run at least 200 examples each; QMANIP_EXAMPLES raises it locally.
+# Property tests run 200 examples each by default; QMANIP_EXAMPLES sets another number (CI: the default),
+# and the fuzz tests read QMANIP_FUZZ (test_fuzz.py).
 settings.register_profile(
     "qmanip",
     max_examples=int(os.environ.get("QMANIP_EXAMPLES", "200")),

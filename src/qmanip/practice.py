@@ -125,8 +125,8 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     intervals on the problem's lite model (the support, taken as given as in the paper's
     evaluation) that hold together with probability ``>= 1 - confidence``
     (:func:`~qmanip.intervals.count_intervals`: Clopper-Pearson with a union bound), and
-    interval M-Q-M runs from the wide start ``R_max / (1 - gamma)``, ``R_min / (1 - gamma)``
-    without the estimated Q-variants: the bounds then hold with probability
+    interval M-Q-M runs from the reward-range start (:func:`~qmanip.operators.qm_start`, over the
+    rewards the intervals can reach, unseen transitions' included) without the estimated Q-variants: the bounds then hold with probability
     ``>= 1 - confidence``, and pruning uses ``delta = 0``.
     """
     guess = problem.replace(source_rewards=est.rewards)

@@ -1,4 +1,5 @@
-"""Built-in reward-adaptation domains: the paper's four (five targets) and a scalable random one.
+"""Built-in reward-adaptation domains: the paper's four (five targets), two scalable families (``random``,
+``grid``), and the authors' stored MDPs read from a clone of their repository (:func:`published`).
 
 ``make(name, sbf=None, seed=0, variant="paper", **overrides) -> Problem``. ``sbf=None`` keeps
 the base dynamics; an integer applies the SBF procedure (:func:`apply_sbf`). The same name,

@@ -16,6 +16,6 @@ RUNTIME_SECONDS = {
 }
 
 #: The authors' M-Q-M area-deficit ratio to QL from their stored result curves (30 runs; steps
-#: lost to the best plateau, from the mean curve), as ``../shared/reference-code.md`` gives them.
+#: lost to the best plateau, from the mean curve), read from their repository's result files.
 AUTHORS_AREA_RATIO = {("dollar-euro", 1): 0.0, ("dollar-euro", 2): 0.20, ("dollar-euro", 3): 0.49,
                       ("dollar-euro", 4): 0.57}

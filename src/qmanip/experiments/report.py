@@ -256,7 +256,7 @@ def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
             "text, on the authors' code with MDPs qmanip regenerates, and on the authors' code with the MDPs they stored "
             "(read from a clone of their repository; seed s is their run folder s, and Frozen Lake is their folder 10 "
             "for every seed, as their code does). The last column is the area ratio from their stored result curves "
-            "(`../shared/reference-code.md`).\n\n"
+            "(the authors' repository, `kevin-jatin-vora/Reward-Adaptation-Via-QM`).\n\n"
             f"| domain | SBF | {heads} | authors' area ratio |\n|---|---|" + "---|" * (2 * len(_SIDE_BY_SIDE) + 1) + "\n"
             + "\n".join(rows) + "\n" + missing)
 

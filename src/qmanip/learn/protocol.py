@@ -3,7 +3,7 @@
 A :class:`Protocol` says how the learners are trained and scored, independently of the
 domain (:class:`qmanip.domains.Variant`) and of the method. :data:`PAPER` (the default) is
 the text as DESIGN section 5 reads it; :data:`REFERENCE` is what the authors' code does
-(``../shared/reference-code.md``):
+(``kevin-jatin-vora/Reward-Adaptation-Via-QM``, read for facts; ``DEVELOPERS.md``):
 
 ==============  ======================================  ==============================================
 field           ``paper``                               ``reference``

@@ -148,12 +148,12 @@ def test_cli_on_the_stored_runs(clone, capsys):
     assert main(["learn", "race-track", "--published", str(clone), "--sbf", "3", "--departure", "sbf"]) == 2
     assert "only the protocol's departures" in capsys.readouterr().err
     assert main(["reproduce", "heatmaps", "--published", str(clone)]) == 2
-    assert "--variant reference or both" in capsys.readouterr().err
+    assert "--fidelity reference or both" in capsys.readouterr().err
 
 
 def test_reproduce_and_report_a_published_column(tmp_path, clone, capsys):
     out = tmp_path / "runs"
-    args = ["reproduce", "heatmaps", "gridworlds", "--quick", "--seeds", "2", "--variant", "reference", "--published",
+    args = ["reproduce", "heatmaps", "gridworlds", "--quick", "--seeds", "2", "--fidelity", "reference", "--published",
             str(clone), "--out", str(out), "--no-progress", "--workers", "1"]
     assert main(args) == 0
     assert main(["report", str(out), "--no-progress"]) == 0
@@ -163,7 +163,7 @@ def test_reproduce_and_report_a_published_column(tmp_path, clone, capsys):
     assert "see below" not in row
     # without --published the column says how to fill it
     plain = tmp_path / "plain"
-    assert main(["reproduce", "gridworlds", "--quick", "--seeds", "2", "--variant", "reference", "--out", str(plain),
+    assert main(["reproduce", "gridworlds", "--quick", "--seeds", "2", "--fidelity", "reference", "--out", str(plain),
                  "--no-progress", "--workers", "1"]) == 0
     assert main(["report", str(plain), "--no-progress"]) == 0
     assert "--published ROOT" in (plain / "REPORT.md").read_text()

@@ -94,7 +94,7 @@ def test_sigkill_then_resume_equals_an_uninterrupted_run(tmp_path):
     assert not list((tmp_path / "killed").rglob("*.tmp"))
     _same({"learn": _tables(tmp_path / "killed")["learn"]}, {"learn": _tables(tmp_path / "whole")["learn"]})
     df = Store(tmp_path / "killed").read("learn")
-    assert not df.duplicated(["domain", "sbf", "method", "variant", "seed", "fidelity"]).any()
+    assert not df.duplicated(["domain", "sbf", "method", "options", "seed", "fidelity"]).any()
 
 
 @pytest.mark.slow

@@ -23,6 +23,7 @@ def tables(root):
         df = s.read(kind)
         if df.empty:
             continue
+        df = df.rename(columns={"variant": "options"})   # stores written before the column's rename
         if "returns" in df:
             df["returns"] = df["returns"].map(lambda a: tuple(np.asarray(a).tolist()))
         cols = [c for c in df.columns if c not in TIMING]

@@ -495,17 +495,17 @@ def _write_curves(path: str, *results) -> None:
 
 def cmd_reproduce(args) -> int:
     from .experiments.runner import reproduce
-    from .experiments.specs import QUICK_SEEDS, VARIANTS, spec_names
+    from .experiments.specs import FIDELITIES, QUICK_SEEDS, spec_names
 
     specs = args.specs or spec_names()
     unknown = [s for s in specs if s not in spec_names()]
     if unknown:
         raise UsageError(f"SPEC: unknown spec {unknown[0]!r}; expected any of {', '.join(spec_names())}")
     seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else 30)
-    fidelities = VARIANTS[args.variant]
+    fidelities = FIDELITIES[args.fidelity]
     if args.published is not None:
         if "reference" not in fidelities:
-            raise UsageError("--published: the published MDPs run under the authors' protocol; give --variant "
+            raise UsageError("--published: the published MDPs run under the authors' protocol; give --fidelity "
                              "reference or both")
         fidelities = fidelities + ("published",)
     res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
@@ -677,10 +677,11 @@ def _add_reproduce(sub) -> None:
     p.add_argument("--workers", type=_int_at_least(1), help="parallel workers (default: one per core)")
     p.add_argument("--backend", choices=BACKENDS, default="loky", help="where units run (default %(default)s)")
     p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")
-    p.add_argument("--variant", choices=("paper", "reference", "both"), default="paper",
-                   help="run the specs on the paper's text (default), the authors' code, or both")
+    p.add_argument("--fidelity", "--variant", dest="fidelity", choices=("paper", "reference", "both"),
+                   default="paper", help="run the specs on the paper's text (default), the authors' code, or both "
+                                         "(--variant is the older spelling)")
     p.add_argument("--published", metavar="ROOT",
-                   help="with --variant reference or both: also run every spec under the authors' protocol on their "
+                   help="with --fidelity reference or both: also run every spec under the authors' protocol on their "
                         "stored MDPs, read from ROOT, a clone of kevin-jatin-vora/Reward-Adaptation-Via-QM (the "
                         "report's 'published' column)")
     p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")

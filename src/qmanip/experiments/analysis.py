@@ -3,7 +3,7 @@
 The store keeps every learn unit's whole curve (``returns``, one value per evaluation), so a
 new metric or threshold is a new function here, not a new run.
 
-- :func:`settings`: one row per ``(fidelity, domain, sbf, variant, method)``: seeds, the median
+- :func:`settings`: one row per ``(fidelity, domain, sbf, options, method)``: seeds, the median
   steps to threshold with a bootstrap 95% interval (censored seeds are "not reached", ``inf``,
   never the budget), censored seeds, pruned fraction (mean, bootstrap interval), zero-shot
   shares (proven, and met without proof), final score, the median's ratio to QL's, and the
@@ -24,7 +24,7 @@ from ..stats import mean_ci, median_ci
 
 __all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios"]
 
-SETTING = ["fidelity", "domain", "sbf", "variant", "method"]
+SETTING = ["fidelity", "domain", "sbf", "options", "method"]
 
 
 def curves_of(g: pd.DataFrame) -> np.ndarray:
@@ -77,10 +77,10 @@ def with_ratios(t: pd.DataFrame, df: pd.DataFrame) -> pd.DataFrame:
     return t
 
 
-def area_ratio_ci(df: pd.DataFrame, fidelity: str, domain: str, sbf: int, variant: str, method: str) -> tuple[float, float]:
+def area_ratio_ci(df: pd.DataFrame, fidelity: str, domain: str, sbf: int, options: str, method: str) -> tuple[float, float]:
     """Bootstrap 95% interval of one setting's area-deficit ratio to QL (``nan`` if undefined),
     paired when the two share their seeds: the interval ``qmanip learn`` gives for the same curves."""
-    return _ci(_Frame(df), fidelity, domain, int(sbf), variant, method)
+    return _ci(_Frame(df), fidelity, domain, int(sbf), options, method)
 
 
 class _Frame:
@@ -97,13 +97,13 @@ class _Frame:
 
 
 @lru_cache(maxsize=4096)
-def _ci(frame, fidelity, domain, sbf, variant, method):
+def _ci(frame, fidelity, domain, sbf, options, method):
     df = frame.df
-    sel = (df.fidelity == fidelity) & (df.domain == domain) & (df.sbf == sbf) & (df.variant == variant)
+    sel = (df.fidelity == fidelity) & (df.domain == domain) & (df.sbf == sbf) & (df.options == options)
     a, b = df[sel & (df.method == method)], df[sel & (df.method == "ql")]
     if b.empty:
         base = (df.fidelity == baseline_fidelity(fidelity)) & (df.domain == domain) & (df.sbf == sbf) & \
-            (df.variant == variant)
+            (df.options == options)
         b = df[base & (df.method == "ql")]
     if a.empty or b.empty:
         return float("nan"), float("nan")

@@ -5,7 +5,7 @@ from __future__ import annotations
 __all__ = ["RUNTIME_SECONDS", "AUTHORS_AREA_RATIO"]
 
 #: The paper's bound-computation times in seconds (Table 'running1'), at each domain's smallest,
-#: middle and largest SBF of the ``runtime`` spec; keyed by (domain, variant).
+#: middle and largest SBF of the ``runtime`` spec; keyed by (domain, options).
 RUNTIME_SECONDS = {
     ("dollar-euro", ""): (0.05, 0.04, 0.03),
     ("race-track", ""): (0.13, 0.12, 0.15),

@@ -67,10 +67,10 @@ def _scores(g: pd.DataFrame):
 
 
 def _panels(df: pd.DataFrame, panels=None):
-    keys = panels if panels is not None else sorted({(d, v) for d, v in zip(df.domain, df.variant)})
+    keys = panels if panels is not None else sorted({(d, v) for d, v in zip(df.domain, df.options)})
     out = []
     for d, v in keys:
-        for sbf in sorted(df[(df.domain == d) & (df.variant == v)].sbf.unique()):
+        for sbf in sorted(df[(df.domain == d) & (df.options == v)].sbf.unique()):
             out.append((d, v, int(sbf)))
     return out
 
@@ -91,17 +91,17 @@ def _curve(ax, steps, scores, method, few):
 
 
 def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4) -> Path:
-    """One panel per (domain[, variant], SBF), wrapped into rows of ``ncols``: normalised score of
+    """One panel per (domain[, options], SBF), wrapped into rows of ``ncols``: normalised score of
     every method, mean and bootstrap 95% band over seeds (or each seed, below :data:`FEW_SEEDS`)."""
     cells = _panels(df, panels)
     ncol = min(ncols, len(cells))
     nrow = int(np.ceil(len(cells) / ncol))
     plt = _pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.7 * nrow + 0.9), squeeze=False)
-    few = int(df.groupby(["domain", "variant", "sbf", "method"]).size().min()) < FEW_SEEDS
+    few = int(df.groupby(["domain", "options", "sbf", "method"]).size().min()) < FEW_SEEDS
     for i, (d, v, sbf) in enumerate(cells):
         ax = axes.flat[i]
-        sub = df[(df.domain == d) & (df.variant == v) & (df.sbf == sbf)]
+        sub = df[(df.domain == d) & (df.options == v) & (df.sbf == sbf)]
         low = 0.0
         for method, g in sub.groupby("method", sort=False):
             steps, scores = _scores(g)
@@ -180,13 +180,13 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
 
 def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     """Percentage of actions pruned against the noise half-width (learn unit rows)."""
-    widths = sorted({float(v.split("=")[1]) for v in df.variant})
+    widths = sorted({float(v.split("=")[1]) for v in df.options})
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.2))
     x = np.arange(len(widths))
     present = [m for m in ("mqm", "qm") if m in set(df.method)]
     for i, method in enumerate(present):
-        vals = [100 * df[(df.method == method) & (df.variant == f"noise={w}")].pruned_fraction.mean() for w in widths]
+        vals = [100 * df[(df.method == method) & (df.options == f"noise={w}")].pruned_fraction.mean() for w in widths]
         ax.bar(x + (i - (len(present) - 1) / 2) * 0.38, vals, 0.38, color=color(method), label=method,
                hatch=["", "//"][i % 2], edgecolor="white")
     ax.set_xticks(x, [f"{w:g}" for w in widths])

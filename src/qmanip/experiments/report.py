@@ -27,7 +27,7 @@ __all__ = ["write_report", "summary_table"]
 
 
 def summary_table(df: pd.DataFrame) -> pd.DataFrame:
-    """One row per (fidelity, domain, sbf, variant, method) of learn unit rows
+    """One row per (fidelity, domain, sbf, options, method) of learn unit rows
     (:func:`qmanip.experiments.analysis.settings`)."""
     return analysis.settings(df)
 
@@ -37,18 +37,18 @@ def _ratio(x: float) -> str:
 
 
 def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
-    head = ("| domain | SBF | variant | method | seeds | steps to threshold, median (95% CI) | censored | "
+    head = ("| domain | SBF | options | method | seeds | steps to threshold, median (95% CI) | censored | "
             "ratio to QL | area ratio to QL" + (" (95% CI)" if with_ci else "") + " | pruned % | zero-shot % |\n"
             "|---|---|---|---|---|---|---|---|---|---|---|\n")
     lines = []
     for r in t.itertuples():
         area = _ratio(r.area_ratio)
         if with_ci and area and r.method != "ql":
-            lo, hi = analysis.area_ratio_ci(df, r.fidelity, r.domain, r.sbf, r.variant, r.method)
+            lo, hi = analysis.area_ratio_ci(df, r.fidelity, r.domain, r.sbf, r.options, r.method)
             if np.isfinite(lo):
                 area += f" ({lo:.2f} to {hi:.2f})"
         zs = f"{r.zero_shot_pct:.0f}" + (f" (+{r.unproven_pct:.0f} unproven)" if r.unproven_pct > 0 else "")
-        lines.append(f"| {r.domain} | {r.sbf} | {r.variant or '-'} | {r.method} | {r.seeds} | "
+        lines.append(f"| {r.domain} | {r.sbf} | {r.options or '-'} | {r.method} | {r.seeds} | "
                      f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {r.censored} | "
                      f"{_ratio(r.ratio_to_ql)} | {area} | {r.pruned_pct:.1f} | {zs} |")
     return head + "\n".join(lines) + "\n"
@@ -57,7 +57,7 @@ def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
 def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
     """Per domain: zero-shot at SBF 1, M-Q-M against QL, pruning against SBF."""
     out = []
-    for (d, v), g in t.groupby(["domain", "variant"], sort=False):
+    for (d, v), g in t.groupby(["domain", "options"], sort=False):
         m = g[g.method == main].sort_values("sbf")
         q = g[g.method == "ql"].set_index("sbf")
         if m.empty:
@@ -87,7 +87,7 @@ def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
 
 def _runtime_section(df: pd.DataFrame) -> str:
     rows, worst = [], []
-    for (d, v), g in df.groupby(["domain", "variant"], sort=True):
+    for (d, v), g in df.groupby(["domain", "options"], sort=True):
         sbfs = sorted(g.sbf.unique())
         med = [g[g.sbf == s].seconds.median() for s in sbfs]
         its = [g[g.sbf == s].iterations.median() for s in sbfs]
@@ -135,9 +135,9 @@ def _heatmaps(x: _Part) -> str:
 def _noise(x: _Part) -> str:
     sub, t = x.df, x.table
     f = plots.noise_bars(sub, x.figure("noise_pruned"))
-    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.variant)}, key=lambda v: float(v[1].split("=")[1]))
+    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.options)}, key=lambda v: float(v[1].split("=")[1]))
     g = plots.convergence_grid(sub, x.figure("noise_curves"), x.spec.title, panels=panels)
-    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="variant", columns="method", values="pruned_pct")
+    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="options", columns="method", values="pruned_pct")
     widths = sorted(pr.index, key=lambda v: float(v.split("=")[1]))
     text = "Actions pruned by noise half-width: " + "; ".join(
         f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
@@ -147,10 +147,10 @@ def _noise(x: _Part) -> str:
 def _practice(x: _Part) -> str:
     t = x.table
     pp = t[t.method == "mqm-practice"]
-    ref = t.set_index(["domain", "sbf", "variant", "method"])
+    ref = t.set_index(["domain", "sbf", "options", "method"])
     parts = []
     for r in pp.itertuples():
-        e, q = ref.loc[(r.domain, r.sbf, r.variant, "mqm")], ref.loc[(r.domain, r.sbf, r.variant, "ql")]
+        e, q = ref.loc[(r.domain, r.sbf, r.options, "mqm")], ref.loc[(r.domain, r.sbf, r.options, "ql")]
         parts.append(f"{r.domain} SBF {r.sbf}: {fmt_steps(r.median_steps)} vs {fmt_steps(e.median_steps)} vs "
                      f"{fmt_steps(q.median_steps)} ({r.censored} censored, {r.pruned_pct:.0f}% pruned vs "
                      f"{e.pruned_pct:.0f}%; {r.source_steps:,.0f} source steps for a target budget of {r.budget:,})")
@@ -191,29 +191,36 @@ def _sbf_lines(x: _Part) -> str:
     return f"![{x.name}](figures/{f.name})\n"
 
 
-#: The parts a spec's section can be made of (``Spec.report``), each drawn from the stored rows only.
+#: The parts a spec's section can be made of (``Spec.report``): the kind of stored rows each reads,
+#: and how it draws them.
 PARTS = {
-    "curves": _curves,
-    "sbf_lines": _sbf_lines,
-    "heatmaps": _heatmaps,
-    "noise": _noise,
-    "paragraph": lambda x: _learn_paragraph(x.table, x.quick) + "\n",
-    "practice": _practice,
-    "intervals": _intervals,
-    "table": lambda x: _md_table(x.table, x.df, with_ci=False),
-    "summary_table": lambda x: _md_table(x.table[x.table.method.isin(PAPER_METHODS)], x.df, with_ci=not x.quick),
-    "runtime": lambda x: _runtime_section(x.df),
+    "curves": ("learn", _curves),
+    "sbf_lines": ("learn", _sbf_lines),
+    "heatmaps": ("bounds", _heatmaps),
+    "noise": ("learn", _noise),
+    "paragraph": ("learn", lambda x: _learn_paragraph(x.table, x.quick) + "\n"),
+    "practice": ("learn", _practice),
+    "intervals": ("learn", _intervals),
+    "table": ("learn", lambda x: _md_table(x.table, x.df, with_ci=False)),
+    "summary_table": ("learn", lambda x: _md_table(x.table[x.table.method.isin(PAPER_METHODS)], x.df,
+                                                   with_ci=not x.quick)),
+    "runtime": ("runtime", lambda x: _runtime_section(x.df)),
 }
 
 
 def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:
     """One spec's part of the report at one fidelity, from the stored tables only."""
     spec = SPECS[name]
-    df = _select(tables[spec.kind], spec.units(seeds, quick, fid))
-    body = "No stored units.\n"
-    if not df.empty:
-        x = _Part(name, spec, df, figs, fid.replace("+", "_"), quick)
-        body = "\n".join(PARTS[part](x) for part in spec.report)
+    units = spec.units(seeds, quick, fid)
+    tag = fid.replace("+", "_")
+    rows = {kind: _Part(name, spec, _select(tables[kind], units), figs, tag, quick)   # one per kind: one summary
+            for kind in {PARTS[part][0] for part in spec.report}}
+    parts = []
+    for part in spec.report:
+        kind, draw = PARTS[part]
+        if not rows[kind].df.empty:
+            parts.append(draw(rows[kind]))
+    body = "\n".join(parts) if parts else "No stored units.\n"
     return f"## {name} ({fid}): {spec.title}\n\n{body}"
 
 
@@ -221,14 +228,14 @@ def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: b
 _SIDE_BY_SIDE = {"paper": "paper's text", "reference": "authors' code, regenerated MDPs",
                  "published": "authors' code, their stored MDPs"}
 #: What the published column says when the store holds no published units.
-HOW_TO_PUBLISH = ("run `qmanip reproduce --variant reference --published ROOT` with ROOT a clone of "
+HOW_TO_PUBLISH = ("run `qmanip reproduce --fidelity reference --published ROOT` with ROOT a clone of "
                   "kevin-jatin-vora/Reward-Adaptation-Via-QM (DEVELOPERS.md says how to get one)")
 
 
 def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
     """M-Q-M on the paper's text, on the authors' code with regenerated MDPs and on their stored
     MDPs, with the authors' published ratios."""
-    m = t[(t.method == "mqm") & (t.variant == "") & t.fidelity.isin(list(_SIDE_BY_SIDE))]
+    m = t[(t.method == "mqm") & (t.options == "") & t.fidelity.isin(list(_SIDE_BY_SIDE))]
     if "reference" not in set(m.fidelity):
         return ""
     have_published = "published" in set(m.fidelity)
@@ -267,8 +274,8 @@ def _departures_section(t: pd.DataFrame) -> str:
     for name, (what, doms, extra) in DEPARTURES.items():
         method = extra[0] if extra else "mqm"
         for d in doms:
-            base = t[(t.fidelity == "paper") & (t.domain == d) & (t.method == method) & (t.variant == "")]
-            dep = t[(t.fidelity == f"paper+{name}") & (t.domain == d) & (t.method == method) & (t.variant == "")]
+            base = t[(t.fidelity == "paper") & (t.domain == d) & (t.method == method) & (t.options == "")]
+            dep = t[(t.fidelity == f"paper+{name}") & (t.domain == d) & (t.method == method) & (t.options == "")]
             if dep.empty:
                 continue
             cells = []
@@ -350,13 +357,13 @@ def write_report(root: str | Path, progress=None) -> Path:
     return out
 
 
-_GROUP = ["kind", "domain", "sbf", "method", "variant", "seed", "quick", "fidelity"]
+_GROUP = ["kind", "domain", "sbf", "method", "options", "seed", "quick", "fidelity"]
 
 
 def _select(df: pd.DataFrame, units) -> pd.DataFrame:
     """Rows of ``df`` that belong to ``units``."""
     if df.empty:
         return df
-    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.variant, u.seed, u.quick, u.fidelity) for u in units],
+    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.options, u.seed, u.quick, u.fidelity) for u in units],
                         columns=_GROUP).astype(df[_GROUP].dtypes.to_dict())
     return df.merge(want, on=_GROUP, how="inner")

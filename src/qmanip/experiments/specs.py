@@ -1,6 +1,6 @@
 """The paper's artefacts as data: which units each needs and what is drawn from them.
 
-A *unit* is one ``(kind, domain, sbf, method, variant, seed, fidelity)`` computation; its
+A *unit* is one ``(kind, domain, sbf, method, options, seed, fidelity)`` computation; its
 result is one small table stored on its own (see :mod:`qmanip.experiments.store`). Specs only
 select units, so two specs that need the same unit (``gridworlds`` and ``summary``) share it.
 
@@ -21,7 +21,7 @@ from ..combine import Linear, Noisy
 from ..domains import PAPER_SBF
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
-           "variant_options"]
+           "unit_options"]
 
 #: ``--quick``: this many seeds and this fraction of each domain's step budget.
 QUICK_SEEDS = 3
@@ -37,7 +37,7 @@ class Unit:
     domain: str
     sbf: int
     method: str
-    variant: str
+    options: str
     seed: int
     quick: bool = False
     fidelity: str = "paper"
@@ -45,7 +45,7 @@ class Unit:
     @property
     def key(self) -> str:
         """File-safe identifier, unique per unit."""
-        v = self.variant.replace("=", "").replace(".", "p") or "base"
+        v = self.options.replace("=", "").replace(".", "p") or "base"
         f = self.fidelity.replace("+", "_")
         return (f"{self.kind}-{self.domain}-sbf{self.sbf}-{self.method}-{v}-{f}-s{self.seed:04d}"
                 f"{'-quick' if self.quick else ''}")
@@ -53,29 +53,29 @@ class Unit:
     @property
     def group(self) -> tuple:
         """Units of one group differ only by seed and are computed together."""
-        return (self.kind, self.domain, self.sbf, self.method, self.variant, self.quick, self.fidelity)
+        return (self.kind, self.domain, self.sbf, self.method, self.options, self.quick, self.fidelity)
 
 
-def variant_options(variant: str, domain: str) -> dict:
-    """Domain overrides of a variant label on ``domain``: ``""``; ``"noise=W"`` (the domain's own
+def unit_options(options: str, domain: str) -> dict:
+    """Domain overrides of a unit's options label on ``domain``: ``""``; ``"noise=W"`` (the domain's own
     combination plus a noise in ``[-W, W]``); ``"signed"`` (the domain's linear weights with
     alternating signs, ``+w1, -w2, +w3, ...``)."""
-    if not variant:
+    if not options:
         return {}
     base = domains.make(domain).combination
-    if variant.startswith("noise="):
-        w = float(variant.split("=", 1)[1])
+    if options.startswith("noise="):
+        w = float(options.split("=", 1)[1])
         return {"combination": Noisy(base, -w, w)}
-    if variant == "signed":
+    if options == "signed":
         if not isinstance(base, Linear):
-            raise ValueError(f"variant: 'signed' needs a linear combination, {domain!r} has {base!r}")
+            raise ValueError(f"options: 'signed' needs a linear combination, {domain!r} has {base!r}")
         return {"combination": Linear([x * (-1) ** i for i, x in enumerate(base.weights)])}
-    raise ValueError(f"variant: unknown {variant!r}")
+    raise ValueError(f"options: unknown {options!r}")
 
 
 @dataclass(frozen=True)
 class Spec:
-    """One artefact: its grid of ``(kind, domain, sbfs, methods, variants)`` and the parts its
+    """One artefact: its grid of ``(kind, domain, sbfs, methods, options)`` and the parts its
     report section is made of, in order (``report``: names of
     :data:`qmanip.experiments.report.PARTS`, which read the stored tables only)."""
 
@@ -86,25 +86,17 @@ class Spec:
     report: tuple = ("curves", "paragraph")
     seeds_cap: int | None = None  # runtime: a few seeds are enough
 
-    @property
-    def kind(self) -> str:
-        """The kind of unit its section reads (``learn``, ``bounds`` or ``runtime``)."""
-        kinds = {row[0] for row in self.grid} | {SPECS[u].kind for u in self.uses}
-        if len(kinds) != 1:
-            raise ValueError(f"spec {self.name!r}: its units are of kinds {sorted(kinds)}; a section reads one")
-        return kinds.pop()
-
     def units(self, seeds: int, quick: bool, fidelity: str = "paper") -> list[Unit]:
         """The spec's units at ``fidelity`` (grid rows with a sixth entry carry their own fidelities)."""
         n = min(seeds, self.seeds_cap) if self.seeds_cap else seeds
         out = []
         for row in self.grid:
-            kind, domain, sbfs, methods, variants = row[:5]
+            kind, domain, sbfs, methods, labels = row[:5]
             for fid in (row[5] if len(row) > 5 else (fidelity,)):
                 for sbf in sbfs:
                     for method in methods:
-                        for variant in variants:
-                            out += [Unit(kind, domain, sbf, method, variant, s, quick, fid) for s in range(n)]
+                        for options in labels:
+                            out += [Unit(kind, domain, sbf, method, options, s, quick, fid) for s in range(n)]
         for other in self.uses:
             out += SPECS[other].units(seeds, quick, fidelity)
         return sorted(set(out))
@@ -183,8 +175,8 @@ SPECS["departures"] = Spec(
     "departures", "Each departure of the authors' code from the text, switched on alone", grid=_departures_grid(),
     report=())
 
-#: Fidelities of ``qmanip reproduce --variant``.
-VARIANTS = {"paper": ("paper",), "reference": ("reference",), "both": ("paper", "reference")}
+#: Fidelities of ``qmanip reproduce --fidelity``.
+FIDELITIES = {"paper": ("paper",), "reference": ("reference",), "both": ("paper", "reference")}
 
 
 def spec_names() -> list[str]:

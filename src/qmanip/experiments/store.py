@@ -31,7 +31,7 @@ from .specs import Unit
 
 __all__ = ["Store", "StoreError", "META_COLUMNS", "versions", "git_commit"]
 
-META_COLUMNS = ("kind", "domain", "sbf", "method", "variant", "seed", "quick", "fidelity")
+META_COLUMNS = ("kind", "domain", "sbf", "method", "options", "seed", "quick", "fidelity")
 
 
 def _atomic_write(path: Path, write) -> None:

@@ -1,4 +1,4 @@
-"""Compute one group of units (same kind, domain, SBF, method, variant and fidelity; many seeds).
+"""Compute one group of units (same kind, domain, SBF, method, options and fidelity; many seeds).
 
 Every function returns ``[(unit, DataFrame), ...]``: one table per unit. A unit's numbers
 depend only on the unit (its seed included), never on the group it ran in.
@@ -22,7 +22,7 @@ from ..errors import ApproximateBoundsWarning
 from ..learn import hyperparameters, learn
 from ..learn.fidelity import fidelity
 from ..pruning import prune
-from .specs import QUICK_STEPS_FRACTION, Unit, variant_options
+from .specs import QUICK_STEPS_FRACTION, Unit, unit_options
 
 __all__ = ["run_group", "budget", "curves"]
 
@@ -37,7 +37,7 @@ def budget(domain: str, quick: bool) -> dict:
 
 
 def _meta(u: Unit) -> dict:
-    return {"kind": u.kind, "domain": u.domain, "sbf": u.sbf, "method": u.method, "variant": u.variant,
+    return {"kind": u.kind, "domain": u.domain, "sbf": u.sbf, "method": u.method, "options": u.options,
             "seed": u.seed, "quick": u.quick, "fidelity": u.fidelity}
 
 
@@ -54,7 +54,7 @@ def _learn(units: list[Unit], published=None):
     u0 = units[0]
     v, p = fidelity(u0.fidelity)
     r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
-              domain_options=variant_options(u0.variant, u0.domain), published=_published(u0, published),
+              domain_options=unit_options(u0.options, u0.domain), published=_published(u0, published),
               **budget(u0.domain, u0.quick))
     out = []
     for i, u in enumerate(units):
@@ -87,7 +87,7 @@ def curves(df: pd.DataFrame) -> pd.DataFrame:
 
 def _problem(u: Unit, published=None):
     v, _ = fidelity(u.fidelity)
-    options = variant_options(u.variant, u.domain)
+    options = unit_options(u.options, u.domain)
     root = _published(u, published)
     if root is not None:
         return domains.published(root, u.domain, u.seed, u.sbf, **options).problem
@@ -138,5 +138,5 @@ def run_group(units: list[Unit], published=None):
     """Compute a group of units (all with the same :attr:`Unit.group`); ``published``: the clone of
     the authors' repository that units of fidelity ``published`` read."""
     if len({u.group for u in units}) != 1:
-        raise ValueError("units: a group must share kind, domain, sbf, method, variant and fidelity")
+        raise ValueError("units: a group must share kind, domain, sbf, method, options and fidelity")
     return _KINDS[units[0].kind](list(units), published)

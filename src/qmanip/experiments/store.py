@@ -32,6 +32,12 @@ from .specs import Unit
 __all__ = ["Store", "StoreError", "META_COLUMNS", "versions", "git_commit"]
 
 META_COLUMNS = ("kind", "domain", "sbf", "method", "options", "seed", "quick", "fidelity")
+#: Columns renamed since a store was first written: old name -> new (stores keep working).
+RENAMED = {"variant": "options"}
+
+
+def _columns(names) -> set:
+    return {RENAMED.get(c, c) for c in names}
 
 
 def _atomic_write(path: Path, write) -> None:
@@ -131,9 +137,9 @@ class Store:
         except (pa.ArrowException, OSError, ValueError) as exc:
             raise StoreError(f"{f}: not a readable Parquet result ({type(exc).__name__}: {exc}); "
                              f"delete it to recompute its units") from exc
-        if not set(META_COLUMNS) | {"unit"} <= set(table.column_names):
+        if not set(META_COLUMNS) | {"unit"} <= _columns(table.column_names):
             raise StoreError(f"{f}: not a qmanip result file (wrong columns); remove it from the store")
-        return table.to_pandas()
+        return table.to_pandas().rename(columns=RENAMED)
 
     def _files(self, kind: str, keys: set[str] | None) -> list[Path]:
         folder = self.units_dir / kind
@@ -164,10 +170,10 @@ class Store:
             for f in files:  # find and name the bad file
                 self._read_file(f)
             raise
-        if not set(META_COLUMNS) | {"unit"} <= set(table.column_names):
+        if not set(META_COLUMNS) | {"unit"} <= _columns(table.column_names):
             for f in files:
                 self._read_file(f)
-        df = table.to_pandas()
+        df = table.to_pandas().rename(columns=RENAMED)
         return df if keys is None else df[df["unit"].isin(keys)].reset_index(drop=True)
 
     def manifest(self) -> dict:

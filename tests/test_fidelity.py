@@ -189,6 +189,14 @@ def test_authors_gpi_start_is_its_fixed_point():
     np.testing.assert_allclose(q, np.max(tables, axis=0), atol=1e-9)
 
 
+def _mdp(p):
+    """``p`` as one seed's :class:`~qmanip.learn.loop.Mdp`."""
+    from qmanip.sampling import cumulative
+
+    return loop.Mdp(p.next_state, p.prob, cumulative(p.prob), np.ascontiguousarray(p.target_reward), p.terminal,
+                    p.initial, cumulative(p.initial))
+
+
 def test_authors_sqb_bounds_follow_their_formula():
     p = make_problem(np.random.default_rng(8), 5, 2, 3, 1, 0.9, 1)
     rng = np.random.default_rng(1)
@@ -196,7 +204,7 @@ def test_authors_sqb_bounds_follow_their_formula():
     rtab = rng.normal(size=(p.S, p.A))
     q = rng.normal(size=(p.S, p.A))
     lo, hi = np.empty((p.S, p.A)), np.empty((p.S, p.A))
-    loop.sqb_reference_bounds(p.next_state, p.terminal, counts, rtab, q, p.gamma, 5.0, lo, hi)
+    loop.sqb_reference_bounds(_mdp(p), loop.Sqb(counts, rtab, lo, hi), q, p.gamma, 5.0)
     # their formula, written over the dense model
     S, A, beta, g = p.S, p.A, 5.0, p.gamma
     D = np.zeros((S, A, S))
@@ -221,18 +229,18 @@ def test_paper_sqb_bounds_are_replaced_and_valid_for_the_completed_model():
     p = make_problem(np.random.default_rng(2), 6, 2, 2, 1, 0.9, 1)
     Q = brute_vi(p, p.target_reward)
     lo, hi = np.full((p.S, p.A), -np.inf), np.full((p.S, p.A), np.inf)
-    loop.sqb_refresh(p.next_state, p.target_reward, p.terminal, np.array(p.prob), Q, p.gamma, lo, hi)
+    loop.sqb_refresh(_mdp(p), loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
     first = lo.copy()
     live = ~p.terminal
     np.testing.assert_allclose(lo[live], Q[live], atol=1e-9)  # from Q* itself the bounds are tight
     rough = Q + np.random.default_rng(0).normal(scale=3, size=Q.shape)
-    loop.sqb_refresh(p.next_state, p.target_reward, p.terminal, np.array(p.prob), rough, p.gamma, lo, hi)
+    loop.sqb_refresh(_mdp(p), loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), rough, p.gamma)
     assert (lo[live] <= Q[live] + 1e-9).all() and (hi[live] >= Q[live] - 1e-9).all()
     assert (lo[live] < first[live] - 1).any(), "a refresh replaces the bounds, it does not keep the tighter"
     # untried pairs get no bounds
     counts = np.array(p.prob)
     counts[0] = 0
-    loop.sqb_refresh(p.next_state, p.target_reward, p.terminal, counts, Q, p.gamma, lo, hi)
+    loop.sqb_refresh(_mdp(p), loop.Sqb(counts, np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
     assert np.isinf(lo[0]).all() and np.isinf(hi[0]).all()
 
 

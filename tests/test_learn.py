@@ -115,7 +115,11 @@ def test_sqb_bounds_from_the_true_model_contain_q_star(p, seed):
     q[p.terminal] = 0
     lo = np.full((p.S, p.A), -np.inf)
     hi = np.full((p.S, p.A), np.inf)
-    loop.sqb_refresh(p.next_state, p.target_reward, p.terminal, np.array(p.prob), q, p.gamma, lo, hi)
+    from qmanip.sampling import cumulative
+
+    mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), np.ascontiguousarray(p.target_reward), p.terminal,
+                   p.initial, cumulative(p.initial))
+    loop.sqb_refresh(mdp, loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), q, p.gamma)
     live = ~p.terminal
     assert (lo[live] <= Q[live] + 1e-9).all() and (hi[live] >= Q[live] - 1e-9).all()
 

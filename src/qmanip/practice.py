@@ -28,27 +28,30 @@ __all__ = ["Estimate", "estimate", "practice_bounds"]
 
 
 @njit(cache=True)
-def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps_decay, eps_min, steps,
-                  horizon, rng):
+def _learn_source(model, init_cum, settings, rng):
+    """One source learned by interaction (module docstring): ``model = (next_state, cum, reward,
+    terminal)``, ``settings = (gamma, power, eps_decay, eps_min, steps, horizon)``."""
+    next_state, cum, reward, terminal = model
+    gamma, power, eps_decay, eps_min, steps, horizon = settings
     S, A, K = next_state.shape
     qmax = np.zeros((S, A))
     qneg = np.zeros((S, A))
     seen = np.zeros((S, A, K), dtype=np.int64)
-    st = rng.copy()
+    stream = rng.copy()
     eps = 1.0
-    s = sample_slot(init_cum, uniform(st))
+    s = sample_slot(init_cum, uniform(stream))
     t_ep = 0
     ep = 0
     for _ in range(steps):
-        if uniform(st) < eps:
-            a = int(uniform(st) * A)
+        if uniform(stream) < eps:
+            a = int(uniform(stream) * A)
         else:
             tab = qmax if ep % 2 == 0 else qneg
             a = 0
             for b in range(1, A):
                 if tab[s, b] > tab[s, a]:
                     a = b
-        k = sample_slot(cum[s, a], uniform(st))
+        k = sample_slot(cum[s, a], uniform(stream))
         s2 = next_state[s, a, k]
         r = reward[s, a, k]
         seen[s, a, k] += 1
@@ -63,7 +66,7 @@ def _learn_source(next_state, cum, reward, terminal, init_cum, gamma, power, eps
             vneg = qneg[s2].max()
         qmax[s, a] += alpha * (r + gamma * vmax - qmax[s, a])
         qneg[s, a] += alpha * (-r + gamma * vneg - qneg[s, a])
-        s, t_ep, eps, ended = after_step(s2, terminal[s2], t_ep, horizon, eps, eps_min, eps_decay, init_cum, st)
+        s, t_ep, eps, ended = after_step(s2, terminal[s2], t_ep, (horizon, eps_min, eps_decay), eps, init_cum, stream)
         ep += ended
     return qmax, -qneg, seen
 
@@ -96,9 +99,9 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
     init_cum = cumulative(problem.initial[None])[0]
     stars, mus, seen = [], [], []
     for i in range(problem.n_sources):
-        qs, qm_, obs = _learn_source(problem.next_state, cum, problem.source_rewards[i], problem.terminal, init_cum,
-                                     problem.gamma, float(power), eps_decay, eps_min, int(steps), int(horizon),
-                                     rng_states([seed], stream=100 + i)[0])
+        model = (problem.next_state, cum, problem.source_rewards[i], problem.terminal)
+        settings = (float(problem.gamma), float(power), float(eps_decay), float(eps_min), int(steps), int(horizon))
+        qs, qm_, obs = _learn_source(model, init_cum, settings, rng_states([seed], stream=100 + i)[0])
         stars.append(qs)
         mus.append(qm_)
         seen.append(obs)

@@ -81,10 +81,11 @@ def draw_slot(cum_row: np.ndarray, u: float) -> int:
 
 # ---- episodes --------------------------------------------------------------------------
 @njit(inline="always")
-def after_step(s2, done, t_ep, horizon, eps, eps_min, eps_decay, init_cum, st):
-    """After a step into ``s2``: ``(state, episode step, epsilon, 1 if an episode ended)``. An
-    episode ends on ``done`` or at ``horizon`` steps (``horizon <= 0``: no cap); the next starts
-    from ``init_cum`` and epsilon decays once."""
+def after_step(s2, done, t_ep, episodes, eps, init_cum, st):
+    """After a step into ``s2``: ``(state, episode step, epsilon, 1 if an episode ended)``. With
+    ``episodes = (horizon, eps_min, eps_decay)``, an episode ends on ``done`` or at ``horizon``
+    steps (``horizon <= 0``: no cap); the next starts from ``init_cum`` and epsilon decays once."""
+    horizon, eps_min, eps_decay = episodes
     t_ep += 1
     if done or (horizon > 0 and t_ep >= horizon):
         return sample_slot(init_cum, uniform(st)), 0, max(eps_min, eps * eps_decay), 1

@@ -38,8 +38,8 @@ from numba import njit, prange
 
 from ..sampling import after_step, sample_slot, uniform
 
-__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "batch", "starts",
-           "schedule", "run_batch", "exact_return", "sqb_refresh"]
+__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "Greedy", "Sqb",
+           "batch", "starts", "schedule", "run_batch", "exact_return", "sqb_refresh", "sqb_reference_bounds"]
 
 #: Clipping of the updated Q value: none; into fixed bounds (``mqm-clip``); into SQB's bounds
 #: from the current estimate, recomputed at every refresh; the authors' SQB.
@@ -148,17 +148,41 @@ def schedule(*, gamma, alpha, eps_decay, eps_min, steps, eval_every, horizon, mc
 
 
 # ---- helpers ---------------------------------------------------------------------------
+class Greedy(NamedTuple):
+    """How one seed reads its greedy actions: ``kept`` ``(S, A)`` kept action indices first,
+    ``n_kept`` ``(S,)``, and ``gpi`` ``(S, A)`` values acted on beside Q when ``use_gpi``."""
+
+    kept: np.ndarray
+    n_kept: np.ndarray
+    gpi: np.ndarray
+    use_gpi: bool
+
+
+class Sqb(NamedTuple):
+    """One seed's clipping state: the bounds ``lo``, ``hi`` ``(S, A)`` updates are clipped into, and
+    SQB's empirical model, transition ``counts`` ``(S, A, K)`` and the last reward of each pair
+    ``rewards`` ``(S, A)`` (``(1, 1, 1)`` and ``(1, 1)`` when unused)."""
+
+    counts: np.ndarray
+    rewards: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+
 @njit(inline="always")
-def _greedy(q, g, use_gpi, kept, n):
+def _value(q, gr, s, a, use_gpi):
+    return max(q[s, a], gr.gpi[s, a]) if use_gpi else q[s, a]
+
+
+@njit(inline="always")
+def _greedy(q, gr, s, use_gpi):
+    """The kept action of largest ``q`` (or ``max(q, gpi)``) at ``s``, the first on ties."""
+    kept = gr.kept[s]
     best = kept[0]
-    bv = q[best]
-    if use_gpi and g[best] > bv:
-        bv = g[best]
-    for i in range(1, n):
+    bv = _value(q, gr, s, best, use_gpi)
+    for i in range(1, gr.n_kept[s]):
         a = kept[i]
-        v = q[a]
-        if use_gpi and g[a] > v:
-            v = g[a]
+        v = _value(q, gr, s, a, use_gpi)
         if v > bv:
             bv = v
             best = a
@@ -166,23 +190,22 @@ def _greedy(q, g, use_gpi, kept, n):
 
 
 @njit(inline="always")
-def _greedy_random(q, g, use_gpi, kept, n, st):
+def _greedy_random(q, gr, s, rng):
     """:func:`_greedy` with ties broken uniformly at random (draws only on a tie)."""
-    best = _greedy(q, g, use_gpi, kept, n)
-    bv = max(q[best], g[best]) if use_gpi else q[best]
+    use = gr.use_gpi
+    best = _greedy(q, gr, s, use)
+    bv = _value(q, gr, s, best, use)
+    kept = gr.kept[s]
     ties = 0
-    for i in range(n):
-        a = kept[i]
-        v = max(q[a], g[a]) if use_gpi else q[a]
-        if v == bv:
+    for i in range(gr.n_kept[s]):
+        if _value(q, gr, s, kept[i], use) == bv:
             ties += 1
     if ties == 1:
         return best
-    pick = int(uniform(st) * ties)
-    for i in range(n):
+    pick = int(uniform(rng) * ties)
+    for i in range(gr.n_kept[s]):
         a = kept[i]
-        v = max(q[a], g[a]) if use_gpi else q[a]
-        if v == bv:
+        if _value(q, gr, s, a, use) == bv:
             if pick == 0:
                 return a
             pick -= 1
@@ -190,10 +213,10 @@ def _greedy_random(q, g, use_gpi, kept, n, st):
 
 
 @njit(inline="always")
-def _act_greedy(q, g, use_gpi, kept, n, policy_s, random_ties, st):
+def _act_greedy(q, gr, s, policy_s, random_ties, rng):
     """The greedy action: the cached ``policy_s``, or a fresh draw among ties."""
     if random_ties:
-        return _greedy_random(q, g, use_gpi, kept, n, st)
+        return _greedy_random(q, gr, s, rng)
     return policy_s
 
 
@@ -210,19 +233,17 @@ def exact_return(mdp, policy, horizon, v0, v1):
 
 
 @njit(cache=True)
-def _tied_return(mdp, q, g, use_gpi, kp, nk, horizon, v0, v1):
+def _tied_return(mdp, q, gr, horizon, v0, v1):
     """Undiscounted expected return over ``horizon`` steps of the greedy policy that draws
     uniformly among the kept actions tied at the greedy value (DP)."""
     S, A = q.shape
     acts = np.empty((S, A), dtype=np.int64)
     n = np.zeros(S, dtype=np.int64)
     for s in range(S):
-        best = _greedy(q[s], g[s], use_gpi, kp[s], nk[s])
-        bv = max(q[s, best], g[s, best]) if use_gpi else q[s, best]
-        for i in range(nk[s]):
-            a = kp[s, i]
-            v = max(q[s, a], g[s, a]) if use_gpi else q[s, a]
-            if v == bv:
+        bv = _value(q, gr, s, _greedy(q, gr, s, gr.use_gpi), gr.use_gpi)
+        for i in range(gr.n_kept[s]):
+            a = gr.kept[s, i]
+            if _value(q, gr, s, a, gr.use_gpi) == bv:
                 acts[s, n[s]] = a
                 n[s] += 1
     return _mixed_return(mdp, acts, n, horizon, v0, v1)
@@ -271,15 +292,17 @@ def _mixed_return(mdp, acts, n, horizon, v0, v1):
 
 
 @njit(cache=True)
-def _mc_return(mdp, policy, horizon, rollouts, st, q, g, use_gpi, kp, nk, random_ties):
-    """Mean undiscounted return of ``rollouts`` greedy episodes of at most ``horizon`` steps."""
+def _mc_return(mdp, policy, q, gr, sc, rng):
+    """Mean undiscounted return of ``sc.mc_rollouts`` greedy episodes of at most ``sc.horizon`` steps
+    (ties at random with ``sc.ties_eval``), drawn from the evaluation stream ``rng``."""
     total = 0.0
+    rollouts = sc.mc_rollouts
     for _ in range(rollouts):
-        s = sample_slot(mdp.init_cum, uniform(st))
+        s = sample_slot(mdp.init_cum, uniform(rng))
         ret = 0.0
-        for _t in range(horizon):
-            a = _act_greedy(q[s], g[s], use_gpi, kp[s], nk[s], policy[s], random_ties, st)
-            k = sample_slot(mdp.cum[s, a], uniform(st))
+        for _t in range(sc.horizon):
+            a = _act_greedy(q, gr, s, policy[s], sc.ties_eval, rng)
+            k = sample_slot(mdp.cum[s, a], uniform(rng))
             ret += mdp.reward[s, a, k]
             s = mdp.next_state[s, a, k]
             if mdp.terminal[s]:
@@ -289,7 +312,7 @@ def _mc_return(mdp, policy, horizon, rollouts, st, q, g, use_gpi, kp, nk, random
 
 
 @njit(cache=True)
-def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
+def sqb_refresh(mdp, sqb, q, gamma):
     """SQB's bounds (Adamczyk et al. 2024, hard-max case) from the Bellman residual of ``q``
     on the empirical model ``counts`` ``(S, A, K)`` (transition counts, or true probabilities),
     in place: the previous bounds are replaced, never intersected.
@@ -298,8 +321,9 @@ def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
     0 (any model whose reward makes its backup equal ``q`` there), as does a terminal state.
     With ``T q`` the backup and ``delta = T q - q`` over all pairs, every ``Q*`` of that model
     satisfies ``T q + gamma min(delta) / (1 - gamma) <= Q* <= T q + gamma max(delta) / (1 - gamma)``;
-    tried pairs get these bounds, the others ``(-inf, inf)``.
+    tried pairs get these bounds, the others ``(-inf, inf)`` (in ``sqb.lo``, ``sqb.hi``).
     """
+    next_state, reward, terminal, counts, lo, hi = mdp.next_state, mdp.reward, mdp.terminal, sqb.counts, sqb.lo, sqb.hi
     S, A, K = next_state.shape
     dmin = 0.0
     dmax = 0.0
@@ -344,7 +368,7 @@ def sqb_refresh(next_state, reward, terminal, counts, q, gamma, lo, hi):
 
 
 @njit(cache=True)
-def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo, hi):
+def sqb_reference_bounds(mdp, sqb, q, gamma, beta):
     """The authors' SQB bounds, in place (replaced at every call), as their code computes them.
 
     ``rtab`` ``(S, A)``: the last reward seen on each pair (0 if never tried); ``counts``
@@ -352,8 +376,10 @@ def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo,
     soft backup reads ``Qj(s', a') = log(pi(a'|s') sum_{s,a} P(s'|s,a) exp(beta qc(s,a)) + 1e-12) / beta``
     (the successor's index where the textbook backup has the predecessor's); then
     ``delta = rtab + gamma Qj - q`` (0 at terminal states), ``L = q + delta + gamma min(delta) / (1 - gamma)``
-    and ``U = q + delta + gamma max(delta) / (1 - gamma)``, clipped to ``[min rtab, max rtab] / (1 - gamma)``.
+    and ``U = q + delta + gamma max(delta) / (1 - gamma)``, clipped to ``[min rtab, max rtab] / (1 - gamma)``
+    (``rtab`` is ``sqb.rewards``, ``counts`` ``sqb.counts``; the bounds go into ``sqb.lo``, ``sqb.hi``).
     """
+    next_state, terminal, counts, rtab, lo, hi = mdp.next_state, mdp.terminal, sqb.counts, sqb.rewards, sqb.lo, sqb.hi
     S, A, K = next_state.shape
     qmax = q.max()
     qmin = q.min()
@@ -395,16 +421,19 @@ def sqb_reference_bounds(next_state, terminal, counts, rtab, q, gamma, beta, lo,
 
 # ---- the loop --------------------------------------------------------------------------
 @njit(cache=True)
-def _refresh_and_clip(t, s, a, k, r, td, new, mdp, q, lo, hi, counts, rtab, sc):
-    """SQB's bookkeeping for one update (model counts, refreshes) and the clipped value."""
+def _refresh_and_clip(step, r, td, new, mdp, q, sqb, sc):
+    """SQB's bookkeeping for one update ``step = (t, s, a, k)`` (model counts, refreshes) and the
+    clipped value."""
+    t, s, a, k = step
+    lo, hi = sqb.lo, sqb.hi
     if sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE:
-        counts[s, a, k] += 1.0
-        rtab[s, a] = r
+        sqb.counts[s, a, k] += 1.0
+        sqb.rewards[s, a] = r
         if (t + 1) % sc.refresh == 0 and t + 1 > sc.refresh_after:
             if sc.clip_mode == CLIP_SQB:
-                sqb_refresh(mdp.next_state, mdp.reward, mdp.terminal, counts, q, sc.gamma, lo, hi)
+                sqb_refresh(mdp, sqb, q, sc.gamma)
             else:
-                sqb_reference_bounds(mdp.next_state, mdp.terminal, counts, rtab, q, sc.gamma, sc.sqb_beta, lo, hi)
+                sqb_reference_bounds(mdp, sqb, q, sc.gamma, sc.sqb_beta)
     if sc.clip_mode == CLIP_SQB_REFERENCE and not (lo[s, a] > -np.inf and hi[s, a] < np.inf and td > sc.clip_gate):
         return new
     if new < lo[s, a]:
@@ -415,9 +444,9 @@ def _refresh_and_clip(t, s, a, k, r, td, new, mdp, q, lo, hi, counts, rtab, sc):
 
 
 @njit(cache=True)
-def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
-    """One seed's training run: updates ``q`` (and SQB's ``lo``/``hi``) in place, writes the
-    evaluations into ``curve``; returns ``(episodes, evaluations computed)``."""
+def _run_seed(mdp, gr, q, sqb, sc, rng, eval_rng, curve):
+    """One seed's training run: updates ``q`` (and ``sqb``) in place, writes the evaluations into
+    ``curve``; returns ``(episodes, evaluations computed)``."""
     S, A, K = mdp.next_state.shape
     ns = mdp.next_state
     cm = mdp.cum
@@ -429,12 +458,9 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
             if term[s]:
                 for a in range(A):
                     q[s, a] = 0.0
-    sqb = sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE
-    counts = np.zeros((S, A, K)) if sqb else np.zeros((1, 1, 1))
-    rtab = np.zeros((S, A)) if sqb else np.zeros((1, 1))
     policy = np.empty(S, dtype=np.int64)
     for s in range(S):
-        policy[s] = _greedy(q[s], g[s], sc.use_gpi, kp[s], nk[s])
+        policy[s] = _greedy(q, gr, s, gr.use_gpi)
     v0 = np.empty(S)
     v1 = np.empty(S)
     last = 0.0
@@ -442,19 +468,18 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
     computed = 0
     eps = 1.0
     cap = sc.horizon if sc.train_cap else 0
-    s = sample_slot(mdp.init_cum, uniform(st))
+    s = sample_slot(mdp.init_cum, uniform(rng))
     t_ep = 0
     n_ep = 0
     e = 0
     for t in range(sc.steps + 1):
         if t % sc.eval_every == 0:
             if sc.mc_rollouts > 0:
-                last = _mc_return(mdp, policy, sc.horizon, sc.mc_rollouts, est, q, g, sc.use_gpi, kp, nk,
-                                  sc.ties_eval)
+                last = _mc_return(mdp, policy, q, gr, sc, eval_rng)
                 computed += 1
             elif dirty:
                 if sc.ties_eval:
-                    last = _tied_return(mdp, q, g, sc.use_gpi, kp, nk, sc.horizon, v0, v1)
+                    last = _tied_return(mdp, q, gr, sc.horizon, v0, v1)
                 else:
                     last = exact_return(mdp, policy, sc.horizon, v0, v1)
                 computed += 1
@@ -464,12 +489,11 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
         if t == sc.steps:
             break
         # act
-        n = nk[s]
-        if uniform(st) < eps:
-            a = kp[s, int(uniform(st) * n)]
+        if uniform(rng) < eps:
+            a = gr.kept[s, int(uniform(rng) * gr.n_kept[s])]
         else:
-            a = _act_greedy(q[s], g[s], sc.use_gpi, kp[s], n, policy[s], sc.ties_train, st)
-        k = sample_slot(cm[s, a], uniform(st))
+            a = _act_greedy(q, gr, s, policy[s], sc.ties_train, rng)
+        k = sample_slot(cm[s, a], uniform(rng))
         s2 = ns[s, a, k]
         r = rw[s, a, k]
         # learn
@@ -478,20 +502,20 @@ def _run_seed(mdp, kp, nk, g, q, lo, hi, sc, st, est, curve):
             if sc.td_all:
                 target += gamma * q[s2].max()
             else:
-                target += gamma * q[s2, _greedy(q[s2], g[s2], False, kp[s2], nk[s2])]
+                target += gamma * q[s2, _greedy(q, gr, s2, False)]
         elif sc.terminal_init:  # the terminal's row keeps its start value (never updated)
             target += gamma * q[s2].max()
         new = q[s, a] + sc.alpha * (target - q[s, a])
         if sc.clip_mode != CLIP_NONE:
-            new = _refresh_and_clip(t, s, a, k, r, target - q[s, a], new, mdp, q, lo, hi, counts, rtab, sc)
+            new = _refresh_and_clip((t, s, a, k), r, target - q[s, a], new, mdp, q, sqb, sc)
         if sc.ties_eval and new != q[s, a]:
             dirty = True  # the tied set may have changed
         q[s, a] = new
-        ga = _greedy(q[s], g[s], sc.use_gpi, kp[s], nk[s])
+        ga = _greedy(q, gr, s, gr.use_gpi)
         if ga != policy[s]:
             policy[s] = ga
             dirty = True
-        s, t_ep, eps, ended = after_step(s2, term[s2], t_ep, cap, eps, sc.eps_min, sc.eps_decay, mdp.init_cum, st)
+        s, t_ep, eps, ended = after_step(s2, term[s2], t_ep, (cap, sc.eps_min, sc.eps_decay), eps, mdp.init_cum, rng)
         n_ep += ended
     return n_ep, computed
 
@@ -515,8 +539,11 @@ def run_batch(bt, su, sc, rng, eval_rng):
         mdp = Mdp(bt.next_state[m], bt.prob[m], bt.cum[m], bt.reward[m], bt.terminal[m], bt.init[m],
                   bt.init_cum[m])
         q = su.q0[u].copy()
-        n_ep, n_eval = _run_seed(mdp, su.kept[u], su.n_kept[u], su.gpi[u], q, su.clip_lo[u].copy(),
-                                 su.clip_hi[u].copy(), sc, rng[b].copy(), eval_rng[b].copy(), curves[b])
+        gr = Greedy(su.kept[u], su.n_kept[u], su.gpi[u], sc.use_gpi)
+        sqb = sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE
+        model = Sqb(np.zeros((S, A, K) if sqb else (1, 1, 1)), np.zeros((S, A) if sqb else (1, 1)),
+                    su.clip_lo[u].copy(), su.clip_hi[u].copy())
+        n_ep, n_eval = _run_seed(mdp, gr, q, model, sc, rng[b].copy(), eval_rng[b].copy(), curves[b])
         q_out[b] = q
         episodes[b] = n_ep
         computed[b] = n_eval

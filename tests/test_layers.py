@@ -98,3 +98,15 @@ def test_the_check_catches_upward_imports_in_every_form():
     assert not _upward("qmanip.learn.train", _imports("from ..bounds import qm_bounds\nfrom . import loop",
                                                       "qmanip.learn.train"))
     assert "qmanip.learn.loop" in _imports("from .loop import run_batch", "qmanip.learn", is_package=True)
+
+
+def test_no_function_takes_more_than_eight_positional_parameters():
+    """Records (NamedTuples) group what a kernel reads; Python entry points take options by keyword."""
+    wide = []
+    for f in sorted(ROOT.rglob("*.py")):
+        for node in ast.walk(ast.parse(f.read_text())):
+            if isinstance(node, ast.FunctionDef):
+                names = [a.arg for a in node.args.posonlyargs + node.args.args]
+                if len([n for n in names if n not in ("self", "cls")]) > 8:
+                    wide.append(f"{f.relative_to(ROOT)}:{node.lineno} {node.name}")
+    assert not wide, "functions with more than 8 positional parameters: " + ", ".join(wide)

@@ -476,7 +476,7 @@ def _bound_alloc_loop(m, bp, stp, trace, ub0, lb0):
     return _bound_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
-def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, trace,
+def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, trace, *,
                   progress=None):
     """Iterate the Q-M (``bp.monotone=False``) or M-Q-M (``True``) operators.
 

@@ -210,7 +210,7 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
     model = _kernels.lite_model(problem.next_state, lite, problem.target_reward, problem.terminal)
     params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
     ub, lb, sweeps, change = _kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,
-                                                    tr, _stage(progress, stage))
+                                                    tr, progress=_stage(progress, stage))
     return ub, lb, int(sweeps), float(change), tr[:sweeps]
 
 

@@ -66,7 +66,7 @@ def _rewards(nxt, prob, ends, live, reference):
     return R
 
 
-def build(rng: int | np.random.Generator | None = 0, S: int = 60, A: int = 9, successors: int = 9,
+def build(rng: int | np.random.Generator | None = 0, *, S: int = 60, A: int = 9, successors: int = 9,
           main: float = 0.9, combination: Combination | None = None, gamma: float = 0.9,
           max_steps: int = 50, name: str = "autogen-linear", dynamics: str = "paper",
           rewards: str = "paper") -> Problem:

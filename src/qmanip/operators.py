@@ -23,6 +23,11 @@ that the property tests compare it with. With ``B(s, a, k) = R(s, a, k) + gamma 
 - :func:`qm_start`: Q-M's reward-range start, valid with terminal states for rewards of either sign.
 - :func:`mqm_start`: M-Q-M's start from the sources' Q-variants (paper, "Initializing the Bounds",
   Lemma; signed weights by ``c Q*_R = |c| Q^mu_{-R}``).
+
+The records the sweeps read, built with their shapes and dtypes checked: :func:`slot_model`
+(``next_state``, ``prob``, ``reward``, ``terminal``), :func:`lite_model` (``reach`` in place of
+``prob``), :func:`interval_arrays`, and :class:`BoundParams` (gamma, noise shifts, and for the
+interval sweeps the rewards of unseen transitions).
 """
 
 from __future__ import annotations
@@ -30,10 +35,11 @@ from __future__ import annotations
 import numpy as np
 
 from . import _kernels
-from ._kernels import BoundParams, IntervalArrays, LiteModel, SlotModel
+from ._kernels import BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
 
 __all__ = ["expectation_sweep", "source_sweep", "qm_sweep", "mqm_sweep", "interval_qm_sweep", "interval_mqm_sweep",
-           "qm_start", "mqm_start", "nonlinear_start"]
+           "qm_start", "mqm_start", "nonlinear_start", "SlotModel", "LiteModel", "IntervalArrays", "BoundParams",
+           "slot_model", "lite_model", "interval_arrays"]
 
 
 def _tables(model, ub, lb):

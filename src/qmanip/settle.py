@@ -156,5 +156,5 @@ def settle_mqm(problem: Problem, lite, *, tol: float, max_sweeps: int, noise_hor
             break
         tol_s = _next_source_tol(tol_s, slack, r, tol)
     if not sound:
-        warn_unsound(problem, stacklevel=5)
+        warn_unsound(problem, stacklevel=4)   # warn_unsound < settle_mqm < mqm_bounds < its caller
     return replace(b, seconds=time.perf_counter() - t0)

@@ -1,0 +1,146 @@
+"""Small contracts the mutation run (``mutmut``, CONTRIBUTING.md) found unpinned: what a warning
+says and where it points, the fields of a Solution, the input checks of the operators and of
+policy evaluation, the proven error's formula, and the progress labels."""
+
+import warnings
+
+import numpy as np
+import pytest
+
+import qmanip as qm
+from qmanip import operators
+from qmanip.solve import DENSE_STATES, LINEAR_MAX_STATES
+from brute import dense, expected_reward, linear_solve, make_problem
+import twins
+
+
+def _p(seed=0, **kw):
+    args = dict(S=6, A=3, K=2, n=2, gamma=0.9, n_term=1)
+    args.update(kw)
+    return make_problem(np.random.default_rng(seed), args["S"], args["A"], args["K"], args["n"], args["gamma"],
+                        args["n_term"], combination=kw.get("combination"))
+
+
+def test_unsound_starts_warn_why_and_point_at_the_caller():
+    power = _p(1, combination=qm.Power([1, 1], 3))
+    noisy = _p(1, combination=qm.Noisy(qm.Linear([1, 1]), -0.1, 0.1))
+    for p, kw, why in ((power, {}, "the nonlinear initialisation f(Q*_|R|) is approximate"),
+                       (noisy, {"noise_horizon": "episode"}, "the episode noise horizon does not bound the "
+                                                            "infinite-horizon Q*")):
+        for stop in ("tolerance", "decisions"):
+            with warnings.catch_warnings(record=True) as got:
+                warnings.simplefilter("always")
+                qm.mqm_bounds(p, stop=stop, **kw)
+            ours = [w for w in got if issubclass(w.category, qm.ApproximateBoundsWarning)]
+            assert len(ours) == 1
+            assert str(ours[0].message) == f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned"
+            assert ours[0].filename == __file__, f"the warning points at {ours[0].filename}, not the caller"
+
+
+def test_q_mu_is_the_worst_policy_solution():
+    p = _p(2)
+    mu = qm.q_mu(p, p.source_rewards[0], tol=1e-12)
+    star = qm.q_star(p, -p.source_rewards[0], tol=1e-12)
+    np.testing.assert_array_equal(mu.q, -star.q)
+    np.testing.assert_array_equal(mu.v, -star.v)
+    assert mu.sweeps == star.sweeps > 0 and mu.error == star.error
+    live = ~p.terminal
+    np.testing.assert_allclose(mu.v[live], mu.q[live].min(axis=1), atol=1e-10)
+
+
+def test_operators_take_any_numeric_tables_and_name_a_bad_shape():
+    p = _p(3)
+    m = operators.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
+    bp = operators.BoundParams(p.gamma, 0.0, 0.0, False)
+    ints = np.arange(p.S * p.A).reshape(p.S, p.A)
+    for sweep in (operators.qm_sweep, operators.mqm_sweep):
+        a = sweep(m, bp, ints, -ints)
+        b = sweep(m, bp, ints.astype(float), -ints.astype(float))
+        np.testing.assert_array_equal(a[0], b[0])
+        np.testing.assert_array_equal(a[1], b[1])
+        for bad in ((ints[:-1], ints), (ints, ints[:, :-1])):
+            with pytest.raises(ValueError, match=r"ub, lb: expected shape \(6, 3\), got"):
+                sweep(m, bp, *bad)
+    slots = operators.slot_model(p.next_state, p.prob, p.target_reward, p.terminal)
+    np.testing.assert_array_equal(operators.expectation_sweep(slots, p.gamma, ints),
+                                  operators.expectation_sweep(slots, p.gamma, ints.astype(float)))
+    with pytest.raises(ValueError, match=r"q: expected shape \(6, 3\)"):
+        operators.expectation_sweep(slots, p.gamma, ints[:-1])
+    pair = np.stack([ints, -ints])
+    np.testing.assert_array_equal(operators.source_sweep(slots, p.gamma, pair),
+                                  operators.source_sweep(slots, p.gamma, pair.astype(float)))
+    with pytest.raises(ValueError, match=r"q: expected shape \(2, 6, 3\)"):
+        operators.source_sweep(slots, p.gamma, ints)
+    ub0, lb0 = operators.nonlinear_start(lambda x: x.sum(axis=0), np.stack([ints, -ints - 1.0]))
+    np.testing.assert_array_equal(ub0, ints + 0.0)        # f of the non-negative parts
+    np.testing.assert_array_equal(lb0, -ub0)
+
+
+def test_policy_evaluation_checks_its_policy():
+    p = _p(4)
+    S, A = p.S, p.A
+    with pytest.raises(ValueError, match=r"policy: expected action indices in 0\.\.2, shape \(6,\)"):
+        qm.evaluate_policy(p, np.full(S, A))          # A itself is out of range
+    with pytest.raises(ValueError, match="action indices"):
+        qm.evaluate_policy(p, np.full(S, -1))
+    with pytest.raises(ValueError, match="action indices"):
+        qm.evaluate_policy(p, np.zeros(S))            # floats are not indices
+    w = np.full((S, A), 1.0 / A)
+    ok = qm.evaluate_policy(p, w)
+    np.testing.assert_array_equal(qm.evaluate_policy(p, np.ones((S, A), dtype=int) * 0 + (np.arange(A) == 0)).q,
+                                  qm.evaluate_policy(p, np.zeros(S, dtype=int)).q)
+    for bad in (w * 2, np.where(np.arange(A) == 0, -0.5, 0.75) * np.ones((S, 1)), np.full((S, A), np.nan)):
+        with pytest.raises(ValueError, match=r"^policy: each row of an \(S, A\) policy must be a probability "
+                                             r"distribution$"):
+            qm.evaluate_policy(p, bad)
+    zero = np.zeros((S, A))
+    zero[:, 0] = 1.0
+    zero[0] = [0.0, 1.0, 0.0]                         # zero weights are allowed
+    qm.evaluate_policy(p, zero)
+    with pytest.raises(ValueError, match=r"^policy: expected shape \(6,\) or \(6, 3\), got \(6, 2\)$"):
+        qm.evaluate_policy(p, np.zeros((S, 2)))
+    assert ok.sweeps == 0 and ok.v.shape == (S,)
+    with pytest.raises(ValueError, match=f"allowed up to {LINEAR_MAX_STATES:,} states"):
+        big = domains_random(LINEAR_MAX_STATES + 1)
+        qm.evaluate_policy(big, np.zeros(big.S, dtype=int), method="linear")
+    assert DENSE_STATES < LINEAR_MAX_STATES
+
+
+def domains_random(S):
+    from qmanip import domains
+
+    return domains.make("random", S=S, A=1, K=1, seed=0)
+
+
+def test_policy_evaluation_proves_its_error_by_the_stated_formula():
+    """``error = rho / (1 - gamma) + 4 (K + 2) eps max(scale, 1) / (1 - gamma)`` with ``rho`` the
+    residual of one policy backup of the solved q (linear), and ``gamma change / (1 - gamma)`` plus
+    the rounding allowance for the iterative method; the values returned are the solved ones."""
+    p = _p(5, gamma=0.95)
+    pol = np.random.default_rng(5).integers(0, p.A, size=p.S)
+    lin = qm.evaluate_policy(p, pol, method="linear")
+    w = np.eye(p.A)[pol]
+    T, r = dense(p), expected_reward(p, p.target_reward)
+    back = twins.bellman(T, r, p.gamma, p.terminal, lin.q, w)
+    rho = float(np.abs(back - lin.q).max())
+    scale = max(float(np.abs(lin.q).max()), float(np.abs(p.target_reward).max()))
+    eps = np.finfo(float).eps
+    want = rho / (1 - p.gamma) + (p.K + 2) * 4 * eps * max(scale, 1.0) / (1 - p.gamma)
+    assert lin.error == pytest.approx(want, rel=1e-6, abs=1e-18)
+    exact = linear_solve(p, p.target_reward, pol)
+    live = ~p.terminal
+    np.testing.assert_allclose(lin.v[live], exact[live][np.arange(live.sum()), pol[live]], atol=1e-10)
+    it = qm.evaluate_policy(p, pol, method="iterative", tol=1e-9)
+    assert it.sweeps > 0 and np.abs(it.q - exact)[live].max() <= it.error
+    assert it.error >= p.gamma * 1e-9 * 0 and it.error < 1e-7
+    assert qm.evaluate_policy(p, pol).sweeps == 0          # auto: linear below DENSE_STATES
+
+
+def test_progress_names_each_stage_and_passes_its_numbers():
+    p = _p(6, combination=qm.Power([1, 1], 3))
+    seen = []
+    qm.source_variants(p, absolute=True, progress=lambda stage, n, c: seen.append((stage, n, c)))
+    stages = [s for s, _, _ in seen]
+    assert "source 1/2: Q* of |R|" in stages and "source 2/2: Q* of |R|" in stages
+    for stage, n, c in seen:
+        assert isinstance(n, int) and n >= 1 and np.isfinite(c) and c >= 0

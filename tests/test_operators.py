@@ -176,3 +176,42 @@ def test_the_drivers_iterate_the_sweeps(p, seed):
         got = _raw(b, p)   # the driver's iterate, its widening taken back off
         _close(got[0], x[0], f"{k} Q-M sweeps (UB)")
         _close(got[1], x[1], f"{k} Q-M sweeps (LB)")
+
+
+@given(p=problems(max_states=4), seed=st.integers(0, 2**31), delta=st.sampled_from([0.01, 0.05, 0.5]),
+       mode=st.sampled_from(["open", "support", "known"]))
+def test_count_intervals_are_the_exact_binomial_intervals(p, seed, delta, mode):
+    rng = np.random.default_rng(seed)
+    counts = rng.integers(0, 5, size=p.next_state.shape) * (p.prob > 0) * (rng.random(p.next_state.shape[:2]) < 0.8)[..., None]
+    kw, twin_kw = {}, {}
+    if mode == "support":
+        kw["support"] = twin_kw["support"] = p.lite_model
+    if mode == "known":
+        kw["known"] = twin_kw["known"] = rng.random(p.next_state.shape) < 0.7
+    iv = qm.intervals.count_intervals(p, counts, delta, **kw)
+    lo, hi, miss = twins.count_intervals(counts, delta, **twin_kw)
+    np.testing.assert_allclose(iv.lo, lo, atol=1e-9)
+    np.testing.assert_allclose(iv.hi, hi, atol=1e-9)
+    np.testing.assert_allclose(iv.miss_hi, miss, atol=1e-9)
+    # the unseen transitions' rewards default to the range over the known slots
+    seen = (p.lite_model if mode == "support" else (counts > 0) & kw.get("known", True))
+    r = p.target_reward[seen]
+    assert (iv.r_lo, iv.r_hi) == ((float(r.min()), float(r.max())) if r.size else (0.0, 0.0))
+
+
+@given(p=problems(), seed=st.integers(0, 2**31))
+def test_support_and_exact_interval_models(p, seed):
+    sup = IntervalModel.support(p)
+    np.testing.assert_array_equal(sup.lo, np.zeros(p.next_state.shape))
+    np.testing.assert_array_equal(sup.hi, p.lite_model.astype(float))
+    np.testing.assert_array_equal(sup.miss_hi, np.zeros(p.next_state.shape[:2]))
+    ex = IntervalModel.exact(p)
+    np.testing.assert_array_equal(ex.lo, p.prob)
+    np.testing.assert_array_equal(ex.hi, p.prob)
+    assert sup.contains(np.asarray(p.prob)).all() and ex.contains(np.asarray(p.prob)).all()
+    moved = np.array(p.prob)
+    s, a = np.unravel_index(int(np.argmax(moved.max(axis=2))), moved.shape[:2])
+    moved[s, a] = np.roll(moved[s, a], 1)
+    inside = ex.contains(moved)
+    assert inside[s, a] == bool(np.allclose(moved[s, a], p.prob[s, a]))
+    assert ex.contains(moved, tol=1.0).all()

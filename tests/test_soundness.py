@@ -313,3 +313,34 @@ def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance
     # every claim against the exact V* and the tolerance the Pruning states; the near ties are real
     # (eps down to 1e-12), so only actions within 1e-13 of the best count as optimal
     _claims(p, b, Q, opt_tol=1e-13 * max(1.0, float(np.abs(Q).max())))
+
+
+#: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,
+#: kept). The kept sets are full precision's (checked above on random problems); the sweeps and
+#: margins are the schedule's own. A change to the scheduler changes them: update them only for a
+#: change meant to reschedule, and say why in its commit.
+SCHEDULE = {
+    ("grid", 0.0, "qm"): (69, 4.2632564145605973e-14, 2240), ("grid", 0.01, "qm"): (69, 4.2632564145605973e-14, 2240),
+    ("grid", 0.0, "mqm"): (17, 0.00017506523767163613, 1994), ("grid", 0.01, "mqm"): (17, 8.110619013554329e-05, 2037),
+    ("grid", 0.0, "iqm"): (89, 1.677272082757302e-09, 969), ("grid", 0.01, "iqm"): (89, 1.677272082757302e-09, 1175),
+    ("random", 0.0, "qm"): (24, 2.157811512866499, 1596), ("random", 0.0, "mqm"): (10, 0.07977900978348779, 1593),
+    ("random", 0.0, "iqm"): (232, 8.276187011056069e-10, 1504),
+    ("dollar-euro", 0.0, "qm"): (51, 3.4944724709513093e-14, 164),
+    ("dollar-euro", 0.0, "mqm"): (10, 2.985253268807263e-09, 145),
+    ("dollar-euro", 0.01, "mqm"): (10, 7.051821273999091e-05, 148),
+    ("dollar-euro", 0.01, "iqm"): (68, 9.013888706482142e-10, 66),
+}
+_SCHEDULE_PROBLEMS = {"grid": (dict(n=24, spacing=6), 3), "random": (dict(S=400, A=4, K=3), 3),
+                      "dollar-euro": (dict(sbf=3), 5)}
+
+
+@pytest.mark.parametrize("case", sorted(SCHEDULE))
+def test_the_settling_schedule_on_fixed_problems(case):
+    name, delta, method = case
+    kw, seed = _SCHEDULE_PROBLEMS[name]
+    p = domains.make(name, seed=seed, **kw)
+    extra = {"intervals": IntervalModel.widened(p, 0.05)} if method == "iqm" else {}
+    b = qm.compute_bounds(p, method, stop="decisions", delta=delta, **extra)
+    sweeps, margin, kept = SCHEDULE[case]
+    assert (b.iterations, qm.prune(p, b, delta).kept) == (sweeps, kept)
+    assert b.margin == pytest.approx(margin, rel=1e-9)

@@ -162,3 +162,34 @@ def zero_shot(p, UB, LB, kept, tol):
     gaps = [UB[s].max() - LB[s, policy[s]] for s in live]
     widest = max(gaps, default=-np.inf)
     return widest <= tol, policy, widest
+
+
+def count_intervals(counts, delta, support=None, known=None):
+    """Clopper-Pearson intervals from transition counts ``(S, A, K)`` holding together with
+    probability ``1 - delta`` (union bound over ``M`` intervals), by :func:`scipy.stats.binomtest`'s
+    exact interval: ``(lo, hi, miss)``. With ``support`` every support slot of a tried pair gets an
+    interval and an untried pair ``[0, 1]`` on its support; without it, each observed slot (of
+    ``known``, default observed) gets one and a tried pair's unseen successors share the mass
+    ``1 - (delta / M)^(1/n)`` plus the upper ends of observed slots outside ``known``."""
+    from scipy import stats
+
+    S, A, K = counts.shape
+    n = counts.sum(axis=2)
+    tried = n > 0
+    observed = (support & tried[..., None]) if support is not None else counts > 0
+    M = max(int(observed.sum() + (0 if support is not None else tried.sum())), 1)
+    alpha = delta / M
+    lo, hi, cp_hi = np.zeros((S, A, K)), np.zeros((S, A, K)), np.zeros((S, A, K))
+    for s, a, k in zip(*np.nonzero(observed)):
+        ci = stats.binomtest(int(counts[s, a, k]), int(n[s, a])).proportion_ci(1 - alpha, method="exact")
+        lo[s, a, k], hi[s, a, k] = ci.low, ci.high
+        cp_hi[s, a, k] = ci.high
+    if support is not None:
+        untried = support & ~tried[..., None]
+        hi = np.where(untried, 1.0, hi)
+        return lo, hi, np.zeros((S, A))
+    seen = observed if known is None else observed & known
+    lo, hi = np.where(seen, lo, 0.0), np.where(seen, hi, 0.0)
+    unseen = np.where(tried, 1.0 - alpha ** (1.0 / np.maximum(n, 1)), 1.0)
+    other = np.where(observed & ~seen, cp_hi, 0.0).sum(axis=2)
+    return lo, hi, np.minimum(unseen + other, 1.0)

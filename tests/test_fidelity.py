@@ -359,3 +359,15 @@ def test_a_method_against_itself_on_the_same_seeds_has_an_interval_of_exactly_on
     floor = float(r.v_rand.mean())
     lo, hi = deficit_ratio_ci(r.returns, r.returns, floor, 12, paired=False)
     assert hi > lo  # resampled apart, the same curves look different
+
+
+def test_the_bootstrap_resamples_seeds_not_evaluations():
+    from qmanip.stats import mean_ci
+
+    rng = np.random.default_rng(0)
+    curves = rng.normal(size=(30, 200)) + np.linspace(0, 1, 200)   # 30 seeds, 200 evaluations
+    m, lo, hi = mean_ci(curves)
+    assert m.shape == lo.shape == hi.shape == (200,)
+    assert (lo <= m).all() and (m <= hi).all()
+    half = 1.96 / np.sqrt(30)                                         # the mean's interval over 30 seeds
+    assert 0.6 * half < float(np.median(hi - lo)) / 2 < 1.4 * half

@@ -11,28 +11,55 @@ __all__ = ["RESAMPLES", "bootstrap_ci", "median_ci", "mean_ci", "fmt_steps", "fm
 RESAMPLES = 1000
 
 
-def bootstrap_ci(statistic, *samples, paired: bool = False, level: float = 0.95, resamples: int = RESAMPLES,
-                 seed: int = 0) -> tuple:
-    """``(value, low, high)``: ``statistic(*samples, axis=-1)`` and its percentile-bootstrap interval
-    over seeds, by :func:`scipy.stats.bootstrap` (``numpy.random.default_rng(seed)``).
+def bootstrap_ci(statistic, *samples, paired: bool = False, means: bool = False, level: float = 0.95,
+                 resamples: int = RESAMPLES, seed: int = 0) -> tuple:
+    """``(value, low, high)``: a statistic of ``samples`` and its percentile-bootstrap interval over
+    seeds, by :func:`scipy.stats.bootstrap` (``numpy.random.default_rng(seed)``) resampling each
+    sample's seeds (axis 0).
 
-    Each sample has its seeds on axis 0; ``statistic`` receives them on the last axis. ``paired``:
-    the samples come from the same seeds and are resampled together, so a method against itself
-    gets an interval of exactly its value. With fewer than two seeds the interval is the value."""
+    ``means=False``: ``statistic(*values)`` of 1-D samples, each resampled ``(..., n)``.
+    ``means=True``: ``statistic(*means)`` of the samples' means over seeds, each ``(..., *rest)``
+    (curves ``(seeds, E)`` stay cheap: a resample's mean is a weighted sum, never a gathered copy).
+    ``paired``: the samples come from the same seeds and are resampled together, so a method
+    against itself gets an interval of exactly its value. With fewer than two seeds the interval is
+    the value."""
     from scipy import stats
 
-    data = tuple(np.moveaxis(np.asarray(x, dtype=np.float64), 0, -1) for x in samples)
-    value = statistic(*data, axis=-1)
-    if min(x.shape[-1] for x in data) < 2:
+    xs = [np.asarray(x, dtype=np.float64) for x in samples]
+    ns = [x.shape[0] for x in xs]
+    if paired and len(set(ns)) != 1:
+        raise ValueError(f"paired: samples of {ns} seeds; paired samples share their seeds")
+
+    def of(*idx, axis=-1):
+        # idx: (..., n) resampled seed indices of each sample (the first for all when paired); the
+        # result keeps the statistic's own shape first and the resamples last, as scipy reads it
+        lead = idx[0].ndim - 1
+        return np.moveaxis(_of(idx), tuple(range(lead)), tuple(range(-lead, 0))) if lead else _of(idx)
+
+    def _of(idx):
+        picks = idx * len(xs) if paired else idx
+        if not means:
+            return statistic(*(x[i] for x, i in zip(xs, picks)))
+        out = []
+        for x, i in zip(xs, picks):
+            n = x.shape[0]
+            w = (i[..., None] == np.arange(n)).sum(axis=-2) / i.shape[-1]   # (..., n) resampling weights
+            out.append(np.tensordot(w, x, axes=(-1, 0)))
+        return statistic(*out)
+
+    full = [np.arange(n) for n in ns]
+    value = of(*(full[:1] if paired else full))
+    if min(ns) < 2:
         return value, value, value
+    data = tuple(full[:1] if paired else full)
     with np.errstate(invalid="ignore", divide="ignore"):
-        res = stats.bootstrap(data, statistic, n_resamples=resamples, vectorized=True, paired=paired,
+        res = stats.bootstrap(data, of, n_resamples=resamples, vectorized=True, paired=False, axis=-1,
                               confidence_level=level, method="percentile", rng=np.random.default_rng(seed))
     return value, res.confidence_interval.low, res.confidence_interval.high
 
 
-def _median(x, axis=-1):
-    return np.quantile(x, 0.5, axis=axis, method="inverted_cdf")
+def _median(x):
+    return np.quantile(x, 0.5, axis=-1, method="inverted_cdf")
 
 
 def median_ci(values, censored=None, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0):
@@ -47,8 +74,8 @@ def median_ci(values, censored=None, level: float = 0.95, resamples: int = RESAM
     return float(med), float(lo), float(hi)
 
 
-def _mean(x, axis=-1):
-    return x.mean(axis=axis)
+def _identity(x):
+    return x
 
 
 def mean_ci(values, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0, axis: int = 0):
@@ -56,7 +83,7 @@ def mean_ci(values, level: float = 0.95, resamples: int = RESAMPLES, seed: int =
     Resampled means stay inside the values' range, so a bounded quantity (a fraction, a
     normalised score) gets a bounded interval."""
     x = np.moveaxis(np.asarray(values, dtype=np.float64), axis, 0)
-    return bootstrap_ci(_mean, x, level=level, resamples=resamples, seed=seed)
+    return bootstrap_ci(_identity, x, means=True, level=level, resamples=resamples, seed=seed)
 
 
 def fmt_steps(x: float) -> str:

@@ -96,8 +96,7 @@ def deficit_ratio_ci(returns: np.ndarray, baseline: np.ndarray, floor: float, ev
     x, y = np.asarray(returns, dtype=np.float64), np.asarray(baseline, dtype=np.float64)
     n = max(1, int(np.ceil(tail * x.shape[1])))
 
-    def ratio(a, b, axis=-1):  # a, b: (..., E, seeds)
-        ma, mb = a.mean(axis=axis), b.mean(axis=axis)
+    def ratio(ma, mb):  # the mean curves (..., E)
         best = np.maximum(ma[..., -n:].mean(axis=-1), mb[..., -n:].mean(axis=-1))
         span = np.where(best - floor > 0, best - floor, 1.0)
         da = eval_every * np.maximum(0.0, best[..., None] - ma).sum(axis=-1) / span
@@ -105,5 +104,5 @@ def deficit_ratio_ci(returns: np.ndarray, baseline: np.ndarray, floor: float, ev
         return np.where(db > 0, da / np.where(db > 0, db, 1.0), np.nan)
     if paired and x.shape[0] != y.shape[0]:
         raise ValueError(f"paired: {x.shape[0]} and {y.shape[0]} seeds; paired curves share their seeds")
-    _, lo, hi = bootstrap_ci(ratio, x, y, paired=paired, level=level, resamples=resamples, seed=seed)
+    _, lo, hi = bootstrap_ci(ratio, x, y, paired=paired, means=True, level=level, resamples=resamples, seed=seed)
     return float(lo), float(hi)

@@ -5,7 +5,7 @@ new metric or threshold is a new function here, not a new run.
 
 - :func:`settings`: one row per ``(fidelity, domain, sbf, options, method)``: seeds, the median
   steps to threshold with a bootstrap 95% interval (censored seeds are "not reached", ``inf``,
-  never the budget), censored seeds, pruned fraction (mean, bootstrap interval), zero-shot
+  never the budget), censored seeds, pruned fraction (mean), zero-shot
   shares (proven, and met without proof), final score, the median's ratio to QL's, and the
   area-deficit ratio to QL's (:func:`qmanip.learn.metrics.deficit_ratio`).
 - :func:`area_ratio_ci`: the bootstrap interval of one setting's area-deficit ratio.
@@ -20,7 +20,7 @@ import pandas as pd
 
 from ..learn.fidelity import baseline_fidelity
 from ..learn.metrics import deficit_ratio, deficit_ratio_ci
-from ..stats import mean_ci, median_ci
+from ..stats import median_ci
 
 __all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios"]
 
@@ -37,10 +37,9 @@ def settings(df: pd.DataFrame) -> pd.DataFrame:
     rows = []
     for key, g in df.groupby(SETTING, sort=True):
         med, lo, hi = median_ci(g.steps_to_threshold.to_numpy(), g.censored.to_numpy())
-        pm, plo, phi = mean_ci(g.pruned_fraction.to_numpy())
         rows.append({**dict(zip(SETTING, key)), "seeds": len(g), "median_steps": med, "steps_lo": lo, "steps_hi": hi,
-                     "censored": int(g.censored.sum()), "pruned_pct": 100 * float(pm), "pruned_lo": 100 * float(plo),
-                     "pruned_hi": 100 * float(phi), "zero_shot_pct": 100 * g.zero_shot.mean(),
+                     "censored": int(g.censored.sum()), "pruned_pct": 100 * float(g.pruned_fraction.mean()),
+                     "zero_shot_pct": 100 * g.zero_shot.mean(),
                      "unproven_pct": 100 * g.zero_shot_unproven.mean(), "consistent": bool(g.consistent.all()),
                      "final_score": g.final_score.mean(), "budget": int(g.budget.iloc[0]),
                      "eval_every": int(g.eval_every.iloc[0]), "source_steps": g.source_steps.mean(),

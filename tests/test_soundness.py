@@ -277,7 +277,7 @@ def test_stop_must_be_named():
 def boundary_problems(draw):
     """Problems near the decision boundary: near-deterministic dynamics (a second successor of
     tiny probability, so the bounds almost meet) and an action that copies another's successors
-    with its rewards shifted by a tiny ``eps`` (so the best actions nearly tie)."""
+    with its rewards shifted by a tiny ``eps`` (so the best actions nearly tie, or tie exactly)."""
     from brute import make_problem
 
     S = draw(st.integers(2, 6))
@@ -289,7 +289,9 @@ def boundary_problems(draw):
     base = make_problem(rng, S, 1, 1, n, gamma, draw(st.integers(0, S - 1)), deterministic=True,
                         signed=draw(st.sampled_from(["signed", "positive", "negative"])))
     small = draw(st.sampled_from([0.0, 1e-12, 1e-9, 1e-6, 1e-3]))
-    eps = draw(st.sampled_from([0.0, 1e-12, 1e-9, 1e-6]))
+    # (a gap far below 1e-9 cannot be told from a tie by the brute-force reference, whose own error
+    # reaches 1e-12 at gamma 0.99; the bounds do prune such an action, and rightly)
+    eps = draw(st.sampled_from([0.0, 1e-9, 1e-6]))
     nxt = np.zeros((S, A, 2), np.int64)
     prob = np.zeros((S, A, 2))
     rew = np.zeros((n, S, A, 2))
@@ -311,8 +313,8 @@ def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance
     Q = brute_vi(p, p.target_reward)
     b = qm.compute_bounds(p, method, tol=tol, stop=stop)
     # every claim against the exact V* and the tolerance the Pruning states; the near ties are real
-    # (eps down to 1e-12), so only actions within 1e-13 of the best count as optimal
-    _claims(p, b, Q, opt_tol=1e-13 * max(1.0, float(np.abs(Q).max())))
+    # (eps down to 1e-9), so only actions within 1e-11 of the best count as optimal
+    _claims(p, b, Q, opt_tol=1e-11 * max(1.0, float(np.abs(Q).max())))
 
 
 #: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,

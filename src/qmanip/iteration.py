@@ -4,18 +4,10 @@ This module runs the operators of :mod:`qmanip.operators` to a fixed tolerance a
 result by its proven error; :mod:`qmanip.settle` schedules the same iterations until no pruning
 decision can change, and :mod:`qmanip.bounds` is the public front of both.
 
-Both iterate over the lite model only (reachable slots, no probabilities). With
-``B(s,a,k) = R(s,a,k) + gamma V(s'_k)`` and ``V(s) = max_a Q(s, a)`` (0 at terminals):
-
-- **Q-M** (paper, "Q-M Bellman Operators"): ``UB <- max_k B_UB``, ``LB <- min_k B_LB``.
-  A gamma-contraction with a unique fixed point that bounds Q*; stopped at change ``eps``
-  the iterate is within ``gamma eps / (1 - gamma)`` of it, and is widened by that.
-- **M-Q-M** (paper, "M-Q-M Bellman Operators"): ``UB <- min(UB, max_k B_UB)``,
-  ``LB <- max(LB, min_k B_LB)`` from a *valid* start; every iterate is a valid bound, so
-  only the start's own error (from the source value iterations) is added as a margin.
-
-Noisy combinations ``f + N, N in [low, high]`` back up ``R + high`` for UB and ``R + low``
-for LB (paper, "Noisy Combination Function").
+The margins (the operators themselves are described in :mod:`qmanip.bounds`): Q-M stopped at
+change ``eps`` is within ``gamma eps / (1 - gamma)`` of its unique fixed point and is widened by
+that; every M-Q-M iterate from a valid start is a valid bound, so only the start's own error (from
+the source value iterations) is added. Both add a float-rounding allowance.
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ import numpy as np
 from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, noise_shifts, qm_start_tables,
-                        qm_to_tolerance, range_start, reward_range, reward_range_start, warn_unsound, _start)
+                        qm_to_tolerance, range_start, reward_range, reward_range_start, user_start, warn_unsound)
 from .problem import Problem
 from .settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
 from .solve import DEFAULT_TOL, Variants
@@ -102,7 +102,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     else:
         lite = lite_of(problem, lite_model, allow_unknown)
     if start is not None:
-        ub0, lb0 = _start(problem, start)
+        ub0, lb0 = user_start(problem, start)
         margin0, sound = 0.0, True
     else:
         ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,

@@ -19,7 +19,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from . import _kernels
-from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
 from .operators import mqm_start, nonlinear_start, qm_start
@@ -27,10 +26,8 @@ from .problem import Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
-           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "METHODS"]
+           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start"]
 
-#: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
-METHODS = BOUND_METHODS
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,7 +68,8 @@ def lite_of(problem: Problem, lite_model, allow_unknown: bool = False) -> np.nda
     return m
 
 
-def _start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
+def user_start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
+    """A user's start ``(ub0, lb0)``, each broadcast to ``(S, A)`` float64 and checked finite."""
     try:
         ub0, lb0 = start
     except (TypeError, ValueError) as exc:
@@ -236,7 +234,7 @@ def qm_start_tables(problem: Problem, start, lite: np.ndarray) -> tuple[np.ndarr
         u, l = reward_range_start(problem.target_reward, problem.gamma, high, low, where=lite)
         return np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l), True
     unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
-    ub0, lb0 = _start(problem, start)
+    ub0, lb0 = user_start(problem, start)
     return ub0, lb0, not unknown
 
 

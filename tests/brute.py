@@ -137,3 +137,54 @@ def toy_text_model(S: int, A: int, entries) -> dict:
     """A toy-text ``P`` on ``S`` states whose last state is absorbing and terminal;
     ``entries(s, a)`` gives the ``[(p, s', r, terminated), ...]`` of every other pair."""
     return {s: {a: [(1.0, s, 0.0, True)] if s == S - 1 else entries(s, a) for a in range(A)} for s in range(S)}
+
+
+def exact_policy_iteration(p: Problem, R: np.ndarray):
+    """``(V*, Q*, evaluate)`` in exact rational arithmetic (``fractions``), by policy iteration on
+    the slots, with ``evaluate(pi)`` the exact ``V^pi`` of a policy (lists of ``Fraction``, terminal
+    states 0): a reference that stays exact at any gamma, even ``1 - 1e-12``, where float64 value
+    iteration does not converge. Only for tiny problems (S <= 7)."""
+    from fractions import Fraction
+
+    S, A, K = p.next_state.shape
+    g = Fraction(p.gamma)
+    T = [[{} for _ in range(A)] for _ in range(S)]
+    r = [[Fraction(0)] * A for _ in range(S)]
+    for s in range(S):
+        if p.terminal[s]:
+            continue
+        for a in range(A):
+            for k in range(K):
+                w = Fraction(float(p.prob[s, a, k]))
+                if w:
+                    s2 = int(p.next_state[s, a, k])
+                    T[s][a][s2] = T[s][a].get(s2, Fraction(0)) + w
+                    r[s][a] += w * Fraction(float(R[s, a, k]))
+
+    def evaluate(pi):  # (I - g P_pi) V = r_pi by Gaussian elimination; terminal rows V = 0
+        M = [[Fraction(int(i == j)) for j in range(S)] + [Fraction(0)] for i in range(S)]
+        for s in range(S):
+            if not p.terminal[s]:
+                for s2, w in T[s][pi[s]].items():
+                    M[s][s2] -= g * w
+                M[s][S] = r[s][pi[s]]
+        for c in range(S):
+            piv = next(i for i in range(c, S) if M[i][c] != 0)
+            M[c], M[piv] = M[piv], M[c]
+            for i in range(S):
+                if i != c and M[i][c] != 0:
+                    f = M[i][c] / M[c][c]
+                    M[i] = [x - f * y for x, y in zip(M[i], M[c])]
+        return [M[i][S] / M[i][i] for i in range(S)]
+
+    def q_of(V):
+        return [[r[s][a] + g * sum(w * V[s2] for s2, w in T[s][a].items()) for a in range(A)] for s in range(S)]
+
+    pi = [0] * S
+    while True:
+        V = evaluate(pi)
+        Q = q_of(V)
+        better = [max(range(A), key=lambda a: (Q[s][a], a == pi[s])) for s in range(S)]
+        if all(Q[s][better[s]] <= Q[s][pi[s]] for s in range(S)):
+            return V, Q, evaluate
+        pi = better

@@ -184,3 +184,30 @@ def test_make_grid_and_bounds_stop_options(tmp_path, capsys):
                           (["make", "grid", "--side", "5", "--spacing", "9"], "--spacing: 9 is larger")):
         assert main(argv + ["--out", str(tmp_path / "x.npz")]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_a_loose_tol_gives_an_unproven_claim_with_its_epsilon(tmp_path, capsys):
+    """The campaign's reproducer: ``--tol 1`` once printed "the greedy policy is optimal" for a
+    policy worth 18.09 against V* = 21.21; the claim now names its epsilon and is unproven."""
+    f = tmp_path / "r0.npz"
+    assert main(["make", "random", "--states", "20", "--actions", "4", "--successors", "3", "--seed", "0",
+                 "--out", str(f)]) == 0
+    capsys.readouterr()
+    assert main(["bounds", str(f), "--method", "mqm", "--tol", "1"]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if "zero-shot" in x][0]
+    assert "unproven" in line and "epsilon = " in line and "optimal" not in line
+    assert main(["bounds", str(f), "--method", "mqm", "--tol", "1", "--json"]) == 0
+    js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert js["zero_shot"] is False and js["bounds_meet"] is True
+    assert js["zero_shot_epsilon"] > 1e-6 * js["value_scale"] > 0
+
+
+def test_a_discount_next_to_one_is_never_claimed(tmp_path, capsys):
+    """gamma = 1 - 1e-15 on a deterministic problem: the bounds meet, but their rounding allowance
+    makes epsilon far larger than the value range, so the claim is unproven."""
+    p = make_problem(np.random.default_rng(0), 4, 2, 1, 1, 0.5, 1, deterministic=True)
+    p = p.replace(gamma=1 - 1e-15)
+    b = qm.mqm_bounds(p)
+    pr = qm.prune(p, b)
+    assert not pr.zero_shot and pr.zero_shot_epsilon > pr.value_scale
+    assert np.isfinite([b.ub, b.lb]).all() and np.isfinite(b.margin)

@@ -14,7 +14,7 @@ import qmanip as qm
 from qmanip import domains
 from qmanip.intervals import IntervalModel
 from qmanip.practice import Estimate, practice_bounds
-from brute import brute_vi, linear_solve, optimal_actions, problems
+from brute import brute_vi, exact_policy_iteration, linear_solve, optimal_actions, problems
 
 TOL = 1e-9
 
@@ -32,7 +32,8 @@ def _claims(p, b, Q, opt_tol=1e-8):
         got = linear_solve(p, p.target_reward, pr.policy)
         reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
         gap = (V - got.max(axis=1, initial=-np.inf, where=np.eye(p.A, dtype=bool)[pr.policy]))[reach & live]
-        assert (gap <= pr.zero_shot_tol / (1 - p.gamma) + TOL).all(), "a zero-shot policy is not optimal"
+        assert (gap <= pr.zero_shot_epsilon + TOL).all(), "a zero-shot policy is worse than its stated epsilon"
+        assert pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
     return pr
 
 
@@ -315,6 +316,50 @@ def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance
     # every claim against the exact V* and the tolerance the Pruning states; the near ties are real
     # (eps down to 1e-9), so only actions within 1e-11 of the best count as optimal
     _claims(p, b, Q, opt_tol=1e-11 * max(1.0, float(np.abs(Q).max())))
+
+
+#: Discounts up to 1 - 1e-12, where a claim needs the exact reference below.
+_NEAR_ONE = [0.5, 0.9, 0.99, 0.999, 1 - 1e-6, 1 - 1e-9, 1 - 1e-12]
+
+
+@st.composite
+def claim_cases(draw):
+    """The campaign's kinds of claim: awkward problems (or near-boundary ones) at discounts up to
+    ``1 - 1e-12``, with a loose ``tol`` (up to 1) or a ``max_sweeps`` cut of 1 to 5."""
+    p = draw(st.one_of(problems(max_states=5, combination=_linear), boundary_problems()))
+    p = p.replace(gamma=draw(st.sampled_from(_NEAR_ONE)))
+    tol = draw(st.sampled_from([1e-10, 1e-6, 1e-3, 0.1, 1.0]))
+    sweeps = draw(st.sampled_from([1, 2, 3, 4, 5, 1_000_000]))
+    return p, tol, sweeps
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(case=claim_cases())
+def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method, case):
+    """A claim names epsilon, and the policy it names is within epsilon of V* (exact rational policy
+    iteration, so gamma near 1 is checked too); a loose claim is never made."""
+    from fractions import Fraction
+
+    p, tol, sweeps = case
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qm.ApproximateBoundsWarning)
+        b = qm.compute_bounds(p, method, tol=tol, max_sweeps=sweeps, stop="tolerance")
+    pr = qm.prune(p, b)
+    assert np.isfinite(pr.zero_shot_epsilon) and pr.value_scale >= 0
+    if pr.zero_shot:
+        assert b.sound and pr.bounds_meet
+        assert pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+    if not pr.bounds_meet:
+        return
+    V, _, evaluate = exact_policy_iteration(p, p.target_reward)
+    Vpi = evaluate([int(a) for a in pr.policy])
+    reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+    loss = max(float(V[s] - Vpi[s]) for s in np.flatnonzero(reach & ~p.terminal))
+    # the stated epsilon holds whenever the bounds are sound, claimed or not
+    if b.sound:
+        assert loss <= pr.zero_shot_epsilon * (1 + 1e-9) + 1e-300, (loss, pr.zero_shot_epsilon)
+    if pr.zero_shot:
+        assert Fraction(loss) <= Fraction(pr.value_scale) * Fraction(qm.pruning.ZERO_SHOT_RELATIVE) * 2
 
 
 #: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,

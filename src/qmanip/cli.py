@@ -270,7 +270,8 @@ def cmd_solve(args) -> int:
 def _bounds_summary(problem, b, pr) -> dict:
     return {"problem": problem.name, "method": b.method, "states": problem.S, "actions": problem.A,
             "kept": pr.kept, "total": pr.total, "pruned_fraction": pr.pruned_fraction,
-            "zero_shot": pr.zero_shot, "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
+            "zero_shot": pr.zero_shot, "zero_shot_epsilon": pr.zero_shot_epsilon, "value_scale": pr.value_scale,
+            "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
             "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
 
 
@@ -312,6 +313,7 @@ def cmd_bounds(args) -> int:
         _write_npz(args.out, ub=b.ub, lb=b.lb, keep=pr.keep, iterations=np.int64(b.iterations),
                    margin=np.float64(b.margin), sound=np.bool_(b.sound), residual=np.float64(b.residual),
                    seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
+                   zero_shot_epsilon=np.float64(pr.zero_shot_epsilon),
                    bounds_meet=np.bool_(pr.bounds_meet),
                    method=np.array(b.method), delta=np.float64(pr.delta))
     summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
@@ -331,10 +333,24 @@ def _format_bounds(problem, b, pr) -> str:
         f"  {b.iterations} sweeps in {b.seconds:.3f} s, last change {b.residual:.2g}, margin {b.margin:.2g}, "
         f"{'sound' if b.sound else 'NOT proven sound'}",
         f"  kept {pr.kept} of {pr.total} actions ({100 * pr.pruned_fraction:.1f}% pruned)",
-        "  zero-shot: " + ("yes, the greedy policy of the bounds is optimal" if pr.zero_shot else
-                           "unproven: the bounds meet, but they are not proven sound" if pr.bounds_meet else "no"),
+        "  zero-shot: " + _zero_shot_text(b, pr),
     ]
     return "\n".join(lines)
+
+
+def _zero_shot_text(b, pr) -> str:
+    """The zero-shot line: a claim always with its epsilon; meeting bounds that prove too little are 'unproven'."""
+    from .pruning import ZERO_SHOT_RELATIVE
+
+    eps = f"epsilon = {pr.zero_shot_epsilon:.3g}, value range {pr.value_scale:.3g}"
+    if pr.zero_shot:
+        return f"yes, the greedy policy of the bounds is within epsilon of optimal ({eps})"
+    if not pr.bounds_meet:
+        return "no"
+    if not b.sound:
+        return f"unproven: the bounds meet, but they are not proven sound ({eps})"
+    return (f"unproven: the bounds meet only within {eps}, more than {ZERO_SHOT_RELATIVE:g} of the range "
+            f"(a smaller --tol may prove it; a discount close to 1 may not)")
 
 
 def cmd_demo(args) -> int:

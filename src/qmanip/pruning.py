@@ -1,6 +1,14 @@
 """Action pruning from bounds (paper, "Action Pruning in Q-M") and zero-shot detection: the
 prune rule and the zero-shot rule, each defined here once (:mod:`qmanip.settle` reads both).
 
+A zero-shot claim is a proof with a stated ``epsilon``: where the greedy policy ``pi`` of the lower
+bounds reaches, ``Q*(s, pi(s)) >= V*(s) - g`` with ``g`` the largest gap ``max_a ub(s, a) -
+lb(s, pi(s))`` there, so ``V^pi >= V* - epsilon`` with ``epsilon = g / (1 - gamma)`` (the
+performance-difference lemma). It is made only when the bounds are sound, meet (``g`` within
+:func:`zero_shot_tolerance`) *and* ``epsilon`` is at most :data:`ZERO_SHOT_RELATIVE` of the
+problem's value scale (:func:`value_scale`); meeting bounds that fail the last test are
+"unproven" (``Pruning.bounds_meet`` without ``Pruning.zero_shot``).
+
 Action ``a`` is pruned at ``s`` when some ``a'`` has ``LB(s, a') - UB(s, a) > delta``
 (:func:`prune_gaps`). With sound bounds an optimal action is never pruned (paper, Theorem
 "Optimality"), and at least one action always survives. The bounds already carry their proven
@@ -14,11 +22,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels
-from .iteration import Bounds
+from .iteration import Bounds, noise_shifts, reward_range_start
 from .problem import Problem
 
 __all__ = ["Pruning", "action_mask", "prune", "prune_gaps", "zero_shot", "zero_shot_tolerance", "greedy_gaps",
-           "greedy_bounds_meet", "bound_scale"]
+           "greedy_bounds_meet", "bound_scale", "value_scale", "claim_epsilon", "ZERO_SHOT_RELATIVE"]
+
+#: A zero-shot claim's ``epsilon`` may be at most this fraction of :func:`value_scale`.
+ZERO_SHOT_RELATIVE = 1e-6
 
 
 def prune_gaps(ub: np.ndarray, lb: np.ndarray) -> np.ndarray:
@@ -58,6 +69,16 @@ def zero_shot_tolerance(margin: float, residual: float, gamma: float, scale: flo
     return 4.0 * margin + 2.0 * gamma * residual / (1.0 - gamma) + 1e-9 * scale
 
 
+def value_scale(problem: Problem, lite_model: np.ndarray | None = None) -> float:
+    """The width of the range every Q* lies in: ``ub0 - lb0`` of Q-M's reward-range start over the
+    reachable slots (``lite_model``, default the problem's; noise bounds included). 0 only when every
+    reachable reward is 0, and then every policy is optimal."""
+    high, low = noise_shifts(problem)
+    lite = problem.lite_model if lite_model is None else lite_model
+    u, lo = reward_range_start(problem.target_reward, problem.gamma, high, low, where=lite)
+    return float(u - lo)
+
+
 def greedy_gaps(problem: Problem, ub: np.ndarray, lb: np.ndarray, keep: np.ndarray | None = None,
                 lite_model: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(gaps, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions and
@@ -88,8 +109,13 @@ class Pruning:
     ``total``: kept and all actions over non-terminal states; ``pruned_fraction``:
     ``1 - kept / total``; ``policy``: greedy policy of ``lb`` over kept actions, int64 ``(S,)``;
     ``bounds_meet``: the bounds meet (within ``zero_shot_tol``) at every state the policy
-    reaches from the start; ``zero_shot``: they meet *and* are proven sound, so the policy is
-    optimal up to ``zero_shot_tol / (1 - gamma)`` (meeting unsound bounds proves nothing).
+    reaches from the start; ``zero_shot_epsilon``: the largest gap there over ``1 - gamma``, the
+    policy's proven distance from optimal *if* the bounds are sound (``inf`` when nothing is
+    reached); ``value_scale``: :func:`value_scale`; ``zero_shot``: the bounds meet, are proven
+    sound, and ``zero_shot_epsilon <= ZERO_SHOT_RELATIVE * value_scale``, so the policy is
+    ``zero_shot_epsilon``-optimal and that is small (see the module docstring). Meeting unsound
+    bounds proves nothing, and a large epsilon (a loose ``tol``, a ``max_sweeps`` cut, gamma near 1)
+    proves little: both leave ``zero_shot`` False.
     """
 
     keep: np.ndarray
@@ -101,16 +127,18 @@ class Pruning:
     policy: np.ndarray
     delta: float
     bounds_meet: bool = False
+    zero_shot_epsilon: float = np.inf
+    value_scale: float = np.inf
 
 
 def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
               lite_model: np.ndarray | None = None) -> tuple[bool, np.ndarray, float]:
-    """Whether the bounds solve the problem outright: ``(zero_shot, policy, tol)``.
+    """Whether the bounds meet along their greedy policy: ``(meet, policy, tol)``.
 
-    ``policy(s) = argmax_a lb(s, a)`` over kept actions; zero-shot when
+    ``policy(s) = argmax_a lb(s, a)`` over kept actions; the bounds meet when
     ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state reachable from the start
     under ``policy`` (through the lite model), with ``tol`` from :func:`zero_shot_tolerance`.
-    Then ``Q*(s, policy(s)) >= V*(s) - tol`` there, so ``policy`` is ``tol/(1-gamma)``-optimal.
+    Whether that proves enough to claim is :func:`prune`'s rule (the module docstring).
     """
     ub, lb = bounds.ub, bounds.lb
     tol = zero_shot_tolerance(bounds.margin, bounds.residual, problem.gamma, bound_scale(ub, lb))
@@ -118,14 +146,27 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
     return meet, policy, tol
 
 
+def claim_epsilon(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
+                  lite_model: np.ndarray | None = None) -> float:
+    """``max gap / (1 - gamma)`` over the states the greedy policy reaches (:func:`greedy_gaps`):
+    the proven suboptimality of that policy when the bounds are sound; ``inf`` if not finite."""
+    gaps, _ = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
+    eps = max(float(gaps.max(initial=0.0)), 0.0) / (1.0 - problem.gamma)
+    return eps if np.isfinite(eps) else np.inf
+
+
 def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.ndarray | None = None) -> Pruning:
     """Prune with ``bounds`` (see :func:`action_mask`) and test for zero-shot (reachability
-    through ``lite_model``, default the problem's); zero-shot is claimed only for sound bounds."""
+    through ``lite_model``, default the problem's); a zero-shot claim follows the module's rule."""
     keep = action_mask(bounds.ub, bounds.lb, delta)
     keep[problem.terminal] = True
     live = ~problem.terminal
     kept = int(keep[live].sum())
     total = int(live.sum()) * problem.A
-    zs, policy, tol = zero_shot(problem, bounds, keep, lite_model)
+    meet, policy, tol = zero_shot(problem, bounds, keep, lite_model)
+    eps = claim_epsilon(problem, bounds, keep, lite_model)
+    scale = value_scale(problem, lite_model)
+    small = eps <= ZERO_SHOT_RELATIVE * scale or scale == 0.0
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,
-                   zero_shot=zs and bounds.sound, zero_shot_tol=tol, policy=policy, delta=float(delta), bounds_meet=zs)
+                   zero_shot=bool(meet and bounds.sound and small), zero_shot_tol=tol, policy=policy,
+                   delta=float(delta), bounds_meet=meet, zero_shot_epsilon=eps, value_scale=scale)

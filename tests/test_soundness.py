@@ -318,6 +318,32 @@ def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance
     _claims(p, b, Q, opt_tol=1e-11 * max(1.0, float(np.abs(Q).max())))
 
 
+@pytest.mark.parametrize("method", ["qm", "mqm", "iqm", "imqm"])
+@given(p=problems(combination=_linear), garbage=st.sampled_from([1e13, -1e13, 1e100, -3e150]),
+       stop=st.sampled_from(["decisions", "tolerance"]))
+def test_rewards_on_slots_no_backup_reads_change_nothing(method, p, garbage, stop):
+    """Padded (probability-0) slots and terminal rows carry rewards no backup reads: garbage there
+    changes no bound, margin, sweep count or decision (it once widened the rounding allowance)."""
+    unread = ~p.read_slots()
+    if not unread.any():
+        return
+    q = p.replace(source_rewards=np.where(unread, garbage, p.source_rewards))
+    results = []
+    for x in (p, q):
+        kw = {"intervals": IntervalModel.widened(x, 0.05)} if method.startswith("i") else {}
+        b = qm.compute_bounds(x, method, stop=stop, **kw)
+        pr = qm.prune(x, b)
+        sol = qm.value_iteration(x)
+        results.append((b, pr, sol))
+    (b1, p1, s1), (b2, p2, s2) = results
+    assert np.array_equal(b1.ub, b2.ub) and np.array_equal(b1.lb, b2.lb)
+    assert (b1.margin, b1.iterations, b1.residual) == (b2.margin, b2.iterations, b2.residual)
+    assert np.array_equal(p1.keep, p2.keep) and np.array_equal(p1.policy, p2.policy)
+    assert (p1.zero_shot, p1.bounds_meet, p1.zero_shot_epsilon, p1.value_scale) == \
+        (p2.zero_shot, p2.bounds_meet, p2.zero_shot_epsilon, p2.value_scale)
+    assert s1.error == s2.error and np.array_equal(s1.q, s2.q)
+
+
 #: Discounts up to 1 - 1e-12, where a claim needs the exact reference below.
 _NEAR_ONE = [0.5, 0.9, 0.99, 0.999, 1 - 1e-6, 1 - 1e-9, 1 - 1e-12]
 

@@ -231,7 +231,7 @@ def qm_start_tables(problem: Problem, start, lite: np.ndarray) -> tuple[np.ndarr
     has no known successor (it keeps its start there), so the result is then not proven sound."""
     if start is None:
         high, low = noise_shifts(problem)
-        u, l = reward_range_start(problem.target_reward, problem.gamma, high, low, where=lite)
+        u, l = reward_range_start(problem.target_reward, problem.gamma, high, low, where=problem.read_slots(lite))
         return np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l), True
     unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
     ub0, lb0 = user_start(problem, start)

@@ -291,6 +291,13 @@ class Problem:
         out.flags.writeable = False
         return out
 
+    def read_slots(self, lite_model: np.ndarray | None = None) -> np.ndarray:
+        """Bool ``(S, A, K)``: the slots a backup reads, ``lite_model``'s (default :attr:`lite_model`)
+        at non-terminal states. Rewards elsewhere (padded slots, terminal rows) never enter a bound,
+        a margin or a decision; the array is the lite model itself when no state is terminal."""
+        lite = self.lite_model if lite_model is None else lite_model
+        return lite if not self.terminal.any() else lite & ~self.terminal[:, None, None]
+
     @cached_property
     def target_reward(self) -> np.ndarray:
         """Noise-free target reward ``f(R_1..R_n)`` per slot, float64 ``(S, A, K)``."""

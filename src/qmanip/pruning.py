@@ -74,8 +74,7 @@ def value_scale(problem: Problem, lite_model: np.ndarray | None = None) -> float
     reachable slots (``lite_model``, default the problem's; noise bounds included). 0 only when every
     reachable reward is 0, and then every policy is optimal."""
     high, low = noise_shifts(problem)
-    lite = problem.lite_model if lite_model is None else lite_model
-    u, lo = reward_range_start(problem.target_reward, problem.gamma, high, low, where=lite)
+    u, lo = reward_range_start(problem.target_reward, problem.gamma, high, low, where=problem.read_slots(lite_model))
     return float(u - lo)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 from .iteration import Bounds, initial_bounds, iterate, mqm_from, qm_result, warn_unsound
 from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
-from .solve import _stage, _variants, rounding_allowance
+from .solve import _abs_max, _stage, _variants, rounding_allowance
 
 __all__ = ["SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles", "room", "settle_qm",
            "settle_mqm"]
@@ -116,8 +116,7 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
 
 def _first_source_tol(problem: Problem, tol: float) -> float:
     """The sources' first, coarse tolerance: 1% of the target reward's scale (at least ``tol``)."""
-    r = problem.target_reward
-    scale = max(float(r.max()), -float(r.min()), 1e-300) if r.size else 1.0
+    scale = max(_abs_max(problem.target_reward, problem.read_slots()), 1e-300)
     return max(scale * 1e-2, tol)
 
 

@@ -69,9 +69,11 @@ def _slots(problem: Problem, reward: np.ndarray) -> _kernels.SlotModel:
     return _kernels.slot_model(problem.next_state, problem.prob, reward, problem.terminal)
 
 
-def _abs_max(r: np.ndarray) -> float:
-    """``max |r|`` without an ``|r|`` temporary of the whole array."""
-    return float(max(r.max(), -r.min())) if r.size else 0.0
+def _abs_max(r: np.ndarray, where: np.ndarray | None = None) -> float:
+    """``max |r|`` (over the entries where ``where`` is True; 0 if none) without an ``|r|`` temporary."""
+    if where is None:
+        return float(max(r.max(), -r.min())) if r.size else 0.0
+    return float(max(r.max(where=where, initial=0.0), -r.min(where=where, initial=0.0)))
 
 
 def _stage(progress, name: str):
@@ -108,7 +110,7 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
         progress=_stage(progress, "value iteration"))
     g = problem.gamma
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
-    err = g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)
+    err = g * change / (1 - g) + rounding_allowance(_abs_max(r, problem.read_slots()) / (1 - g), K, g)
     return Solution(q=q, v=v, sweeps=int(sweeps), error=float(err))
 
 
@@ -161,7 +163,8 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
     q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
                                              q0=q0)
     g = problem.gamma
-    rnd = np.array([rounding_allowance(_abs_max(r) / (1 - g), K, g) for r in rewards])
+    read = problem.read_slots()
+    rnd = np.array([rounding_allowance(_abs_max(r, read) / (1 - g), K, g) for r in rewards])
     np.negative(q[1::2], out=q[1::2])  # Q^mu = -Q*_{-R}, in place: both are views of one table
     return Variants(q_star=q[0::2], q_mu=q[1::2], error_star=g * changes[0::2] / (1 - g) + rnd,
                     error_mu=g * changes[1::2] / (1 - g) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
@@ -241,7 +244,7 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         q[problem.terminal] = 0.0
         # one backup of q gives its residual (compiled, no temporaries), hence a proven error
         _, _, _, rho = _kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
-        scale = max(_abs_max(q), _abs_max(r))
+        scale = max(_abs_max(q), _abs_max(r, problem.read_slots()))
         error = rho / (1 - g) + (K + 2) * 4 * _EPS * max(scale, 1.0) / (1 - g)
         return Solution(q=q, v=V, sweeps=0, error=float(error))
     if method == "iterative":
@@ -250,7 +253,8 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
             _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K), policy=w)
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
         return Solution(q=q, v=v, sweeps=int(sweeps),
-                        error=float(g * change / (1 - g) + rounding_allowance(_abs_max(r) / (1 - g), K, g)))
+                        error=float(g * change / (1 - g)
+                                    + rounding_allowance(_abs_max(r, problem.read_slots()) / (1 - g), K, g)))
     raise ValueError(f"method: expected 'auto', 'linear' or 'iterative', got {method!r}")
 
 

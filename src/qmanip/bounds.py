@@ -27,11 +27,12 @@ from ._defaults import BOUND_METHODS
 from .combine import Linear, Noisy
 from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, noise_shifts, qm_start_tables,
                         qm_to_tolerance, range_start, reward_range, reward_range_start, user_start, warn_unsound)
+from .errors import ProblemError
 from .problem import Problem
 from .settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
 from .solve import DEFAULT_TOL, Variants
 
-__all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "noise_shifts",
+__all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "finite", "initial_bounds", "noise_shifts",
            "reward_range", "range_start", "reward_range_start", "METHODS", "SETTLE_MIN_SLOTS"]
 
 #: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.intervals`).
@@ -64,8 +65,8 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     ub0, lb0, sound = qm_start_tables(problem, start, lite)
     run = settle_qm if settle else qm_to_tolerance
     kw = {"delta": delta} if settle else {}
-    return run(problem, lite, ub0, lb0, sound=sound, tol=tol, max_sweeps=max_sweeps, intervals=intervals,
-               progress=progress, t0=t0, **kw)
+    return finite(run(problem, lite, ub0, lb0, sound=sound, tol=tol, max_sweeps=max_sweeps, intervals=intervals,
+                      progress=progress, t0=t0, **kw))
 
 
 def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
@@ -94,8 +95,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     if (settles(problem, stop) and start is None and variants is None and intervals is None and not trace
             and isinstance(base, Linear)):
         lite = lite_of(problem, lite_model, allow_unknown)
-        return settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
-                          progress=progress, delta=delta, t0=t0)
+        return finite(settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
+                                 progress=progress, delta=delta, t0=t0))
     if intervals is not None:
         intervals.validate(problem)
         lite = intervals.hi > 0
@@ -111,7 +112,18 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
             warn_unsound(problem, stacklevel=3)
     out, tr = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
                        trace=trace, intervals=intervals, progress=progress, t0=t0)
+    finite(out)
     return (out, tr) if trace else out
+
+
+def finite(b: Bounds) -> Bounds:
+    """``b``, or a :class:`ProblemError` when a bound or the margin is not finite (a user start or a
+    user combination too large for float64: :class:`~qmanip.Problem` refuses the rest ahead)."""
+    for name, x in (("ub", b.ub), ("lb", b.lb), ("margin", np.asarray(b.margin))):
+        if not np.isfinite(x).all():
+            raise ProblemError(f"{b.method} bounds: {name} is not finite in float64; rescale the rewards "
+                               f"(or the start) so that |Q| stays well below 1e300")
+    return b
 
 
 def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:

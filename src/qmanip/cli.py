@@ -257,7 +257,7 @@ def cmd_solve(args) -> int:
                "start_value": float(problem.initial @ target.v), "seconds": seconds, "load_seconds": load,
                "out": args.out}
     if args.json:
-        print(json.dumps(summary))
+        print(_json(summary))
     else:
         print(f"{problem.name}: S={problem.S} A={problem.A} K={problem.K} sources={problem.n_sources}")
         print(f"target Q* in {target.sweeps} sweeps, proven error <= {error:.3g}; "
@@ -265,6 +265,19 @@ def cmd_solve(args) -> int:
         if args.out:
             print(f"wrote q, q_star, q_mu, error to {args.out}")
     return 0
+
+
+def _json(obj) -> str:
+    """Strict JSON (RFC 8259): a non-finite float, which JSON cannot hold, is written as null."""
+    def clean(x):
+        if isinstance(x, float) and not math.isfinite(x):
+            return None
+        if isinstance(x, dict):
+            return {k: clean(v) for k, v in x.items()}
+        if isinstance(x, (list, tuple)):
+            return [clean(v) for v in x]
+        return x
+    return json.dumps(clean(obj), allow_nan=False)
 
 
 def _bounds_summary(problem, b, pr) -> dict:
@@ -318,7 +331,7 @@ def cmd_bounds(args) -> int:
                    method=np.array(b.method), delta=np.float64(pr.delta))
     summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
     if args.json:
-        print(json.dumps(summary))
+        print(_json(summary))
     else:
         print(_format_bounds(problem, b, pr))
         if args.out:
@@ -468,7 +481,7 @@ def cmd_learn(args) -> int:
         _write_curves(args.curves, res, base)
         summary["curves"] = args.curves
     if args.json:
-        print(json.dumps(summary))
+        print(_json(summary))
         return 0
     st, bs = summary["steps_to_threshold_ci"], summary["baseline_steps_to_threshold_ci"]
     nan = lambda x: float("inf") if x is None else x  # noqa: E731

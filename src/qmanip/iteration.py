@@ -22,7 +22,7 @@ from . import _kernels
 from .combine import Linear, Noisy
 from .errors import ApproximateBoundsWarning
 from .operators import mqm_start, nonlinear_start, qm_start
-from .problem import Problem
+from .problem import VALUE_LIMIT, Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
@@ -81,8 +81,13 @@ def user_start(problem: Problem, start, field: str = "start") -> tuple[np.ndarra
         if x.shape != shape:
             x = np.broadcast_to(x, shape)
         x = np.ascontiguousarray(x)  # the kernels copy their start; no copy needed here
-        if not np.isfinite(x.max() + x.min()):
+        hi, lo = float(x.max()), float(x.min())
+        if not (np.isfinite(hi) and np.isfinite(lo)):
             raise ValueError(f"{field}.{name}: contains non-finite values")
+        if max(hi, -lo) > VALUE_LIMIT * (1 - problem.gamma):
+            raise ValueError(f"{field}.{name}: values up to {max(hi, -lo):.3g} leave no room in float64 for the "
+                             f"backups and margins (at most {VALUE_LIMIT * (1 - problem.gamma):.3g} at gamma "
+                             f"{problem.gamma!r})")
         out.append(x)
     return out[0], out[1]
 

@@ -47,6 +47,9 @@ ROW_SUM_TOL = 1e-9
 SUM_SPELLINGS = ("sum", "linear")
 #: The largest episode cap (it is stored as int64).
 MAX_STEPS = 2**62
+#: The largest ``|R| / (1 - gamma)^2`` a problem may reach (rewards, weights and noise together):
+#: values, margins and tolerances (each at most that) then stay finite in float64 (max ~1.8e308).
+VALUE_LIMIT = 1e300
 
 _FIELDS = (
     "next_state",
@@ -120,6 +123,57 @@ def _scalar(value: Any, name: str) -> Any:
             raise ProblemError(f"{name}: expected a scalar, got an array of shape {value.shape}")
         value = value.item()
     return value
+
+
+def _value_bound(comb: Combination, mags: np.ndarray, gamma: float) -> tuple[float, str]:
+    """``(V, field)``: a bound on every value, margin and tolerance the bounds compute, from the
+    sources' ``max |R_i|`` ``mags`` (``B / (1 - gamma)^2`` with ``B`` the target's per-step ``|R|``;
+    for a power also the nonlinear start ``(sum_i w_i |R_i| / (1 - gamma))^p``), and the field to
+    name when it is too large. Computed in logs, so it is inf, not an overflow, when too large; nan
+    for user code (:class:`~qmanip.combine.Monotone`), which cannot be bounded ahead."""
+    from .combine import Noisy, Power
+
+    noise = 0.0
+    if isinstance(comb, Noisy):
+        noise, comb = max(abs(comb.low), abs(comb.high)), comb.base
+    h = -2.0 * math.log1p(-gamma)  # log of 1 / (1 - gamma)^2
+
+    def exp(x):
+        return math.inf if x > 709.0 else math.exp(x)
+    if isinstance(comb, Linear):
+        base = float(np.abs(np.asarray(comb.weights)) @ mags)
+        field = "source_rewards"
+    elif isinstance(comb, Power):
+        inner = float(np.asarray(comb.weights) @ mags)
+        p = comb.exponent
+        if inner == 0.0:
+            base = 0.0
+        else:  # V >= (inner / (1 - gamma))^p and inner^p / (1 - gamma)^2: compare in logs
+            log_v = max(p * (math.log(inner) + h / 2), p * math.log(inner) + h)
+            base = exp(log_v - h)
+        field = "combination.exponent" if inner / (1 - gamma) ** 2 <= VALUE_LIMIT else "source_rewards"
+    else:
+        return math.nan, "combination"
+    if noise > base:
+        field = "combination.low/high"
+    return exp(math.log(base + noise) + h) if base + noise > 0 else 0.0, field
+
+
+def _check_scale(rew: np.ndarray, prob: np.ndarray, term: np.ndarray, gamma: float, comb: Combination) -> None:
+    """Refuse rewards, noise bounds, exponents and gamma whose values, margins or tolerances would
+    not be finite in float64 (:func:`_value_bound` above :data:`VALUE_LIMIT`). The cheap maxima over
+    every slot come first; only when they are too large are the read slots (positive probability,
+    non-terminal) measured, so rewards no backup reads never refuse a problem."""
+    mags = np.array([max(float(r.max()), -float(r.min())) for r in rew])
+    if not _value_bound(comb, mags, gamma)[0] > VALUE_LIMIT:
+        return
+    read = (prob > 0) & ~term[:, None, None]
+    mags = np.array([max(float(r.max(where=read, initial=0.0)), -float(r.min(where=read, initial=0.0))) for r in rew])
+    v, field = _value_bound(comb, mags, gamma)
+    if v > VALUE_LIMIT:
+        raise ProblemError(f"{field}: with source rewards up to {mags.max():.3g} in magnitude and gamma {gamma!r}, "
+                           f"{comb!r} gives values, margins or tolerances of {v:.3g}, beyond the {VALUE_LIMIT:g} "
+                           f"that float64 bounds can hold; rescale the rewards or lower gamma")
 
 
 #: Bytes read from an archive member at a time (the only transient copy while loading).
@@ -261,6 +315,7 @@ class Problem:
         else:
             comb = combination_from_spec(comb)
         comb.check_sources(rew.shape[0])
+        _check_scale(rew, prob, term, gamma, comb)
 
         for k, v in dict(next_state=ns, prob=prob, source_rewards=rew, terminal=term, initial=init,
                          gamma=gamma, combination=comb, max_steps=int(steps), name=name).items():

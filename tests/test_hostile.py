@@ -99,3 +99,102 @@ def test_a_user_combination_whose_bounds_overflow_is_an_error_not_sound_bounds()
         warnings.simplefilter("ignore")
         with pytest.raises(ProblemError, match="mqm bounds: ub is not finite"):
             qm.mqm_bounds(p, stop="tolerance")
+
+
+# ---- hostile files --------------------------------------------------------------------------------
+def _member(zf, name, shape, dtype, head=b"", fill=None, chunk=1 << 22):
+    """A ``.npy`` member claiming ``shape``/``dtype``, holding ``head`` then ``fill`` (one element's
+    value, default 0) repeated: compressed, a few hundred megabytes of it take a few hundred kilobytes."""
+    import io
+    import zipfile
+
+    dtype = np.dtype(dtype)
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_2_0(buf, {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+                                               "shape": shape})
+    total = int(np.prod(shape)) * dtype.itemsize
+    with zf.open(name + ".npy", "w", force_zip64=True) as fh:
+        fh.write(buf.getvalue())
+        fh.write(head)
+        left = total - len(head)
+        zeros = bytes(chunk) if fill is None else np.full(chunk // dtype.itemsize, fill, dtype).tobytes()
+        while left > 0:
+            fh.write(zeros[:min(chunk, left)])
+            left -= chunk
+
+
+def _hostile(path, big: dict, small_shapes: dict | None = None):
+    """A Problem file with the members of a small valid problem, except ``big``: ``{name: (shape,
+    dtype, head)}`` written as zero-filled compressed members."""
+    import zipfile
+
+    base = qm.Problem(**_chain(S=4)).to_arrays()
+    with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
+        for name, arr in base.items():
+            if name in big:
+                _member(zf, name, *big[name])
+            else:
+                with zf.open(name + ".npy", "w") as fh:
+                    np.lib.format.write_array(fh, np.asarray(arr), allow_pickle=False)
+    return path
+
+
+def _peak_load(path):
+    """``(peak RSS in MB, stderr)`` of a fresh process that loads ``path`` through the CLI."""
+    import subprocess
+    import sys
+
+    code = ("import resource, sys\nfrom qmanip.cli import main\nrc = main(['bounds', sys.argv[1]])\n"
+            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\nsys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120)
+    return float(out.stdout.strip().splitlines()[-1]), out.stderr.strip(), out.returncode
+
+
+@pytest.mark.parametrize("big, says", [
+    # next_state claims 400 MB while prob keeps the small problem's shape: refused on the headers
+    ({"next_state": ((25_000_000, 1, 1), "<i8", b"")}, "prob: shape (4, 1, 1) differs"),
+    # every shape agrees, and the zero start distribution is refused while it is streamed
+    pytest.param({"next_state": ((25_000_000, 1, 1), "<i8", b""), "prob": ((25_000_000, 1, 1), "<f8", b""),
+      "source_rewards": ((1, 25_000_000, 1, 1), "<f8", b""), "terminal": ((25_000_000,), "|b1", b""),
+      "initial": ((25_000_000,), "<f8", b"")}, "initial: sums to 0.0, expected 1", marks=pytest.mark.slow),
+    # a valid start, zero probability rows: refused at the first row
+    pytest.param({"next_state": ((25_000_000, 1, 1), "<i8", b""), "prob": ((25_000_000, 1, 1), "<f8", b""),
+      "source_rewards": ((1, 25_000_000, 1, 1), "<f8", b""), "terminal": ((25_000_000,), "|b1", b""),
+      "initial": ((25_000_000,), "<f8", np.float64(1).tobytes())}, "prob[0, 0]: row sums to 0.0",
+                 marks=pytest.mark.slow),
+    # valid start and rows (400 MB each), the first successor out of range: refused at the first chunk
+    ({"next_state": ((25_000_000, 1, 1), "<i8", np.int64(7 * 10**9).tobytes()),
+      "prob": ((25_000_000, 1, 1), "<f8", b"", 1.0), "source_rewards": ((1, 25_000_000, 1, 1), "<f8", b""),
+      "terminal": ((25_000_000,), "|b1", b""), "initial": ((25_000_000,), "<f8", np.float64(1).tobytes())},
+     "next_state[0, 0, 0]: 7000000000 is out of range"),
+])
+def test_a_hostile_file_is_refused_before_it_takes_memory(tmp_path, big, says):
+    f = _hostile(tmp_path / "bomb.npz", big)
+    assert f.stat().st_size < 5_000_000
+    peak, err, rc = _peak_load(f)
+    assert rc == 2 and says in err and "Traceback" not in err
+    assert peak < 200, f"peak RSS {peak:.0f} MB before the error"
+
+
+def test_a_file_larger_than_the_memory_available_is_refused_naming_the_size(tmp_path, monkeypatch, capsys):
+    """The arrays' total (from the headers) is compared with the memory left before any is read."""
+    from qmanip import _memory
+
+    f = make_problem(np.random.default_rng(0), 20_000, 4, 3, 2, 0.9, 1).save(tmp_path / "p.npz")
+    monkeypatch.setattr(_memory, "available_bytes", lambda: 1 << 20)
+    with pytest.raises(MemoryError, match=r"p.npz: its arrays needs [\d.]+ MiB, more than the 1 MiB"):
+        qm.Problem.load(f)
+    assert main(["bounds", str(f)]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "out of memory" in err[0] and "MiB" in err[0]
+
+
+def test_paths_that_are_not_regular_files_say_what_they_are(tmp_path):
+    import os
+
+    fifo = tmp_path / "pipe"
+    os.mkfifo(fifo)
+    for path, says in ((tmp_path, "is a directory"), (fifo, "is a FIFO"), ("/dev/zero", "is a character device"),
+                       (tmp_path / "none.npz", "no such file")):
+        with pytest.raises(ProblemError, match=says):
+            qm.Problem.load(path)

@@ -777,6 +777,13 @@ def _command_of(argv) -> str | None:
     return next((a for a in argv if not a.startswith("-")), None)
 
 
+def _os_error(exc: OSError) -> str:
+    """An OS error as one line that names its file (the path being written when the error has none)."""
+    name = exc.filename or getattr(exc, "qmanip_path", None)
+    what = exc.strerror or str(exc)
+    return f"{name}: {what}" if name else what
+
+
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     command = _command_of(argv)
@@ -791,8 +798,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"qmanip: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:
-        print(f"qmanip: error: {exc.filename or ''}: {exc.strerror or exc}", file=sys.stderr)
+        print(f"qmanip: error: {_os_error(exc)}", file=sys.stderr)
         return EXIT_USAGE
+    except MemoryError as exc:
+        print(f"qmanip: error: out of memory: {exc or 'an allocation failed'}", file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print("qmanip: interrupted; every finished result is kept (a 'reproduce' rerun resumes where it stopped)",
               file=sys.stderr)

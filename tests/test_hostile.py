@@ -198,3 +198,55 @@ def test_paths_that_are_not_regular_files_say_what_they_are(tmp_path):
                        (tmp_path / "none.npz", "no such file")):
         with pytest.raises(ProblemError, match=says):
             qm.Problem.load(path)
+
+
+# ---- combination specs ----------------------------------------------------------------------------
+@pytest.mark.parametrize("spec, says", [
+    ('{"kind": "noisy", "base": ' * 100_000 + "{}" + "}" * 100_000, "at most 65,536"),
+    ('{"kind": "noisy", "base": ' * 2000 + "{}" + "}" * 2000, "nested more than 8 deep"),
+    ("[" * 50 + "]" * 50, "nested more than 8 deep"),
+    ('{"kind": "linear", "weights": ["1", "2"]}', r"weights\[0\]: expected a number, got '1' \(str\)"),
+    ('{"kind": "linear", "weights": [true, false]}', r"weights\[0\]: expected a number, got True \(bool\)"),
+    ('{"kind": "linear", "weights": "12"}', "weights must be a list of numbers"),
+    ('{"kind": "power", "weights": [1], "exponent": "3"}', r"exponent: expected a number, got '3' \(str\)"),
+    ('{"kind": "noisy", "base": {"kind": "linear", "weights": [1]}, "low": "0", "high": 1}', "combination.low"),
+    ({"kind": "noisy", "base": {"kind": "noisy", "base": {"kind": "noisy"}}, "low": 0, "high": 1},
+     "cannot wrap another noisy one"),
+])
+def test_combination_specs_are_limited_and_typed(spec, says):
+    with pytest.raises(ProblemError, match=says):
+        qm.combine.combination_from_spec(spec)
+
+
+def test_a_deep_dict_spec_does_not_recurse():
+    spec: dict = {"kind": "linear", "weights": [1]}
+    for _ in range(100_000):
+        spec = {"kind": "noisy", "base": spec, "low": 0, "high": 0}
+    with pytest.raises(ProblemError, match="cannot wrap another noisy one"):
+        qm.combine.combination_from_spec(spec)
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["make", "random", "--states", "100000000"], r"random: S=100,000,000, A=9, K=9, 2 sources needs [\d.]+ (GiB|TiB)"),
+    (["make", "grid", "--side", "100000"], r"grid: side 100,000 \(10,000,000,000 cells\) needs [\d.]+ TiB"),
+])
+def test_make_checks_the_size_of_a_request_before_it_allocates(tmp_path, capsys, argv, says):
+    import re
+
+    assert main(argv + ["--out", str(tmp_path / "x.npz")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and re.search(says, err[0]), err
+    assert not (tmp_path / "x.npz").exists()
+
+
+def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
+    import errno
+
+    def full(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device")
+    monkeypatch.setattr(np, "savez", full)
+    out = tmp_path / "r.npz"
+    assert main(["make", "random", "--states", "10", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"qmanip: error: {out}: No space left on device"
+    assert not out.exists() and not list(tmp_path.iterdir())

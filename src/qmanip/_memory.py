@@ -34,7 +34,11 @@ def available_bytes() -> int | None:
 
 
 def gib(n: float) -> str:
-    return f"{n / 2**30:.3g} GiB" if n >= 2**28 else f"{n / 2**20:.3g} MiB"
+    """``n`` bytes in MiB, GiB or TiB."""
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30)):
+        if n >= size / 4:
+            return f"{n / size:.3g} {unit}"
+    return f"{n / 2**20:.3g} MiB"
 
 
 def problem_bytes(S: int, A: int, K: int, n: int) -> int:

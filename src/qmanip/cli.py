@@ -778,8 +778,9 @@ def _command_of(argv) -> str | None:
 
 
 def _os_error(exc: OSError) -> str:
-    """An OS error as one line that names its file (the path being written when the error has none)."""
-    name = exc.filename or getattr(exc, "qmanip_path", None)
+    """An OS error as one line that names its file (:func:`~qmanip._atomic.atomic_write` fills in the
+    path being written when the error has none, as a full disk's has not)."""
+    name = exc.filename
     what = exc.strerror or str(exc)
     return f"{name}: {what}" if name else what
 

@@ -33,11 +33,29 @@ __all__ = [
 ]
 
 
+#: The longest combination JSON text, its deepest nesting and its most weights.
+MAX_SPEC_CHARS = 1 << 16
+MAX_SPEC_DEPTH = 8
+MAX_WEIGHTS = 4096
+
+
+def _number(value: Any, field: str) -> float:
+    """A real number (int or float, NumPy's included), never a bool or a string."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise ProblemError(f"{field}: expected a number, got {value!r:.60} ({type(value).__name__})")
+    return float(value)
+
+
 def _weights(values: Any, field: str) -> tuple[float, ...]:
-    try:
-        w = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ProblemError(f"{field}: weights must be numbers, got {values!r}") from exc
+    if isinstance(values, np.ndarray):
+        if values.dtype.kind not in "iuf":
+            raise ProblemError(f"{field}: weights must be numbers, got an array of dtype {values.dtype}")
+        values = values.tolist()
+    if not isinstance(values, (list, tuple)):
+        raise ProblemError(f"{field}: weights must be a list of numbers, got {values!r:.60}")
+    if len(values) > MAX_WEIGHTS:
+        raise ProblemError(f"{field}: {len(values):,} weights; at most {MAX_WEIGHTS:,}")
+    w = np.array([_number(x, f"{field}[{i}]") for i, x in enumerate(values)], dtype=np.float64)
     if w.ndim != 1 or w.size == 0:
         raise ProblemError(f"{field}: weights must be a non-empty list, got {values!r}")
     bad = np.flatnonzero(~np.isfinite(w))
@@ -122,10 +140,7 @@ class Power(Combination):
             raise ProblemError(
                 f"combination.weights[{neg[0]}]: power combinations need weights >= 0, got {w[neg[0]]}"
             )
-        try:
-            p = float(exponent)
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(f"combination.exponent: expected a number, got {exponent!r}") from exc
+        p = _number(exponent, "combination.exponent")
         if not (math.isfinite(p) and p > 0):
             raise ProblemError(f"combination.exponent: expected a finite number > 0, got {exponent!r}")
         object.__setattr__(self, "weights", w)
@@ -186,13 +201,10 @@ class Noisy(Combination):
     high: float
 
     def __init__(self, base, low, high):
-        base = combination_from_spec(base)
+        base = combination_from_spec(base, _inner=True)
         if isinstance(base, Noisy):
             raise ProblemError("combination.base: a noisy combination cannot wrap another noisy one")
-        try:
-            lo, hi = float(low), float(high)
-        except (TypeError, ValueError) as exc:
-            raise ProblemError(f"combination.low/high: expected numbers, got {low!r}, {high!r}") from exc
+        lo, hi = _number(low, "combination.low"), _number(high, "combination.high")
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise ProblemError(f"combination.low/high: expected finite numbers, got {low!r}, {high!r}")
         if lo > hi:
@@ -216,13 +228,36 @@ class Noisy(Combination):
         return {"kind": "noisy", "base": self.base.to_dict(), "low": self.low, "high": self.high}
 
 
-def combination_from_spec(spec: Combination | dict | str) -> Combination:
+def _check_text(spec: str | bytes) -> None:
+    """Length and nesting limits on a JSON spec, checked before it is parsed (a spec nested 100,000
+    deep would otherwise end in a RecursionError)."""
+    if len(spec) > MAX_SPEC_CHARS:
+        raise ProblemError(f"combination: {len(spec):,} characters of JSON; at most {MAX_SPEC_CHARS:,}")
+    text = spec.decode("utf-8", "replace") if isinstance(spec, bytes) else spec
+    depth = deepest = 0
+    in_str = esc = False
+    for ch in text:  # at most MAX_SPEC_CHARS characters
+        if in_str:
+            esc, in_str = (False, True) if esc else (ch == "\\", ch != '"')
+        elif ch == '"':
+            in_str = True
+        elif ch in "[{":
+            depth += 1
+            deepest = max(deepest, depth)
+            if deepest > MAX_SPEC_DEPTH:
+                raise ProblemError(f"combination: JSON nested more than {MAX_SPEC_DEPTH} deep")
+        elif ch in "]}":
+            depth -= 1
+
+
+def combination_from_spec(spec: Combination | dict | str, _inner: bool = False) -> Combination:
     """Build a combination from an object, a dict or a JSON string (see module docstring)."""
     if isinstance(spec, Combination):
         return spec
     if isinstance(spec, np.ndarray) and spec.ndim == 0:
         spec = spec.item()
     if isinstance(spec, (str, bytes)):
+        _check_text(spec)
         try:
             spec = json.loads(spec)
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -232,6 +267,8 @@ def combination_from_spec(spec: Combination | dict | str) -> Combination:
     if not isinstance(spec, dict):
         raise ProblemError(f"combination: expected a JSON object, got {type(spec).__name__}")
     kind = spec.get("kind")
+    if _inner and kind == "noisy":  # refused before it is built: a deep chain would recurse
+        raise ProblemError("combination.base: a noisy combination cannot wrap another noisy one")
     try:
         if kind == "linear":
             return Linear(spec["weights"])

@@ -39,6 +39,9 @@ def build(n: int = 100, spacing: int = 16, intended: float = 0.8, gamma: float =
     if not 0.0 <= intended <= 1.0:
         raise ValueError(f"intended: expected a probability, got {intended!r}")
     S = n * n
+    from .._memory import problem_bytes, require
+
+    require(2 * problem_bytes(S, 4, 2, 2), f"grid: side {n:,} ({S:,} cells)", error=ValueError)
     r, c = np.divmod(np.arange(S, dtype=np.int64), n)
     dest = (np.clip(r[:, None] + MOVES[:, 0], 0, n - 1) * n + np.clip(c[:, None] + MOVES[:, 1], 0, n - 1))
     veer = np.array([3, 2, 0, 1])                                             # clockwise of up, down, left, right

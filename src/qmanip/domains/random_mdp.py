@@ -26,6 +26,11 @@ def random_problem(S: int = 60, A: int = 9, K: int = 9, *, sources: int = 2, ter
         raise ValueError(f"K: {K} successors per state-action need at least {K} states, got S={S}")
     if not 0 <= terminals < S:
         raise ValueError(f"terminals: expected 0..{S - 1}, got {terminals}")
+    from .._memory import problem_bytes, require
+
+    # the arrays plus the builder's temporaries (about as much again), before any is allocated
+    require(2 * problem_bytes(S, A, K, sources), f"random: S={S:,}, A={A}, K={K}, {sources} sources",
+            error=ValueError)
     rng = np.random.default_rng(seed)
     idx = np.int32 if S < 2**31 else np.int64  # int32 halves the index traffic of every sweep
     nxt = rng.integers(0, S, size=(S, A, K), dtype=idx)

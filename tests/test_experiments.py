@@ -185,3 +185,33 @@ def test_importing_the_experiments_loads_no_matplotlib():
     code = "import sys, qmanip.experiments; print('matplotlib' in sys.modules)"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
+
+
+def test_report_follows_the_force_rule_and_a_failure_midway_keeps_the_old_report(tmp_path, monkeypatch):
+    from qmanip.cli import main
+    from qmanip.experiments import report
+
+    root = tmp_path / "r"
+    spec = Spec("tinyforce", "Force", grid=(("learn", "dollar-euro", (2,), ("ql",), ("",)),))
+    SPECS["tinyforce"] = spec
+    try:
+        reproduce(["tinyforce"], seeds=1, quick=True, workers=1, out=root, progress=False)
+        first = write_report(root)
+        before = first.read_text()
+        figs = sorted(p.name for p in (root / "figures").iterdir())
+        assert main(["report", str(root), "--no-progress"]) == 2          # exists: refused
+        with pytest.raises(FileExistsError, match="pass --force"):
+            write_report(root)
+
+        def boom(*a, **k):
+            raise OSError(28, "No space left on device")
+        monkeypatch.setattr(report, "_side_by_side", boom)
+        with pytest.raises(OSError):
+            write_report(root, force=True)
+        assert first.read_text() == before and sorted(p.name for p in (root / "figures").iterdir()) == figs
+        assert not [p for p in root.iterdir() if p.name.startswith(".figures")]
+        monkeypatch.undo()
+        assert main(["report", str(root), "--force", "--no-progress"]) == 0
+        assert (root / "REPORT.md").read_text() == before
+    finally:
+        del SPECS["tinyforce"]

@@ -250,3 +250,23 @@ def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
     err = capsys.readouterr().err.strip()
     assert err == f"qmanip: error: {out}: No space left on device"
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_out_is_created_exclusively_unless_forced(tmp_path, capsys, monkeypatch):
+    """A file that appears at --out while the command runs is left alone (and said so); --force replaces."""
+    from qmanip import solve
+
+    f = qm.Problem(**_chain()).save(tmp_path / "p.npz")
+    out = tmp_path / "b.npz"
+    real = solve.source_variants
+
+    def meanwhile(*a, **k):  # someone else writes --out while the bounds are computed
+        out.write_bytes(b"theirs")
+        return real(*a, **k)
+    monkeypatch.setattr(qm.iteration, "source_variants", meanwhile)
+    assert main(["bounds", str(f), "--method", "mqm", "--stop", "tolerance", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"{out}: exists (created while this command ran); pass --force" in err
+    assert out.read_bytes() == b"theirs" and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
+    assert main(["bounds", str(f), "--method", "mqm", "--stop", "tolerance", "--out", str(out), "--force"]) == 0
+    assert out.read_bytes()[:2] == b"PK"

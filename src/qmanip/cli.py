@@ -88,8 +88,9 @@ def _check_out(path: str, force: bool, suffix: str, flag: str = "--out") -> Path
     return out
 
 
-def _write_npz(path: str, **arrays) -> None:
-    """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+def _write_npz(path: str, force: bool, **arrays) -> None:
+    """Write ``arrays`` to ``path`` atomically (temporary file in the same folder, then rename), and
+    exclusively unless ``force``: a file that appeared while the command ran is never replaced."""
     import numpy as np
 
     from ._atomic import atomic_write
@@ -100,7 +101,7 @@ def _write_npz(path: str, **arrays) -> None:
         with open(tmp, "wb") as fh:
             np.savez(fh, **arrays)
 
-    atomic_write(out, write)
+    atomic_write(out, write, replace=force)
 
 
 def _positive(text: str) -> float:
@@ -250,7 +251,7 @@ def cmd_solve(args) -> int:
     seconds = time.perf_counter() - t0
     error = max(target.error, float(var.error_star.max()), float(var.error_mu.max()))
     if args.out:
-        _write_npz(args.out, q=target.q, q_star=var.q_star, q_mu=var.q_mu, error=np.float64(error),
+        _write_npz(args.out, args.force, q=target.q, q_star=var.q_star, q_mu=var.q_mu, error=np.float64(error),
                    error_target=np.float64(target.error), sweeps=np.int64(target.sweeps))
     summary = {"problem": problem.name, "states": problem.S, "actions": problem.A,
                "sources": problem.n_sources, "sweeps": target.sweeps, "error": error,
@@ -323,7 +324,7 @@ def cmd_bounds(args) -> int:
         print(f"qmanip: warning: {w.message}", file=sys.stderr)
     pr = prune(problem, b, args.delta)
     if args.out:
-        _write_npz(args.out, ub=b.ub, lb=b.lb, keep=pr.keep, iterations=np.int64(b.iterations),
+        _write_npz(args.out, args.force, ub=b.ub, lb=b.lb, keep=pr.keep, iterations=np.int64(b.iterations),
                    margin=np.float64(b.margin), sound=np.bool_(b.sound), residual=np.float64(b.residual),
                    seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
                    zero_shot_epsilon=np.float64(pr.zero_shot_epsilon),
@@ -430,7 +431,7 @@ def cmd_make(args) -> int:
         kw["gamma"] = args.gamma
     out = _check_out(args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz", args.force, ".npz")
     t = domains.task(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, variant=args.variant, **kw)
-    t.problem.save(out)
+    t.problem.save(out, replace=args.force)
     print(f"wrote {t.problem!r} to {out}")
     if not t.consistent:
         print(f"note: in this variant the learner meets another problem ({t.describe()}); the file holds the one "
@@ -478,7 +479,7 @@ def cmd_learn(args) -> int:
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
     summary = compare(res, base)
     if args.curves:
-        _write_curves(args.curves, res, base)
+        _write_curves(args.curves, args.force, res, base)
         summary["curves"] = args.curves
     if args.json:
         print(_json(summary))
@@ -509,7 +510,7 @@ def cmd_learn(args) -> int:
     return 0
 
 
-def _write_curves(path: str, *results) -> None:
+def _write_curves(path: str, force: bool, *results) -> None:
     import pandas as pd
 
     tables = [r.curve_table() for r in dict.fromkeys(results)]
@@ -519,7 +520,7 @@ def _write_curves(path: str, *results) -> None:
     df.insert(2, "protocol", results[0].protocol)
     from ._atomic import atomic_write
 
-    atomic_write(Path(path), lambda tmp: df.to_parquet(tmp, index=False))
+    atomic_write(Path(path), lambda tmp: df.to_parquet(tmp, index=False), replace=force)
 
 
 def cmd_reproduce(args) -> int:
@@ -552,7 +553,10 @@ def cmd_report(args) -> int:
     def progress(done, total, what):
         if not args.no_progress:
             print(f"report: {done}/{total} {what}", file=sys.stderr, flush=True)
-    path = write_report(args.dir, progress=progress)
+    try:
+        path = write_report(args.dir, progress=progress, force=args.force)
+    except FileExistsError as exc:
+        raise UsageError(str(exc)) from None
     print(f"wrote {path} and its figures in {Path(args.dir) / 'figures'}/")
     return 0
 
@@ -723,6 +727,7 @@ def _add_report(sub) -> None:
                        description="Draw every figure and table from the stored results only (nothing is "
                                    "rerun) and write DIR/REPORT.md.")
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
+    p.add_argument("--force", action="store_true", help="replace an existing REPORT.md and figures/")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
     p.set_defaults(func=cmd_report)
 

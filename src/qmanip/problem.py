@@ -554,15 +554,16 @@ class Problem:
             "name": np.array(self.name),
         }
 
-    def save(self, path: str | os.PathLike) -> Path:
-        """Write to ``path`` (``.npz``, no pickles) atomically: a reader never sees half a file."""
+    def save(self, path: str | os.PathLike, replace: bool = True) -> Path:
+        """Write to ``path`` (``.npz``, no pickles) atomically: a reader never sees half a file.
+        ``replace=False`` refuses (:class:`FileExistsError`) a ``path`` that exists by then."""
         arrays = self.to_arrays()
 
         def write(tmp):
             with open(tmp, "wb") as fh:
                 np.savez(fh, **arrays)
 
-        return atomic_write(path, write)
+        return atomic_write(path, write, replace=replace)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "Problem":

@@ -8,6 +8,8 @@ quick (smoke) store is reported as such: numbers, not findings.
 
 from __future__ import annotations
 
+import os
+
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -322,39 +324,65 @@ def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> s
             "curve loses to the better plateau of it and QL's; its ratio to QL's is the authors' summary.\n")
 
 
-def write_report(root: str | Path, progress=None) -> Path:
+def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
     """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``.
-    ``progress(done, total, what)``, if given, is called after each section."""
+    ``progress(done, total, what)``, if given, is called after each section.
+
+    An existing report is replaced only with ``force`` (else :class:`FileExistsError`). The new
+    figures are drawn in a folder of their own and swapped in with the report only once all of it
+    is written, and REPORT.md is written atomically: an error or a full disk midway leaves the old
+    report and figures as they were."""
+    import shutil
+    import tempfile
+
+    from .._atomic import atomic_write
+
     store = Store(root)
     man = store.manifest()
     if not man:
         raise StoreError(f"{Path(root) / 'manifest.json'}: missing; run 'qmanip reproduce --out {root}' first")
+    out = Path(root) / "REPORT.md"
+    figs = Path(root) / "figures"
+    if not force and (out.exists() or any(figs.glob("*.png"))):
+        raise FileExistsError(f"{out if out.exists() else figs}: a report is there; pass --force to replace it")
     cfg = man.get("config", {})
     seeds, quick = int(cfg.get("seeds", 30)), bool(cfg.get("quick", False))
     specs, fids = _stored_runs(man, seeds, quick)
-    figs = Path(root) / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
-    for old in figs.glob("*.png"):
-        old.unlink()
-    keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
-    tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime")}
-    plain = [s for s in specs if s != "departures"]
-    jobs = [(n, f) for f in fids for n in plain]
-    md = [_header(man, cfg, seeds, quick, fids)]
-    for i, (name, fid) in enumerate(jobs):
-        md.append(_section(name, fid, tables, figs, seeds, quick))
+    new = Path(tempfile.mkdtemp(dir=root, prefix=".figures-"))
+    try:
+        keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
+        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime")}
+        plain = [s for s in specs if s != "departures"]
+        jobs = [(n, f) for f in fids for n in plain]
+        md = [_header(man, cfg, seeds, quick, fids)]
+        for i, (name, fid) in enumerate(jobs):
+            md.append(_section(name, fid, tables, new, seeds, quick))
+            if progress:
+                progress(i + 1, len(jobs) + 1, f"{name} ({fid})")
+        if not tables["learn"].empty:
+            t = summary_table(tables["learn"])
+            md.append(_side_by_side(tables["learn"], t, quick))
+            if "departures" in specs:
+                md.append(_departures_section(t))
         if progress:
-            progress(i + 1, len(jobs) + 1, f"{name} ({fid})")
-    if not tables["learn"].empty:
-        t = summary_table(tables["learn"])
-        md.append(_side_by_side(tables["learn"], t, quick))
-        if "departures" in specs:
-            md.append(_departures_section(t))
-    if progress:
-        progress(len(jobs) + 1, len(jobs) + 1, "comparison tables")
-    out = Path(root) / "REPORT.md"
-    out.write_text("\n".join(x for x in md if x))
+            progress(len(jobs) + 1, len(jobs) + 1, "comparison tables")
+        text = "\n".join(x for x in md if x)
+        os.chmod(new, 0o777 & ~_umask())
+        old = Path(tempfile.mkdtemp(dir=root, prefix=".figures-old-"))
+        if figs.exists():
+            os.replace(figs, old / "figures")
+        os.replace(new, figs)
+        atomic_write(out, lambda tmp: Path(tmp).write_text(text))
+        shutil.rmtree(old, ignore_errors=True)
+    finally:
+        shutil.rmtree(new, ignore_errors=True)
     return out
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
 
 
 _GROUP = ["kind", "domain", "sbf", "method", "options", "seed", "quick", "fidelity"]

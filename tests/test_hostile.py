@@ -144,8 +144,10 @@ def _peak_load(path):
     import subprocess
     import sys
 
-    code = ("import resource, sys\nfrom qmanip.cli import main\nrc = main(['bounds', sys.argv[1]])\n"
-            "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)\nsys.exit(rc)")
+    # VmHWM is this process's own peak; ru_maxrss would carry the forking parent's across exec
+    code = ("import sys\nfrom qmanip.cli import main\nrc = main(['bounds', sys.argv[1]])\n"
+            "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+            "print(int(hwm.split()[1]) / 1024)\nsys.exit(rc)")
     out = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, timeout=120)
     return float(out.stdout.strip().splitlines()[-1]), out.stderr.strip(), out.returncode
 

@@ -272,3 +272,64 @@ def test_out_is_created_exclusively_unless_forced(tmp_path, capsys, monkeypatch)
     assert out.read_bytes() == b"theirs" and [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
     assert main(["bounds", str(f), "--method", "mqm", "--stop", "tolerance", "--out", str(out), "--force"]) == 0
     assert out.read_bytes()[:2] == b"PK"
+
+
+# ---- processes ------------------------------------------------------------------------------------
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) processes whose parent is ``pid``, from /proc."""
+    import os
+
+    out = []
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                stat = open(f"/proc/{d}/stat").read()
+            except OSError:
+                continue
+            state, ppid = stat.rsplit(")", 1)[1].split()[:2]
+            if int(ppid) == pid and state != "Z":
+                out.append(int(d))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.slow
+def test_a_killed_driver_leaves_no_worker_behind(tmp_path):
+    """SIGKILL the driver of ``reproduce`` while its loky workers run: they (and loky's resource
+    tracker) are gone within a few seconds, not after loky's idle timeout."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    drv = subprocess.Popen([sys.executable, "-c", "from qmanip.cli import main; main()", "reproduce", "gridworlds", "--workers", "2",
+                            "--no-progress", "--out", str(tmp_path / "runs")],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.time() + 60
+        kids: list[int] = []
+        while time.time() < deadline and len(kids) < 2:
+            time.sleep(0.5)
+            kids = _children(drv.pid)
+        assert len(kids) >= 2, f"the workers never started ({kids})"
+        time.sleep(2.0)  # the workers are busy with units now
+        kids = _children(drv.pid)
+        os.kill(drv.pid, signal.SIGKILL)
+        drv.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and any(_alive(k) for k in kids):
+            time.sleep(0.2)
+        assert not [k for k in kids if _alive(k)], "workers outlived their driver"
+    finally:
+        for k in _children(drv.pid):
+            os.kill(k, signal.SIGKILL)
+        if drv.poll() is None:
+            drv.kill()

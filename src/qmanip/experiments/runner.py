@@ -23,10 +23,31 @@ __all__ = ["reproduce", "plan", "BACKENDS"]
 BACKENDS = ("loky", "ray", "serial")
 
 
+#: How often a worker checks that its driver is still alive (seconds).
+ORPHAN_POLL = 0.5
+
+
 def _init_worker():
     import numba
 
     numba.set_num_threads(1)  # one core per worker process
+    _exit_with_parent()
+
+
+def _exit_with_parent(poll: float = ORPHAN_POLL) -> None:
+    """Exit this worker as soon as the process that started it is gone (killed with SIGKILL, say):
+    it is then reparented, so ``os.getppid()`` changes. A daemon thread polls for that; a worker
+    in the middle of a unit exits too, since its result has nowhere to go (the store keeps every
+    unit the driver had written, and a rerun resumes there)."""
+    import threading
+
+    parent = os.getppid()
+
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(poll)
+        os._exit(1)
+    threading.Thread(target=watch, name="qmanip-orphan-watch", daemon=True).start()
 
 
 def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:

@@ -211,3 +211,9 @@ def test_a_discount_next_to_one_is_never_claimed(tmp_path, capsys):
     pr = qm.prune(p, b)
     assert not pr.zero_shot and pr.zero_shot_epsilon > pr.value_scale
     assert np.isfinite([b.ub, b.lb]).all() and np.isfinite(b.margin)
+
+
+def test_practice_mode_runs_on_the_cubic_target(capsys):
+    """The campaign's reproducer: it once failed with an internal message about Q*_|R_i|."""
+    assert main(["learn", "autogen-cubic", "--method", "mqm-practice", "--seeds", "1", "--steps", "2000"]) == 0
+    assert "mqm-practice on autogen-cubic" in capsys.readouterr().out

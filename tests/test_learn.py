@@ -180,3 +180,30 @@ def test_bad_arguments():
         qm.learn("dollar-euro", "ql", seeds=[0], lr=0.1)
     with pytest.raises(ValueError, match="alpha"):
         qm.learn("dollar-euro", "ql", seeds=[0], alpha=0)
+
+
+@pytest.mark.parametrize("combination", [qm.Power([1.0, 0.5], 3), qm.Monotone(lambda r: np.tanh(r[0]) + r[1], 2)])
+def test_practice_learns_the_absolute_tables_a_nonlinear_combination_needs(combination):
+    """Power and user-monotone targets once failed in practice mode ("needs Q*_|R_i|"): the same
+    transitions now train each Q*_|R_i|, which with enough steps matches the exact table, and the
+    bounds then equal the exact nonlinear M-Q-M's."""
+    import warnings
+
+    p = _covering(5, S=6, A=3, K=1, det=True).replace(combination=combination)
+    est = estimate(p, 100_000, seed=0, eps_min=1.0)
+    exact = qm.source_variants(p, absolute=True)
+    live = ~p.terminal
+    assert np.abs(est.variants.q_abs - exact.q_abs)[:, live].max() < 1e-3
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", qm.ApproximateBoundsWarning)
+        b, pr = practice_bounds(p, est, delta=0.0)
+        ref = qm.mqm_bounds(p, stop="tolerance")
+    assert b.method == "mqm-practice" and not b.sound and not pr.zero_shot
+    assert np.abs(b.ub - ref.ub)[live].max() < 1e-2 and np.abs(b.lb - ref.lb)[live].max() < 1e-2
+    assert linear_sources_untouched(p)
+
+
+def linear_sources_untouched(p):
+    """A linear problem's estimate carries no absolute tables (nothing learned it does not need)."""
+    lin = p.replace(combination=None)
+    return estimate(lin, 100, seed=0).variants.q_abs is None

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from .combine import Linear
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, range_start, reward_range, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform
 from .problem import Problem
@@ -28,14 +29,17 @@ __all__ = ["Estimate", "estimate", "practice_bounds"]
 
 
 @njit(cache=True)
-def _learn_source(model, init_cum, settings, rng):
+def _learn_source(model, init_cum, settings, rng, absolute):
     """One source learned by interaction (module docstring): ``model = (next_state, cum, reward,
-    terminal)``, ``settings = (gamma, power, eps_decay, eps_min, steps, horizon)``."""
+    terminal)``, ``settings = (gamma, power, eps_decay, eps_min, steps, horizon)``. With
+    ``absolute``, the same stream also trains ``Q*_|R|`` (off-policy Q-learning on ``|R|``), which
+    the nonlinear initialisation needs; otherwise that table stays 0."""
     next_state, cum, reward, terminal = model
     gamma, power, eps_decay, eps_min, steps, horizon = settings
     S, A, K = next_state.shape
     qmax = np.zeros((S, A))
     qneg = np.zeros((S, A))
+    qabs = np.zeros((S, A))
     seen = np.zeros((S, A, K), dtype=np.int64)
     stream = rng.copy()
     eps = 1.0
@@ -61,19 +65,25 @@ def _learn_source(model, init_cum, settings, rng):
         alpha = 1.0 / n ** power  # per-pair step size 1/n^power (Robbins-Monro for 0.5 < power <= 1)
         vmax = 0.0
         vneg = 0.0
+        vabs = 0.0
         if not terminal[s2]:
             vmax = qmax[s2].max()
             vneg = qneg[s2].max()
+            if absolute:
+                vabs = qabs[s2].max()
         qmax[s, a] += alpha * (r + gamma * vmax - qmax[s, a])
         qneg[s, a] += alpha * (-r + gamma * vneg - qneg[s, a])
+        if absolute:
+            qabs[s, a] += alpha * (abs(r) + gamma * vabs - qabs[s, a])
         s, t_ep, eps, ended = after_step(s2, terminal[s2], t_ep, (horizon, eps_min, eps_decay), eps, init_cum, stream)
         ep += ended
-    return qmax, -qneg, seen
+    return qmax, -qneg, qabs, seen
 
 
 @dataclass(frozen=True, eq=False)
 class Estimate:
-    """What the sources learned: ``variants`` (estimated Q*_i, Q^mu_i, zero stated error),
+    """What the sources learned: ``variants`` (estimated Q*_i, Q^mu_i, and Q*_|R_i| when the
+    combination is nonlinear; zero stated error),
     ``counts`` int ``(n, S, A, K)`` of each source's transitions per slot, ``observed`` their
     ``> 0``, ``lite_model`` bool ``(S, A, K)`` (seen by some source), ``rewards``
     ``(n, S, A, K)`` on those slots (0 elsewhere), ``steps`` environment steps of all sources."""
@@ -90,27 +100,33 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
              eps_min: float = 0.05, horizon: int | None = None) -> Estimate:
     """Learn every source for ``steps`` environment steps (see module docstring).
 
-    Q-learning uses the per-pair step size ``1 / n(s, a)^power``.
+    Q-learning uses the per-pair step size ``1 / n(s, a)^power``. For a nonlinear combination the
+    same transitions also train each ``Q*_|R_i|`` (the paper's nonlinear initialisation,
+    ``UB0 = f(Q*_|R_1|, ...)``, which is approximate even with exact tables).
     """
     if steps < 1:
         raise ValueError(f"steps: expected an integer >= 1, got {steps!r}")
     horizon = problem.max_steps if horizon is None else horizon
     cum = cumulative(problem.prob)
     init_cum = cumulative(problem.initial[None])[0]
-    stars, mus, seen = [], [], []
+    comb = problem.combination
+    absolute = not isinstance(getattr(comb, "base", comb), Linear)
+    stars, mus, abss, seen = [], [], [], []
     for i in range(problem.n_sources):
         model = (problem.next_state, cum, problem.source_rewards[i], problem.terminal)
         settings = (float(problem.gamma), float(power), float(eps_decay), float(eps_min), int(steps), int(horizon))
-        qs, qm_, obs = _learn_source(model, init_cum, settings, rng_states([seed], stream=100 + i)[0])
+        qs, qm_, qa, obs = _learn_source(model, init_cum, settings, rng_states([seed], stream=100 + i)[0], absolute)
         stars.append(qs)
         mus.append(qm_)
+        abss.append(qa)
         seen.append(obs)
     counts = np.stack(seen)
     observed = counts > 0
     lite = observed.any(axis=0)
     rewards = np.where(lite, problem.source_rewards, 0.0)  # the reward functions, read where observed
     n = problem.n_sources
-    var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n))
+    var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n),
+                   q_abs=np.stack(abss) if absolute else None)
     return Estimate(variants=var, counts=counts, observed=observed, lite_model=lite, rewards=rewards,
                     steps=int(steps) * n)
 

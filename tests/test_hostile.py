@@ -155,6 +155,8 @@ def _peak_load(path):
 @pytest.mark.parametrize("big, says", [
     # next_state claims 400 MB while prob keeps the small problem's shape: refused on the headers
     ({"next_state": ((25_000_000, 1, 1), "<i8", b"")}, "prob: shape (4, 1, 1) differs"),
+    # a combination of 200,000 characters (a JSON nest 100,000 deep would be one): refused on its header
+    ({"combination": ((), "<U200000", b"")}, "combination: a string of 200,000 characters; at most 65,536"),
     # every shape agrees, and the zero start distribution is refused while it is streamed
     pytest.param({"next_state": ((25_000_000, 1, 1), "<i8", b""), "prob": ((25_000_000, 1, 1), "<f8", b""),
       "source_rewards": ((1, 25_000_000, 1, 1), "<f8", b""), "terminal": ((25_000_000,), "|b1", b""),

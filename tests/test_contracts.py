@@ -144,3 +144,23 @@ def test_progress_names_each_stage_and_passes_its_numbers():
     assert "source 1/2: Q* of |R|" in stages and "source 2/2: Q* of |R|" in stages
     for stage, n, c in seen:
         assert isinstance(n, int) and n >= 1 and np.isfinite(c) and c >= 0
+
+
+def test_the_package_namespace_is_its_public_names_and_subpackages():
+    import qmanip
+
+    assert set(dir(qmanip)) == set(qmanip.__all__) | set(qmanip._MODULES)
+    for leak in ("sys", "importlib", "annotations"):
+        assert not hasattr(qmanip, leak)
+
+
+def test_help_and_signature_of_learn_show_the_function():
+    import inspect
+    import pydoc
+
+    import qmanip
+    from qmanip.learn.train import learn
+
+    assert inspect.signature(qmanip.learn) == inspect.signature(learn)
+    text = pydoc.render_doc(qmanip.learn, renderer=pydoc.plaintext)
+    assert text.index("Run ``method`` on every seed") < 1200

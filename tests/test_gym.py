@@ -134,12 +134,15 @@ def test_action_pruning_masks_and_strict_mode():
             s, info = env.reset()
     keep = pr.keep.copy()
     keep[4, 0] = False  # prune 'up' at the start
-    strict = ActionPruning(ProblemEnv(p), keep, strict=True)
+    strict = ActionPruning(ProblemEnv(p), keep)   # strict by default
     s, _ = strict.reset(seed=0)
     assert s == 4
     with pytest.raises(PrunedActionError, match="action 0 is pruned at state 4"):
         strict.step(0)
     strict.step(1)
+    lax = ActionPruning(ProblemEnv(p), keep, strict=False)
+    lax.reset(seed=0)
+    lax.step(0)                                   # runs, as asked
     with pytest.raises(ValueError, match="keep"):
         ActionPruning(ProblemEnv(p), pr.keep[:3])
 

@@ -36,3 +36,12 @@ def test_delta_prunes_less_and_statistics():
     assert tight.zero_shot
     with pytest.raises(ValueError, match="delta"):
         qm.action_mask(b.ub, b.lb, -1)
+
+
+def test_pruning_marks_the_states_it_decided():
+    p = qm.domains.make("dollar-euro", sbf=2, seed=0)
+    pr = qm.prune(p, qm.mqm_bounds(p))
+    one = pr.keep.sum(axis=1) == 1
+    np.testing.assert_array_equal(pr.decided, one | p.terminal)
+    assert (~pr.decided).any() and pr.decided.any()
+    assert pr.keep[np.arange(p.S), pr.policy].all()   # the policy takes a kept action everywhere

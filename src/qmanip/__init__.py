@@ -12,10 +12,8 @@ The paper's domains are Gymnasium environments: ``gymnasium.make("qmanip.envs:qm
 imports :mod:`qmanip.envs`, which registers them (``import qmanip`` does too once Gymnasium is loaded).
 """
 
-from __future__ import annotations
-
-import importlib
-import sys
+import importlib as _importlib
+import sys as _sys
 
 from ._version import __version__
 
@@ -40,10 +38,10 @@ __all__ = sorted(set(_WHERE) | {"learn", "domains", "__version__"})
 
 def __getattr__(name: str):
     if name in _WHERE:
-        module = importlib.import_module(f".{_WHERE[name]}", __name__)
+        module = _importlib.import_module(f".{_WHERE[name]}", __name__)
         value = module.METHODS if name == "LEARN_METHODS" else getattr(module, name)
     elif name in _MODULES:
-        value = importlib.import_module(f".{name}", __name__)
+        value = _importlib.import_module(f".{name}", __name__)
     else:
         raise AttributeError(f"module 'qmanip' has no attribute {name!r}")
     globals()[name] = value
@@ -51,10 +49,11 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted(set(globals()) | set(__all__) | set(_MODULES))
+    """The public names and the subpackages: nothing of the package's own workings."""
+    return sorted(set(__all__) | set(_MODULES))
 
 
-if "gymnasium" in sys.modules:  # gymnasium.make("qmanip:...") imports us: register the ids
+if "gymnasium" in _sys.modules:  # gymnasium.make("qmanip:...") imports us: register the ids
     from .envs import register_envs as _register_envs
 
     _register_envs()

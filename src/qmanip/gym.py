@@ -291,11 +291,14 @@ class ActionPruning(gymnasium.Wrapper):
 
     ``action_masks()`` returns the bool mask of the current state (what sb3-contrib's
     MaskablePPO reads); ``info["action_mask"]`` carries it as int8 on reset and step, so
-    ``env.action_space.sample(mask=info["action_mask"])`` samples kept actions only. With
-    ``strict=True`` a pruned action raises :class:`PrunedActionError`.
+    ``env.action_space.sample(mask=info["action_mask"])`` samples kept actions only.
+
+    Strict by default: a pruned action raises :class:`PrunedActionError`, so an agent that ignores
+    the mask fails loudly instead of learning on actions the bounds ruled out. ``strict=False``
+    runs a pruned action like any other (for an agent that explores outside the mask on purpose).
     """
 
-    def __init__(self, env: gymnasium.Env, keep: np.ndarray, strict: bool = False):
+    def __init__(self, env: gymnasium.Env, keep: np.ndarray, strict: bool = True):
         super().__init__(env)
         keep = np.asarray(keep, dtype=bool)
         obs, act = env.observation_space, env.action_space

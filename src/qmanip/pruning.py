@@ -106,7 +106,10 @@ class Pruning:
 
     ``keep``: bool ``(S, A)`` (all actions kept at terminal states); ``kept`` and
     ``total``: kept and all actions over non-terminal states; ``pruned_fraction``:
-    ``1 - kept / total``; ``policy``: greedy policy of ``lb`` over kept actions, int64 ``(S,)``;
+    ``1 - kept / total``; ``policy``: greedy policy of ``lb`` over kept actions, int64 ``(S,)``
+    (the lowest index among equal lower bounds); ``decided``: bool ``(S,)``, True where pruning
+    alone chose the action (one kept) and at terminal states. Where ``decided`` is False the bounds
+    have not chosen, and ``policy`` there is only the lower bounds' best guess, not a decision;
     ``bounds_meet``: the bounds meet (within ``zero_shot_tol``) at every state the policy
     reaches from the start; ``zero_shot_epsilon``: the largest gap there over ``1 - gamma``, the
     policy's proven distance from optimal *if* the bounds are sound (``inf`` when nothing is
@@ -128,6 +131,7 @@ class Pruning:
     bounds_meet: bool = False
     zero_shot_epsilon: float = np.inf
     value_scale: float = np.inf
+    decided: np.ndarray | None = None
 
 
 def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
@@ -168,4 +172,5 @@ def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.n
     small = eps <= ZERO_SHOT_RELATIVE * scale or scale == 0.0
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,
                    zero_shot=bool(meet and bounds.sound and small), zero_shot_tol=tol, policy=policy,
-                   delta=float(delta), bounds_meet=meet, zero_shot_epsilon=eps, value_scale=scale)
+                   delta=float(delta), bounds_meet=meet, zero_shot_epsilon=eps, value_scale=scale,
+                   decided=(keep.sum(axis=1) == 1) | problem.terminal)

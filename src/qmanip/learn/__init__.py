@@ -28,3 +28,8 @@ class _Callable(_types.ModuleType):
 
 
 _sys.modules[__name__].__class__ = _Callable
+#: ``inspect.signature(qmanip.learn)`` follows this to :func:`learn`'s own signature
+__wrapped__ = learn
+# help(qmanip.learn) opens with the function it calls, then says what else the package holds
+__doc__ = (f"qmanip.learn{__import__('inspect').signature(learn)}\n\n{learn.__doc__}\n\n"
+           f"The package (callable as the function above):\n\n{__doc__}")

@@ -215,3 +215,39 @@ def test_report_follows_the_force_rule_and_a_failure_midway_keeps_the_old_report
         assert (root / "REPORT.md").read_text() == before
     finally:
         del SPECS["tinyforce"]
+
+
+def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
+    """One definition of every summary: the median steps to threshold (censored seeds not reached)
+    with its interval, and the area ratio with its paired interval, from qm.learn, from
+    `qmanip learn --json` and from the stored units the report reads."""
+    import json
+
+    import qmanip as qm
+    from qmanip.cli import main
+    from qmanip.experiments.analysis import area_ratio_ci, settings
+    from qmanip.experiments.tasks import budget
+
+    spec = Spec("tinyagree", "Agree", grid=(("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
+    SPECS["tinyagree"] = spec
+    try:
+        root = tmp_path / "s"
+        reproduce(["tinyagree"], seeds=6, quick=True, workers=1, out=root, progress=False)
+        df = Store(root).read("learn")
+        t = settings(df).set_index("method")
+        steps = budget("dollar-euro", True)["steps"]
+        api = qm.learn("dollar-euro", "mqm", seeds=6, sbf=2, steps=steps).summary()
+        assert main(["learn", "dollar-euro", "--sbf", "2", "--method", "mqm", "--seeds", "6", "--steps", str(steps),
+                     "--json"]) == 0
+        cli = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+        row = t.loc["mqm"]
+        med = None if not np.isfinite(row.median_steps) else float(row.median_steps)
+        assert api["steps_to_threshold"] == cli["steps_to_threshold"] == med
+        ci = [None if not np.isfinite(x) else float(x) for x in (row.steps_lo, row.steps_hi)]
+        assert api["steps_to_threshold_ci"] == cli["steps_to_threshold_ci"] == ci
+        assert api["censored"] == cli["censored"] == row.censored
+        assert cli["area_ratio"] == pytest.approx(row.area_ratio, rel=1e-12)
+        lo, hi = area_ratio_ci(df, "paper", "dollar-euro", 2, "", "mqm")
+        assert cli["area_ratio_ci"] == pytest.approx([lo, hi], rel=1e-12)
+    finally:
+        del SPECS["tinyagree"]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..stats import median_ci
 from .metrics import deficit_ratio, deficit_ratio_ci
 from .train import LearnResult
 
@@ -21,8 +20,8 @@ def compare(res: LearnResult, base: LearnResult) -> dict:
     the same seeds.
     """
     fin = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
-    med, lo, hi = median_ci(res.steps_to_threshold, res.censored)
-    bmed, blo, bhi = median_ci(base.steps_to_threshold, base.censored)
+    med, lo, hi = res.steps_summary()
+    bmed, blo, bhi = base.steps_summary()
     floor = float(np.concatenate([res.v_rand, base.v_rand]).mean())
     every = int(res.hyper.eval_every)
     d, db, ratio = deficit_ratio(res.returns, base.returns, floor, every)

@@ -41,7 +41,9 @@ class LearnResult:
     """Learning curves and metrics of one method over seeds.
 
     ``returns`` ``(B, E)`` at ``eval_steps`` ``(E,)``; ``score`` normalised by ``v_opt`` and
-    ``v_rand`` ``(B,)``; ``steps_to_threshold`` and ``censored`` ``(B,)``; ``q`` final tables.
+    ``v_rand`` ``(B,)``; ``steps_to_threshold`` and ``censored`` ``(B,)`` (a censored seed holds the
+    budget there: summarise with :meth:`steps_summary`, which counts it as not reached, not with a
+    plain mean or median); ``q`` final tables.
     """
 
     method: str
@@ -90,10 +92,24 @@ class LearnResult:
 
         return pd.DataFrame(self.curve_arrays())
 
+    def steps_summary(self) -> tuple[float, float, float]:
+        """``(median, low, high)`` of the steps to threshold over seeds, with a bootstrap 95%
+        interval: a censored seed is "not reached" (``inf``), never the budget
+        (:func:`qmanip.stats.median_ci`). The one definition the CLI, the report and
+        :meth:`summary` all use."""
+        from ..stats import median_ci
+
+        return median_ci(self.steps_to_threshold, self.censored)
+
     def summary(self) -> dict:
+        """The headline numbers (JSON-ready): ``steps_to_threshold`` is :meth:`steps_summary`'s median
+        (None when the median seed never reached the threshold) with its interval; ``censored`` counts
+        the seeds that never reached it; the other entries are means over seeds."""
+        med, lo, hi = self.steps_summary()
+        fin = lambda x: float(x) if np.isfinite(x) else None  # noqa: E731
         return {
             "method": self.method, "domain": self.domain, "sbf": self.sbf, "seeds": int(len(self.seeds)),
-            "steps_to_threshold": float(self.steps_to_threshold.mean()),
+            "steps_to_threshold": fin(med), "steps_to_threshold_ci": [fin(lo), fin(hi)],
             "censored": int(self.censored.sum()), "pruned_fraction": float(self.pruned_fraction.mean()),
             "zero_shot": float(self.zero_shot.mean()), "final_score": float(self.score[:, -1].mean()),
             "source_steps": int(self.source_steps.sum()), "seconds": self.seconds,

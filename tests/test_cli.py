@@ -217,3 +217,49 @@ def test_practice_mode_runs_on_the_cubic_target(capsys):
     """The campaign's reproducer: it once failed with an internal message about Q*_|R_i|."""
     assert main(["learn", "autogen-cubic", "--method", "mqm-practice", "--seeds", "1", "--steps", "2000"]) == 0
     assert "mqm-practice on autogen-cubic" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, says", [
+    (["learn", "dollar-euro", "--sbf", "2", "--steps", "10", "--eval-every", "100"],
+     "--eval-every: 100 is more than the 10 steps of --steps"),
+    (["bounds", "dollar-euro", "--sbf", "2", "--method", "imqm", "--width", "2"], "--width: 2 widens every probability"),
+    (["learn", "{sbf2}", "--sbf", "3"], "--sbf: {sbf2} has at most 2 successor(s) per pair already"),
+    (["bounds", "{sbf2}", "--seed", "0"], "--seed: only for a built-in domain"),
+    (["bounds", "{sbf2}", "--variant", "paper"], "--variant: only for a built-in domain"),
+    (["learn", "dollar-euro", "--sbf", "2", "--curves", "{curves}"], "--curves: {curves} exists"),
+])
+def test_the_missing_checks_name_the_flag_the_user_typed(tmp_path, capsys, argv, says):
+    sbf2 = tmp_path / "de2.npz"
+    assert main(["make", "dollar-euro", "--sbf", "2", "--out", str(sbf2)]) == 0
+    curves = tmp_path / "c.parquet"
+    curves.write_bytes(b"")
+    capsys.readouterr()
+    fill = {"sbf2": str(sbf2), "curves": str(curves)}
+    assert main([a.format(**fill) for a in argv]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and says.format(**fill) in err[0], err
+
+
+def test_make_names_its_file_after_what_it_holds(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    for argv, name in ((["make", "grid", "--side", "10"], "grid-seed0.npz"),
+                       (["make", "dollar-euro"], "dollar-euro-base-seed0.npz"),
+                       (["make", "dollar-euro", "--sbf", "2", "--seed", "3"], "dollar-euro-sbf2-seed3.npz")):
+        assert main(argv) == 0 and (tmp_path / name).is_file()
+
+
+@pytest.mark.slow
+def test_a_wheel_built_from_a_checkout_records_its_commit(tmp_path):
+    """A non-editable install (a wheel, or pip install .) carries qmanip/_commit.txt."""
+    import zipfile
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode != 0:
+        pytest.skip("not a git checkout")
+    subprocess.run([sys.executable, "-m", "pip", "wheel", str(root), "--no-deps", "--no-build-isolation", "-q",
+                    "-w", str(tmp_path)], check=True, capture_output=True, timeout=300)
+    wheel = next(tmp_path.glob("qmanip-*.whl"))
+    with zipfile.ZipFile(wheel) as z:
+        assert z.read("qmanip/_commit.txt").decode().strip().split("-")[0] == head.stdout.strip()

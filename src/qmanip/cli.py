@@ -194,7 +194,7 @@ def _is_domain(target: str) -> bool:
 
 def _domain_flags(args) -> list[str]:
     """The domain options given on the command line (they need a built-in domain, not a file)."""
-    given = [("--sbf", args.sbf is not None), ("--seed", args.seed != 0), ("--variant", args.variant != "paper"),
+    given = [("--sbf", args.sbf is not None), ("--seed", args.seed is not None), ("--variant", args.variant is not None),
              ("--published", args.published is not None)]
     return [flag for flag, on in given if on]
 
@@ -211,8 +211,8 @@ def _task(args):
                 raise UsageError(f"--sbf: the authors' runs are stored per SBF "
                                  f"({', '.join(map(str, domains.authors.DOMAINS.get(args.problem, ('?',))[1]))}); "
                                  f"give one")
-            return domains.published(args.published, args.problem, args.seed, args.sbf)
-        return domains.task(args.problem, sbf=args.sbf, seed=args.seed, variant=args.variant)
+            return domains.published(args.published, args.problem, args.seed or 0, args.sbf)
+        return domains.task(args.problem, sbf=args.sbf, seed=args.seed or 0, variant=args.variant or "paper")
     flags = _domain_flags(args)
     if flags:
         raise UsageError(f"{flags[0]}: only for a built-in domain ('qmanip domains'); {args.problem} is used as it is")
@@ -304,6 +304,10 @@ def cmd_bounds(args) -> int:
     interval = args.method in ("iqm", "imqm")
     if args.width is not None and not interval:
         raise UsageError("--width: only for the interval methods iqm and imqm")
+    if args.width is not None and args.width >= 1.0:
+        raise UsageError(f"--width: {args.width:g} widens every probability to [0, 1], which leaves only the "
+                         f"support (the lite model): that is --method {'qm' if args.method == 'iqm' else 'mqm'}; "
+                         f"give a width below 1")
     width = 0.05 if args.width is None else args.width
 
     def intervals_of(p):  # the interval model the method needs (none for qm, mqm)
@@ -429,7 +433,8 @@ def cmd_make(args) -> int:
         kw["spacing"] = grid["spacing"]
     if args.gamma is not None:
         kw["gamma"] = args.gamma
-    out = _check_out(args.out or f"{args.domain}-sbf{args.sbf or 'base'}-seed{args.seed}.npz", args.force, ".npz")
+    sbf = f"-sbf{args.sbf}" if args.sbf is not None else "-base" if args.domain in domains.PAPER_SBF else ""
+    out = _check_out(args.out or f"{args.domain}{sbf}-seed{args.seed}.npz", args.force, ".npz")
     t = domains.task(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, variant=args.variant, **kw)
     t.problem.save(out, replace=args.force)
     print(f"wrote {t.problem!r} to {out}")
@@ -445,6 +450,13 @@ def _fidelity_args(args):
     from .learn.fidelity import fidelity
 
     return fidelity(label)
+
+
+def _default_steps(target):
+    """The step budget ``learn`` uses for ``target`` without --steps (a domain's, or the default)."""
+    from .learn import hyperparameters
+
+    return hyperparameters(target if isinstance(target, str) else target.name).steps
 
 
 def cmd_learn(args) -> int:
@@ -471,8 +483,21 @@ def cmd_learn(args) -> int:
             raise UsageError(f"--departure {fixed[0]}: the published MDPs are the authors' own; only the protocol's "
                              f"departures apply to them")
     if args.curves:
-        _check_out(args.curves, args.force, ".parquet")
+        _check_out(args.curves, args.force, ".parquet", flag="--curves")
+    if not isinstance(target, str) and args.sbf is not None:
+        most = int((target.prob > 0).sum(axis=2).max())
+        if args.sbf >= most:
+            raise UsageError(f"--sbf: {args.target} has at most {most} successor(s) per pair already, so SBF "
+                             f"{args.sbf} would keep them all; --sbf draws 1..SBF successors from a base model")
+        print(f"qmanip: note: --sbf {args.sbf} keeps 1..{args.sbf} of the up to {most} successors of each pair of "
+              f"{args.target}, drawn per seed", file=sys.stderr)
     hyper = {k: v for k, v in (("steps", args.steps), ("eval_every", args.eval_every)) if v is not None}
+    if args.eval_every is not None:
+        steps = args.steps if args.steps is not None else _default_steps(target)
+        if steps is not None and args.eval_every > steps:
+            raise UsageError(f"--eval-every: {args.eval_every} is more than the {steps} steps of "
+                             f"{'--steps' if args.steps is not None else 'the default budget'}; no evaluation "
+                             f"would run after the start")
     seeds = range(args.seed, args.seed + args.seeds)
     kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, published=args.published, **hyper)
     res = learn(target, args.method, seeds, delta=args.delta, **kw)
@@ -571,8 +596,9 @@ def _domain_args(p, seed_help: str) -> None:
     """How a built-in domain is built: --sbf, --seed, --variant, --published."""
     p.add_argument("--sbf", type=_int_at_least(1), help="a built-in domain's stochastic branching factor "
                                                         "(default: its base dynamics)")
-    p.add_argument("--seed", type=_int_at_least(0), default=0, help=seed_help)
-    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+    # None, not the defaults: an explicit --seed 0 or --variant paper on a file is still refused
+    p.add_argument("--seed", type=_int_at_least(0), default=None, help=seed_help)
+    p.add_argument("--variant", choices=("paper", "reference"), default=None,
                    help="a built-in domain as the paper's text gives it (default) or as the authors' code builds it")
     p.add_argument("--published", metavar="ROOT",
                    help="read the authors' stored MDP of run --seed (0..29) from ROOT, a clone of "
@@ -584,7 +610,7 @@ def _problem_args(p, out_help: str) -> None:
     options, --out, --tol, --json, --no-progress."""
     p.add_argument("problem", metavar="PROBLEM", help="a Problem file (.npz, from Problem.save or 'qmanip make') or a "
                                                       "built-in domain ('qmanip domains')")
-    _domain_args(p, "a built-in domain's seed, or with --published the authors' run folder (default %(default)s)")
+    _domain_args(p, "a built-in domain's seed, or with --published the authors' run folder (default 0)")
     p.add_argument("--out", metavar="FILE.npz", help=out_help)
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL,
@@ -803,6 +829,11 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"qmanip: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # `qmanip ... | head`: the reader left; stop quietly, as a filter does
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except OSError as exc:
         print(f"qmanip: error: {_os_error(exc)}", file=sys.stderr)
         return EXIT_USAGE

@@ -29,11 +29,13 @@ LIVING = -0.0001
 PAYS = np.array([(1.0, 0.0), (0.0, 1.0), (0.6, 0.6)])
 
 
-def build(n: int = 100, spacing: int = 16, intended: float = 0.8, gamma: float = 0.95,
+def build(n: int = 100, spacing: int | None = None, intended: float = 0.8, gamma: float = 0.95,
           max_steps: int | None = None) -> Problem:
-    """The ``n x n`` gridworld (module docstring)."""
+    """The ``n x n`` gridworld (module docstring); ``spacing`` defaults to 16, or ``n`` when smaller."""
     if not (isinstance(n, (int, np.integer)) and n >= 2):
         raise ValueError(f"n: expected an integer >= 2, got {n!r}")
+    if spacing is None:  # 16, or the whole side of a smaller grid
+        spacing = min(16, n) if isinstance(n, (int, np.integer)) else 16
     if not (isinstance(spacing, (int, np.integer)) and 2 <= spacing <= n):
         raise ValueError(f"spacing: expected an integer in 2..n={n}, got {spacing!r}")
     if not 0.0 <= intended <= 1.0:

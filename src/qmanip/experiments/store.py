@@ -57,16 +57,25 @@ def versions() -> dict:
 
 
 def git_commit() -> str | None:
-    """The commit of the qmanip checkout in use (None when installed from a wheel)."""
-    here = Path(__file__).resolve().parent
+    """The commit of the qmanip code in use: asked of git when the package is a tracked part of a
+    checkout (an editable install), else read from ``_commit.txt``, which a build from a checkout
+    writes into an installed copy; None for neither (``-dirty`` marks uncommitted changes)."""
+    here = Path(__file__).resolve().parent.parent
     try:
-        r = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        if r.returncode != 0:
-            return None
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
-        return r.stdout.strip() + ("-dirty" if dirty else "")
+        tracked = subprocess.run(["git", "-C", str(here), "ls-files", "--error-unmatch", "__init__.py"],
+                                 capture_output=True, text=True, timeout=5)
+        if tracked.returncode == 0:
+            r = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True,
+                               timeout=5)
+            if r.returncode == 0:
+                dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+                                       capture_output=True, text=True, timeout=5).stdout.strip()
+                return r.stdout.strip() + ("-dirty" if dirty else "")
     except (OSError, subprocess.SubprocessError):
+        pass
+    try:
+        return (here / "_commit.txt").read_text().strip() or None
+    except OSError:
         return None
 
 

@@ -35,6 +35,9 @@ class Hyper:
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"{name}: invalid value {getattr(self, name)!r}")
+        if self.eval_every > self.steps:
+            raise ValueError(f"eval_every: {self.eval_every} is more than steps={self.steps}; no evaluation would "
+                             f"run after the start")
         return self
 
 

@@ -215,7 +215,8 @@ def test_a_discount_next_to_one_is_never_claimed(tmp_path, capsys):
 
 def test_practice_mode_runs_on_the_cubic_target(capsys):
     """The campaign's reproducer: it once failed with an internal message about Q*_|R_i|."""
-    assert main(["learn", "autogen-cubic", "--method", "mqm-practice", "--seeds", "1", "--steps", "2000"]) == 0
+    assert main(["learn", "autogen-cubic", "--method", "mqm-practice", "--sbf", "3", "--seeds", "1",
+                 "--steps", "2000"]) == 0
     assert "mqm-practice on autogen-cubic" in capsys.readouterr().out
 
 
@@ -263,3 +264,16 @@ def test_a_wheel_built_from_a_checkout_records_its_commit(tmp_path):
     wheel = next(tmp_path.glob("qmanip-*.whl"))
     with zipfile.ZipFile(wheel) as z:
         assert z.read("qmanip/_commit.txt").decode().strip().split("-")[0] == head.stdout.strip()
+
+
+def test_learn_on_a_domain_without_sbf_runs_the_papers_sbf_grid(capsys):
+    assert main(["learn", "dollar-euro", "--seeds", "3", "--steps", "1200", "--json"]) == 0
+    rows = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    assert [r["sbf"] for r in rows] == [1, 2, 3, 4] and all(r["method"] == "mqm" for r in rows)
+    assert rows[0]["pruned_fraction"] > rows[-1]["pruned_fraction"] > 0
+    assert main(["learn", "dollar-euro", "--seeds", "3", "--steps", "1200"]) == 0
+    out = capsys.readouterr().out
+    assert "at the paper's SBFs" in out and "--sbf base runs the base dynamics" in out
+    assert main(["learn", "dollar-euro", "--sbf", "base", "--seeds", "2", "--steps", "600", "--json"]) == 0
+    js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert js["sbf"] is None and js["pruned_fraction"] == 0.0

@@ -124,6 +124,13 @@ def _nonnegative(text: str) -> float:
     return x
 
 
+def _sbf_or_base(text: str):
+    """``--sbf``: an integer >= 1, or ``base`` for the base dynamics (``"base"``)."""
+    if text.strip().lower() == "base":
+        return "base"
+    return _int_at_least(1)(text)
+
+
 def _int_at_least(lo: int):
     def parse(text: str) -> int:
         try:
@@ -499,6 +506,15 @@ def cmd_learn(args) -> int:
                              f"{'--steps' if args.steps is not None else 'the default budget'}; no evaluation "
                              f"would run after the start")
     seeds = range(args.seed, args.seed + args.seeds)
+    if args.sbf is None and isinstance(target, str) and target in domains.PAPER_SBF:
+        if args.published is not None:
+            raise UsageError(f"--sbf: the authors' runs are stored per SBF "
+                             f"({', '.join(map(str, domains.authors.DOMAINS[target][1]))}); give one")
+        if args.curves:
+            raise UsageError("--curves: for one setting; give --sbf N (or --sbf base)")
+        return _learn_sbf_grid(args, target, seeds, variant, protocol, hyper)
+    if args.sbf == "base":
+        args.sbf = None
     kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, published=args.published, **hyper)
     res = learn(target, args.method, seeds, delta=args.delta, **kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
@@ -532,6 +548,47 @@ def cmd_learn(args) -> int:
     if res.note:
         print(f"  note: {res.note}")
     print(f"  {summary['seconds']:.2f} s")
+    return 0
+
+
+def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
+    """``qmanip learn DOMAIN`` without --sbf: the method against the baseline at each SBF of the
+    paper's evaluation (the base dynamics prune nothing there), as one table."""
+    from . import domains
+    from .learn import learn
+    from .learn.compare import compare
+    from .stats import fmt_range, fmt_steps
+
+    rows = []
+    for sbf in domains.PAPER_SBF[domain]:
+        kw = dict(sbf=sbf, variant=variant, protocol=protocol, **hyper)
+        res = learn(domain, args.method, seeds, delta=args.delta, **kw)
+        base = res if args.method == args.baseline else learn(domain, args.baseline, seeds, **kw)
+        rows.append(compare(res, base))
+        if args.json:
+            print(_json(rows[-1]), flush=True)
+    if args.json:
+        return 0
+    inf = lambda x: float("inf") if x is None else x  # noqa: E731
+    first = rows[0]
+    print(f"{args.method} against {args.baseline} on {domain} at the paper's SBFs ({len(seeds)} seeds each, "
+          f"{first['budget']:,} steps; variant {first['variant']}, protocol {first['protocol']})")
+    head = f"  {'SBF':>3}  {'pruned':>6}  {args.method + ' steps (95% CI)':<30}  {args.baseline + ' steps (95% CI)':<30}  " \
+           f"area ratio (95% CI)"
+    print(head)
+    for r in rows:
+        st, bs = r["steps_to_threshold_ci"], r["baseline_steps_to_threshold_ci"]
+        mine = f"{fmt_steps(inf(r['steps_to_threshold']))} ({fmt_range(inf(st[0]), inf(st[1]))})"
+        theirs = f"{fmt_steps(inf(r['baseline_steps_to_threshold']))} ({fmt_range(inf(bs[0]), inf(bs[1]))})"
+        lo, hi = r["area_ratio_ci"]
+        area = "n/a" if r["area_ratio"] is None else \
+            f"{r['area_ratio']:.2f}" + ("" if lo is None else f" ({lo:.2f} to {hi:.2f})")
+        print(f"  {r['sbf']:>3}  {100 * r['pruned_fraction']:>5.1f}%  {mine:<30}  {theirs:<30}  {area}")
+    print(f"  steps: median first step from which the score stays >= 0.99 (not reached: a seed that never does); "
+          f"area ratio < 1: {args.method} loses fewer steps than {args.baseline}")
+    print(f"  --sbf N shows one setting in detail; --sbf base runs the base dynamics (every successor kept), where "
+          f"the bounds prune nothing")
+    print(f"  {sum(r['seconds'] for r in rows):.1f} s")
     return 0
 
 
@@ -704,7 +761,9 @@ def _add_learn(sub) -> None:
     p.add_argument("target", metavar="DOMAIN", help="a built-in domain, or a PROBLEM.npz file")
     p.add_argument("--method", choices=LEARN, default="mqm", help="learner (default %(default)s)")
     p.add_argument("--baseline", choices=LEARN, default="ql", help="compare with (default %(default)s)")
-    p.add_argument("--sbf", type=_int_at_least(1), help="stochastic branching factor (default: base dynamics)")
+    p.add_argument("--sbf", type=_sbf_or_base,
+                   help="stochastic branching factor, or 'base' for the base dynamics (default for a built-in "
+                        "domain: each SBF of the paper's evaluation, one table row each; for a file: as it is)")
     p.add_argument("--seeds", type=_int_at_least(1), default=30, help="number of seeds (default %(default)s)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="first seed (default %(default)s)")
     p.add_argument("--steps", type=_int_at_least(1), help="training steps per seed (default: the domain's)")
@@ -718,7 +777,8 @@ def _add_learn(sub) -> None:
     p.add_argument("--curves", metavar="FILE.parquet",
                    help="write every evaluation of both methods (method, seed, step, return, score) as Parquet")
     p.add_argument("--force", action="store_true", help="replace an existing --curves file")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object instead of text (one line per SBF for the paper's SBF grid)")
     p.set_defaults(func=cmd_learn)
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from qmanip.cli import main
 from qmanip.experiments import SPECS, Spec, Store, reproduce, write_report
-from qmanip.experiments.specs import units_for
+from qmanip.experiments.specs import QUICK_SEEDS, units_for
 
 TINY = Spec("tiny", "A tiny spec", grid=(
     ("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),
@@ -160,7 +160,7 @@ def test_both_fidelities_report_side_by_side_and_quick_full_stores_stay_apart(tm
         assert set(df.fidelity) == {"paper", "reference"} and df.returns.map(len).nunique() == 1
         text = write_report(root).read_text()
         assert "## tinyboth (paper)" in text and "## tinyboth (reference)" in text
-        assert "The paper's text against the authors' code" in text and "Smoke run" in text
+        assert "The paper's text against the authors' code" in text and "Quick run" in text
         from qmanip.errors import StoreError
         with pytest.raises(StoreError, match="quick runs"):
             reproduce(["tinyboth"], seeds=2, quick=False, workers=1, out=root, progress=False)
@@ -251,3 +251,42 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
         assert cli["area_ratio_ci"] == pytest.approx([lo, hi], rel=1e-12)
     finally:
         del SPECS["tinyagree"]
+
+
+def _full_run_headline() -> dict:
+    """M-Q-M's area ratio to QL with its interval per (fidelity, domain, SBF), from the full run's
+    report in docs/ (the side-by-side table)."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "REPORT.md").read_text()
+    sec = text[text.index("## The paper's text against the authors' code"):]
+    sec = sec[:sec.index("\n## ", 5)]
+    out = {}
+    for line in sec.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) < 7 or not cells[1].isdigit():
+            continue
+        for fid, cell in (("paper", cells[3]), ("reference", cells[5])):
+            m = re.match(r"([\d.]+) \(([\d.]+) to ([\d.]+)\)", cell)
+            if m:
+                out[(fid, cells[0], int(cells[1]))] = tuple(float(x) for x in m.groups())
+    return out
+
+
+@pytest.mark.slow
+def test_the_quick_headline_points_the_way_the_full_run_does(tmp_path):
+    """Wherever the full run's interval of M-Q-M's area ratio to QL lies on one side of 1, the quick
+    run's ratio is on the same side (both fidelities, every setting of the paper's grid)."""
+    from qmanip.experiments.analysis import settings
+
+    full = _full_run_headline()
+    assert len(full) == 34
+    reproduce(["gridworlds", "autogen"], seeds=QUICK_SEEDS, quick=True, workers=2, out=tmp_path / "q",
+              progress=False, fidelities=("paper", "reference"))
+    t = settings(Store(tmp_path / "q").read("learn"))
+    wrong = []
+    for r in t[t.method == "mqm"].itertuples():
+        ratio, lo, hi = full[(r.fidelity, r.domain, r.sbf)]
+        if (hi < 1 or lo > 1) and (r.area_ratio < 1) != (hi < 1):
+            wrong.append((r.fidelity, r.domain, r.sbf, r.area_ratio, (lo, hi)))
+    assert not wrong, wrong

@@ -3,7 +3,7 @@
 Each spec gets a section per fidelity the store was run at (the paper's text, the authors'
 code); with both, a side-by-side table sets them against each other and against the authors'
 published numbers, and the ``departures`` spec gets a table of each departure's effect. A
-quick (smoke) store is reported as such: numbers, not findings.
+quick store is reported as such: fewer seeds and settings, with every interval shown.
 """
 
 from __future__ import annotations
@@ -77,9 +77,8 @@ def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
             parts.append("median steps to threshold of M-Q-M vs QL " + ", ".join(cmp_))
         parts.append(f"actions pruned by SBF ({', '.join(str(s) for s in m.sbf)}): "
                      + ", ".join(f"{r.pruned_pct:.0f}%" for r in m.itertuples()))
-        if not quick:
-            better = [r for r in m.itertuples() if r.sbf in q.index and np.isfinite(r.area_ratio) and r.area_ratio < 1]
-            parts.append(f"M-Q-M loses fewer steps than QL (area ratio < 1) in {len(better)} of {len(m)} settings")
+        better = [r for r in m.itertuples() if r.sbf in q.index and np.isfinite(r.area_ratio) and r.area_ratio < 1]
+        parts.append(f"M-Q-M loses fewer steps than QL (area ratio < 1) in {len(better)} of {len(m)} settings")
         if not m.consistent.all():
             parts.append("the bounds read another problem than the learner meets (rewards or gamma differ), so its "
                          "pruning is not proven sound for the learner")
@@ -108,7 +107,7 @@ def _runtime_section(df: pd.DataFrame) -> str:
 @dataclass
 class _Part:
     """What a part of a spec's section is drawn from: the spec, its stored rows at one fidelity
-    (``df``), where figures go (``figs``, file suffix ``tag``) and whether the store is a smoke run."""
+    (``df``), where figures go (``figs``, file suffix ``tag``) and whether the store is a quick run."""
 
     name: str
     spec: object
@@ -205,7 +204,7 @@ PARTS = {
     "intervals": ("learn", _intervals),
     "table": ("learn", lambda x: _md_table(x.table, x.df, with_ci=False)),
     "summary_table": ("learn", lambda x: _md_table(x.table[x.table.method.isin(PAPER_METHODS)], x.df,
-                                                   with_ci=not x.quick)),
+                                                   with_ci=True)),
     "runtime": ("runtime", lambda x: _runtime_section(x.df)),
 }
 
@@ -251,7 +250,7 @@ def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
                 continue
             r = r.iloc[0]
             area = _ratio(r.area_ratio)
-            if area and not quick:
+            if area:
                 lo, hi = analysis.area_ratio_ci(learn, fid, d, sbf, "", "mqm")
                 area += f" ({lo:.2f} to {hi:.2f})" if np.isfinite(lo) else ""
             cells.append(f"{r.pruned_pct:.1f} | {area}")
@@ -308,9 +307,12 @@ def _stored_runs(man: dict, seeds: int, quick: bool) -> tuple[list[str], list[st
 def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> str:
     v = man["versions"]
     commit = man.get("git_commit") or "not a git checkout"
-    kind = (f"**Smoke run**: {seeds} seeds and a quarter of each step budget. It shows the pipeline works; its "
-            f"numbers are too few to compare methods, and no comparison below is a finding.") if quick else \
-        f"Full run: {seeds} seeds, the paper's step budgets."
+    kind = (f"**Quick run**: {seeds} seeds at the paper's step budgets, on fewer settings than the full run (on "
+            f"the paper's grid M-Q-M and QL only; the first SBFs of the practice, interval and departure grids). "
+            f"It is sized so that M-Q-M's area ratio to QL points the same way as the full run's wherever the full "
+            f"run's 95% interval lies on one side of 1; its own intervals are wider, and a ratio whose interval "
+            f"straddles 1 is no finding.") if quick else \
+        f"Full run: {seeds} seeds, the paper's budgets."
     return ("# qmanip reproduction report\n\n"
             f"{kind} Fidelities: {', '.join(fids)}. qmanip {v.get('qmanip')}, git commit `{commit}`, numpy "
             f"{v.get('numpy')}, numba {v.get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} "

@@ -108,7 +108,7 @@ def _ray_task(task, published):
 
 
 def _check_store_kind(store: Store, quick: bool) -> None:
-    """Refuse to put quick (smoke) units into a store of full runs, or the other way round."""
+    """Refuse to put quick units into a store of full runs, or the other way round."""
     runs = store.manifest().get("runs", [])
     other = [r for r in runs if bool(r.get("quick")) != quick]
     if other:

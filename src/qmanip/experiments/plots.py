@@ -1,9 +1,11 @@
 """Figures drawn from stored tables only (matplotlib, Agg): never by rerunning anything.
 
-Every method keeps one name (its registry name) in legends, tables and the CLI, one colour
-and one line style (so that two methods with identical curves stay visible). Bands are
-percentile-bootstrap intervals of the mean over seeds, which stay inside the values' range;
-below :data:`FEW_SEEDS` seeds the seeds are drawn one by one instead.
+Legends use the paper's names (:data:`LABELS`: M-Q-M, Q-M, QL, SFQL, SQB, ...) in one stable order
+(:data:`ORDER`), the threshold last; each method keeps one colour and one line style (so that two
+methods with identical curves stay visible). Curves are always the mean over seeds with a
+percentile-bootstrap 95% band, which stays inside the values' range, never seed by seed. The
+y-axis shows the informative range: where an early point (the untrained start) falls below it,
+the panel says how far. A median that is never reached has a marker of its own.
 """
 
 from __future__ import annotations
@@ -18,7 +20,25 @@ from ..learn.methods import REGISTRY
 from ..learn.metrics import THRESHOLD, normalised_score
 from ..stats import mean_ci, median_ci
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color", "style", "FEW_SEEDS"]
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color", "style", "label", "LABELS", "ORDER"]
+
+#: The names figures use for the registry's methods (the paper's, where it has one).
+LABELS = {"mqm": "M-Q-M", "qm": "Q-M", "ql": "QL", "gpi": "SFQL", "sqb": "SQB", "sfql": "SFQL (tabular)",
+          "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M, practice", "imqm": "interval M-Q-M",
+          "imqm-practice": "interval M-Q-M, practice"}
+#: The order of methods in every legend.
+ORDER = ("mqm", "qm", "ql", "gpi", "sqb", "sfql", "mqm-clip", "mqm-practice", "imqm", "imqm-practice")
+
+
+def label(method: str) -> str:
+    """The method's name in figures (:data:`LABELS`; the registry name otherwise)."""
+    return LABELS.get(method, method)
+
+
+def _ordered(methods) -> list:
+    """``methods`` in :data:`ORDER` (unknown ones last, by name)."""
+    rank = {m: i for i, m in enumerate(ORDER)}
+    return sorted(dict.fromkeys(methods), key=lambda m: (rank.get(m, len(ORDER)), m))
 
 
 def _pyplot():
@@ -38,8 +58,6 @@ def _ticks(n: int | None = None):
 
     return MaxNLocator(integer=True) if n is None else MaxNLocator(n)
 
-#: Below this many seeds, curves are drawn seed by seed instead of a mean and band.
-FEW_SEEDS = 5
 #: Curves are drawn at most at this many evaluations (evenly spaced; metrics use every one).
 PLOT_POINTS = 400
 _DASHES = ["-", "--", "-.", ":", (0, (5, 1)), (0, (3, 1, 1, 1, 1, 1)), (0, (1, 1)), (0, (8, 2, 2, 2))]
@@ -75,39 +93,51 @@ def _panels(df: pd.DataFrame, panels=None):
     return out
 
 
-def _curve(ax, steps, scores, method, few):
+def _curve(ax, steps, scores, method) -> np.ndarray:
+    """Draw one method's mean curve and band; returns the mean at the drawn points."""
     st = style(method)
     pick = np.unique(np.linspace(0, steps.size - 1, min(PLOT_POINTS, steps.size)).round().astype(int))
     every = max(1, pick.size // 6)
-    if few:
-        for i, row in enumerate(scores):
-            ax.plot(steps[pick], row[pick], color=st["color"], ls=st["ls"], lw=0.9, alpha=0.8,
-                    label=method if i == 0 else None, marker=st["marker"], markevery=every, ms=3)
-        return
     m, lo, hi = mean_ci(scores[:, pick], resamples=300)
-    ax.plot(steps[pick], m, color=st["color"], ls=st["ls"], lw=1.3, label=method, marker=st["marker"],
+    ax.plot(steps[pick], m, color=st["color"], ls=st["ls"], lw=1.3, label=label(method), marker=st["marker"],
             markevery=every, ms=3)
     ax.fill_between(steps[pick], lo, hi, color=st["color"], alpha=0.15, lw=0)
+    return m
+
+
+def _informative_floor(means: list) -> float:
+    """The lower y-limit of a score panel: 0 (the random policy) or, when the mean curves after their
+    first evaluations go lower, their 2nd percentile there, less a margin."""
+    late = np.concatenate([m[max(1, m.size // 20):] for m in means]) if means else np.zeros(1)
+    return min(0.0, float(np.quantile(late, 0.02))) - 0.08
+
+
+def _note_below(ax, means: list, floor: float) -> None:
+    """Say in the panel how far the points below ``floor`` go (they are not drawn)."""
+    low = min(float(m.min()) for m in means) if means else floor
+    if low < floor:
+        ax.text(0.98, 0.03, f"early points below, down to {low:.2g}", transform=ax.transAxes, ha="right",
+                va="bottom", fontsize=6.5, color="0.3")
 
 
 def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4) -> Path:
     """One panel per (domain[, options], SBF), wrapped into rows of ``ncols``: normalised score of
-    every method, mean and bootstrap 95% band over seeds (or each seed, below :data:`FEW_SEEDS`)."""
+    every method, mean and bootstrap 95% band over seeds, on the informative y-range."""
     cells = _panels(df, panels)
     ncol = min(ncols, len(cells))
     nrow = int(np.ceil(len(cells) / ncol))
     plt = _pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.7 * nrow + 0.9), squeeze=False)
-    few = int(df.groupby(["domain", "options", "sbf", "method"]).size().min()) < FEW_SEEDS
     for i, (d, v, sbf) in enumerate(cells):
         ax = axes.flat[i]
         sub = df[(df.domain == d) & (df.options == v) & (df.sbf == sbf)]
-        low = 0.0
-        for method, g in sub.groupby("method", sort=False):
-            steps, scores = _scores(g)
-            low = min(low, float(np.nanmin(scores)))
-            _curve(ax, steps, scores, method, few)
-        ax.set_ylim(min(-0.05, low - 0.05), 1.08)
+        means = []
+        for method in _ordered(sub.method):
+            steps, scores = _scores(sub[sub.method == method])
+            means.append(_curve(ax, steps, scores, method))
+        floor = _informative_floor(means)
+        ax.set_ylim(floor, 1.06)
+        _note_below(ax, means, floor)
         ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}", fontsize=9)
         ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":", label=f"threshold {THRESHOLD:g}")
         ax.xaxis.set_major_locator(_ticks(4))
@@ -117,14 +147,8 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
         ax.set_xlabel("training steps", fontsize=8)
     for ax in axes.flat[len(cells):]:
         ax.axis("off")
-    handles, labels = {}, {}
-    for ax in axes.flat[:len(cells)]:
-        for h, lab in zip(*ax.get_legend_handles_labels()):
-            handles.setdefault(lab, h)
-    fig.legend(list(handles.values()), list(handles), loc="lower center", ncol=min(len(handles), 7), fontsize=8,
-               frameon=False)
-    note = f" (each of {int(df.seed.nunique())} seeds drawn)" if few else " (mean, bootstrap 95% band)"
-    fig.suptitle(title + note, fontsize=10, wrap=True)
+    _legend(fig, axes.flat[:len(cells)])
+    fig.suptitle(f"{title} (mean of {int(df.seed.nunique())} seeds, bootstrap 95% band)", fontsize=10, wrap=True)
     # fixed margins (tight_layout costs as much as drawing): room for titles, labels and the legend
     h = fig.get_figheight()
     fig.subplots_adjust(left=0.07 if ncol > 2 else 0.14, right=0.98, wspace=0.3, hspace=0.55,
@@ -134,19 +158,37 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
     return path
 
 
+def _legend(fig, axes) -> None:
+    """One legend for the figure: the methods in :data:`ORDER`, then every other entry (the threshold)."""
+    handles = {}
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    names = {label(m): i for i, m in enumerate(ORDER)}
+    keys = sorted(handles, key=lambda k: (names.get(k, len(ORDER)), k))
+    fig.legend([handles[k] for k in keys], keys, loc="lower center", ncol=min(len(keys), 7), fontsize=8,
+               frameon=False)
+
+
 # arrows: dx, dy per action name (screen coordinates, y down)
 _ARROWS = {"up": (0, -1), "down": (0, 1), "left": (-1, 0), "right": (1, 0)}
 
 
 def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: int = 0) -> Path:
-    """Kept-action count per cell (mean over seeds) with arrows for seed ``seed``'s kept actions;
-    one column per SBF, rows Q-M and M-Q-M; terminals (T) and the start (S) marked."""
+    """Kept-action count per cell (mean over seeds; light = few kept, dark = many, readable in
+    greyscale) with arrows for seed ``seed``'s kept actions (black on light cells, white on dark);
+    one column per SBF, rows Q-M and M-Q-M; terminal cells (T) hatched, the start cell outlined."""
+    from matplotlib.patches import Rectangle
+
     lay = domains.layout(domain)
     sbfs = sorted(df.sbf.unique())
     methods = [m for m in ("qm", "mqm") if m in set(df.method)]
     plt = _pyplot()
-    fig, axes = plt.subplots(len(methods), len(sbfs), figsize=(3.6 * len(sbfs), 2.4 * len(methods)), squeeze=False)
+    aspect = lay.rows / lay.cols
+    fig, axes = plt.subplots(len(methods), len(sbfs), squeeze=False, layout="constrained",
+                             figsize=(3.9 * len(sbfs) + 1.2, 3.9 * aspect * len(methods) + 0.9))
     im = None
+    top = len(lay.actions)
     for r, method in enumerate(methods):
         for c, sbf in enumerate(sbfs):
             ax = axes[r, c]
@@ -154,25 +196,29 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
             mean = sub.groupby("state").kept.mean().reindex(range(lay.rows * lay.cols)).to_numpy()
             grid = mean.reshape(lay.rows, lay.cols)
             term = sub.groupby("state").terminal.first().reindex(range(lay.rows * lay.cols)).to_numpy().astype(bool)
-            im = ax.imshow(np.where(term.reshape(grid.shape), np.nan, grid), cmap="viridis", vmin=1,
-                           vmax=len(lay.actions))
+            im = ax.imshow(np.where(term.reshape(grid.shape), np.nan, grid), cmap="Greys", vmin=0.5, vmax=top + 0.5)
             one = sub[sub.seed == seed].set_index("state")
             for s in range(lay.rows * lay.cols):
                 y, x = divmod(s, lay.cols)
                 if term[s]:
-                    ax.text(x, y, "T", ha="center", va="center", fontsize=8, color="k")
+                    ax.add_patch(Rectangle((x - 0.5, y - 0.5), 1, 1, fill=False, hatch="///", ec="0.55", lw=0))
+                    ax.text(x, y, "T", ha="center", va="center", fontsize=8, color="k", weight="bold")
                     continue
+                ink = "w" if grid[y, x] > (top + 1) / 2 else "k"
                 bits = int(one.kept_bits.get(s, 0)) if s in one.index else 0
                 for a, name in enumerate(lay.actions):
                     if bits >> a & 1 and name in _ARROWS:
                         dx, dy = _ARROWS[name]
-                        ax.arrow(x, y, 0.28 * dx, 0.28 * dy, head_width=0.12, head_length=0.1, fc="w", ec="w", lw=0.6)
+                        ax.arrow(x, y, 0.26 * dx, 0.26 * dy, head_width=0.13, head_length=0.1, fc=ink, ec=ink, lw=0.7)
             sy, sx = lay.start
-            ax.text(sx, sy + 0.38, "S", ha="center", va="center", fontsize=7, color="orange", weight="bold")
+            ax.add_patch(Rectangle((sx - 0.47, sy - 0.47), 0.94, 0.94, fill=False, ec="#d62728", lw=1.8))
+            ax.text(sx - 0.42, sy - 0.42, "S", ha="left", va="top", fontsize=6.5, color="#d62728", weight="bold")
             ax.set_xticks([])
             ax.set_yticks([])
-            ax.set_title(f"{method}, SBF {sbf}", fontsize=9)
-    fig.colorbar(im, ax=axes, shrink=0.7, label="kept actions (mean over seeds)")
+            ax.set_title(f"{label(method)}, SBF {sbf}", fontsize=9)
+    fig.colorbar(im, ax=axes, shrink=0.7, ticks=range(1, top + 1), label="kept actions (mean over seeds)")
+    fig.suptitle(f"Kept actions on {domain}: Q-M and M-Q-M by SBF (arrows: seed {seed}'s kept actions; "
+                 f"S: start, T: terminal)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -187,7 +233,7 @@ def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     present = [m for m in ("mqm", "qm") if m in set(df.method)]
     for i, method in enumerate(present):
         vals = [100 * df[(df.method == method) & (df.options == f"noise={w}")].pruned_fraction.mean() for w in widths]
-        ax.bar(x + (i - (len(present) - 1) / 2) * 0.38, vals, 0.38, color=color(method), label=method,
+        ax.bar(x + (i - (len(present) - 1) / 2) * 0.38, vals, 0.38, color=color(method), label=label(method),
                hatch=["", "//"][i % 2], edgecolor="white")
     ax.set_xticks(x, [f"{w:g}" for w in widths])
     ax.set_xlabel("noise half-width w (N uniform in [-w, w])")
@@ -207,44 +253,59 @@ def _err(mid, lo, hi):
 
 def sbf_lines(df: pd.DataFrame, path: Path, title: str) -> Path:
     """Per domain: actions pruned (%; mean, bootstrap 95% interval) and steps to threshold
-    (median, bootstrap 95% interval; censored seeds count as not reached, drawn at the budget
-    with an open marker) against SBF, one line per method. ``df``: learn unit rows."""
+    (median, bootstrap 95% interval; censored seeds count as not reached) against SBF, one line
+    per method. A median never reached gets its own marker above the budget line, and the line
+    breaks there. ``df``: learn unit rows."""
+    from matplotlib.lines import Line2D
+
     doms = list(dict.fromkeys(df.domain))
     plt = _pyplot()
     fig, axes = plt.subplots(2, len(doms), figsize=(3.5 * len(doms), 5.6), squeeze=False)
+    missed = False
     for c, d in enumerate(doms):
         sub = df[df.domain == d]
         budget = float(sub.budget.max())
-        for method, g in sub.groupby("method", sort=False):
+        for method in _ordered(sub.method):
+            g = sub[sub.method == method]
             st = style(method)
             sbfs = sorted(g.sbf.unique())
             if method != "ql":
                 p = [mean_ci(100 * g[g.sbf == s].pruned_fraction.to_numpy()) for s in sbfs]
                 m = np.array([x[0] for x in p])
                 axes[0, c].errorbar(sbfs, m, yerr=_err(m, [x[1] for x in p], [x[2] for x in p]), color=st["color"],
-                                    ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=method)
+                                    ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=label(method))
             q = [median_ci(g[g.sbf == s].steps_to_threshold.to_numpy(), g[g.sbf == s].censored.to_numpy())
                  for s in sbfs]
-            med = np.array([min(x[0], budget) for x in q])
+            reached = np.array([np.isfinite(x[0]) for x in q])
+            med = np.array([x[0] if ok else np.nan for x, ok in zip(q, reached)])
             lo = np.array([min(x[1], budget) for x in q])
             hi = np.array([min(x[2], budget) for x in q])
-            axes[1, c].errorbar(sbfs, med, yerr=_err(med, lo, hi), color=st["color"], ls=st["ls"],
-                                marker=st["marker"], ms=4, lw=1.2, capsize=2, label=method)
-            out = [s for s, x in zip(sbfs, q) if not np.isfinite(x[0])]
-            if out:
-                axes[1, c].plot(out, [budget] * len(out), ls="none", marker="o", mfc="white", mec=st["color"], ms=7)
+            axes[1, c].errorbar(sbfs, med, yerr=_err(np.nan_to_num(med, nan=budget), lo, hi), color=st["color"],
+                                ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=label(method))
+            if not reached.all():
+                missed = True
+                out = [s for s, ok in zip(sbfs, reached) if not ok]
+                axes[1, c].plot(out, [budget * 1.06] * len(out), ls="none", marker="^", mfc="white",
+                                mec=st["color"], mew=1.5, ms=8)
         axes[0, c].set_title(d, fontsize=9)
         axes[0, c].set_ylabel("actions pruned (%)" if c == 0 else "", fontsize=8)
         axes[1, c].set_ylabel("steps to threshold (median)" if c == 0 else "", fontsize=8)
         axes[1, c].set_xlabel("SBF", fontsize=8)
         axes[1, c].axhline(budget, color="k", lw=0.5, ls=":")
+        axes[1, c].set_ylim(0, budget * 1.12)
         for r in range(2):
             axes[r, c].xaxis.set_major_locator(_ticks())
             axes[r, c].tick_params(labelsize=7)
         axes[0, c].set_ylim(0, 100)
     handles, labels = axes[1, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
-    fig.suptitle(title + " (open circle: median not reached in the budget, dotted line)", fontsize=10, wrap=True)
+    extra = [Line2D([], [], ls=":", color="k", lw=0.5)]
+    names = ["step budget"]
+    if missed:
+        extra.append(Line2D([], [], ls="none", marker="^", mfc="white", mec="k", ms=8))
+        names.append("median not reached")
+    fig.legend(list(handles) + extra, list(labels) + names, loc="lower center", ncol=len(labels) + len(names),
+               fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10, wrap=True)
     fig.tight_layout(rect=(0, 0.06, 1, 0.94))
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -290,3 +290,27 @@ def test_the_quick_headline_points_the_way_the_full_run_does(tmp_path):
         if (hi < 1 or lo > 1) and (r.area_ratio < 1) != (hi < 1):
             wrong.append((r.fidelity, r.domain, r.sbf, r.area_ratio, (lo, hi)))
     assert not wrong, wrong
+
+
+def test_the_across_domain_section_has_its_statistics_and_figure(tmp_path):
+    from qmanip.experiments.analysis import across_tasks, run_scores
+
+    spec = Spec("tinyacross", "Across", grid=(("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),),
+                report=("summary_table", "across"))
+    SPECS["tinyacross"] = spec
+    try:
+        root = tmp_path / "a"
+        reproduce(["tinyacross"], seeds=4, quick=True, workers=1, out=root, progress=False)
+        df = Store(root).read("learn")
+        scores = run_scores(df)
+        assert len(scores) == 16 and scores.score.between(-5, 1).all()
+        s = across_tasks(scores)
+        assert s["tasks"] == [("dollar-euro", 1, ""), ("dollar-euro", 2, "")]
+        v, lo, hi = s["iqm"]["mqm"]
+        assert lo <= v <= hi and set(s["improvement"]) == {"ql"}
+        assert s["improvement"]["ql"][0] > 0.5          # M-Q-M is zero-shot at SBF 1
+        text = write_report(root).read_text()
+        assert "### Across domains" in text and "tinyacross_across-paper.png" in text
+        assert (root / "figures" / "tinyacross_across-paper.png").stat().st_size > 10_000
+    finally:
+        del SPECS["tinyacross"]

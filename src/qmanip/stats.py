@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["RESAMPLES", "bootstrap_ci", "median_ci", "mean_ci", "fmt_steps", "fmt_range"]
+__all__ = ["RESAMPLES", "bootstrap_ci", "median_ci", "mean_ci", "fmt_steps", "fmt_range", "iqm",
+           "probability_of_improvement", "score_profile", "iqm_ci", "improvement_ci", "profile_ci"]
 
 
 #: Bootstrap resamples of every interval qmanip reports (the CLI's, the API's and the report's).
@@ -56,6 +57,52 @@ def bootstrap_ci(statistic, *samples, paired: bool = False, means: bool = False,
         res = stats.bootstrap(data, of, n_resamples=resamples, vectorized=True, paired=False, axis=-1,
                               confidence_level=level, method="percentile", rng=np.random.default_rng(seed))
     return value, res.confidence_interval.low, res.confidence_interval.high
+
+
+# ---- across tasks: the statistics of Agarwal et al. (2021), "Deep RL at the Edge of the Statistical
+# Precipice" (the rliable library's definitions), over tasks = settings, runs = seeds ---------------
+def iqm(*tasks: np.ndarray) -> np.ndarray:
+    """Interquartile mean of every run of every task pooled (the mean of the middle 50%, a 25%
+    trimmed mean), along the last axis of each ``(..., runs)`` task."""
+    from scipy import stats
+
+    return stats.trim_mean(np.concatenate(tasks, axis=-1), 0.25, axis=-1)
+
+
+def probability_of_improvement(x: list, y: list) -> np.ndarray:
+    """``P(X > Y)`` averaged over tasks: per task the share of run pairs where X scores above Y, ties
+    counting one half (the Mann-Whitney U over ``n_x n_y``). ``x``, ``y``: per task ``(..., runs)``."""
+    per = [((a[..., :, None] > b[..., None, :]) + 0.5 * (a[..., :, None] == b[..., None, :])).mean(axis=(-2, -1))
+           for a, b in zip(x, y)]
+    return np.mean(per, axis=0)
+
+
+def score_profile(taus: np.ndarray, *tasks: np.ndarray) -> np.ndarray:
+    """The performance profile: for each threshold ``tau``, the share of runs scoring above it, per
+    task and then averaged over tasks (so every task weighs the same); ``(..., len(taus))``."""
+    taus = np.asarray(taus, dtype=np.float64)
+    return np.mean([(t[..., :, None] > taus).mean(axis=-2) for t in tasks], axis=0)
+
+
+def iqm_ci(tasks: list, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0) -> tuple:
+    """:func:`iqm` with a stratified bootstrap interval (each task's runs resampled on their own)."""
+    return bootstrap_ci(iqm, *tasks, level=level, resamples=resamples, seed=seed)
+
+
+def improvement_ci(x: list, y: list, level: float = 0.95, resamples: int = RESAMPLES, seed: int = 0) -> tuple:
+    """:func:`probability_of_improvement` with a stratified bootstrap interval (every task of both
+    methods resampled on its own)."""
+    T = len(x)
+    if len(y) != T:
+        raise ValueError(f"x, y: {T} and {len(y)} tasks; the probability of improvement pairs them")
+    return bootstrap_ci(lambda *t: probability_of_improvement(t[:T], t[T:]), *x, *y, level=level,
+                        resamples=resamples, seed=seed)
+
+
+def profile_ci(taus: np.ndarray, tasks: list, level: float = 0.95, resamples: int = RESAMPLES,
+               seed: int = 0) -> tuple:
+    """:func:`score_profile` with a stratified bootstrap band, each ``(len(taus),)``."""
+    return bootstrap_ci(lambda *t: score_profile(taus, *t), *tasks, level=level, resamples=resamples, seed=seed)
 
 
 def _median(x):

@@ -9,6 +9,9 @@ new metric or threshold is a new function here, not a new run.
   shares (proven, and met without proof), final score, the median's ratio to QL's, and the
   area-deficit ratio to QL's (:func:`qmanip.learn.metrics.deficit_ratio`).
 - :func:`area_ratio_ci`: the bootstrap interval of one setting's area-deficit ratio.
+- :func:`run_scores` and :func:`across_tasks`: every run's sample efficiency (its mean normalised
+  score over the whole budget) and the across-task statistics of Agarwal et al. (2021): IQM,
+  performance profile and probability of improvement, each with a stratified bootstrap interval.
 """
 
 from __future__ import annotations
@@ -22,7 +25,10 @@ from ..learn.fidelity import baseline_fidelity
 from ..learn.metrics import deficit_ratio, deficit_ratio_ci
 from ..stats import median_ci
 
-__all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios"]
+__all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios", "run_scores", "across_tasks", "TAUS"]
+
+#: Thresholds of the performance profile: this many, from the runs' informative low end to 1.
+TAUS = 41
 
 SETTING = ["fidelity", "domain", "sbf", "options", "method"]
 
@@ -110,3 +116,52 @@ def _ci(frame, fidelity, domain, sbf, options, method):
     floor = 0.5 * (a.v_rand.mean() + b.v_rand.mean())
     paired = a.seed.tolist() == b.seed.tolist()
     return deficit_ratio_ci(curves_of(a), curves_of(b), floor, int(a.eval_every.iloc[0]), paired=paired)
+
+
+def run_scores(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per learn unit: its setting, seed and ``score``, the mean normalised score over every
+    evaluation of its curve (the area under the learning curve over the budget: 1 is optimal from the
+    first step, 0 the random policy throughout)."""
+    from ..learn.metrics import normalised_score
+
+    if df.empty:
+        return pd.DataFrame(columns=SETTING + ["seed", "score"])
+    ret = df["returns"].to_list()
+    score = [float(normalised_score(np.asarray(r)[None], np.array([o]), np.array([z])).mean())
+             for r, o, z in zip(ret, df.v_opt, df.v_rand)]
+    out = df[SETTING + ["seed"]].copy()
+    out["score"] = score
+    return out.reset_index(drop=True)
+
+
+def across_tasks(scores: pd.DataFrame, main: str = "mqm", taus: np.ndarray | None = None) -> dict:
+    """The across-task summary of one fidelity's :func:`run_scores` (tasks = (domain, SBF, options)
+    settings that every method ran): per method ``iqm`` ``(value, low, high)`` and ``profile``
+    ``(value, low, high)`` over ``taus`` (default :data:`TAUS` thresholds from the runs' 2nd
+    percentile, rounded down to 0.05 and at least 0, to 1), and ``improvement[m]``: P(``main`` > m)
+    with its interval."""
+    from .. import stats
+
+    if taus is None:
+        low = np.floor(float(np.quantile(scores.score, 0.02)) * 20) / 20 if len(scores) else 0.0
+        taus = np.linspace(min(max(low, 0.0), 0.95), 1.0, TAUS)
+    keys = ["domain", "sbf", "options"]
+    methods = sorted(set(scores.method))
+    common = set.intersection(*(set(map(tuple, scores[scores.method == m][keys].drop_duplicates().to_numpy()))
+                                for m in methods)) if methods else set()
+    tasks = sorted(common)
+
+    def of(m):
+        g = scores[scores.method == m]
+        return [g[(g.domain == d) & (g.sbf == b) & (g.options == o)].sort_values("seed").score.to_numpy()
+                for d, b, o in tasks]
+    by = {m: of(m) for m in methods}
+    out = {"tasks": tasks, "taus": taus, "iqm": {}, "profile": {}, "improvement": {}}
+    for m in methods:
+        out["iqm"][m] = tuple(float(x) for x in stats.iqm_ci(by[m]))
+        out["profile"][m] = stats.profile_ci(taus, by[m], resamples=300)
+    if main in by:
+        for m in methods:
+            if m != main:
+                out["improvement"][m] = tuple(float(x) for x in stats.improvement_ci(by[main], by[m]))
+    return out

@@ -20,7 +20,8 @@ from ..learn.methods import REGISTRY
 from ..learn.metrics import THRESHOLD, normalised_score
 from ..stats import mean_ci, median_ci
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "color", "style", "label", "LABELS", "ORDER"]
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "across_tasks", "color", "style", "label",
+           "LABELS", "ORDER"]
 
 #: The names figures use for the registry's methods (the paper's, where it has one).
 LABELS = {"mqm": "M-Q-M", "qm": "Q-M", "ql": "QL", "gpi": "SFQL", "sqb": "SQB", "sfql": "SFQL (tabular)",
@@ -307,6 +308,52 @@ def sbf_lines(df: pd.DataFrame, path: Path, title: str) -> Path:
                fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=10, wrap=True)
     fig.tight_layout(rect=(0, 0.06, 1, 0.94))
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def across_tasks(summary: dict, path: Path, title: str, main: str = "mqm") -> Path:
+    """Three panels from :func:`qmanip.experiments.analysis.across_tasks`: the IQM of every method's
+    sample efficiency with its stratified bootstrap 95% interval, the performance profiles with
+    bands, and the probability that ``main`` improves on each other method."""
+    plt = _pyplot()
+    methods = _ordered(summary["iqm"])
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 3.6), layout="constrained")
+    ax = axes[0]
+    for i, m in enumerate(methods):
+        v, lo, hi = summary["iqm"][m]
+        ax.errorbar([v], [i], xerr=[[max(v - lo, 0)], [max(hi - v, 0)]], fmt=style(m)["marker"], color=color(m),
+                    capsize=3, ms=6)
+    ax.set_yticks(range(len(methods)), [label(m) for m in methods])
+    ax.set_ylim(len(methods) - 0.5, -0.5)
+    ax.set_xlabel("IQM of the mean normalised score (95% CI)", fontsize=8)
+    ax.set_title("interquartile mean over all runs", fontsize=9)
+    ax = axes[1]
+    taus = summary["taus"]
+    for m in methods:
+        v, lo, hi = summary["profile"][m]
+        st = style(m)
+        ax.plot(taus, v, color=st["color"], ls=st["ls"], lw=1.3, label=label(m))
+        ax.fill_between(taus, lo, hi, color=st["color"], alpha=0.15, lw=0)
+    ax.set_xlabel("normalised score tau", fontsize=8)
+    ax.set_ylabel("share of runs with score > tau", fontsize=8)
+    ax.set_title("performance profile (tasks weigh alike)", fontsize=9)
+    ax.legend(fontsize=7, frameon=False)
+    ax = axes[2]
+    others = [m for m in methods if m in summary["improvement"]]
+    for i, m in enumerate(others):
+        v, lo, hi = summary["improvement"][m]
+        ax.errorbar([v], [i], xerr=[[max(v - lo, 0)], [max(hi - v, 0)]], fmt="o", color=color(m), capsize=3, ms=6)
+    ax.axvline(0.5, color="k", lw=0.6, ls=":")
+    ax.set_yticks(range(len(others)), [f"{label(main)} > {label(m)}" for m in others])
+    ax.set_ylim(max(len(others), 1) - 0.5, -0.5)
+    ax.set_xlim(0, 1)
+    ax.set_xlabel("probability of improvement (95% CI)", fontsize=8)
+    ax.set_title(f"P({label(main)} scores above the other)", fontsize=9)
+    for a in axes:
+        a.tick_params(labelsize=7)
+    fig.suptitle(f"{title}: {len(summary['tasks'])} settings (domain, SBF)", fontsize=10)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

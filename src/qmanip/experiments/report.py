@@ -206,7 +206,33 @@ PARTS = {
     "summary_table": ("learn", lambda x: _md_table(x.table[x.table.method.isin(PAPER_METHODS)], x.df,
                                                    with_ci=True)),
     "runtime": ("runtime", lambda x: _runtime_section(x.df)),
+    "across": ("learn", lambda x: _across(x)),
 }
+
+
+def _across(x: _Part) -> str:
+    """The across-domain summary (Agarwal et al. 2021) of a section's learn units."""
+    scores = analysis.run_scores(x.df[x.df.options == ""])
+    if scores.empty:
+        return ""
+    s = analysis.across_tasks(scores)
+    f = plots.across_tasks(s, x.figure(f"{x.name}_across"), "Across domains")
+    rows = [f"| {plots.label(m)} | {v:.3f} ({lo:.3f} to {hi:.3f}) | "
+            + (f"{s['improvement'][m][0]:.2f} ({s['improvement'][m][1]:.2f} to {s['improvement'][m][2]:.2f})"
+               if m in s["improvement"] else "-") + " |"
+            for m in plots._ordered(s["iqm"]) for v, lo, hi in [s["iqm"][m]]]
+    return ("### Across domains\n\n"
+            f"Every run's sample efficiency is its mean normalised score over the whole budget (1: optimal from "
+            f"the first step; 0: the random policy throughout). Over the {len(s['tasks'])} settings (domain, SBF) "
+            "every method ran, in the manner of Agarwal et al. (2021, the rliable library's statistics): the "
+            "interquartile mean of all runs, the performance profile (the share of runs above each score, "
+            "settings weighing alike) and the probability that M-Q-M scores above each other method on a "
+            "setting, all with stratified bootstrap 95% intervals (each setting's seeds resampled on their "
+            "own, 1,000 resamples). They are computed with SciPy here, as rliable defines them: rliable 1.2.0, the "
+            "latest, installs, but its bootstrap module fails to import with the arch 7.2 it allows under "
+            "pandas 3, and arch 9 rejects the random state it passes.\n\n"
+            f"![across domains](figures/{f.name})\n\n"
+            "| method | IQM (95% CI) | P(M-Q-M > method) (95% CI) |\n|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: bool) -> str:

@@ -161,7 +161,7 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
         ("learn", "autogen-linear", (1, 3, 5), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
     ), report=("sbf_lines", "intervals"), quick_sbfs=2),
     Spec("summary", "Steps to threshold, pruning and zero-shot over the paper's grid", uses=("gridworlds", "autogen"),
-         report=("summary_table",)),
+         report=("summary_table", "across")),
 ]}
 
 

@@ -59,7 +59,7 @@ def _reward(problem: Problem, reward) -> np.ndarray:
         r = np.ascontiguousarray(np.broadcast_to(r[..., None], problem.next_state.shape))
     if r.shape != problem.next_state.shape:
         raise ValueError(f"reward: expected shape {problem.next_state.shape} or {(problem.S, problem.A)}, got {r.shape}")
-    if reward is not None and not np.isfinite(r.min() + r.max()):
+    if not (np.isfinite(r.min()) and np.isfinite(r.max())):
         raise ValueError("reward: contains non-finite values")
     return r
 

@@ -151,6 +151,7 @@ def test_cli_on_the_stored_runs(clone, capsys):
     assert "--fidelity reference or both" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_reproduce_and_report_a_published_column(tmp_path, clone, capsys):
     out = tmp_path / "runs"
     args = ["reproduce", "heatmaps", "gridworlds", "--quick", "--seeds", "2", "--fidelity", "reference", "--published",

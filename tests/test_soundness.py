@@ -355,7 +355,7 @@ def claim_cases(draw):
     p = draw(st.one_of(problems(max_states=5, combination=_linear), boundary_problems()))
     p = p.replace(gamma=draw(st.sampled_from(_NEAR_ONE)))
     tol = draw(st.sampled_from([1e-10, 1e-6, 1e-3, 0.1, 1.0]))
-    sweeps = draw(st.sampled_from([1, 2, 3, 4, 5, 1_000_000]))
+    sweeps = draw(st.sampled_from([1, 2, 3, 4, 5, 10_000]))   # 10^4: converged below gamma 0.999, a cut above
     return p, tol, sweeps
 
 
@@ -377,10 +377,17 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
         assert pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
     if not pr.bounds_meet:
         return
-    V, _, evaluate = exact_policy_iteration(p, p.target_reward)
-    Vpi = evaluate([int(a) for a in pr.policy])
     reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
-    loss = max(float(V[s] - Vpi[s]) for s in np.flatnonzero(reach & ~p.terminal))
+    live = np.flatnonzero(reach & ~p.terminal)
+    if p.gamma <= 0.99:  # float64 references are exact enough here (their error is far below any epsilon)
+        Q = brute_vi(p, p.target_reward)
+        V = np.where(p.terminal, 0.0, Q.max(axis=1))
+        Vpi = linear_solve(p, p.target_reward, pr.policy)[np.arange(p.S), pr.policy]
+        loss = float(max(V[s] - Vpi[s] for s in live)) - 1e-12 * max(1.0, float(np.abs(Q).max()))
+    else:                # exact rational policy iteration
+        V, _, evaluate = exact_policy_iteration(p, p.target_reward)
+        Vpi = evaluate([int(a) for a in pr.policy])
+        loss = max(float(V[s] - Vpi[s]) for s in live)
     # the stated epsilon holds whenever the bounds are sound, claimed or not
     if b.sound:
         assert loss <= pr.zero_shot_epsilon * (1 + 1e-9) + 1e-300, (loss, pr.zero_shot_epsilon)

@@ -113,12 +113,10 @@ def _informative_floor(means: list) -> float:
     return min(0.0, float(np.quantile(late, 0.02))) - 0.08
 
 
-def _note_below(ax, means: list, floor: float) -> None:
-    """Say in the panel how far the points below ``floor`` go (they are not drawn)."""
+def _note_below(means: list, floor: float) -> str:
+    """A title suffix saying how far the points below ``floor`` go (they are not drawn), or ''."""
     low = min(float(m.min()) for m in means) if means else floor
-    if low < floor:
-        ax.text(0.98, 0.03, f"early points below, down to {low:.2g}", transform=ax.transAxes, ha="right",
-                va="bottom", fontsize=6.5, color="0.3")
+    return f"\n(points below the axis, down to {low:.2g})" if low < floor else ""
 
 
 def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4) -> Path:
@@ -138,8 +136,7 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
             means.append(_curve(ax, steps, scores, method))
         floor = _informative_floor(means)
         ax.set_ylim(floor, 1.06)
-        _note_below(ax, means, floor)
-        ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}", fontsize=9)
+        ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}{_note_below(means, floor)}", fontsize=8.5)
         ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":", label=f"threshold {THRESHOLD:g}")
         ax.xaxis.set_major_locator(_ticks(4))
         ax.tick_params(labelsize=7)
@@ -152,8 +149,8 @@ def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncol
     fig.suptitle(f"{title} (mean of {int(df.seed.nunique())} seeds, bootstrap 95% band)", fontsize=10, wrap=True)
     # fixed margins (tight_layout costs as much as drawing): room for titles, labels and the legend
     h = fig.get_figheight()
-    fig.subplots_adjust(left=0.07 if ncol > 2 else 0.14, right=0.98, wspace=0.3, hspace=0.55,
-                        top=1 - 0.55 / h, bottom=0.85 / h)
+    fig.subplots_adjust(left=0.07 if ncol > 2 else 0.14, right=0.98, wspace=0.3, hspace=0.75,
+                        top=1 - 0.75 / h, bottom=0.85 / h)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

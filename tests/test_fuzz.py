@@ -170,7 +170,34 @@ def expected_valid(a: dict) -> bool:
         spec = json.loads(str(comb))
     except json.JSONDecodeError:
         return False
-    return _spec_ok(spec, rw.shape[0])
+    if not _spec_ok(spec, rw.shape[0]):
+        return False
+    return _fits_float64(spec, r, (p > 0) & ~term[:, None, None], float(g))
+
+
+def _fits_float64(spec: dict, r: np.ndarray, read: np.ndarray, gamma: float) -> bool:
+    """The overflow rule (#21), written out in plain floats: the largest value the bounds can reach,
+    ``B / (1 - gamma)^2`` for the target's per-step ``|R|`` ``B`` over the slots a backup reads (for a
+    power also ``(inner / (1 - gamma))^p``), noise included, is at most 1e300."""
+    import math
+
+    mags = np.array([np.abs(x[read]).max(initial=0.0) for x in r])
+    noise = 0.0
+    if spec["kind"] == "noisy":
+        noise, spec = max(abs(spec["low"]), abs(spec["high"])), spec["base"]
+    h = 1.0 / (1.0 - gamma) ** 2
+    if spec["kind"] == "linear":
+        base = float(np.abs(np.array(spec["weights"], float)) @ mags)
+    else:
+        inner, e = float(np.array(spec["weights"], float) @ mags), float(spec["exponent"])
+        if inner == 0:
+            base = 0.0
+        else:
+            logs = max(e * (math.log(inner) + 0.5 * math.log(h)), e * math.log(inner) + math.log(h))
+            if logs - math.log(h) > 700:
+                return False
+            base = math.exp(logs - math.log(h))
+    return (base + noise) * h <= 1e300 if math.isfinite((base + noise) * h) else False
 
 
 def _classified_load(data: bytes, valid: bool | None):

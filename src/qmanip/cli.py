@@ -243,11 +243,11 @@ def cmd_solve(args) -> int:
 
     import numpy as np
 
-    from .solve import source_variants, value_iteration
-
     if args.out:
         _check_out(args.out, args.force, ".npz")
-    task = _task(args)
+    task = _task(args)   # before the kernels are imported: a hostile file fails in a small process
+    from .solve import source_variants, value_iteration
+
     _print_task_note(task)
     problem = task.problem
     load = _load_kernels(lambda p: (value_iteration(p, tol=args.tol), source_variants(p, tol=args.tol)), problem)
@@ -299,13 +299,13 @@ def _bounds_summary(problem, b, pr) -> dict:
 def cmd_bounds(args) -> int:
     import numpy as np
 
+    if args.out:
+        _check_out(args.out, args.force, ".npz")
+    task = _task(args)   # before the kernels are imported: a hostile file fails in a small process
     from .bounds import compute_bounds
     from .errors import ApproximateBoundsWarning
     from .pruning import prune
 
-    if args.out:
-        _check_out(args.out, args.force, ".npz")
-    task = _task(args)
     _print_task_note(task)
     problem = task.problem
     interval = args.method in ("iqm", "imqm")

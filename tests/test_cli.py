@@ -257,8 +257,7 @@ def test_a_wheel_built_from_a_checkout_records_its_commit(tmp_path):
 
     root = Path(__file__).resolve().parents[1]
     head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True)
-    if head.returncode != 0:
-        pytest.skip("not a git checkout")
+    assert head.returncode == 0, "the slow tests run from a git checkout (CI's fresh clone)"
     subprocess.run([sys.executable, "-m", "pip", "wheel", str(root), "--no-deps", "--no-build-isolation", "-q",
                     "-w", str(tmp_path)], check=True, capture_output=True, timeout=300)
     wheel = next(tmp_path.glob("qmanip-*.whl"))

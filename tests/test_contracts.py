@@ -10,6 +10,8 @@ import pytest
 import qmanip as qm
 from qmanip import operators
 from qmanip.solve import DENSE_STATES, LINEAR_MAX_STATES
+from qmanip.intervals import IntervalModel
+from qmanip.iteration import user_start
 from brute import dense, expected_reward, linear_solve, make_problem
 import twins
 
@@ -21,7 +23,8 @@ def _p(seed=0, **kw):
                         args["n_term"], combination=kw.get("combination"))
 
 
-def test_unsound_starts_warn_why_and_point_at_the_caller():
+def _unsound_warnings():
+    """``(why, warnings)`` of each unsound start, on both stop paths."""
     power = _p(1, combination=qm.Power([1, 1], 3))
     noisy = _p(1, combination=qm.Noisy(qm.Linear([1, 1]), -0.1, 0.1))
     for p, kw, why in ((power, {}, "the nonlinear initialisation f(Q*_|R|) is approximate"),
@@ -31,10 +34,18 @@ def test_unsound_starts_warn_why_and_point_at_the_caller():
             with warnings.catch_warnings(record=True) as got:
                 warnings.simplefilter("always")
                 qm.mqm_bounds(p, stop=stop, **kw)
-            ours = [w for w in got if issubclass(w.category, qm.ApproximateBoundsWarning)]
-            assert len(ours) == 1
-            assert str(ours[0].message) == f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned"
-            assert ours[0].filename == __file__, f"the warning points at {ours[0].filename}, not the caller"
+            yield why, [w for w in got if issubclass(w.category, qm.ApproximateBoundsWarning)]
+
+
+def test_unsound_starts_warn_why():
+    for why, ours in _unsound_warnings():
+        assert len(ours) == 1
+        assert str(ours[0].message) == f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned"
+
+
+def test_unsound_start_warnings_point_at_the_caller():
+    for _, ours in _unsound_warnings():
+        assert ours[0].filename == __file__, f"the warning points at {ours[0].filename}, not the caller"
 
 
 def test_q_mu_is_the_worst_policy_solution():
@@ -164,3 +175,68 @@ def test_help_and_signature_of_learn_show_the_function():
     assert inspect.signature(qmanip.learn) == inspect.signature(learn)
     text = pydoc.render_doc(qmanip.learn, renderer=pydoc.plaintext)
     assert text.index("Run ``method`` on every seed") < 1200
+
+
+@pytest.mark.parametrize("method", ["qm", "iqm", "mqm", "imqm"])
+@pytest.mark.parametrize("stop", ["tolerance", "decisions"])
+def test_every_path_names_its_method_and_times_itself(method, stop):
+    import time
+
+    p = _p(2)
+    kw = {"intervals": IntervalModel.widened(p, 0.05)} if method.startswith("i") else {}
+    t0 = time.perf_counter()
+    b = qm.compute_bounds(p, method, stop=stop, **kw)
+    assert b.method == method
+    assert 0 < b.seconds <= time.perf_counter() - t0
+
+
+def test_interval_q_m_widens_by_its_own_rounding_allowance():
+    """Q-M's margin is gamma change / (1 - gamma) plus the rounding allowance of its backups: 2
+    terms for the lite model, K + 1 for the interval sums."""
+    from qmanip.solve import rounding_allowance
+
+    p = _p(2)
+    for kw, terms in (({}, 2), ({"intervals": IntervalModel.widened(p, 0.05)}, p.K + 1)):
+        b = qm.qm_bounds(p, stop="tolerance", **kw)
+        g = p.gamma
+        ub, lb = b.ub, b.lb
+        live = ~p.terminal
+        inner_ub, inner_lb = ub[live] - b.margin, lb[live] + b.margin
+        scale = max(inner_ub.max(), -inner_ub.min(), inner_lb.max(), -inner_lb.min())
+        want = g * b.residual / (1 - g) + rounding_allowance(scale, terms, g)
+        assert b.margin == pytest.approx(want, rel=1e-6)
+
+
+def test_q_m_starts_from_the_noisy_reward_range():
+    """The reward-range start of a noisy target adds the noise bounds to each end."""
+    from qmanip.iteration import qm_start_tables, reward_range_start
+
+    base = _p(2)
+    p = base.replace(combination=qm.Noisy(qm.Linear([1, 1]), -0.3, 0.2))
+    ub0, lb0, sound = qm_start_tables(p, None, p.lite_model)
+    u, l = reward_range_start(p.target_reward, p.gamma, 0.2, -0.3, where=p.read_slots())
+    assert sound and (ub0 == u).all() and (lb0 == l).all()
+    u0, l0 = reward_range_start(p.target_reward, p.gamma, where=p.read_slots())
+    assert u > u0 and l < l0
+    assert reward_range_start(np.zeros((2, 1, 1)), 0.5, where=np.zeros((2, 1, 1), bool)) == (0.0, 0.0)
+    # a user start with a pair of no known successor is kept there, unproven
+    lite = p.lite_model.copy()
+    live = np.flatnonzero(~p.terminal)[0]
+    lite[live, 0] = False
+    _, _, sound = qm_start_tables(p, (np.ones((p.S, p.A)), -np.ones((p.S, p.A))), lite)
+    assert not sound
+    assert qm_start_tables(p, (np.ones((p.S, p.A)), -np.ones((p.S, p.A))), p.lite_model)[2]
+
+
+def test_user_starts_are_checked_and_broadcast():
+    p = _p(2)
+    ub0, lb0 = user_start(p, (5, np.full(p.A, -5)))
+    assert ub0.shape == lb0.shape == (p.S, p.A) and (ub0 == 5).all() and (lb0 == -5).all()
+    assert ub0.dtype == np.float64 and user_start(p, (np.ones((p.S, p.A), int), 0))[0].dtype == np.float64
+    for start, says in (((np.nan, 0), "start.ub0: contains non-finite values"),
+                        ((0, np.inf), "start.lb0: contains non-finite values"),
+                        ((np.ones(p.S + 1), 0), r"start.ub0: shape \(7,\) does not broadcast to \(S, A\) = \(6, 3\)"),
+                        ((0, 1e300), "start.lb0: values up to 1e.300 leave no room"),
+                        (5, r"start: expected a pair \(ub0, lb0\)")):
+        with pytest.raises(ValueError, match=says):
+            user_start(p, start)

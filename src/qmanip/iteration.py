@@ -79,7 +79,10 @@ def user_start(problem: Problem, start, field: str = "start") -> tuple[np.ndarra
     for name, x in (("ub0", ub0), ("lb0", lb0)):
         x = np.asarray(x, dtype=np.float64)
         if x.shape != shape:
-            x = np.broadcast_to(x, shape)
+            try:
+                x = np.broadcast_to(x, shape)
+            except ValueError:
+                raise ValueError(f"{field}.{name}: shape {x.shape} does not broadcast to (S, A) = {shape}") from None
         x = np.ascontiguousarray(x)  # the kernels copy their start; no copy needed here
         hi, lo = float(x.max()), float(x.min())
         if not (np.isfinite(hi) and np.isfinite(lo)):

@@ -314,8 +314,10 @@ def test_zero_shot_claims_near_the_decision_boundary_hold_their_stated_tolerance
     Q = brute_vi(p, p.target_reward)
     b = qm.compute_bounds(p, method, tol=tol, stop=stop)
     # every claim against the exact V* and the tolerance the Pruning states; the near ties are real
-    # (eps down to 1e-9), so only actions within 1e-11 of the best count as optimal
-    _claims(p, b, Q, opt_tol=1e-11 * max(1.0, float(np.abs(Q).max())))
+    # (eps down to 1e-9, so planted gaps of at least 5e-10), so only actions within 1e-10 of the best
+    # count as optimal: above the reference's own error (about 3e-12 at gamma 0.99 and |Q| near 150),
+    # below every planted gap (a relative 1e-11 |Q| once counted a 1.5e-9 gap as a tie)
+    _claims(p, b, Q, opt_tol=1e-10)
 
 
 @pytest.mark.parametrize("method", ["qm", "mqm", "iqm", "imqm"])

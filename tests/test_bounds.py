@@ -32,12 +32,16 @@ def test_lemma_initial_bounds_contain_q_star_signed(p):
 @given(p=problems(deterministic=True, combination=_linear))
 def test_deterministic_bounds_meet_at_q_star_and_zero_shot(method, p):
     Q = brute_vi(p, p.target_reward)
-    b = qm.compute_bounds(p, method)
+    # at the default tol the bounds meet, but at gamma 0.99 on a small value range their epsilon can
+    # sit just above the claim rule (1e-6 of the range): then the claim is "unproven", with epsilon
+    loose = qm.prune(p, qm.compute_bounds(p, method))
+    assert loose.bounds_meet and (loose.zero_shot or loose.zero_shot_epsilon > 1e-6 * loose.value_scale)
+    b = qm.compute_bounds(p, method, tol=1e-13)
     # widened by margin; the iterate itself sits within gamma/(1-gamma) residual of the fixed point
     slack = 2 * b.margin + p.gamma * b.residual / (1 - p.gamma) + 1e-9
     assert np.abs(b.ub - Q).max() <= slack and np.abs(b.lb - Q).max() <= slack
     pr = qm.prune(p, b)
-    assert pr.zero_shot
+    assert pr.zero_shot, (pr.zero_shot_epsilon, pr.value_scale)
     assert pr.keep[optimal_actions(Q)].all()
     # the returned policy is optimal at every state it reaches
     best = Q.max(axis=1)

@@ -154,7 +154,12 @@ def claim_epsilon(problem: Problem, bounds: Bounds, keep: np.ndarray | None = No
     """``max gap / (1 - gamma)`` over the states the greedy policy reaches (:func:`greedy_gaps`):
     the proven suboptimality of that policy when the bounds are sound; ``inf`` if not finite."""
     gaps, _ = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
-    eps = max(float(gaps.max(initial=0.0)), 0.0) / (1.0 - problem.gamma)
+    return _epsilon(gaps, problem.gamma)
+
+
+def _epsilon(gaps: np.ndarray, gamma: float) -> float:
+    """:func:`claim_epsilon` from the greedy policy's gaps."""
+    eps = max(float(gaps.max(initial=0.0)), 0.0) / (1.0 - gamma)
     return eps if np.isfinite(eps) else np.inf
 
 
@@ -166,8 +171,11 @@ def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.n
     live = ~problem.terminal
     kept = int(keep[live].sum())
     total = int(live.sum()) * problem.A
-    meet, policy, tol = zero_shot(problem, bounds, keep, lite_model)
-    eps = claim_epsilon(problem, bounds, keep, lite_model)
+    # the greedy policy's gaps once (one reachability pass): whether they meet, and the claim's epsilon
+    gaps, policy = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
+    tol = zero_shot_tolerance(bounds.margin, bounds.residual, problem.gamma, bound_scale(bounds.ub, bounds.lb))
+    meet = bool((gaps <= tol).all())
+    eps = _epsilon(gaps, problem.gamma)
     scale = value_scale(problem, lite_model)
     small = eps <= ZERO_SHOT_RELATIVE * scale or scale == 0.0
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,

@@ -188,3 +188,45 @@ def exact_policy_iteration(p: Problem, R: np.ndarray):
         if all(Q[s][better[s]] <= Q[s][pi[s]] for s in range(S)):
             return V, Q, evaluate
         pi = better
+
+
+def shifted_problem(rng: np.random.Generator, p: Problem, mix: float, extra: int = 0, flip: int = 0,
+                    same_support: bool = False) -> Problem:
+    """``p`` under other dynamics: each row mixed ``(1 - mix) P + mix Q`` with a random ``Q`` (on
+    ``extra`` new slots too, whose rewards are new draws), and ``flip`` states' terminal flags
+    switched. ``same_support``: ``Q`` only on ``p``'s positive slots and no flips (the target of
+    ``mqm_bounds(p, shift=...)``). A state that turns live gets ``Q`` as its row."""
+    S, A, K = p.next_state.shape
+    if same_support:
+        extra, flip = 0, 0
+    nxt = np.concatenate([p.next_state, rng.integers(0, S, size=(S, A, extra))], axis=2)
+    old = np.concatenate([p.prob, np.zeros((S, A, extra))], axis=2)
+    q = rng.dirichlet(np.ones(K + extra), size=(S, A)) * (rng.random((S, A, K + extra)) < 0.6)
+    if same_support:
+        q = q * (old > 0)
+        q[(q.sum(axis=2) == 0) & (old.sum(axis=2) > 0)] = old[(q.sum(axis=2) == 0) & (old.sum(axis=2) > 0)]
+    q[..., 0] += (q.sum(axis=2) == 0)  # a row with no mass gets slot 0
+    q /= q.sum(axis=2, keepdims=True)
+    prob = (1 - mix) * old + mix * q
+    rew = np.concatenate([p.source_rewards, rng.normal(size=(p.n_sources, S, A, extra))], axis=3)
+    term = p.terminal.copy()
+    for s in rng.permutation(S)[:flip]:
+        term[s] = not term[s]
+    if term.all():
+        term = p.terminal.copy()
+    live_now = ~term & p.terminal
+    prob[live_now] = q[live_now]
+    init = np.where(term, 0.0, p.initial)
+    if init.sum() == 0:
+        init[np.flatnonzero(~term)[0]] = 1.0
+    return Problem(next_state=nxt, prob=prob, source_rewards=rew, terminal=term, initial=init / init.sum(),
+                   gamma=p.gamma, combination=p.combination, max_steps=p.max_steps, name="shifted")
+
+
+def l1_shift(source: Problem, target: Problem) -> np.ndarray:
+    """Dense ``||P_t(.|s,a) - P_s(.|s,a)||_1`` ``(S, A)`` over next states (rows terminal in the target: 0;
+    terminal only in the source: 2)."""
+    out = np.abs(dense(target) - dense(source)).sum(axis=2)
+    out[source.terminal & ~target.terminal] = 2.0
+    out[target.terminal] = 0.0
+    return out

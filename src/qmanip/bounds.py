@@ -20,6 +20,7 @@ tolerance and :mod:`qmanip.settle` until no pruning decision can change (``stop=
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
@@ -30,7 +31,8 @@ from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, n
 from .errors import ProblemError
 from .problem import Problem
 from .settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
-from .solve import DEFAULT_TOL, Variants
+from .shift import check_pair, dynamics_shift, shift_array, variant_widening
+from .solve import DEFAULT_TOL, Variants, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "finite", "initial_bounds", "noise_shifts",
            "reward_range", "range_start", "reward_range_start", "METHODS", "SETTLE_MIN_SLOTS"]
@@ -73,7 +75,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
-               delta: float = 0.0) -> Bounds | tuple[Bounds, np.ndarray]:
+               delta: float = 0.0, shift=None, source_problem: Problem | None = None) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
@@ -88,9 +90,27 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     model and the computed start: the sources' value iterations run to a coarse tolerance first
     and are refined only while a pruning decision at threshold ``delta`` could still change
     (:mod:`qmanip.settle`). Otherwise the start and M-Q-M are iterated to ``tol``.
+
+    **A change of dynamics** (:mod:`qmanip.shift`): with ``source_problem`` (the model the
+    sources were solved in; same states, actions, source rewards and discount) the variants are
+    solved there and the start is widened by the proven effect of a shift ``shift`` (L1, a number
+    or ``(S, A)``; default :func:`~qmanip.shift.dynamics_shift` of the two models) on them; with
+    ``shift`` alone, ``problem``'s own dynamics are the sources' and the bounds hold for every
+    target dynamics within ``shift`` of them on ``problem``'s support. M-Q-M then runs on the
+    target's lite model from that start intersected with Q-M's reward-range start. Linear
+    combinations only; ``Bounds.shift`` and ``Bounds.shift_margin`` record it.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = check_stop(tol, max_sweeps)
+    if shift is not None or source_problem is not None:
+        if start is not None or intervals is not None or allow_unknown:
+            raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "
+                             "it does not take start=, intervals= or allow_unknown=True")
+        out, tr = _mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
+                               noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
+                               progress=progress, t0=t0)
+        finite(out)
+        return (out, tr) if trace else out
     base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
     if (settles(problem, stop) and start is None and variants is None and intervals is None and not trace
             and isinstance(base, Linear)):
@@ -114,6 +134,41 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                        trace=trace, intervals=intervals, progress=progress, t0=t0)
     finite(out)
     return (out, tr) if trace else out
+
+
+def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: Variants | None, *, tol, max_sweeps,
+                 noise_horizon, lite, trace, progress, t0):
+    """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
+    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    if not isinstance(base, Linear):
+        raise ValueError("shift: a change of dynamics needs a linear combination (the nonlinear start is not a "
+                         "proven bound to widen)")
+    if source is not None:
+        check_pair(source, problem)
+    if shift is None:
+        eps = dynamics_shift(source, problem)
+    else:
+        eps = shift_array(shift, problem.S, problem.A)
+    model = problem if source is None else source
+    if variants is None:
+        variants = source_variants(model, tol=tol, progress=progress)
+    widening = variant_widening(problem, variants, eps, model, lite_model=lite, tol=tol)
+    ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,
+                                              progress=progress, widening=widening)
+    if not sound:
+        warn_unsound(problem, stacklevel=4)
+    u, l, _ = qm_start_tables(problem, None, lite)  # never looser than no sources at all
+    np.minimum(ub0, u, out=ub0)
+    np.maximum(lb0, l, out=lb0)
+    ub0[problem.terminal] = 0.0
+    lb0[problem.terminal] = 0.0
+    c = np.abs(np.asarray(base.weights, dtype=np.float64))[:, None, None]
+    live = ~problem.terminal
+    shift_margin = float((c * np.maximum(*widening)).sum(axis=0)[live].max(initial=0.0))
+    out, tr = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                       trace=trace, progress=progress, t0=t0)
+    live_eps = eps[live]
+    return replace(out, shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin), tr
 
 
 def finite(b: Bounds) -> Bounds:

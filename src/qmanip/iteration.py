@@ -38,7 +38,10 @@ class Bounds:
     run; ``residual``: sup-norm change of the last sweep; ``margin``: total widening applied
     (proven error of the computation plus a float-rounding allowance); ``sound``: whether
     ``lb <= Q* <= ub`` is proven (False for the approximate nonlinear initialisation);
-    ``seconds``: wall time including the source value iterations.
+    ``seconds``: wall time including the source value iterations. After a change of dynamics
+    (``mqm_bounds(..., shift=)``), ``shift`` is the largest L1 shift allowed for and
+    ``shift_margin`` the largest widening of the start it caused (per pair, on top of ``margin``);
+    otherwise ``None`` and 0.
     """
 
     ub: np.ndarray
@@ -49,6 +52,8 @@ class Bounds:
     margin: float
     sound: bool
     seconds: float
+    shift: float | None = None
+    shift_margin: float = 0.0
 
     @property
     def gap(self) -> np.ndarray:
@@ -141,7 +146,8 @@ def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float,
 
 
 def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: float = DEFAULT_TOL,
-                   noise_horizon: str = "infinite", progress=None) -> tuple[np.ndarray, np.ndarray, float, bool]:
+                   noise_horizon: str = "infinite", progress=None,
+                   widening: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """M-Q-M start from the sources' Q-variants (paper, "Initializing the Bounds").
 
     Linear ``sum_i c_i R_i``: ``UB0 = sum_i c_i X_i`` and
@@ -151,6 +157,11 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     approximate (``sound=False``), and its margin is the float-rounding allowance only: it
     carries no error from the source value iterations, since it is not a proven bound anyway.
     Noisy: shifted by ``high * h`` and ``low * h``.
+
+    ``widening`` ``(D_star, D_mu)`` ``(n, S, A)`` (linear only): each source's ``Q*`` lies within
+    ``D_star`` of ``variants.q_star`` and its ``Q^mu`` within ``D_mu`` of ``variants.q_mu`` (a change of
+    dynamics, :func:`qmanip.shift.variant_widening`); UB0 is built from the upper ends and each
+    LB0 term from the lower ends.
 
     Returns ``(ub0, lb0, margin, sound)``; ``margin`` (already applied) bounds the error
     of the start that comes from the source value iterations (``progress`` as
@@ -166,11 +177,20 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
         raise ValueError(f"variants: expected Q arrays of shape {(n, problem.S, problem.A)}, got {variants.q_star.shape}")
     if linear:
         c = np.asarray(base.weights, dtype=np.float64)
-        ub0, lb0 = mqm_start(c, variants.q_star, variants.q_mu)
+        if widening is None:
+            ub0, lb0 = mqm_start(c, variants.q_star, variants.q_mu)
+        else:  # q + sign(c) D gives each term's upper end, q - sign(c) D its lower end
+            sign = np.where(c < 0, -1.0, 1.0)[:, None, None]
+            d_star, d_mu = widening
+            ub0 = mqm_start(c, variants.q_star + sign * d_star, variants.q_mu + sign * d_mu)[0]
+            lb0 = mqm_start(c, variants.q_star - sign * d_star, variants.q_mu - sign * d_mu)[1]
         err = np.maximum(variants.error_star, variants.error_mu)
         margin = float((np.abs(c) * err).sum())
         sound = True
     else:
+        if widening is not None:
+            raise ValueError("shift: a change of dynamics needs a linear combination (the nonlinear start is not "
+                             "a proven bound to widen)")
         if variants.q_abs is None:
             raise ValueError("variants: a nonlinear combination needs Q*_|R_i| (source_variants(..., absolute=True))")
         ub0, lb0 = nonlinear_start(base, variants.q_abs)

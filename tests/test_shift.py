@@ -1,0 +1,150 @@
+"""Transfer across a change of dynamics (qmanip.shift): bounds from sources solved in other dynamics
+contain the target's Q*, prune no optimal action and claim zero-shot only when it holds, on random
+pairs (P_s, P_t) with the awkward cases (support gained and lost, terminal flags switched, one-sign
+rewards, probability-0 terminal rows, gamma near 1); each check fails once the widening is dropped."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as st
+
+import qmanip as qm
+import qmanip.bounds
+from qmanip.shift import dynamics_shift, variant_widening
+from brute import brute_vi, l1_shift, make_problem, problems, shifted_problem
+from test_soundness import _claims, _linear
+
+
+@st.composite
+def pairs(draw, same_support=False):
+    """``(source, target)``: a random source problem and the same problem under shifted dynamics."""
+    src = draw(problems(combination=_linear))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    mix = draw(st.sampled_from([0.0, 1e-3, 0.05, 0.3, 1.0]))
+    tgt = shifted_problem(rng, src, mix, extra=draw(st.integers(0, 2)), flip=draw(st.integers(0, 2)),
+                          same_support=same_support)
+    return src, tgt
+
+
+def _check_pair(src, tgt, **kw):
+    b = qm.mqm_bounds(tgt, stop="tolerance", **kw)
+    _claims(tgt, b, brute_vi(tgt, tgt.target_reward))
+    return b
+
+
+@given(pair=pairs())
+def test_bounds_from_another_model_are_sound(pair):
+    src, tgt = pair
+    b = _check_pair(src, tgt, source_problem=src)
+    assert b.shift == pytest.approx(float(dynamics_shift(src, tgt)[~tgt.terminal].max(initial=0.0)))
+
+
+@given(pair=pairs(same_support=True), slack=st.sampled_from([1.0, 1.5]))
+def test_a_stated_shift_bounds_every_target_within_it(pair, slack):
+    """``mqm_bounds(P_s, shift=eps)``: sound for a target on P_s's support within eps (global and per pair;
+    eps the outcome distance: two slots to one next state with different rewards are two outcomes)."""
+    src, tgt = pair
+    eps = dynamics_shift(src, tgt)
+    b = qm.mqm_bounds(src, shift=float(eps.max()) * slack, stop="tolerance")
+    _claims(tgt, b, brute_vi(tgt, tgt.target_reward))
+    per_pair = qm.mqm_bounds(src, shift=eps * slack, stop="tolerance")
+    _claims(tgt, per_pair, brute_vi(tgt, tgt.target_reward))
+    live = ~src.terminal
+    slack_of_stop = 1e-7 * (1 + np.abs(b.ub).max())  # both stop at tol: their iterates may differ by that
+    assert (per_pair.gap[live] <= b.gap[live] + slack_of_stop).all()  # a per-pair shift is never looser
+
+
+@settings(max_examples=60, deadline=None)
+@given(pair=pairs())
+def test_never_looser_than_no_sources(pair):
+    src, tgt = pair
+    b = qm.mqm_bounds(tgt, source_problem=src, stop="tolerance")
+    q = qm.qm_bounds(tgt, stop="tolerance")
+    live = ~tgt.terminal
+    assert (b.ub[live] <= q.ub[live] + 1e-9 * (1 + abs(q.ub[live]))).all()
+    assert (b.lb[live] >= q.lb[live] - 1e-9 * (1 + abs(q.lb[live]))).all()
+
+
+@settings(max_examples=60, deadline=None)
+@given(p=problems(combination=_linear))
+def test_no_shift_is_m_q_m(p):
+    """eps -> 0: the widening vanishes, and the bounds are M-Q-M's (intersected with Q-M's start)."""
+    d_star, d_mu = variant_widening(p, qm.source_variants(p), 0.0)
+    assert d_star.max() < 1e-9 and d_mu.max() < 1e-9
+    b = qm.mqm_bounds(p, shift=0.0, stop="tolerance")
+    m = qm.mqm_bounds(p, stop="tolerance")
+    live = ~p.terminal
+    scale = 1 + np.abs(m.ub).max()
+    assert (b.ub[live] <= m.ub[live] + 1e-8 * scale).all() and (b.lb[live] >= m.lb[live] - 1e-8 * scale).all()
+    assert b.shift == 0.0 and b.shift_margin < 1e-9
+
+
+@given(pair=pairs())
+def test_dynamics_shift_is_the_l1_distance(pair):
+    src, tgt = pair
+    eps = dynamics_shift(src, tgt)
+    dense = l1_shift(src, tgt)
+    assert (eps >= dense - 1e-12).all()  # outcomes split next states by reward: never smaller
+    assert (eps <= 2.0).all()
+    # rewards that depend on (s, a, s') only: exactly the next-state distance
+    table = np.random.default_rng(0).normal(size=(src.n_sources, src.S, src.A, src.S))
+    s_idx, a_idx = np.ogrid[:src.S, :src.A]
+
+    def rewards_of(p):
+        return table[:, s_idx[..., None], a_idx[..., None], p.next_state]
+    s2, t2 = src.replace(source_rewards=rewards_of(src)), tgt.replace(source_rewards=rewards_of(tgt))
+    np.testing.assert_allclose(dynamics_shift(s2, t2), l1_shift(s2, t2), atol=1e-12)
+
+
+def test_the_checks_fail_without_the_widening(monkeypatch):
+    """The property tests above can fail: with the widening dropped, pairs that a reasonable shift
+    separates give a bound that excludes Q* or prunes an optimal action."""
+    def none(*args, **kw):
+        d_star, d_mu = real(*args, **kw)
+        return 0 * d_star, 0 * d_mu
+    real = qmanip.bounds.variant_widening
+    monkeypatch.setattr(qmanip.bounds, "variant_widening", none)
+    failed = 0
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        src = make_problem(rng, 5, 3, 3, 2, 0.9, 1, signed=True, combination=qm.Linear([1.0, -0.5]))
+        tgt = shifted_problem(rng, src, 0.3, extra=1, flip=seed % 2)
+        try:
+            _check_pair(src, tgt, source_problem=src)
+        except AssertionError:
+            failed += 1
+    assert failed >= 10
+
+
+def test_the_widening_is_what_the_start_needs():
+    """Deterministic: the source walks to a reward of 1; the target's move sometimes fails. The
+    unwidened start would put UB below the target's Q*; the widened one contains it."""
+    # states 0 -> 1 (reward 1 on entering 1, terminal); the target reaches 1 with prob 0.5, else stays at 0
+    nxt = np.array([[[1, 0]], [[1, 1]]])
+    src = qm.Problem(next_state=nxt, prob=np.array([[[1.0, 0.0]], [[1.0, 0.0]]]),
+                     source_rewards=np.array([[[[1.0, -1.0]], [[0.0, 0.0]]]]), terminal=[False, True],
+                     initial=[1.0, 0.0], gamma=0.9)
+    tgt = src.replace(prob=np.array([[[0.5, 0.5]], [[1.0, 0.0]]]))
+    Q = brute_vi(tgt, tgt.target_reward)  # Q(0) = 0.5 * 1 + 0.5 * (-1 + 0.9 Q(0)) -> Q(0) = 0
+    b = qm.mqm_bounds(tgt, source_problem=src, stop="tolerance")
+    assert b.lb[0, 0] <= Q[0, 0] <= b.ub[0, 0]
+    assert qm.mqm_bounds(src, stop="tolerance").lb[0, 0] > Q[0, 0] + 0.5  # the source's own bounds exclude it
+    assert b.shift == pytest.approx(1.0)
+
+
+def test_a_mismatched_source_is_refused():
+    rng = np.random.default_rng(1)
+    p = make_problem(rng, 4, 2, 2, 2, 0.9, 1)
+    with pytest.raises(qm.ProblemError, match="gamma"):
+        qm.mqm_bounds(p, source_problem=p.replace(gamma=0.8))
+    with pytest.raises(qm.ProblemError, match="A \\(actions\\)"):
+        qm.mqm_bounds(p, source_problem=make_problem(rng, 4, 3, 2, 2, 0.9, 1))
+    with pytest.raises(qm.ProblemError, match="n_sources"):
+        qm.mqm_bounds(p, source_problem=make_problem(rng, 4, 2, 2, 3, 0.9, 1))
+    with pytest.raises(ValueError, match="shift: expected L1 distances >= 0"):
+        qm.mqm_bounds(p, shift=-0.1)
+    with pytest.raises(ValueError, match="shift: expected a number or an array of shape"):
+        qm.mqm_bounds(p, shift=np.zeros(3))
+    with pytest.raises(ValueError, match="linear combination"):
+        qm.mqm_bounds(p.replace(combination=qm.Monotone(lambda r: r.max(axis=0))), shift=0.1)
+    with pytest.raises(ValueError, match="does not take start="):
+        qm.mqm_bounds(p, shift=0.1, start=(np.ones((4, 2)), -np.ones((4, 2))))

@@ -34,7 +34,7 @@ from .errors import ProblemError
 from .problem import Problem
 from .solve import DEFAULT_TOL, Variants, rounding_allowance
 
-__all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "SHIFT_MAX"]
+__all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX"]
 
 #: The L1 distance of two distributions is at most 2; a larger shift says nothing more.
 SHIFT_MAX = 2.0
@@ -165,3 +165,30 @@ def variant_widening(target: Problem, variants: Variants, shift, source: Problem
             d_all[i] = _least_fixed_point(target, live_t, np.ascontiguousarray(reward), tol)
         out.append(d_all)
     return out[0], out[1]
+
+
+def perturbed(problem: Problem, shift: float, rng: np.random.Generator | int, toward: Problem | None = None) -> Problem:
+    """A target for transfer experiments: each live pair's distribution moved by at most ``shift``
+    (L1) towards a random one over ``toward``'s successors of that pair (default ``problem``'s):
+    ``(1 - shift/2) P + shift/2 Q``, ``Q`` Dirichlet(1) on those slots. Both slot sets are kept side
+    by side (``K + K_toward`` slots, each with its own rewards), so the support may grow; terminals,
+    start, discount and combination are ``problem``'s. ``toward`` (the same states, actions, sources
+    and discount; a domain's base dynamics, say) must give a successor to every live pair."""
+    rng = np.random.default_rng(rng)
+    shift = float(shift)
+    if not (np.isfinite(shift) and 0.0 <= shift <= SHIFT_MAX):
+        raise ValueError(f"shift: expected an L1 distance in [0, {SHIFT_MAX}], got {shift!r}")
+    toward = problem if toward is None else toward
+    check_pair(toward, problem)
+    live = ~problem.terminal
+    room = toward.prob > 0
+    if (~room.any(axis=2) & live[:, None]).any():
+        s, a = np.argwhere(~room.any(axis=2) & live[:, None])[0]
+        raise ProblemError(f"toward: pair ({s}, {a}) has no successor to move probability to")
+    q = rng.dirichlet(np.ones(toward.K), size=(problem.S, problem.A)) * room
+    q /= np.where(q.sum(axis=2, keepdims=True) > 0, q.sum(axis=2, keepdims=True), 1.0)
+    m = shift / 2
+    prob = np.concatenate([(1 - m) * problem.prob, m * q * live[:, None, None]], axis=2)
+    return problem.replace(next_state=np.concatenate([problem.next_state, toward.next_state], axis=2), prob=prob,
+                           source_rewards=np.concatenate([problem.source_rewards, toward.source_rewards], axis=3),
+                           name=f"{problem.name} (shift {shift:g})")

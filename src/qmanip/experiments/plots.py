@@ -20,8 +20,8 @@ from ..learn.methods import REGISTRY
 from ..learn.metrics import THRESHOLD, normalised_score
 from ..stats import mean_ci, median_ci
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "across_tasks", "color", "style", "label",
-           "LABELS", "ORDER"]
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lines", "across_tasks", "color", "style",
+           "label", "LABELS", "ORDER"]
 
 #: The names figures use for the registry's methods (the paper's, where it has one).
 LABELS = {"mqm": "M-Q-M", "qm": "Q-M", "ql": "QL", "gpi": "SFQL", "sqb": "SQB", "sfql": "SFQL (tabular)",
@@ -351,6 +351,55 @@ def across_tasks(summary: dict, path: Path, title: str, main: str = "mqm") -> Pa
     for a in axes:
         a.tick_params(labelsize=7)
     fig.suptitle(f"{title}: {len(summary['tasks'])} settings (domain, SBF)", fontsize=10)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+#: The lines of :func:`shift_lines`' top row: column of the shift rows, legend, colour of the method.
+SHIFT_SERIES = (("pruned_fraction", "M-Q-M, sources from the unshifted model", "mqm"),
+                ("oracle_pruned_fraction", "M-Q-M, sources solved in the target (oracle)", "sqb"),
+                ("qm_pruned_fraction", "Q-M (no sources)", "qm"))
+
+
+def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, title: str) -> Path:
+    """Per ``(domain, SBF)`` panel, against the L1 shift (symmetric-log axis): actions pruned (%;
+    mean, bootstrap 95% interval) of :data:`SHIFT_SERIES` from the ``shift`` rows, and below it
+    M-Q-M's area ratio to QL from ``ratios`` (a :func:`~qmanip.experiments.analysis.settings`
+    table with ``area_ratio``; 1 = no better than QL)."""
+    panels = list(dict.fromkeys(zip(shift_rows.domain, shift_rows.sbf)))
+    plt = _pyplot()
+    fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 5.4), squeeze=False)
+    for c, (d, sbf) in enumerate(panels):
+        sub = shift_rows[(shift_rows.domain == d) & (shift_rows.sbf == sbf)]
+        x = sorted({float(o.split("=")[1]) for o in sub.options})
+        for col, name, like in SHIFT_SERIES:
+            p = [mean_ci(100 * sub[sub.options == f"shift={e}"][col].to_numpy()) for e in x]
+            m = np.array([v[0] for v in p])
+            st = style(like)
+            axes[0, c].errorbar(x, m, yerr=_err(m, [v[1] for v in p], [v[2] for v in p]), color=st["color"],
+                                ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=name)
+        axes[0, c].set_title(f"{d}, SBF {sbf}", fontsize=9)
+        axes[0, c].set_ylim(0, 100)
+        r = ratios[(ratios.domain == d) & (ratios.sbf == sbf) & (ratios.method == "mqm")]
+        if not r.empty:
+            xs = np.array([float(o.split("=")[1]) for o in r.options])
+            order = np.argsort(xs)
+            axes[1, c].plot(xs[order], r.area_ratio.to_numpy()[order], color=color("mqm"), marker="o", ms=4, lw=1.2)
+        axes[1, c].axhline(1.0, ls=":", color="k", lw=0.6)
+        for row in (0, 1):
+            axes[row, c].set_xscale("symlog", linthresh=0.005, linscale=0.5)
+            axes[row, c].set_xlim(0, 1.3 * max(x))
+            axes[row, c].set_xticks(x, [f"{e:g}" for e in x], rotation=60)
+            axes[row, c].minorticks_off()
+            axes[row, c].tick_params(labelsize=7)
+        axes[1, c].set_xlabel("L1 shift of the dynamics", fontsize=8)
+    axes[0, 0].set_ylabel("actions pruned (%)", fontsize=8)
+    axes[1, 0].set_ylabel("M-Q-M area ratio to QL", fontsize=8)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    fig.suptitle(title, fontsize=10, wrap=True)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.94))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -115,6 +115,7 @@ class _Part:
     figs: Path
     tag: str
     quick: bool
+    ratios: pd.DataFrame | None = None  # the section's learn settings (with area ratios), for parts of other kinds
 
     @cached_property
     def table(self) -> pd.DataFrame:
@@ -182,6 +183,56 @@ def _intervals(x: _Part) -> str:
             "counts, holding jointly with probability >= 0.95) is sound with that probability.\n")
 
 
+def _shift_value(options: str) -> float:
+    return float(options.split("=", 1)[1])
+
+
+def _pays_up_to(rows: pd.DataFrame, better) -> str:
+    """The largest shift up to which ``better(group)`` holds at every smaller shift (text)."""
+    last = None
+    for e, g in sorted(rows.groupby("options"), key=lambda kv: _shift_value(kv[0])):
+        if not better(g):
+            break
+        last = _shift_value(e)
+    return "never" if last is None else f"{last:g}"
+
+
+def _shift_bounds(x: _Part) -> str:
+    """The dynamics-shift section's bounds: per (domain, SBF, shift) the measured shift, pruning of
+    shifted M-Q-M against Q-M and the oracle, and the widening against the true change."""
+    df = x.df
+    head = ("| domain | SBF | shift (max L1, measured) | pruned %: M-Q-M shifted | oracle | Q-M | widening / true "
+            "change of the variants | mean gap / oracle's | bounds contain Q* |\n|---|---|---|---|---|---|---|---|---|\n")
+    lines, pays = [], []
+    for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False):
+        for e, h in sorted(g.groupby("options"), key=lambda kv: _shift_value(kv[0])):
+            true = h.variant_change_max.mean()
+            tight = h.widening_max.mean() / true if true > 0 else np.nan
+            gap = h.gap_mean.mean() / h.oracle_gap_mean.mean() if h.oracle_gap_mean.mean() > 0 else np.nan
+            lines.append(f"| {d} | {sbf} | {_shift_value(e):g} ({h.shift_max.mean():.3g}) | "
+                         f"{100 * h.pruned_fraction.mean():.1f} | {100 * h.oracle_pruned_fraction.mean():.1f} | "
+                         f"{100 * h.qm_pruned_fraction.mean():.1f} | {_ratio(tight)} | {_ratio(gap)} | "
+                         f"{int(h.contains_q_star.sum())}/{len(h)} |")
+        pays.append(f"{d} SBF {sbf}: up to {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}")
+    f = plots.shift_lines(df, x.ratios, x.figure(x.name), x.spec.title) if x.ratios is not None else None
+    fig = f"![{x.name}](figures/{f.name})\n\n" if f is not None else ""
+    return (fig + head + "\n".join(lines) + "\n\nThe sources still pay (shifted M-Q-M prunes more than Q-M, mean "
+            "over seeds, at this shift and every smaller one): " + "; ".join(pays) + ". 'widening / true change' is "
+            "the proven bound on how far the sources' Q* and Q^mu move (the largest over pairs and sources) over "
+            "the largest true move, computed by solving the sources in the target (1 = exact); 'mean gap / "
+            "oracle's' compares the final bounds' width with M-Q-M's from sources solved in the target. Shift 0 is "
+            "M-Q-M itself.\n")
+
+
+def _shift_learning(x: _Part) -> str:
+    t = x.table
+    mqm = t[t.method == "mqm"]
+    pays = [f"{d} SBF {sbf}: up to {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
+            for (d, sbf), g in mqm.groupby(["domain", "sbf"], sort=False)]
+    return ("M-Q-M learns faster than QL on the shifted target (area ratio below 1) at this shift and every "
+            "smaller one: " + "; ".join(pays) + ".\n")
+
+
 def _curves(x: _Part) -> str:
     f = plots.convergence_grid(x.df, x.figure(x.name), x.spec.title)
     return f"![{x.name}](figures/{f.name})\n"
@@ -207,6 +258,8 @@ PARTS = {
                                                    with_ci=True)),
     "runtime": ("runtime", lambda x: _runtime_section(x.df)),
     "across": ("learn", lambda x: _across(x)),
+    "shift_bounds": ("shift", _shift_bounds),
+    "shift_learning": ("learn", _shift_learning),
 }
 
 
@@ -242,6 +295,9 @@ def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: b
     tag = fid.replace("+", "_")
     rows = {kind: _Part(name, spec, _select(tables[kind], units), figs, tag, quick)   # one per kind: one summary
             for kind in {PARTS[part][0] for part in spec.report}}
+    if "learn" in rows:
+        for kind in rows:
+            rows[kind].ratios = rows["learn"].table if not rows["learn"].df.empty else None
     parts = []
     for part in spec.report:
         kind, draw = PARTS[part]
@@ -379,9 +435,11 @@ def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
     new = Path(tempfile.mkdtemp(dir=root, prefix=".figures-"))
     try:
         keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
-        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime")}
+        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime", "shift")}
         plain = [s for s in specs if s != "departures"]
-        jobs = [(n, f) for f in fids for n in plain]
+        # a spec whose units carry their own fidelity is drawn once, at that fidelity
+        jobs = [(n, f) for f in fids for n in plain if not SPECS[n].own_fidelity]
+        jobs += [(n, SPECS[n].grid[0][5][0]) for n in plain if SPECS[n].own_fidelity]
         md = [_header(man, cfg, seeds, quick, fids)]
         for i, (name, fid) in enumerate(jobs):
             md.append(_section(name, fid, tables, new, seeds, quick))

@@ -6,7 +6,9 @@ select units, so two specs that need the same unit (``gridworlds`` and ``summary
 
 Kinds: ``learn`` (a learning curve and its metrics), ``bounds`` (per-state kept actions
 of Q-M and M-Q-M, for heat-maps) and ``runtime`` (wall time of the bound computation).
-Variants carry options: a noise half-width (``noise=0.05``) or signed weights (``signed``).
+Units carry options: a noise half-width (``noise=0.05``), signed weights (``signed``) or a
+dynamics shift (``shift=0.05``: the target's dynamics moved by at most that L1 distance from the
+model the sources were solved in).
 Fidelities say which text a unit follows (:mod:`qmanip.learn.fidelity`): ``paper``,
 ``reference`` (the authors' code), or ``paper+DEPARTURE``. A spec runs on the fidelity the
 run asks for, except ``departures``, whose units carry their own.
@@ -21,7 +23,7 @@ from ..combine import Linear, Noisy
 from ..domains import PAPER_SBF
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
-           "unit_options"]
+           "unit_options", "unit_shift", "SHIFTS"]
 
 #: ``--quick``: this many seeds, at this fraction of each domain's step budget (the whole of it: a
 #: cut budget compares curves that have not settled, and can turn a ratio's direction), on fewer
@@ -32,6 +34,8 @@ QUICK_STEPS_FRACTION = 1.0
 
 PAPER_METHODS = ("ql", "gpi", "sqb", "qm", "mqm")
 NOISE_WIDTHS = (0.0, 0.002, 0.01, 0.05)
+#: L1 shifts of the dynamics-shift spec: each seed's SBF dynamics moved by at most this much (``shift=EPS``).
+SHIFTS = (0.0, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2)
 
 
 @dataclass(frozen=True, order=True)
@@ -62,8 +66,9 @@ class Unit:
 def unit_options(options: str, domain: str) -> dict:
     """Domain overrides of a unit's options label on ``domain``: ``""``; ``"noise=W"`` (the domain's own
     combination plus a noise in ``[-W, W]``); ``"signed"`` (the domain's linear weights with
-    alternating signs, ``+w1, -w2, +w3, ...``)."""
-    if not options:
+    alternating signs, ``+w1, -w2, +w3, ...``); ``"shift=EPS"`` changes the dynamics, not the domain
+    (:func:`unit_shift`), so it overrides nothing here."""
+    if not options or options.startswith("shift="):
         return {}
     base = domains.make(domain).combination
     if options.startswith("noise="):
@@ -74,6 +79,11 @@ def unit_options(options: str, domain: str) -> dict:
             raise ValueError(f"options: 'signed' needs a linear combination, {domain!r} has {base!r}")
         return {"combination": Linear([x * (-1) ** i for i, x in enumerate(base.weights)])}
     raise ValueError(f"options: unknown {options!r}")
+
+
+def unit_shift(options: str) -> float | None:
+    """The L1 dynamics shift of a unit's options label (``"shift=EPS"``), or None."""
+    return float(options.split("=", 1)[1]) if options.startswith("shift=") else None
 
 
 @dataclass(frozen=True)
@@ -160,6 +170,12 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
         ("learn", "frozen-lake", (1, 2, 4), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
         ("learn", "autogen-linear", (1, 3, 5), ("ql", "mqm", "imqm", "imqm-practice"), ("",)),
     ), report=("sbf_lines", "intervals"), quick_sbfs=2),
+    Spec("shift", "Beyond the paper: transfer across a change of dynamics (SBF dynamics moved by an L1 shift)",
+         grid=tuple((kind, d, sbfs, methods, tuple(f"shift={e}" for e in SHIFTS), ("paper",))
+                    for d, sbfs in (("dollar-euro", (2, 3, 4)), ("race-track", (3,)), ("frozen-lake", (2, 4)),
+                                    ("autogen-linear", (3,)))
+                    for kind, methods in (("learn", ("ql", "mqm")), ("shift", ("mqm",)))),
+         report=("shift_bounds", "shift_learning"), quick_sbfs=1),
     Spec("summary", "Steps to threshold, pruning and zero-shot over the paper's grid", uses=("gridworlds", "autogen"),
          report=("summary_table", "across")),
 ]}

@@ -22,7 +22,7 @@ from ..errors import ApproximateBoundsWarning
 from ..learn import hyperparameters, learn
 from ..learn.fidelity import fidelity
 from ..pruning import prune
-from .specs import QUICK_STEPS_FRACTION, Unit, unit_options
+from .specs import QUICK_STEPS_FRACTION, Unit, unit_options, unit_shift
 
 __all__ = ["run_group", "budget", "curves"]
 
@@ -55,7 +55,7 @@ def _learn(units: list[Unit], published=None):
     v, p = fidelity(u0.fidelity)
     r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
               domain_options=unit_options(u0.options, u0.domain), published=_published(u0, published),
-              **budget(u0.domain, u0.quick))
+              shifted=unit_shift(u0.options), **budget(u0.domain, u0.quick))
     out = []
     for i, u in enumerate(units):
         row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),
@@ -131,7 +131,44 @@ def _runtime(units: list[Unit], published=None, repeats: int = 3):
     return out
 
 
-_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime}
+def _shift(units: list[Unit], published=None):
+    """Per unit (``shift=EPS``): the seed's SBF model as the sources' and its shifted target
+    (:func:`qmanip.learn.train.shifted_target`); the measured shift, the kept sets of shifted
+    M-Q-M, Q-M and M-Q-M with the sources solved in the target itself (the oracle), the widening
+    against the true change of the sources' Q-variants, and whether the bounds contain Q*."""
+    from ..bounds import mqm_bounds, qm_bounds
+    from ..learn.train import shifted_target
+    from ..shift import dynamics_shift, variant_widening
+    from ..solve import source_variants, value_iteration
+
+    out = []
+    for u in units:
+        src = _problem(u, published)
+        tgt = shifted_target(src, unit_shift(u.options), u.seed)
+        eps = dynamics_shift(src, tgt)
+        live = ~tgt.terminal
+        b = mqm_bounds(tgt, source_problem=src, stop="tolerance")
+        pr, q, oracle = prune(tgt, b), prune(tgt, qm_bounds(tgt)), mqm_bounds(tgt, stop="tolerance")
+        v_s, v_t = source_variants(src), source_variants(tgt)
+        d_star, d_mu = variant_widening(tgt, v_s, eps, src)
+        true = np.maximum(np.abs(v_t.q_star - v_s.q_star), np.abs(v_t.q_mu - v_s.q_mu))[:, live]
+        star = value_iteration(tgt)
+        contains = bool((b.ub[live] >= star.q[live] - star.error).all() and (b.lb[live] <= star.q[live] + star.error).all())
+        out.append((u, pd.DataFrame({**{k: [v] for k, v in _meta(u).items()},
+                                     "shift_max": [float(eps[live].max(initial=0.0))],
+                                     "shift_mean": [float(eps[live].mean()) if live.any() else 0.0],
+                                     "pruned_fraction": [pr.pruned_fraction], "qm_pruned_fraction": [q.pruned_fraction],
+                                     "oracle_pruned_fraction": [prune(tgt, oracle).pruned_fraction],
+                                     "zero_shot": [pr.zero_shot], "shift_margin": [b.shift_margin],
+                                     "widening_max": [float(np.maximum(d_star, d_mu)[:, live].max(initial=0.0))],
+                                     "variant_change_max": [float(true.max(initial=0.0))],
+                                     "gap_mean": [float(b.gap[live].mean())],
+                                     "oracle_gap_mean": [float(oracle.gap[live].mean())],
+                                     "contains_q_star": [contains]})))
+    return out
+
+
+_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime, "shift": _shift}
 
 
 def run_group(units: list[Unit], published=None):

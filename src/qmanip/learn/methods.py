@@ -60,20 +60,24 @@ class Setup:
 class Options:
     """Method options: ``delta`` (pruning threshold), ``source_steps`` (practice mode's budget
     per source; default the target's), ``practice_delta``, ``width`` (``imqm``'s interval
-    half-width), ``confidence`` (``imqm-practice``'s failure probability)."""
+    half-width), ``confidence`` (``imqm-practice``'s failure probability), ``shift`` (``mqm``: an
+    L1 distance, a number or ``(S, A)``, that the target's dynamics may lie from the model the
+    sources were solved in; :func:`qmanip.mqm_bounds`)."""
 
     delta: float = 0.0
     source_steps: int | None = None
     practice_delta: float = 0.01
     width: float = 0.05
     confidence: float = 0.05
+    shift: object = None
 
 
 @dataclass(frozen=True, eq=False)
 class Context:
     """What a set-up is built from: the problem the bounds read, the hyperparameters, the seed,
     the options, the protocol, and the problem the learner meets (``learner``, default the
-    same problem; they differ in the authors' Dollar-Euro)."""
+    same problem; they differ in the authors' Dollar-Euro), and the model the sources were solved
+    in when the target's dynamics differ from it (``source_model``; :mod:`qmanip.shift`)."""
 
     problem: Problem
     hyper: Hyper
@@ -81,6 +85,7 @@ class Context:
     options: Options = field(default_factory=Options)
     protocol: Protocol = PAPER
     learner: Problem | None = None
+    source_model: Problem | None = None
 
     @property
     def experienced(self) -> Problem:
@@ -171,6 +176,8 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             from ..intervals import IntervalModel
 
             kw["intervals"] = IntervalModel.widened(p, ctx.options.width)
+        if method == "mqm" and (ctx.source_model is not None or ctx.options.shift is not None):
+            kw.update(source_problem=ctx.source_model, shift=ctx.options.shift)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             # clipping uses the bounds' values, not only the decisions: full precision there

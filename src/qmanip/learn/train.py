@@ -164,17 +164,30 @@ def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides, publishe
     return tasks
 
 
-def _setups(method: methods.Method, tasks, seeds, hyper, options: methods.Options, proto) -> list[methods.Setup]:
+def shifted_target(problem: Problem, shift: float, seed: int) -> Problem:
+    """The target of a dynamics-shift run on seed ``seed``: ``problem``'s dynamics moved by at most
+    ``shift`` (L1) within each pair's own successors (:func:`qmanip.shift.perturbed`, drawn from the
+    seed's stream 24, so the learn and shift units of one seed meet the same target)."""
+    from ..shift import perturbed
+
+    return perturbed(problem, shift, np.random.default_rng([int(seed), 24]))
+
+
+def _setups(method: methods.Method, tasks, seeds, hyper, options: methods.Options, proto,
+            sources=None) -> list[methods.Setup]:
     """One set-up per seed, or one for all when every seed shares the MDP and the method's
-    set-up does not depend on the seed."""
+    set-up does not depend on the seed. ``sources``: per seed, the model the sources were solved in
+    (None: the task's own)."""
     shared = all(t is tasks[0] for t in tasks) or all(t.problem is tasks[0].problem for t in tasks)
     method.check(tasks[0].problem)
+    sources = sources or [None] * len(tasks)
+    shared = shared and all(m is sources[0] for m in sources)
 
-    def build(t, s):
-        return method.build(methods.Context(t.problem, hyper, int(s), options, proto, t.learner))
+    def build(t, s, src=None):
+        return method.build(methods.Context(t.problem, hyper, int(s), options, proto, t.learner, src))
     if shared and not method.per_seed:
-        return [build(tasks[0], seeds[0])] * len(seeds)
-    return [build(t, s) for t, s in zip(tasks, seeds)]
+        return [build(tasks[0], seeds[0], sources[0])] * len(seeds)
+    return [build(t, s, m) for t, s, m in zip(tasks, seeds, sources)]
 
 
 def _padded(a: np.ndarray, K: int, fill) -> np.ndarray:
@@ -236,6 +249,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
           sbf: int | None = None, sbf_mode: str | None = None, variant="paper", protocol=None, delta: float = 0.0,
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
           confidence: float = 0.05, domain_options: dict | None = None, published=None,
+          source_problem: Problem | None = None, shift=None, shifted: float | None = None,
           **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
@@ -252,6 +266,12 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     stored MDP of run folder ``s`` (0..29) at ``sbf`` (:func:`qmanip.domains.published`; Frozen Lake
     reads folder 10 for every seed, as their code does), ``variant`` is ignored, the protocol
     defaults to the authors' and the hyperparameters to those of their stored runs.
+
+    A change of dynamics (:mod:`qmanip.shift`; ``mqm`` uses it, the other methods learn as usual):
+    ``source_problem`` is the model the sources were solved in (the target is ``problem_or_domain``),
+    ``shift`` a stated L1 distance instead of, or beside, it (:func:`qmanip.mqm_bounds`). With
+    ``shifted`` each seed's target is its task moved by at most that L1 distance within each pair's
+    successors (:func:`shifted_target`) and the sources are solved in the unmoved task.
     """
     from ..domains import variant as as_variant
 
@@ -264,14 +284,28 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable
     proto = as_protocol(protocol if protocol is not None else
                         "reference" if v.name in ("reference", "published") else "paper")
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
-                              confidence=confidence)
+                              confidence=confidence, shift=shift)
     tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
+    sources = None
+    if source_problem is not None:
+        sources = [source_problem] * len(tasks)
+    if shifted is not None:
+        if source_problem is not None:
+            raise ValueError("shifted: draws the targets from the tasks themselves; give it or source_problem, not both")
+        if any(t.learner is not t.problem for t in tasks):
+            raise ValueError("shifted: needs tasks whose learner meets the problem the bounds read (the paper's "
+                             "variant)")
+        from .. import domains
+
+        sources = [t.problem for t in tasks]
+        targets = [shifted_target(t.problem, shifted, s) for t, s in zip(tasks, seeds)]
+        tasks = [domains.Task(p, p, t.variant) for p, t in zip(targets, tasks)]
     learners = [t.learner for t in tasks]
     domain = learners[0].name
     stored = authors.hyper_overrides(domain) if published is not None else {}
     hyper = hyperparameters(domain, **{**stored, **hyper_overrides})
     H = int(hyper.horizon or learners[0].max_steps)
-    setups = _setups(m, tasks, seeds, hyper, options, proto)
+    setups = _setups(m, tasks, seeds, hyper, options, proto, sources)
     rewards = [true_reward(p, int(s)) for p, s in zip(learners, seeds)]
     shared = all(p is learners[0] for p in learners) and not isinstance(learners[0].combination, Noisy)
     mdps = learners[:1] if shared else learners   # one MDP for every seed: no per-seed copies

@@ -16,7 +16,7 @@ LAYERS = [
     {"sampling", "_kernels", "stats"},
     {"operators"},
     {"solve"},
-    {"iteration"},
+    {"iteration", "shift"},
     {"pruning", "intervals"},
     {"settle"},
     {"bounds"},

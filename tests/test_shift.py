@@ -148,3 +148,53 @@ def test_a_mismatched_source_is_refused():
         qm.mqm_bounds(p.replace(combination=qm.Monotone(lambda r: r.max(axis=0))), shift=0.1)
     with pytest.raises(ValueError, match="does not take start="):
         qm.mqm_bounds(p, shift=0.1, start=(np.ones((4, 2)), -np.ones((4, 2))))
+
+
+def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
+    import json
+
+    from qmanip.cli import main
+    from qmanip.shift import perturbed
+
+    src = qm.domains.make("race-track", sbf=3, seed=0)
+    tgt = perturbed(src, 0.01, rng=0)
+    src.save(tmp_path / "s.npz")
+    tgt.save(tmp_path / "t.npz")
+    assert main(["bounds", str(tmp_path / "t.npz"), "--sources", str(tmp_path / "s.npz"), "--json",
+                 "--out", str(tmp_path / "b.npz")]) == 0
+    got = json.loads(capsys.readouterr().out)
+    b = qm.mqm_bounds(tgt, source_problem=src)
+    assert got["shift"] == pytest.approx(b.shift) and got["shift_margin"] == pytest.approx(b.shift_margin)
+    assert got["kept"] == qm.prune(tgt, b).kept
+    saved = np.load(tmp_path / "b.npz")
+    np.testing.assert_array_equal(saved["ub"], b.ub)
+    assert float(saved["shift"]) == pytest.approx(b.shift)
+    assert main(["bounds", str(tmp_path / "t.npz"), "--method", "qm", "--shift", "0.1"]) == 2
+    assert "--method qm has no sources" in capsys.readouterr().err
+    assert main(["bounds", str(tmp_path / "t.npz"), "--shift", "0.01"]) == 0
+    assert "dynamics shift: up to 0.01" in capsys.readouterr().out
+    other = qm.domains.make("dollar-euro", sbf=2, seed=0)
+    other.save(tmp_path / "o.npz")
+    assert main(["bounds", str(tmp_path / "t.npz"), "--sources", str(tmp_path / "o.npz")]) == 2
+    assert "S (states) is 45, the target's is 49" in capsys.readouterr().err
+    assert main(["learn", str(tmp_path / "t.npz"), "--sources", str(tmp_path / "s.npz"), "--seeds", "2",
+                 "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["pruned_fraction"] == pytest.approx(qm.prune(tgt, b).pruned_fraction)
+    assert main(["learn", "race-track", "--sbf", "3", "--shifted", "0.01", "--seeds", "2"]) == 0
+    assert main(["learn", "race-track", "--sbf", "3", "--sources", str(tmp_path / "s.npz")]) == 2
+
+
+def test_learning_on_shifted_targets():
+    """``learn(shifted=)``: each seed's target is its own task moved; the mqm set-up prunes what the
+    shifted bounds prune, and QL meets the same targets."""
+    from qmanip.learn.train import shifted_target
+
+    r = qm.learn("race-track", "mqm", [0, 1], sbf=3, shifted=0.02, steps=2000, eval_every=500)
+    for i, seed in enumerate([0, 1]):
+        src = qm.domains.make("race-track", sbf=3, seed=seed)
+        tgt = shifted_target(src, 0.02, seed)
+        assert r.pruned_fraction[i] == pytest.approx(qm.prune(tgt, qm.mqm_bounds(tgt, source_problem=src,
+                                                                                  stop="tolerance")).pruned_fraction)
+    with pytest.raises(ValueError, match="shifted: draws the targets"):
+        qm.learn("race-track", "mqm", [0], sbf=3, shifted=0.02, source_problem=src)

@@ -31,7 +31,7 @@ _WHERE = {
     "q_star": "solve", "source_variants": "solve", "value_iteration": "solve",
 }
 _MODULES = ("domains", "learn", "gym", "envs", "intervals", "practice", "experiments", "bounds", "solve", "pruning",
-            "combine", "problem", "errors", "sampling", "stats", "operators", "iteration", "settle")
+            "combine", "problem", "errors", "sampling", "stats", "operators", "iteration", "settle", "shift")
 
 __all__ = sorted(set(_WHERE) | {"learn", "domains", "__version__"})
 

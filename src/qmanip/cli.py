@@ -289,11 +289,32 @@ def _json(obj) -> str:
 
 
 def _bounds_summary(problem, b, pr) -> dict:
-    return {"problem": problem.name, "method": b.method, "states": problem.S, "actions": problem.A,
-            "kept": pr.kept, "total": pr.total, "pruned_fraction": pr.pruned_fraction,
-            "zero_shot": pr.zero_shot, "zero_shot_epsilon": pr.zero_shot_epsilon, "value_scale": pr.value_scale,
-            "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
-            "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
+    out = {"problem": problem.name, "method": b.method, "states": problem.S, "actions": problem.A,
+           "kept": pr.kept, "total": pr.total, "pruned_fraction": pr.pruned_fraction,
+           "zero_shot": pr.zero_shot, "zero_shot_epsilon": pr.zero_shot_epsilon, "value_scale": pr.value_scale,
+           "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
+           "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
+    if b.shift is not None:
+        out.update(shift=b.shift, shift_margin=b.shift_margin)
+    return out
+
+
+def _shift_kw(args, problem) -> dict:
+    """``--sources``/``--shift`` as keywords of :func:`qmanip.mqm_bounds` (checked against ``problem``)."""
+    if getattr(args, "sources", None) is None and getattr(args, "shift", None) is None:
+        return {}
+    if args.method != "mqm":
+        raise UsageError(f"--sources/--shift: a change of dynamics widens M-Q-M's start; --method {args.method} "
+                         f"has no sources to widen (use --method mqm)")
+    from .problem import Problem
+    from .shift import check_pair
+
+    kw = {"shift": args.shift}
+    if args.sources is not None:
+        src = Problem.load(args.sources)
+        check_pair(src, problem)
+        kw["source_problem"] = src
+    return kw
 
 
 def cmd_bounds(args) -> int:
@@ -324,8 +345,11 @@ def cmd_bounds(args) -> int:
 
         return {"intervals": IntervalModel.widened(p, width)}
     kw = intervals_of(problem)
+    shift_kw = _shift_kw(args, problem)
+    kw.update(shift_kw)
     load = _load_kernels(lambda p: prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop,
-                                                           delta=args.delta, **intervals_of(p))), problem)
+                                                           delta=args.delta, **intervals_of(p),
+                                                           **({"shift": 0.0} if shift_kw else {}))), problem)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", ApproximateBoundsWarning)
         with _bar(args, problem) as bar:
@@ -340,7 +364,9 @@ def cmd_bounds(args) -> int:
                    seconds=np.float64(b.seconds), policy=pr.policy, zero_shot=np.bool_(pr.zero_shot),
                    zero_shot_epsilon=np.float64(pr.zero_shot_epsilon),
                    bounds_meet=np.bool_(pr.bounds_meet),
-                   method=np.array(b.method), delta=np.float64(pr.delta))
+                   method=np.array(b.method), delta=np.float64(pr.delta),
+                   **({"shift": np.float64(b.shift), "shift_margin": np.float64(b.shift_margin)}
+                      if b.shift is not None else {}))
     summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
     if args.json:
         print(_json(summary))
@@ -360,6 +386,9 @@ def _format_bounds(problem, b, pr) -> str:
         f"  kept {pr.kept} of {pr.total} actions ({100 * pr.pruned_fraction:.1f}% pruned)",
         "  zero-shot: " + _zero_shot_text(b, pr),
     ]
+    if b.shift is not None:
+        lines.insert(2, f"  dynamics shift: up to {b.shift:.3g} (L1); the sources' start widened by up to "
+                        f"{b.shift_margin:.3g}")
     return "\n".join(lines)
 
 
@@ -512,11 +541,24 @@ def cmd_learn(args) -> int:
                              f"({', '.join(map(str, domains.authors.DOMAINS[target][1]))}); give one")
         if args.curves:
             raise UsageError("--curves: for one setting; give --sbf N (or --sbf base)")
+        if args.sources is not None or args.shift is not None:
+            raise UsageError("--sources/--shift: the target is a PROBLEM.npz file here (for a built-in domain use "
+                             "--shifted EPS)")
         return _learn_sbf_grid(args, target, seeds, variant, protocol, hyper)
     if args.sbf == "base":
         args.sbf = None
     kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, published=args.published, **hyper)
-    res = learn(target, args.method, seeds, delta=args.delta, **kw)
+    shift_kw = {}
+    if args.sources is not None or args.shift is not None:
+        if isinstance(target, str):
+            raise UsageError("--sources/--shift: the target is a PROBLEM.npz file here (for a built-in domain use "
+                             "--shifted EPS)")
+        shift_kw = _shift_kw(argparse.Namespace(method="mqm", sources=args.sources, shift=args.shift), target)
+    if args.shifted is not None:
+        if not isinstance(target, str):
+            raise UsageError("--shifted: moves a built-in domain's dynamics; for a file give --sources or --shift")
+        kw["shifted"] = args.shifted
+    res = learn(target, args.method, seeds, delta=args.delta, **kw, **shift_kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
     summary = compare(res, base)
     if args.curves:
@@ -562,6 +604,8 @@ def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
     rows = []
     for sbf in domains.PAPER_SBF[domain]:
         kw = dict(sbf=sbf, variant=variant, protocol=protocol, **hyper)
+        if getattr(args, "shifted", None) is not None:
+            kw["shifted"] = args.shifted
         res = learn(domain, args.method, seeds, delta=args.delta, **kw)
         base = res if args.method == args.baseline else learn(domain, args.baseline, seeds, **kw)
         rows.append(compare(res, base))
@@ -699,7 +743,18 @@ def _add_bounds(sub) -> None:
                    help="decisions: stop as soon as no prune decision at DELTA can change (same kept set, "
                         "wider margin); tolerance: iterate until a sweep changes <= TOL; auto: decisions from "
                         "2^16 slots up, tolerance below (default %(default)s)")
+    _shift_args(p)
     p.set_defaults(func=cmd_bounds)
+
+
+def _shift_args(p) -> None:
+    g = p.add_argument_group("a change of dynamics (mqm only; docs/SHIFT.md)")
+    g.add_argument("--sources", metavar="SOURCE.npz",
+                   help="the Problem the sources were solved in (same states, actions, source rewards and discount); "
+                        "PROBLEM is the target, and the shift is measured between the two unless --shift is given")
+    g.add_argument("--shift", type=_nonnegative, metavar="EPS",
+                   help="an L1 distance the target's dynamics may lie from the sources' (without --sources: PROBLEM's "
+                        "dynamics are the sources', and the bounds hold for every target within EPS on its support)")
 
 
 def _add_domains(sub) -> None:
@@ -779,6 +834,10 @@ def _add_learn(sub) -> None:
     p.add_argument("--force", action="store_true", help="replace an existing --curves file")
     p.add_argument("--json", action="store_true",
                    help="print one JSON object instead of text (one line per SBF for the paper's SBF grid)")
+    _shift_args(p)
+    p.add_argument("--shifted", type=_nonnegative, metavar="EPS",
+                   help="a built-in domain's dynamics-shift experiment: each seed's target is its SBF dynamics moved by "
+                        "at most EPS (L1), the sources solved in the unmoved ones (mqm uses them)")
     p.set_defaults(func=cmd_learn)
 
 

@@ -1,6 +1,6 @@
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from brute import brute_vi, linear_solve, make_problem, problems
@@ -112,3 +112,56 @@ def test_linear_policy_evaluation_refuses_a_dense_system_too_large():
         qm.evaluate_policy(p, np.zeros(p.S, dtype=np.int64), method="linear")
     sol = qm.evaluate_policy(p, np.zeros(p.S, dtype=np.int64))  # auto: iterative
     assert sol.sweeps > 0
+
+
+@given(p=problems())
+def test_modified_policy_iteration_meets_value_iteration(p):
+    """The sources' solver (modified policy iteration) against plain value iteration (``evals=0``) and
+    the dense reference: both within their proven errors of Q*, and M-Q-M keeps the same actions."""
+    from qmanip import _kernels
+
+    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    for evals in (0, None, 1):
+        q, _, changes = _kernels.pm_iterate(m, p.gamma, 1e-11, 10**6, 1, evals=evals)
+        g = p.gamma
+        err = g * changes / (1 - g) + 1e-9 * (1 + np.abs(q).max())
+        for i, R in enumerate(p.source_rewards):
+            live = ~p.terminal
+            assert np.abs(q[2 * i] - brute_vi(p, R))[live].max() <= err[2 * i]
+            assert np.abs(q[2 * i + 1] - brute_vi(p, -R))[live].max() <= err[2 * i + 1]
+
+
+@settings(max_examples=60, deadline=None)
+@given(p=problems())
+def test_mqm_keeps_what_it_kept_with_value_iteration(p):
+    import qmanip._kernels as k
+
+    now = qm.prune(p, qm.mqm_bounds(p, stop="tolerance", tol=1e-12)).keep
+    saved = k.mpi_evals
+    k.mpi_evals = lambda A: 0
+    try:
+        before = qm.prune(p, qm.mqm_bounds(p, stop="tolerance", tol=1e-12)).keep
+    finally:
+        k.mpi_evals = saved
+    assert np.array_equal(now, before)
+
+
+def test_the_sources_do_not_depend_on_the_thread_count():
+    import numba
+
+    from qmanip import _kernels, domains
+
+    p = domains.make("random", S=3000, seed=2)
+    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    nch = _kernels.chunks_for(p.S, p.A, p.K)
+    assert nch > 1
+    before = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        one = _kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
+        numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
+        two = _kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(one[0], two[0])
+    assert one[1] == two[1] and np.array_equal(one[2], two[2])

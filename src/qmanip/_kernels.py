@@ -792,25 +792,123 @@ def _pm_values(m, gamma, t):
             t.v[s, c] = 0.0 if m.terminal[s] else gamma * t.q[c, s].max()
 
 
+class EvalWork(NamedTuple):
+    """The sources' policy evaluation's work arrays: ``spare`` ``(S, 2)`` values, the greedy
+    ``policy`` ``(2, S)`` of both channels and ``last`` ``(2,)``, the last full sweep's residuals."""
+
+    spare: np.ndarray
+    policy: np.ndarray
+    last: np.ndarray
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pm_eval_rows(lo, hi, m, gamma, policy, v_in, v_out):
+    # one evaluation sweep of the greedy policies (2, S) of both channels: v (S, 2) = gamma * V
+    K = m.next_state.shape[2]
+    worst = 0.0
+    for s in range(lo, hi):
+        if m.terminal[s]:
+            v_out[s, 0] = 0.0
+            v_out[s, 1] = 0.0
+            continue
+        for c in range(2):
+            a = policy[c, s]
+            sign = 1.0 if c == 0 else -1.0
+            acc = 0.0
+            for k in range(K):
+                p = m.prob[s, a, k]
+                if p != 0.0:
+                    acc += p * (sign * m.reward[s, a, k] + v_in[m.next_state[s, a, k], c])
+            v_out[s, c] = gamma * acc
+            worst = max(worst, abs(v_out[s, c] - v_in[s, c]))
+    return worst
+
+
+@njit(cache=True, parallel=True)
+def _pm_eval_par(nchunks, m, gamma, policy, v_in, v_out):
+    S = m.next_state.shape[0]
+    per = np.zeros(nchunks)
+    for c in prange(nchunks):
+        per[c] = _pm_eval_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, policy, v_in, v_out)
+    return per.max()
+
+
 @njit(cache=True)
-def _pm_loop(m, gamma, stp, cur, nxt):
+def _pm_greedy(q, policy):
+    """``policy[c, s]`` = the first action of largest ``q[c, s]``."""
+    C, S, A = q.shape
+    for c in range(C):
+        for s in range(S):
+            best = 0
+            for a in range(1, A):
+                if q[c, s, a] > q[c, s, best]:
+                    best = a
+            policy[c, s] = best
+
+
+@njit(cache=True)
+def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
+    """Modified policy iteration of both channels: per round, ``evals`` Jacobi evaluation sweeps of
+    the greedy policies of ``cur.q`` (over ``(S, K)``: 1/A of a full sweep's slots), then one full
+    Bellman sweep. Stops on the full sweep's residual ``||T V - V||`` (``V`` the evaluated values,
+    per channel), which proves ``||Q - Q*|| <= gamma residual / (1 - gamma)`` for the swept ``Q``;
+    with ``evals == 0`` (value iteration) on the change of ``Q`` between sweeps, as before #23.
+    Every round ends on a full sweep, and ``work.last`` carries the last residual in and out, so a
+    restarted loop continues exactly where it stopped."""
+    spare, policy, last = work.spare, work.policy, work.last
     _pm_values(m, gamma, cur)
-    changes = np.full(2, np.inf)
+    changes = last.copy()
     sweeps = 0
+    S = cur.v.shape[0]
     while sweeps < stp.max_sweeps:
-        changes = _pm_sweep(m, gamma, stp.nchunks, cur, nxt)
+        if evals > 0:
+            _pm_greedy(cur.q, policy)
+            v_in, v_out = cur.v, spare
+            # evaluate until well below the last residual, and no further than the tolerance asks
+            enough = gamma * max(EVAL_FRACTION * changes.max(), 0.5 * stp.tol)
+            for _ in range(evals):
+                if stp.nchunks == 1:
+                    moved = _pm_eval_rows(0, S, m, gamma, policy, v_in, v_out)
+                else:
+                    moved = _pm_eval_par(stp.nchunks, m, gamma, policy, v_in, v_out)
+                v_in, v_out = v_out, v_in
+                if moved <= enough:
+                    break
+            if v_in is not cur.v:
+                cur.v[:] = v_in
+        q_change = _pm_sweep(m, gamma, stp.nchunks, cur, nxt)
         sweeps += 1
+        if evals == 0:  # value iteration: the change of Q between sweeps (>= the residual of V)
+            changes[:] = q_change
+        else:
+            for c in range(2):  # the residual of the values the sweep read (v holds gamma V)
+                worst = 0.0
+                for s in range(S):
+                    worst = max(worst, abs(nxt.v[s, c] - cur.v[s, c]))
+                changes[c] = worst / gamma
         cur, nxt = nxt, cur
+        last[:] = changes
         if changes.max() <= stp.tol:
             break
     return cur, nxt, sweeps, changes
 
 
 @njit(cache=True)
-def _pm_alloc_loop(m, gamma, stp, q0):
+def _pm_alloc_loop(m, gamma, stp, evals, q0):
     C, S, A = q0.shape
     cur = ValueTables(q0.copy(), np.zeros((S, 2)))
-    return _pm_loop(m, gamma, stp, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))))
+    return _pm_loop(m, gamma, stp, evals, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))),
+                    EvalWork(np.empty((S, 2)), np.empty((2, S), np.int64), np.full(2, np.inf)))
+
+
+#: The sources' evaluation sweeps stop once one moves the values by at most this fraction of the
+#: last full sweep's residual (or after :func:`mpi_evals` sweeps).
+EVAL_FRACTION = 0.1
+
+
+def mpi_evals(A: int) -> int:
+    """The most evaluation sweeps per full sweep of the sources' modified policy iteration."""
+    return 4 * max(1, int(A))
 
 
 def _one_source(m: SourceModel, i: int):
@@ -818,15 +916,19 @@ def _one_source(m: SourceModel, i: int):
     return SlotModel(m.next_state, m.prob, m.rewards[i], m.terminal)
 
 
-def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None):
+def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None,
+               evals: int | None = None):
     """Value iteration of every source's reward and of its negation, one source after the other
     (each until both its sweeps change Q by ``<= tol``, so a source's result does not depend on
     the others), from 0 or from ``q0`` ``(2n, S, A)`` to continue an earlier run (a float64
     C-ordered ``q0`` is used as the work table and overwritten). ``progress(sweeps, change)``,
     if given, is called every few sweeps of each source.
-    Returns ``(q (2n, S, A), sweeps of the slowest source, changes (2n,))``: channel ``2i`` is
-    ``Q*_{R_i}``, ``2i + 1`` is ``Q*_{-R_i}``."""
+    Returns ``(q (2n, S, A), full sweeps of the slowest source, residuals (2n,))``: channel ``2i``
+    is ``Q*_{R_i}``, ``2i + 1`` is ``Q*_{-R_i}``. Modified policy iteration (:func:`_pm_loop`) with
+    ``evals`` evaluation sweeps per full sweep (default :func:`mpi_evals`; 0 is value iteration);
+    the residual is the last full sweep's ``||T V - V||`` either way."""
     S, A, K = m.next_state.shape
+    evals = mpi_evals(A) if evals is None else int(evals)
     n = m.rewards.shape[0]
     q = np.zeros((2 * n, S, A)) if q0 is None else np.ascontiguousarray(q0, dtype=np.float64)
     changes = np.empty(2 * n)
@@ -835,10 +937,12 @@ def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunk
     for i in range(n):
         one, start = _one_source(m, i), q[2 * i:2 * i + 2]
         if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
-            cur, _, sweeps, ch = _pm_alloc_loop(one, gamma, stp, start)
+            cur, _, sweeps, ch = _pm_alloc_loop(one, gamma, stp, evals, start)
         else:
-            def run(c, n_, k, _, one=one):
-                return _pm_loop(one, gamma, stp._replace(max_sweeps=k), c, n_)
+            work = EvalWork(np.empty((S, 2)), np.empty((2, S), np.int64), np.full(2, np.inf))
+
+            def run(c, n_, k, _, one=one, work=work):
+                return _pm_loop(one, gamma, stp._replace(max_sweeps=k), evals, c, n_, work)
             cur, sweeps, ch = _chunked(run, ValueTables(start, np.zeros((S, 2))),
                                        ValueTables(np.empty_like(start), np.empty((S, 2))), max_sweeps, tol,
                                        m.next_state.size, progress)

@@ -143,7 +143,7 @@ class Variants:
 
 
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
-              start: "Variants | None" = None, consume: bool = False) -> "Variants":
+              start: "Variants | None" = None, consume: bool = False, evals: int | None = None) -> "Variants":
     """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by value iteration, one
     reward after the other, each pass computing Q*_R and Q*_{-R} together (continued from
     ``start``'s tables when given), with proven errors. ``consume=True``
@@ -161,7 +161,7 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
             q0[0::2] = start.q_star
             np.negative(start.q_mu, out=q0[1::2])
     q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
-                                             q0=q0)
+                                             q0=q0, evals=evals)
     g = problem.gamma
     read = problem.read_slots()
     rnd = np.array([rounding_allowance(_abs_max(r, read) / (1 - g), K, g) for r in rewards])
@@ -171,14 +171,17 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
 
 
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
-                    progress=None, start: "Variants | None" = None) -> Variants:
+                    progress=None, start: "Variants | None" = None, evals: int | None = None) -> Variants:
     """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward: one
     source after the other, Q*_i and Q^mu_i in one pass (the slot arrays are read once a sweep
     for both; see :func:`qmanip._kernels.pm_iterate`). ``start``: an earlier result to continue
-    from (to a finer ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`."""
+    from (to a finer ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`.
+    ``evals``: evaluation sweeps per full sweep of the modified policy iteration (default
+    :func:`qmanip._kernels.mpi_evals`; 0 is plain value iteration, whose float order the
+    baselines' greedy source policies keep)."""
     tol = _check_tol(tol)
     var = _variants(problem, problem.source_rewards, tol, 1_000_000,
-                    _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), start)
+                    _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), start, evals=evals)
     if absolute:
         n = problem.n_sources
         absq = np.stack([value_iteration(problem, np.abs(R), tol=tol,

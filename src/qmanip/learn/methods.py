@@ -193,8 +193,15 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
     return build
 
 
+def _source_q(p: Problem) -> np.ndarray:
+    """The sources' Q* ``(n, S, A)`` the baselines start from and act greedily on, by plain value
+    iteration: its float order decides their ties between equally good actions, so the baselines'
+    results do not move with the bounds' source solver."""
+    return source_variants(p, evals=0).q_star
+
+
 def _source_policies(p: Problem):
-    return [greedy_policy(q) for q in source_variants(p).q_star]
+    return [greedy_policy(q) for q in _source_q(p)]
 
 
 def _gpi_start(ctx: Context) -> Setup:
@@ -219,7 +226,7 @@ def _authors_gpi_start(p: Problem, tol: float = 1e-12) -> np.ndarray:
     live = ~p.terminal
     S = p.S
     out = []
-    for q_src in source_variants(p).q_star:
+    for q_src in _source_q(p):
         g = greedy_policy(q_src)
         q = q_src.copy()
         pr, ns = p.prob[np.arange(S), g], p.next_state[np.arange(S), g]   # (S, K) of the greedy action
@@ -244,11 +251,11 @@ def _sfql(ctx: Context) -> Setup:
 def _sqb(ctx: Context) -> Setup:
     inf = np.full((ctx.problem.S, ctx.problem.A), np.inf)
     if ctx.protocol.sqb == "reference":  # source 1's Q*, the authors' bounds
-        q0 = source_variants(_authors_sources(ctx)).q_star[0].copy()
+        q0 = _source_q(_authors_sources(ctx))[0].copy()
         return Setup(ctx.all_actions(), q0, None, (-inf, inf), loop.CLIP_SQB_REFERENCE)
     p = ctx.problem
     i = int(np.random.default_rng(np.random.SeedSequence([ctx.seed, 3])).integers(p.n_sources))
-    return Setup(ctx.all_actions(), source_variants(p).q_star[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
+    return Setup(ctx.all_actions(), _source_q(p)[i].copy(), None, (-inf, inf), loop.CLIP_SQB)
 
 
 def sqb_schedule(domain: str, protocol: Protocol, refresh: int) -> dict:

@@ -240,3 +240,22 @@ def test_user_starts_are_checked_and_broadcast():
                         (5, r"start: expected a pair \(ub0, lb0\)")):
         with pytest.raises(ValueError, match=says):
             user_start(p, start)
+
+
+def test_user_start_limits_at_their_edges():
+    """The user start's float64 room, exactly: the limit itself passes, either side beyond it is
+    refused with both numbers, and one infinite entry among finite ones is refused."""
+    from qmanip.problem import VALUE_LIMIT
+
+    p = _p(2)
+    limit = VALUE_LIMIT * (1 - p.gamma)
+    user_start(p, (limit, -limit))
+    for start, field in (((2 * limit, 0), "ub0"), ((0, -2 * limit), "lb0")):
+        with pytest.raises(ValueError) as err:
+            user_start(p, start)
+        assert str(err.value) == (f"start.{field}: values up to {2 * limit:.3g} leave no room in float64 for the "
+                                  f"backups and margins (at most {limit:.3g} at gamma {p.gamma!r})")
+    one = np.zeros((p.S, p.A))
+    one[1, 1] = np.inf
+    with pytest.raises(ValueError, match="start.ub0: contains non-finite values"):
+        user_start(p, (one, 0))

@@ -142,3 +142,16 @@ def test_count_intervals_on_a_given_support():
     c[1, 0] = 0
     u = count_intervals(p, c, 0.2, support=p.lite_model)
     assert (u.lo[1, 0] == 0).all() and (u.hi[1, 0] == 1).all()
+
+
+def test_count_intervals_take_any_truthy_support():
+    """``support`` as integers (0/1 or 0/2) is the same lite model as its booleans."""
+    p = _problem()
+    c = np.zeros((3, 1, 2), int)
+    c[0, 0] = [2, 1]
+    c[1, 0] = [0, 4]
+    want = count_intervals(p, c, 0.2, support=p.lite_model)
+    for ints in (p.lite_model.astype(int), 2 * p.lite_model.astype(int)):
+        got = count_intervals(p, c, 0.2, support=ints)
+        for name in ("lo", "hi", "miss_hi"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name))

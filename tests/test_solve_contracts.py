@@ -91,3 +91,31 @@ def test_value_iteration_continues_from_a_start(p):
     np.testing.assert_allclose(cold.q, brute_vi(p, p.target_reward), atol=cold.error + 1e-12)
     one = qm.value_iteration(p, max_sweeps=1)
     assert one.sweeps == 1
+
+
+def test_policy_evaluation_states_its_error_exactly(p):
+    """Both paths' proven errors, term by term, read over the slots a backup reads only: a huge reward
+    on a terminal row changes nothing (rewards below 1 make the rounding term's floor of 1 show)."""
+    from qmanip import _kernels
+
+    small = p.replace(source_rewards=0.1 * p.source_rewards)
+    r = small.target_reward.copy()
+    term = int(np.flatnonzero(p.terminal)[0])
+    r[term] = 1e6                                 # never read: the state is terminal
+    pol = np.zeros(p.S, int)
+    w = np.zeros((p.S, p.A))
+    w[:, 0] = 1.0
+    S, A, K = p.next_state.shape
+    g = p.gamma
+    model = _kernels.slot_model(p.next_state, p.prob, r, p.terminal)
+    lin = qm.evaluate_policy(small, pol, r, method="linear")
+    _, _, _, rho = _kernels.expect_iterate(model, g, lin.q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
+    read = np.abs(r[small.read_slots()]).max()
+    scale = max(np.abs(lin.q).max(), read)
+    assert scale < 1
+    assert lin.error == rho / (1 - g) + (K + 2) * 4 * np.finfo(float).eps * 1.0 / (1 - g)
+    it = qm.evaluate_policy(small, pol, r, method="iterative")
+    _, _, sweeps, change = _kernels.expect_iterate(model, g, np.zeros((S, A)), solve.DEFAULT_TOL, 1_000_000,
+                                                   _kernels.chunks_for(S, A, K), policy=w)
+    assert it.sweeps == sweeps
+    assert it.error == g * change / (1 - g) + solve.rounding_allowance(read / (1 - g), K, g)

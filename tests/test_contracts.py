@@ -259,3 +259,29 @@ def test_user_start_limits_at_their_edges():
     one[1, 1] = np.inf
     with pytest.raises(ValueError, match="start.ub0: contains non-finite values"):
         user_start(p, (one, 0))
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@pytest.mark.parametrize("budget", [1, 3, 9])
+def test_the_settling_stop_keeps_the_sweep_budget(method, budget):
+    """``stop="decisions"`` never runs more than ``max_sweeps`` bound sweeps, and stops there (the
+    budget binds on this problem), with bounds that still contain Q*."""
+    p = qm.domains.make("grid", n=24, spacing=6, seed=3)
+    b = qm.compute_bounds(p, method, stop="decisions", max_sweeps=budget)
+    assert b.iterations == budget
+    q = qm.value_iteration(p)
+    live = ~p.terminal
+    assert (b.ub[live] >= q.q[live] - q.error).all() and (b.lb[live] <= q.q[live] + q.error).all()
+
+
+@pytest.mark.parametrize("stop", ["decisions", "tolerance"])
+def test_q_m_from_any_start_reaches_its_fixed_point(stop):
+    """Q-M is a contraction, so any finite start gives the same bounds, a start below Q* included
+    (M-Q-M's clamp would keep such a start; Q-M must not clamp)."""
+    p = qm.domains.make("grid", n=24, spacing=6, seed=3)
+    zero = np.zeros((p.S, p.A))
+    b = qm.qm_bounds(p, start=(zero, zero), stop=stop)
+    q = qm.value_iteration(p)
+    live = ~p.terminal
+    assert b.sound
+    assert (b.ub[live] >= q.q[live] - q.error).all() and (b.lb[live] <= q.q[live] + q.error).all()

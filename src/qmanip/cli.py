@@ -299,19 +299,27 @@ def _bounds_summary(problem, b, pr) -> dict:
     return out
 
 
-def _shift_kw(args, problem) -> dict:
+def _source_problem(args):
+    """The ``--sources`` Problem file, read (like every input) before the kernels are imported."""
+    if getattr(args, "sources", None) is None:
+        return None
+    from .problem import Problem
+
+    return Problem.load(args.sources)
+
+
+def _shift_kw(args, problem, source=None) -> dict:
     """``--sources``/``--shift`` as keywords of :func:`qmanip.mqm_bounds` (checked against ``problem``)."""
     if getattr(args, "sources", None) is None and getattr(args, "shift", None) is None:
         return {}
     if args.method != "mqm":
         raise UsageError(f"--sources/--shift: a change of dynamics widens M-Q-M's start; --method {args.method} "
                          f"has no sources to widen (use --method mqm)")
-    from .problem import Problem
     from .shift import check_pair
 
     kw = {"shift": args.shift}
     if args.sources is not None:
-        src = Problem.load(args.sources)
+        src = _source_problem(args) if source is None else source
         check_pair(src, problem)
         kw["source_problem"] = src
     return kw
@@ -323,6 +331,7 @@ def cmd_bounds(args) -> int:
     if args.out:
         _check_out(args.out, args.force, ".npz")
     task = _task(args)   # before the kernels are imported: a hostile file fails in a small process
+    source = _source_problem(args)
     from .bounds import compute_bounds
     from .errors import ApproximateBoundsWarning
     from .pruning import prune
@@ -345,7 +354,7 @@ def cmd_bounds(args) -> int:
 
         return {"intervals": IntervalModel.widened(p, width)}
     kw = intervals_of(problem)
-    shift_kw = _shift_kw(args, problem)
+    shift_kw = _shift_kw(args, problem, source)
     kw.update(shift_kw)
     load = _load_kernels(lambda p: prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop,
                                                            delta=args.delta, **intervals_of(p),

@@ -194,7 +194,7 @@ def _pays_up_to(rows: pd.DataFrame, better) -> str:
         if not better(g):
             break
         last = _shift_value(e)
-    return "never" if last is None else f"{last:g}"
+    return "at no shift" if last is None else f"up to {last:g}"
 
 
 def _shift_bounds(x: _Part) -> str:
@@ -213,7 +213,7 @@ def _shift_bounds(x: _Part) -> str:
                          f"{100 * h.pruned_fraction.mean():.1f} | {100 * h.oracle_pruned_fraction.mean():.1f} | "
                          f"{100 * h.qm_pruned_fraction.mean():.1f} | {_ratio(tight)} | {_ratio(gap)} | "
                          f"{int(h.contains_q_star.sum())}/{len(h)} |")
-        pays.append(f"{d} SBF {sbf}: up to {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}")
+        pays.append(f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}")
     f = plots.shift_lines(df, x.ratios, x.figure(x.name), x.spec.title) if x.ratios is not None else None
     fig = f"![{x.name}](figures/{f.name})\n\n" if f is not None else ""
     return (fig + head + "\n".join(lines) + "\n\nThe sources still pay (shifted M-Q-M prunes more than Q-M, mean "
@@ -227,7 +227,7 @@ def _shift_bounds(x: _Part) -> str:
 def _shift_learning(x: _Part) -> str:
     t = x.table
     mqm = t[t.method == "mqm"]
-    pays = [f"{d} SBF {sbf}: up to {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
+    pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
             for (d, sbf), g in mqm.groupby(["domain", "sbf"], sort=False)]
     return ("M-Q-M learns faster than QL on the shifted target (area ratio below 1) at this shift and every "
             "smaller one: " + "; ".join(pays) + ".\n")

@@ -198,3 +198,71 @@ def test_learning_on_shifted_targets():
                                                                                   stop="tolerance")).pruned_fraction)
     with pytest.raises(ValueError, match="shifted: draws the targets"):
         qm.learn("race-track", "mqm", [0], sbf=3, shifted=0.02, source_problem=src)
+
+
+def _pair(seed=0, mix=0.3):
+    rng = np.random.default_rng(seed)
+    src = make_problem(rng, 6, 3, 3, 2, 0.9, 1, signed=True, combination=qm.Linear([1.0, -0.5]))
+    return src, shifted_problem(rng, src, mix, extra=1, flip=1)
+
+
+def test_the_shift_fields_are_what_the_widening_says():
+    """``shift_margin`` is the largest ``sum_i |c_i| max(D*_i, D^mu_i)`` over live pairs, ``shift`` the
+    largest live eps; a coarser ``tol`` solves the sources and the fixed point less far."""
+    src, tgt = _pair()
+    b = qm.mqm_bounds(tgt, source_problem=src)
+    eps = dynamics_shift(src, tgt)
+    d_star, d_mu = variant_widening(tgt, qm.source_variants(src), eps, src)
+    c = np.abs(np.asarray(tgt.combination.weights))[:, None, None]
+    live = ~tgt.terminal
+    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
+    assert b.shift_margin > 0 and b.shift == float(eps[live].max())
+    coarse = qm.mqm_bounds(tgt, source_problem=src, tol=1e-3)
+    assert coarse.margin > b.margin and coarse.shift_margin >= b.shift_margin
+
+
+def test_a_wider_lite_model_widens_the_shift_too():
+    """A target known only by a support wider than ``prob > 0``: the widening is computed on that
+    support (it may reach more), so it is at least the narrow one's."""
+    src, tgt = _pair(1)
+    wide = np.ones_like(tgt.lite_model)
+    b = qm.mqm_bounds(tgt, source_problem=src, lite_model=wide)
+    d_star, d_mu = variant_widening(tgt, qm.source_variants(src), dynamics_shift(src, tgt), src, lite_model=wide)
+    c = np.abs(np.asarray(tgt.combination.weights))[:, None, None]
+    live = ~tgt.terminal
+    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
+    assert b.shift_margin >= qm.mqm_bounds(tgt, source_problem=src).shift_margin
+
+
+def test_the_start_is_cut_to_q_m_s_after_one_sweep():
+    """The widened start is intersected with Q-M's reward-range start: one sweep is already inside it."""
+    from qmanip.iteration import qm_start_tables
+
+    src, tgt = _pair(2, mix=1.0)
+    b = qm.mqm_bounds(tgt, shift=2.0, max_sweeps=1)
+    u, l, _ = qm_start_tables(tgt, None, tgt.lite_model)
+    live = ~tgt.terminal
+    assert (b.ub[live] <= u[live] + b.margin).all() and (b.lb[live] >= l[live] - b.margin).all()
+
+
+def test_a_noisy_target_is_shifted_too_and_warns_only_when_unsound():
+    import warnings
+
+    src, tgt = _pair(3)
+    noisy = tgt.replace(combination=qm.Noisy(qm.Linear([1.0, -0.5]), -0.1, 0.1))
+    Q = brute_vi(noisy, noisy.target_reward)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", qm.ApproximateBoundsWarning)
+        b = qm.mqm_bounds(noisy, source_problem=src)   # sound: no warning
+    live = ~noisy.terminal
+    assert b.sound and (b.ub[live] >= Q[live] - 1e-9).all() and (b.lb[live] <= Q[live] + 1e-9).all()
+    with pytest.warns(qm.ApproximateBoundsWarning, match="episode noise horizon"):
+        e = qm.mqm_bounds(noisy, source_problem=src, noise_horizon="episode")
+    assert not e.sound
+
+
+def test_a_nonlinear_target_is_refused_by_name():
+    src, tgt = _pair(4)
+    with pytest.raises(ValueError, match=r"^shift: a change of dynamics needs a linear combination \(the nonlinear "
+                                         r"start is not a proven bound to widen\)$"):
+        qm.mqm_bounds(tgt.replace(combination=qm.Monotone(lambda r: r.max(axis=0))), source_problem=src)

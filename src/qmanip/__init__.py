@@ -13,7 +13,15 @@ imports :mod:`qmanip.envs`, which registers them (``import qmanip`` does too onc
 """
 
 import importlib as _importlib
+import os as _os
 import sys as _sys
+
+# numba's OpenMP threads spin while they wait by default. Two qmanip processes on two cores (the
+# tests under pytest-xdist, parallel runs) then spend most of their time spinning: one hypothesis
+# test took over 10 minutes instead of 4 s beside another on this project's 2-core machine.
+# Passive waiting costs a wake-up per parallel sweep, microseconds against sweeps of milliseconds
+# and more. libgomp reads it when numba first starts its threads; a value the user set is kept.
+_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from ._version import __version__
 

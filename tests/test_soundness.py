@@ -400,17 +400,19 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
 #: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,
 #: kept). The kept sets are full precision's (checked above on random problems); the sweeps and
 #: margins are the schedule's own. A change to the scheduler changes them: update them only for a
-#: change meant to reschedule, and say why in its commit. (The M-Q-M rows changed once, with the
-#: kept sets unchanged, when the sources' solver became modified policy iteration, #23.)
+#: change meant to reschedule, and say why in its commit. (The M-Q-M rows changed three times, with
+#: the kept sets unchanged, in #23: when the sources' solver became modified policy iteration, when
+#: its evaluation began to extrapolate the constant error mode, and when the first source tolerance
+#: fell from 1e-2 to 1e-6 of the reward scale.)
 SCHEDULE = {
     ("grid", 0.0, "qm"): (69, 4.2632564145605973e-14, 2240), ("grid", 0.01, "qm"): (69, 4.2632564145605973e-14, 2240),
-    ("grid", 0.0, "mqm"): (17, 0.0002695943140258315, 1994), ("grid", 0.01, "mqm"): (17, 4.997035662059545e-05, 2037),
+    ("grid", 0.0, "mqm"): (17, 1.2497367207974872e-05, 1994), ("grid", 0.01, "mqm"): (17, 1.2497367207974872e-05, 2037),
     ("grid", 0.0, "iqm"): (89, 1.677272082757302e-09, 969), ("grid", 0.01, "iqm"): (89, 1.677272082757302e-09, 1175),
-    ("random", 0.0, "qm"): (24, 2.157811512866499, 1596), ("random", 0.0, "mqm"): (8, 0.044413530673452654, 1593),
+    ("random", 0.0, "qm"): (24, 2.157811512866499, 1596), ("random", 0.0, "mqm"): (8, 2.9461072224676358e-05, 1593),
     ("random", 0.0, "iqm"): (232, 8.276187011056069e-10, 1504),
     ("dollar-euro", 0.0, "qm"): (51, 3.4944724709513093e-14, 164),
-    ("dollar-euro", 0.0, "mqm"): (10, 2.5824286532715884e-09, 145),
-    ("dollar-euro", 0.01, "mqm"): (10, 0.00011690583796669383, 148),
+    ("dollar-euro", 0.0, "mqm"): (10, 6.29410984093873e-10, 145),
+    ("dollar-euro", 0.01, "mqm"): (10, 7.939958457634282e-06, 148),
     ("dollar-euro", 0.01, "iqm"): (68, 9.013888706482142e-10, 66),
 }
 _SCHEDULE_PROBLEMS = {"grid": (dict(n=24, spacing=6), 3), "random": (dict(S=400, A=4, K=3), 3),

@@ -87,8 +87,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     value iterations and of M-Q-M; the bounds are the same with or without it.
 
     ``stop`` as :func:`qm_bounds`; ``"decisions"`` applies to linear combinations, no interval
-    model and the computed start: the sources' value iterations run to a coarse tolerance first
-    and are refined only while a pruning decision at threshold ``delta`` could still change
+    model and the computed start: the sources are solved to 1e-6 of the reward scale first
+    (:data:`qmanip.settle.FIRST_SOURCE_RELATIVE`) and are refined only while a pruning decision at threshold ``delta`` could still change
     (:mod:`qmanip.settle`). Otherwise the start and M-Q-M are iterated to ``tol``.
 
     **A change of dynamics** (:mod:`qmanip.shift`): with ``source_problem`` (the model the

@@ -11,8 +11,8 @@ change to either rule changes the scheduler with it.
   ``G(iterate) + 2 m`` and this one's, widened by ``m``, is ``G(iterate) - 2 m``: a slack of
   ``4 (m + rnd)``. When the room shrinks as fast as the slack (a pair converging onto the
   threshold, a tie no precision decides), it iterates to ``tol`` at once.
-- **M-Q-M** runs the sources' value iterations to a coarse tolerance first and refines them only
-  while some pair is undecided: a finer start moves each bound by at most twice the coarse
+- **M-Q-M** solves the sources to :data:`FIRST_SOURCE_RELATIVE` of the reward scale first and
+  refines them only while some pair is undecided: a finer start moves each bound by at most twice the coarse
   margin, and M-Q-M is monotone and non-expansive, so ``G`` rises by at most 4 margins.
 
 A state where the bounds may still meet (a zero-shot claim) is never settled early: the claim
@@ -31,7 +31,7 @@ from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
 from .solve import _abs_max, _stage, _variants, rounding_allowance
 
-__all__ = ["SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles", "room", "settle_qm",
+__all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles", "room", "settle_qm",
            "settle_mqm"]
 
 #: Fewest Q-M sweeps between two checks of whether the pruning decisions have settled.
@@ -41,6 +41,14 @@ SETTLE_EVERY = 8
 #: sweep costs microseconds and a check more than the sweeps it can save (the paper's domains:
 #: 0.09 against 0.17 ms for Q-M, 0.5 against 0.9 ms for M-Q-M), so the iteration runs to ``tol``.
 SETTLE_MIN_SLOTS = 1 << 16
+
+#: The sources' first tolerance in :func:`settle_mqm`, relative to the target reward's scale. The
+#: sources' modified policy iteration spends its time in the first rounds, while the policy
+#: changes; from there each round gains orders of magnitude, so a fine first stage costs little
+#: more than a coarse one, and each further stage costs a start and M-Q-M sweeps. 10^6 random
+#: states (``python benchmarks/sources.py``): 1e-2 took four stages and 33.0 s, 1e-6 one and
+#: 14.4 s, same kept set; 10^6-cell grid: 6.2 s and 4.2 s.
+FIRST_SOURCE_RELATIVE = 1e-6
 
 #: Most M-Q-M sweeps of a coarse stage (:func:`settle_mqm`).
 STAGE_MQM_SWEEPS = 32
@@ -115,9 +123,10 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
 
 
 def _first_source_tol(problem: Problem, tol: float) -> float:
-    """The sources' first, coarse tolerance: 1% of the target reward's scale (at least ``tol``)."""
+    """The sources' first tolerance: :data:`FIRST_SOURCE_RELATIVE` of the target reward's scale
+    (at least ``tol``)."""
     scale = max(_abs_max(problem.target_reward, problem.read_slots()), 1e-300)
-    return max(scale * 1e-2, tol)
+    return max(scale * FIRST_SOURCE_RELATIVE, tol)
 
 
 def _next_source_tol(tol_s: float, slack: float, r: float, tol: float) -> float:

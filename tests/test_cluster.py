@@ -52,11 +52,16 @@ def _qmanip(*args, **kw):
 def cluster(tmp_path):
     pytest.importorskip("ray")
     ray = _ray_cli()
-    port = _free_port()
     env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0"}
     common = ["--num-cpus=1", "--disable-usage-stats"]
-    subprocess.run(ray + ["start", "--head", f"--port={port}", "--include-dashboard=false", *common], check=True,
-                   capture_output=True, env=env)
+    for attempt in range(3):  # a free port can be taken before Ray binds it, or its start time out: a fresh try
+        port = _free_port()
+        head = subprocess.run(ray + ["start", "--head", f"--port={port}", "--include-dashboard=false", *common],
+                              capture_output=True, text=True, env=env)
+        if head.returncode == 0:
+            break
+        subprocess.run(ray + ["stop", "--force"], capture_output=True, env=env)
+    assert head.returncode == 0, f"ray start --head failed 3 times: {head.stderr[-2000:]}"
     try:
         subprocess.run(ray + ["start", f"--address=127.0.0.1:{port}", *common], check=True, capture_output=True,
                        env=env)

@@ -905,8 +905,10 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     estimate of what is left of the slowest error mode, the constant one (``P_pi 1 = 1`` off
     terminal states, so it decays only gamma-fold a sweep while the rest decays at gamma times the
     chain's mixing rate): with ``m`` the mean change of the sweep and ``rho`` its ratio to the
-    last one's (clipped to ``[0, min(gamma, EXTRAPOLATE_RATE)]``), ``v += rho / (1 - rho) * m``. On the random family at
-    10^6 states that makes a sweep cut the error about 2.7-fold instead of 1.1-fold. The proof of
+    last one's (clipped to ``[0, min(gamma, EXTRAPOLATE_RATE)]``), ``v += rho / (1 - rho) * m``.
+    On the random family (a NumPy replica at 10^5 states) that makes an evaluation sweep cut a
+    fixed policy's error about 3-fold instead of 1.1-fold; at 10^6 one source's Q* and Q^mu to
+    1e-6 took 8 full sweeps and 10.7 s against 10 and 34.1 s (benchmarks/README.md). The proof of
     the error does not depend on it. A round stops moving once a sweep's largest change grows,
     and the shift is off for good after :data:`EXTRAPOLATE_STALLS` rounds without a new lowest
     residual, which leaves the plain, convergent rounds. Every round ends on a full sweep, and
@@ -984,8 +986,9 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
 def _pm_alloc_loop(m, gamma, stp, evals, q0):
     C, S, A = q0.shape
     cur = ValueTables(q0.copy(), np.zeros((S, 2)))
-    return _pm_loop(m, gamma, stp, evals, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))),
-                    EvalWork(np.empty((S, 2)), np.full((2, S), -1, np.int64), np.full(2, np.inf), np.array([1.0, np.inf, 0.0])))
+    work = EvalWork(np.empty((S, 2)), np.full((2, S), -1, np.int64), np.full(2, np.inf),
+                    np.array([1.0, np.inf, 0.0]))  # as eval_work(S), which numba cannot call
+    return _pm_loop(m, gamma, stp, evals, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))), work)
 
 
 #: The sources' evaluation extrapolates only up to this discount (measured there; nearer 1 a wrong

@@ -88,8 +88,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
 
     ``stop`` as :func:`qm_bounds`; ``"decisions"`` applies to linear combinations, no interval
     model and the computed start: the sources are solved to 1e-6 of the reward scale first
-    (:data:`qmanip.settle.FIRST_SOURCE_RELATIVE`) and are refined only while a pruning decision at threshold ``delta`` could still change
-    (:mod:`qmanip.settle`). Otherwise the start and M-Q-M are iterated to ``tol``.
+    (:data:`qmanip.settle.FIRST_SOURCE_RELATIVE`) and are refined only while a pruning decision
+    at threshold ``delta`` could still change (:mod:`qmanip.settle`). Otherwise the start and M-Q-M are iterated to ``tol``.
 
     **A change of dynamics** (:mod:`qmanip.shift`): with ``source_problem`` (the model the
     sources were solved in; same states, actions, source rewards and discount) the variants are

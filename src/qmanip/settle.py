@@ -12,8 +12,9 @@ change to either rule changes the scheduler with it.
   ``4 (m + rnd)``. When the room shrinks as fast as the slack (a pair converging onto the
   threshold, a tie no precision decides), it iterates to ``tol`` at once.
 - **M-Q-M** solves the sources to :data:`FIRST_SOURCE_RELATIVE` of the reward scale first and
-  refines them only while some pair is undecided: a finer start moves each bound by at most twice the coarse
-  margin, and M-Q-M is monotone and non-expansive, so ``G`` rises by at most 4 margins.
+  refines them only while some pair is undecided: a finer start moves each bound by at most twice
+  the first stage's margin, and M-Q-M is monotone and non-expansive, so ``G`` rises by at most 4
+  margins.
 
 A state where the bounds may still meet (a zero-shot claim) is never settled early: the claim
 needs the tolerance of the finest result. The kept set is never larger than iterating to ``tol``.
@@ -31,8 +32,8 @@ from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
 from .solve import _abs_max, _stage, _variants, rounding_allowance
 
-__all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles", "room", "settle_qm",
-           "settle_mqm"]
+__all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles",
+           "room", "settle_qm", "settle_mqm"]
 
 #: Fewest Q-M sweeps between two checks of whether the pruning decisions have settled.
 SETTLE_EVERY = 8

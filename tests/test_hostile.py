@@ -326,12 +326,26 @@ def test_a_killed_driver_leaves_no_worker_behind(tmp_path):
         kids = _children(drv.pid)
         os.kill(drv.pid, signal.SIGKILL)
         drv.wait()
-        deadline = time.time() + 10
+        # a few seconds idle; more on a busy machine, where a worker may still be importing
+        deadline = time.time() + 30
         while time.time() < deadline and any(_alive(k) for k in kids):
             time.sleep(0.2)
         assert not [k for k in kids if _alive(k)], "workers outlived their driver"
     finally:
-        for k in _children(drv.pid):
-            os.kill(k, signal.SIGKILL)
+        for k in set(_children(drv.pid)) | set(kids):
+            if _alive(k):
+                os.kill(k, signal.SIGKILL)
         if drv.poll() is None:
             drv.kill()
+
+
+def test_a_worker_whose_driver_died_before_it_started_exits():
+    """The driver passes its pid: a worker whose initializer runs only after the driver is gone
+    (still importing when it was killed) exits at once instead of waiting for work forever."""
+    import subprocess
+    import sys
+
+    code = ("import os, time\nfrom qmanip.experiments.runner import _exit_with_parent\n"
+            "_exit_with_parent(driver=os.getppid() + 10**7)\ntime.sleep(30)\n")
+    done = subprocess.run([sys.executable, "-c", code], timeout=20, capture_output=True, text=True)
+    assert (done.returncode, done.stderr) == (1, "")  # os._exit(1) from the watch, not an error

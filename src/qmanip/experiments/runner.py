@@ -27,21 +27,23 @@ BACKENDS = ("loky", "ray", "serial")
 ORPHAN_POLL = 0.5
 
 
-def _init_worker():
+def _init_worker(driver: int | None = None):
     import numba
 
     numba.set_num_threads(1)  # one core per worker process
-    _exit_with_parent()
+    _exit_with_parent(driver)
 
 
-def _exit_with_parent(poll: float = ORPHAN_POLL) -> None:
+def _exit_with_parent(driver: int | None = None, poll: float = ORPHAN_POLL) -> None:
     """Exit this worker as soon as the process that started it is gone (killed with SIGKILL, say):
     it is then reparented, so ``os.getppid()`` changes. A daemon thread polls for that; a worker
     in the middle of a unit exits too, since its result has nowhere to go (the store keeps every
-    unit the driver had written, and a rerun resumes there)."""
+    unit the driver had written, and a rerun resumes there). ``driver``, the pid the driver passed
+    (default: this process's parent now), catches a driver that died while the worker was still
+    importing, before this ran."""
     import threading
 
-    parent = os.getppid()
+    parent = os.getppid() if driver is None else driver
 
     def watch():
         while os.getppid() == parent:
@@ -74,7 +76,8 @@ def _serial(tasks, published):
 def _loky(tasks, workers, published):
     from loky import as_completed, get_reusable_executor
 
-    ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, timeout=60)
+    ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
+                               timeout=60)
     futures = [ex.submit(run_group, t, published) for t in tasks]
     try:
         for f in as_completed(futures):

@@ -165,3 +165,28 @@ def test_the_sources_do_not_depend_on_the_thread_count():
         numba.set_num_threads(before)
     np.testing.assert_array_equal(one[0], two[0])
     assert one[1] == two[1] and np.array_equal(one[2], two[2])
+
+
+@pytest.mark.parametrize("gamma", [0.9, 0.98, 0.99, 0.995])
+def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_iteration(gamma):
+    """Near a discount of 1 the evaluation's Aitken shift (on up to
+    :data:`qmanip._kernels.EXTRAPOLATE_MAX_GAMMA`, its rate capped at
+    :data:`~qmanip._kernels.EXTRAPOLATE_RATE`) must not stall modified policy iteration: it takes
+    at most value iteration's full sweeps, and the two agree within their proven errors. Where
+    the shift is on it is what makes the evaluation fast here: at 0.99, 11 full sweeps against
+    178-1,857 for value iteration (0.9-0.99), and 103 at 0.995 where it is off."""
+    from qmanip import _kernels, domains
+
+    p = domains.make("random", S=1500, gamma=gamma, seed=4)
+    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    tol = 1e-8
+    q_mpi, n_mpi, r_mpi = _kernels.pm_iterate(m, gamma, tol, 10**6, 1)
+    q_vi, n_vi, r_vi = _kernels.pm_iterate(m, gamma, tol, 10**6, 1, evals=0)
+    assert n_mpi <= n_vi
+    if gamma <= _kernels.EXTRAPOLATE_MAX_GAMMA:
+        assert n_mpi <= 20, n_mpi
+    assert max(r_mpi.max(), r_vi.max()) <= tol
+    err = gamma * (r_mpi + r_vi) / (1 - gamma) + 1e-9 * (1 + np.abs(q_vi).max())
+    live = ~p.terminal
+    for c in range(q_vi.shape[0]):
+        assert np.abs(q_mpi[c] - q_vi[c])[live].max() <= err[c]

@@ -847,22 +847,46 @@ def _pm_eval_par(nchunks, m, gamma, policy, v_in, v_out, moved):
 SUM_BLOCK = 1 << 14
 
 
-@njit(cache=True, parallel=True)
-def _pm_mean_change(terminal, v_in, v_out, out):
-    """``out[c]`` = the sum over live states of ``v_out[:, c] - v_in[:, c]``, in blocks of
-    :data:`SUM_BLOCK` states added in order (the same bits with any number of threads)."""
+@njit(cache=True, nogil=True)
+def _pm_block_change(b, terminal, v_in, v_out, part):
+    # part[b] = the sum of v_out - v_in over the live states of block b, in state order
     S = v_in.shape[0]
-    nb = (S + SUM_BLOCK - 1) // SUM_BLOCK
-    part = np.zeros((nb, 2))
-    for b in prange(nb):
-        for s in range(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK)):
-            if not terminal[s]:
-                part[b, 0] += v_out[s, 0] - v_in[s, 0]
-                part[b, 1] += v_out[s, 1] - v_in[s, 1]
+    for s in range(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK)):
+        if not terminal[s]:
+            part[b, 0] += v_out[s, 0] - v_in[s, 0]
+            part[b, 1] += v_out[s, 1] - v_in[s, 1]
+
+
+@njit(cache=True, parallel=True)
+def _pm_mean_change_par(terminal, v_in, v_out, part):
+    for b in prange(part.shape[0]):
+        _pm_block_change(b, terminal, v_in, v_out, part)
+
+
+@njit(cache=True)
+def _pm_mean_change(nchunks, terminal, v_in, v_out, out):
+    """``out[c]`` = the sum over live states of ``v_out[:, c] - v_in[:, c]``, in blocks of
+    :data:`SUM_BLOCK` states added in order: the same bits serial (``nchunks == 1``, which spares
+    small problems a parallel launch per evaluation sweep) and with any number of threads."""
+    S = v_in.shape[0]
+    part = np.zeros(((S + SUM_BLOCK - 1) // SUM_BLOCK, 2))
+    if nchunks == 1:
+        for b in range(part.shape[0]):
+            _pm_block_change(b, terminal, v_in, v_out, part)
+    else:
+        _pm_mean_change_par(terminal, v_in, v_out, part)
     out[:] = 0.0
-    for b in range(nb):
+    for b in range(part.shape[0]):
         out[0] += part[b, 0]
         out[1] += part[b, 1]
+
+
+@njit(cache=True, nogil=True)
+def _pm_shift_rows(lo, hi, terminal, v, shift):
+    for s in range(lo, hi):
+        if not terminal[s]:
+            v[s, 0] += shift[0]
+            v[s, 1] += shift[1]
 
 
 @njit(cache=True, parallel=True)
@@ -870,10 +894,7 @@ def _pm_shift_par(nchunks, terminal, v, shift):
     """``v[s, c] += shift[c]`` on every live state ``s``."""
     S = v.shape[0]
     for c in prange(nchunks):
-        for s in range(c * S // nchunks, (c + 1) * S // nchunks):
-            if not terminal[s]:
-                v[s, 0] += shift[0]
-                v[s, 1] += shift[1]
+        _pm_shift_rows(c * S // nchunks, (c + 1) * S // nchunks, terminal, v, shift)
 
 
 @njit(cache=True)
@@ -944,12 +965,14 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
                     if it > 0 and worst > worst_before:  # a shift overshot: plain sweeps this round
                         on = False
                     else:
-                        _pm_mean_change(m.terminal, v_in, v_out, total)
+                        _pm_mean_change(stp.nchunks, m.terminal, v_in, v_out, total)
                         for c in range(2):  # the mean change's decay rate, at most gamma (Aitken)
                             rho = 0.0 if it == 0 or before[c] == 0.0 else total[c] / before[c]
                             rho = min(max(rho, 0.0), gamma, EXTRAPOLATE_RATE) if np.isfinite(rho) else 0.0
                             shift[c] = rho / (1.0 - rho) * total[c] / live
-                        if it > 0:
+                        if it > 0 and stp.nchunks == 1:
+                            _pm_shift_rows(0, S, m.terminal, v_out, shift)
+                        elif it > 0:
                             _pm_shift_par(stp.nchunks, m.terminal, v_out, shift)
                         before[:] = total
                 worst_before = worst
@@ -979,6 +1002,8 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
         last[:] = changes
         if changes.max() <= stp.tol:
             break
+        if evals > 0 and ext[2] >= FLOOR_STALLS and ext[1] <= FLOOR_ULPS * EPS * _abs_max_v(cur.v) / gamma:
+            break  # at the rounding floor, which no further sweep lowers; the residual still proves the error
     return cur, nxt, sweeps, changes
 
 
@@ -998,6 +1023,29 @@ EXTRAPOLATE_MAX_GAMMA = 0.99
 #: The largest decay rate the sources' evaluation extrapolates: a shift is at most 19 times the
 #: mean change, so one wrong estimate costs little even where gamma is 1 - 1e-12.
 EXTRAPOLATE_RATE = 0.95
+
+#: The sources' modified policy iteration stops short of ``tol`` once the full sweeps' residual
+#: has not reached a new low for this many rounds and that low is within :data:`FLOOR_ULPS` units
+#: of the values' last place: rounding then holds it there (a ``tol`` below float64's reach, such
+#: as 1e-14 on values of 10, ran such problems to the 10^6-sweep cap; value iteration reaches an
+#: exact floating-point fixed point there instead). The result keeps the residual it reached, so
+#: its proven error is honest, only larger than ``tol``.
+FLOOR_STALLS = 8
+
+#: See :data:`FLOOR_STALLS`.
+FLOOR_ULPS = 64.0
+
+EPS = float(np.finfo(np.float64).eps)
+
+
+@njit(cache=True)
+def _abs_max_v(v):
+    out = 0.0
+    for s in range(v.shape[0]):
+        for c in range(v.shape[1]):
+            out = max(out, abs(v[s, c]))
+    return out
+
 
 #: The sources' evaluation stops shifting the values for good after this many rounds in a row
 #: without a new lowest residual (the plain rounds of modified policy iteration always converge).

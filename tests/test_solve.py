@@ -190,3 +190,24 @@ def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_it
     live = ~p.terminal
     for c in range(q_vi.shape[0]):
         assert np.abs(q_mpi[c] - q_vi[c])[live].max() <= err[c]
+
+
+def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error():
+    """tol = 1e-14 on values near 1-100 is below what float64 sums reach: modified policy
+    iteration stops at the floor (:data:`qmanip._kernels.FLOOR_STALLS`) instead of running to the
+    sweep cap (before, 32 of 300 such problems did), and its residual still proves the error."""
+    from qmanip import _kernels
+
+    for seed in range(60):
+        rng = np.random.default_rng(seed)
+        S, A, K = (int(rng.integers(1, n)) for n in (8, 5, 4))
+        g = float(rng.choice([0.5, 0.9, 0.95, 0.99]))
+        p = make_problem(rng, S, A, K, 2, g, int(rng.integers(0, S)), deterministic=bool(rng.integers(0, 2)))
+        m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+        q, sweeps, res = _kernels.pm_iterate(m, g, 1e-14, 10**5, 1)
+        assert sweeps < 5000, (seed, sweeps)
+        live = ~p.terminal
+        for i, R in enumerate(p.source_rewards):
+            for c, r in ((2 * i, R), (2 * i + 1, -R)):
+                err = g * res[c] / (1 - g) + 1e-12 * (1 + np.abs(q[c]).max())
+                assert np.abs(q[c] - brute_vi(p, r))[live].max() <= err, (seed, c)

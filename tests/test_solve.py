@@ -211,3 +211,34 @@ def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error()
             for c, r in ((2 * i, R), (2 * i + 1, -R)):
                 err = g * res[c] / (1 - g) + 1e-12 * (1 + np.abs(q[c]).max())
                 assert np.abs(q[c] - brute_vi(p, r))[live].max() <= err, (seed, c)
+
+
+def test_near_one_discounts_are_solved_exactly_by_policy_iteration_within_the_proven_error():
+    """Above :data:`qmanip._kernels.EXTRAPOLATE_MAX_GAMMA`, at most
+    :data:`~qmanip._kernels.DENSE_EVAL_STATES` states, the sources' policies are evaluated by a
+    dense solve: a few full sweeps (before, the 10^6-round cap) and, against exact rational
+    policy iteration, within the error the last full sweep's residual proves, at any discount."""
+    from brute import exact_policy_iteration
+
+    from qmanip import _kernels
+    from qmanip.solve import rounding_allowance
+
+    for seed in range(24):
+        rng = np.random.default_rng(seed)
+        S, A, K = int(rng.integers(1, 6)), int(rng.integers(1, 4)), int(rng.integers(1, 4))
+        g = [0.995, 0.999, 1 - 1e-6, 1 - 1e-9, 1 - 1e-12][seed % 5]
+        p = make_problem(rng, S, A, K, 1, g, int(rng.integers(0, S)), deterministic=bool(rng.integers(0, 2)),
+                         signed=["signed", "positive", "negative"][seed % 3])
+        m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+        q, sweeps, res = _kernels.pm_iterate(m, g, 1e-10, 10**6, 1)
+        assert sweeps <= 2 * S * A + 2, (seed, sweeps)
+        live = np.flatnonzero(~p.terminal)
+        R = p.source_rewards[0]
+        for c, r in ((0, R), (1, -R)):
+            V = exact_policy_iteration(p, r)[0]
+            scale = float(np.abs(r).max()) / (1 - g)
+            err = g * res[c] / (1 - g) + rounding_allowance(float(np.abs(r).max()) / (1 - g), K, g)
+            got = q[c].max(axis=1)
+            worst = max(abs(float(V[s]) - got[s]) for s in live) if live.size else 0.0
+            assert worst <= err + 1e-15 * scale, (seed, c, worst, err)
+            assert worst <= 1e-4 * scale  # 10^6 value-iteration sweeps at 1 - 1e-12 leave ~1

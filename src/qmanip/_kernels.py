@@ -897,6 +897,64 @@ def _pm_shift_par(nchunks, terminal, v, shift):
         _pm_shift_rows(c * S // nchunks, (c + 1) * S // nchunks, terminal, v, shift)
 
 
+#: The sources' modified policy iteration evaluates each policy exactly, by a dense solve of
+#: ``(I - gamma P_pi) w = gamma r_pi`` (policy iteration), on problems of at most this many states
+#: with a discount above :data:`EXTRAPOLATE_MAX_GAMMA`: there sweeps cut the error of a fixed
+#: policy only gamma-fold, so before this a 5-state problem at gamma 1 - 1e-12 ran its 10^6-round
+#: cap (about 3 s) to an error near the values' own size.
+DENSE_EVAL_STATES = 64
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pm_solve_policy(m, gamma, policy, w):
+    """``w[:, c]`` = ``gamma V`` of the policy ``policy[c]`` (``(2, S)``) of both channels (reward
+    ``+R`` and ``-R``): Gaussian elimination with partial pivoting of the dense ``(S, S)``
+    system, terminal states 0. Serial and in a fixed order, so the same bits with any threads."""
+    S, _, K = m.next_state.shape
+    M = np.empty((S, S))
+    b = np.empty(S)
+    for c in range(2):
+        sign = 1.0 if c == 0 else -1.0
+        M[:, :] = 0.0
+        for s in range(S):
+            M[s, s] = 1.0
+            b[s] = 0.0
+            if m.terminal[s]:
+                continue
+            a = policy[c, s]
+            for k in range(K):
+                p = m.prob[s, a, k]
+                if p != 0.0:
+                    b[s] += p * sign * m.reward[s, a, k]
+                    M[s, m.next_state[s, a, k]] -= gamma * p
+            b[s] *= gamma
+        for j in range(S):  # forward elimination
+            piv = j
+            for i in range(j + 1, S):
+                if abs(M[i, j]) > abs(M[piv, j]):
+                    piv = i
+            if piv != j:
+                for col in range(S):
+                    M[j, col], M[piv, col] = M[piv, col], M[j, col]
+                b[j], b[piv] = b[piv], b[j]
+            if M[j, j] == 0.0:
+                continue  # singular only at gamma 1; the residual proves whatever comes out
+            for i in range(j + 1, S):
+                f = M[i, j] / M[j, j]
+                if f != 0.0:
+                    for col in range(j, S):
+                        M[i, col] -= f * M[j, col]
+                    b[i] -= f * b[j]
+        for j in range(S - 1, -1, -1):  # back substitution
+            acc = b[j]
+            for col in range(j + 1, S):
+                acc -= M[j, col] * w[col, c]
+            w[j, c] = acc / M[j, j] if M[j, j] != 0.0 else 0.0
+        for s in range(S):
+            if m.terminal[s]:
+                w[s, c] = 0.0
+
+
 @njit(cache=True)
 def _pm_greedy(q, policy):
     """``policy[c, s]`` = the first action of largest ``q[c, s]``; returns how many entries changed."""
@@ -934,7 +992,11 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     and the shift is off for good after :data:`EXTRAPOLATE_STALLS` rounds without a new lowest
     residual, which leaves the plain, convergent rounds. Every round ends on a full sweep, and
     ``work`` carries the last residual and the switch in and out, so a restarted loop continues
-    exactly where it stopped."""
+    exactly where it stopped.
+
+    Above :data:`EXTRAPOLATE_MAX_GAMMA`, on at most :data:`DENSE_EVAL_STATES` states, each policy
+    is evaluated exactly instead (:func:`_pm_solve_policy`: policy iteration), and the loop stops
+    once a full sweep keeps the policy. With :data:`FLOOR_STALLS`, it stops at the rounding floor."""
     spare, policy, last, ext = work.spare, work.policy, work.last, work.extrapolate
     _pm_values(m, gamma, cur)
     changes = last.copy()
@@ -945,8 +1007,15 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     sweeps = 0
     S = cur.v.shape[0]
     live = S - m.terminal.sum()
+    dense = evals > 0 and gamma > EXTRAPOLATE_MAX_GAMMA and S <= DENSE_EVAL_STATES
     while sweeps < stp.max_sweeps:
-        if evals > 0:
+        if dense:
+            # policy iteration: a policy the last full sweep kept is optimal up to rounding, and
+            # its exact values are what that sweep read, so no round can lower the residual
+            if _pm_greedy(cur.q, policy) == 0 or ext[2] >= FLOOR_STALLS:
+                break
+            _pm_solve_policy(m, gamma, policy, cur.v)
+        elif evals > 0:
             changed = _pm_greedy(cur.q, policy)
             v_in, v_out = cur.v, spare
             # evaluate until well below the last residual, and no further than the tolerance asks;

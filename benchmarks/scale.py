@@ -152,7 +152,7 @@ def sweep_kernels(p, next_state, nch):
                              slots * (idx + 8 + 8 + 8) + pairs * 40 + S * 32)
     one = _kernels.source_model(next_state, p.prob, p.source_rewards[:1], p.terminal)
     qs = rng.random((2, S, A))
-    out["source VI (one source, +R and -R)"] = (lambda n: _kernels.pm_iterate(one, p.gamma, 0.0, n, nch, q0=qs),
+    out["source VI (one source, +R and -R)"] = (lambda n: _kernels.pm_iterate(one, p.gamma, 0.0, n, nch, q0=qs, evals=0),
                                                  slots * (idx + 8 + 8) + pairs * 32 + S * 32)
     return out
 

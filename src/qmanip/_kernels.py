@@ -46,6 +46,8 @@ import numba
 import numpy as np
 from numba import njit, prange
 
+from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+
 __all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",
            "BoundTables", "slot_model", "lite_model", "interval_arrays", "source_model", "stop", "expect_iterate",
            "pm_iterate", "bound_iterate", "interval_iterate", "expect_sweep", "bound_sweep", "interval_sweep",

@@ -18,6 +18,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numba import njit
 
+from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
 from .combine import Linear
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, range_start, reward_range, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform

@@ -36,6 +36,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from .. import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
 from ..sampling import after_step, sample_slot, uniform
 
 __all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "Greedy", "Sqb",

@@ -51,7 +51,7 @@ from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at 
 __all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",
            "BoundTables", "slot_model", "lite_model", "interval_arrays", "source_model", "stop", "expect_iterate",
            "pm_iterate", "bound_iterate", "interval_iterate", "expect_sweep", "bound_sweep", "interval_sweep",
-           "pm_sweep", "reachable_states", "chunks_for"]
+           "pm_sweep", "reachable_states", "chunks_for", "read_only"]
 
 #: NumPy advises transparent huge pages from this array size up (Linux); smaller work tables
 #: are allocated inside numba.
@@ -132,23 +132,39 @@ def _check_slots(next_state, terminal, **slot_arrays) -> None:
         _check(name, a, dtypes, shape)
 
 
+def read_only(*arrays) -> list:
+    """Read-only views of ``arrays`` (the arrays themselves where already read-only). The kernels
+    only read a model, and numba compiles a kernel once per mix of writable and read-only
+    fields: the bound kernels ran 5 signatures in the tests before, 2 since (int32 and int64) (the
+    same for the learners' :class:`qmanip.learn.loop.Mdp`)."""
+    out = []
+    for a in arrays:
+        if a.flags.writeable:
+            a = a.view()
+            a.flags.writeable = False
+        out.append(a)
+    return out
+
+
 def slot_model(next_state, prob, reward, terminal) -> SlotModel:
-    """A :class:`SlotModel`, shapes and dtypes checked."""
+    """A :class:`SlotModel` of read-only views, shapes and dtypes checked."""
     _check_slots(next_state, terminal, prob=(prob, _F64), reward=(reward, _F64))
-    return SlotModel(next_state, prob, reward, terminal)
+    return SlotModel(*read_only(next_state, prob, reward, terminal))
 
 
 def lite_model(next_state, reach, reward, terminal) -> LiteModel:
-    """A :class:`LiteModel`, shapes and dtypes checked."""
+    """A :class:`LiteModel` of read-only views, shapes and dtypes checked."""
     _check_slots(next_state, terminal, reach=(reach, _BOOL), reward=(reward, _F64))
-    return LiteModel(next_state, reach, reward, terminal)
+    return LiteModel(*read_only(next_state, reach, reward, terminal))
 
 
 def interval_arrays(next_state, lo, hi, miss, reward, terminal) -> IntervalArrays:
-    """An :class:`IntervalArrays`, shapes and dtypes checked."""
+    """An :class:`IntervalArrays` of read-only views, shapes and dtypes checked."""
     _check_slots(next_state, terminal, lo=(lo, _F64), hi=(hi, _F64), reward=(reward, _F64))
     _check("miss", miss, _F64, next_state.shape[:2])
-    return IntervalArrays(next_state, lo, hi, miss, reward, terminal)
+    return IntervalArrays(*read_only(next_state, lo, hi, miss, reward, terminal))
+
+
 class Stop(NamedTuple):
     """When a compiled loop stops: after ``max_sweeps`` sweeps or once a sweep changes the values
     by at most ``tol``; ``nchunks``: state chunks per sweep (1: serial)."""
@@ -267,7 +283,8 @@ def _expect_par(nchunks, m, gamma, policy, cur, nxt):
 def _expect_sweep(m, gamma, policy, nchunks, cur, nxt):
     """One synchronous expectation sweep from ``cur`` into ``nxt``; returns its sup-norm change."""
     if nchunks == 1:
-        return _expect_rows(0, m.next_state.shape[0], m, gamma, policy, cur, nxt)
+        S = m.next_state.shape[0]
+        return _expect_rows(S - S, S, m, gamma, policy, cur, nxt)  # S - S: see _pm_sweep
     return _expect_par(nchunks, m, gamma, policy, cur, nxt)
 
 
@@ -451,7 +468,8 @@ def _bound_sweep(m, bp, nchunks, cur, nxt):
     """One synchronous Q-M (``bp.monotone`` False) or M-Q-M sweep from ``cur`` into ``nxt``;
     returns its sup-norm change."""
     if nchunks == 1:
-        return _bound_rows(0, m.next_state.shape[0], m, bp, cur, nxt)
+        S = m.next_state.shape[0]
+        return _bound_rows(S - S, S, m, bp, cur, nxt)  # S - S: see _pm_sweep
     return _bound_par(nchunks, m, bp, cur, nxt)
 
 
@@ -645,7 +663,8 @@ def _interval_sweep(m, bp, nchunks, cur, nxt):
     unseen[0] = (bp.r_hi + bp.ub_shift) + cur.v[:, 0].max()
     unseen[1] = (bp.r_lo + bp.lb_shift) + cur.v[:, 1].min()
     if nchunks == 1:
-        return _interval_rows(0, m.next_state.shape[0], m, bp, unseen, cur, nxt)
+        S = m.next_state.shape[0]
+        return _interval_rows(S - S, S, m, bp, unseen, cur, nxt)  # S - S: see _pm_sweep
     return _interval_par(nchunks, m, bp, unseen, cur, nxt)
 
 
@@ -717,7 +736,7 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
     _check_slots(next_state, terminal, prob=(prob, _F64))
     _check("rewards", rewards, _F64, (rewards.shape[0],) + next_state.shape if isinstance(rewards, np.ndarray)
            and rewards.ndim == 4 else (-1,))
-    return SourceModel(next_state, prob, rewards, terminal)
+    return SourceModel(*read_only(next_state, prob, rewards, terminal))
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -780,7 +799,9 @@ def _pm_sweep(m, gamma, nchunks, cur, nxt):
     """One synchronous sweep of Q*_R and Q*_{-R} from ``cur`` into ``nxt``; returns both changes ``(2,)``."""
     if nchunks == 1:
         out = np.empty(2)
-        out[0], out[1] = _pm_rows(0, m.next_state.shape[0], m, gamma, cur, nxt)
+        # the first state as an int64, not the literal 0, for which numba compiles the rows again
+        S = m.next_state.shape[0]
+        out[0], out[1] = _pm_rows(S - S, S, m, gamma, cur, nxt)
         return out
     return _pm_par(nchunks, m, gamma, cur, nxt)
 
@@ -862,7 +883,7 @@ def _pm_block_change(b, terminal, v_in, v_out, part):
 @njit(cache=True, parallel=True)
 def _pm_mean_change_par(terminal, v_in, v_out, part):
     for b in prange(part.shape[0]):
-        _pm_block_change(b, terminal, v_in, v_out, part)
+        _pm_block_change(np.int64(b), terminal, v_in, v_out, part)  # as the serial loop's b
 
 
 @njit(cache=True)
@@ -1028,7 +1049,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             worst_before = np.inf
             for it in range(evals):
                 if stp.nchunks == 1:
-                    _pm_eval_rows(0, S, m, gamma, policy, v_in, v_out, moved)
+                    _pm_eval_rows(S - S, S, m, gamma, policy, v_in, v_out, moved)
                 else:
                     _pm_eval_par(stp.nchunks, m, gamma, policy, v_in, v_out, moved)
                 worst = max(moved[0], moved[1])
@@ -1042,7 +1063,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
                             rho = min(max(rho, 0.0), gamma, EXTRAPOLATE_RATE) if np.isfinite(rho) else 0.0
                             shift[c] = rho / (1.0 - rho) * total[c] / live
                         if it > 0 and stp.nchunks == 1:
-                            _pm_shift_rows(0, S, m.terminal, v_out, shift)
+                            _pm_shift_rows(S - S, S, m.terminal, v_out, shift)
                         elif it > 0:
                             _pm_shift_par(stp.nchunks, m.terminal, v_out, shift)
                         before[:] = total

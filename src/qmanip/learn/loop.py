@@ -37,6 +37,7 @@ import numpy as np
 from numba import njit, prange
 
 from .. import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+from .._kernels import read_only
 from ..sampling import after_step, sample_slot, uniform
 
 __all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "Greedy", "Sqb",
@@ -109,20 +110,12 @@ def _stack(xs) -> np.ndarray:
     return np.ascontiguousarray(np.stack(xs)) if len(xs) > 1 else np.ascontiguousarray(xs[0][None])
 
 
-def _read_only(a: np.ndarray) -> np.ndarray:
-    """``a`` if it is read-only, else a read-only view of it."""
-    if a.flags.writeable:
-        a = a.view()
-        a.flags.writeable = False
-    return a
-
-
 def batch(next_state, prob, cum, reward, terminal, init, init_cum) -> Mdp:
     """The stacked :class:`Mdp` of a batch from per-MDP lists of arrays (one entry: shared by
     every seed), every field read-only: a stacked copy and a view of a Problem's (read-only)
     arrays then have one numba type, so :func:`run_batch` compiles once, not twice (about 20 s
     on a fresh install)."""
-    b = Mdp(*(_read_only(_stack(x)) for x in (next_state, prob, cum, reward, terminal, init, init_cum)))
+    b = Mdp(*read_only(*(_stack(x) for x in (next_state, prob, cum, reward, terminal, init, init_cum))))
     n, S, A, K = b.next_state.shape
     for name in ("prob", "cum", "reward"):
         if getattr(b, name).shape != (n, S, A, K) or getattr(b, name).dtype != np.float64:

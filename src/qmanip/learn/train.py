@@ -13,6 +13,7 @@ from typing import Iterable
 
 import numpy as np
 
+from .._kernels import read_only
 from ..combine import Noisy
 from ..problem import Problem
 from ..sampling import cumulative, rng_states
@@ -224,7 +225,8 @@ def _reference_returns(probs, rewards, H):
     v_opt, v_rand = [], []
     for p, r in zip(probs, rewards):
         pol = greedy_policy(value_iteration(p, r).q)
-        mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), r, p.terminal, p.initial, cumulative(p.initial))
+        mdp = loop.Mdp(*read_only(p.next_state, p.prob, cumulative(p.prob), r, p.terminal, p.initial,
+                                   cumulative(p.initial)))  # read-only: one signature with the batches
         v_opt.append(loop.exact_return(mdp, pol, H, np.empty(p.S), np.empty(p.S)))
         v_rand.append(uniform_return(p.next_state, p.prob, r, p.terminal, p.initial, H))
     return np.array(v_opt), np.array(v_rand)

@@ -162,6 +162,11 @@ def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
         assert pr.bounds_meet == claim and pr.zero_shot == (claim and b.sound and small)
     if claim:
         np.testing.assert_array_equal(pr.policy[~term], policy[~term])
+    # the public rule and epsilon, called on their own, say what prune said
+    meet, zs_policy, zs_tol = qm.zero_shot(p, b, pr.keep)
+    assert (meet, zs_tol) == (pr.bounds_meet, pr.zero_shot_tol)
+    np.testing.assert_array_equal(zs_policy, pr.policy)
+    assert qm.pruning.claim_epsilon(p, b, pr.keep) == pr.zero_shot_epsilon
 
 
 @given(p=problems(combination=_linear), seed=st.integers(0, 2**31))

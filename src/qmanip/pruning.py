@@ -98,7 +98,13 @@ def greedy_bounds_meet(problem: Problem, ub: np.ndarray, lb: np.ndarray, tol: fl
     """``(meet, policy)``: whether ``max_a ub(s, a) - lb(s, policy(s)) <= tol`` at every state the
     greedy policy of ``lb`` reaches (:func:`greedy_gaps`)."""
     gaps, policy = greedy_gaps(problem, ub, lb, keep, lite_model)
-    return bool((gaps <= tol).all()), policy
+    return _meet(gaps, tol), policy
+
+
+def _meet(gaps: np.ndarray, tol: float) -> bool:
+    """The bounds meet: every gap of the greedy policy is at most ``tol`` (one rule for
+    :func:`greedy_bounds_meet` and :func:`prune`)."""
+    return bool((gaps <= tol).all())
 
 
 @dataclass(frozen=True, eq=False)
@@ -175,7 +181,7 @@ def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.n
     # the greedy policy's gaps once (one reachability pass): whether they meet, and the claim's epsilon
     gaps, policy = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
     tol = zero_shot_tolerance(bounds.margin, bounds.residual, problem.gamma, bound_scale(bounds.ub, bounds.lb))
-    meet = bool((gaps <= tol).all())
+    meet = _meet(gaps, tol)
     eps = _epsilon(gaps, problem.gamma)
     scale = value_scale(problem, lite_model)
     small = eps <= ZERO_SHOT_RELATIVE * scale or scale == 0.0

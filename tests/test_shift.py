@@ -93,6 +93,46 @@ def test_dynamics_shift_is_the_l1_distance(pair):
         return table[:, s_idx[..., None], a_idx[..., None], p.next_state]
     s2, t2 = src.replace(source_rewards=rewards_of(src)), tgt.replace(source_rewards=rewards_of(tgt))
     np.testing.assert_allclose(dynamics_shift(s2, t2), l1_shift(s2, t2), atol=1e-12)
+    # rewards of the next state alone: many pairs share an outcome, whose two models' masses must
+    # still meet and cancel (sorting on part of the outcome would keep them apart)
+    of_state = np.random.default_rng(1).normal(size=(src.n_sources, src.S))
+    s3, t3 = (x.replace(source_rewards=of_state[:, x.next_state]) for x in (src, tgt))
+    np.testing.assert_allclose(dynamics_shift(s3, t3), l1_shift(s3, t3), atol=1e-12)
+    np.testing.assert_allclose(dynamics_shift(s3, s3), 0.0, atol=1e-12)  # to rounding: repeated slots merge
+
+
+def test_perturbed_moves_each_live_pair_by_the_stated_distance_toward_a_random_distribution():
+    from qmanip.shift import SHIFT_MAX, perturbed
+
+    p = make_problem(np.random.default_rng(3), S=6, A=3, K=2, n=2, gamma=0.9, n_term=1)
+    toward = make_problem(np.random.default_rng(4), S=6, A=3, K=3, n=2, gamma=0.9, n_term=1)
+    toward = toward.replace(terminal=p.terminal, initial=p.initial)
+    t = perturbed(p, 0.3, rng=7, toward=toward)
+    assert t.K == p.K + toward.K and t.name == f"{p.name} (shift 0.3)"
+    np.testing.assert_array_equal(t.next_state, np.concatenate([p.next_state, toward.next_state], axis=2))
+    np.testing.assert_array_equal(t.source_rewards, np.concatenate([p.source_rewards, toward.source_rewards], axis=3))
+    live = ~p.terminal
+    np.testing.assert_array_equal(t.prob[..., :p.K], (1 - 0.15) * p.prob)   # (1 - shift/2) P
+    moved = t.prob[..., p.K:]                                                # shift/2 Q
+    np.testing.assert_allclose(moved.sum(axis=2)[live], 0.15, rtol=1e-12)
+    assert not moved[p.terminal].any() and not moved[toward.prob == 0].any()  # only onto toward's successors
+    q = moved[live].reshape(-1, toward.K)
+    assert len({tuple(np.round(r, 12)) for r in q}) == len(q)               # one Dirichlet draw per pair
+    assert (dynamics_shift(p, t)[live] <= 0.3 + 1e-12).all()
+    # seeded, and the problem's own successors by default
+    np.testing.assert_array_equal(perturbed(p, 0.3, rng=7, toward=toward).prob, t.prob)
+    assert not np.array_equal(perturbed(p, 0.3, rng=8, toward=toward).prob, t.prob)
+    np.testing.assert_array_equal(perturbed(p, 0.2, rng=0).next_state[..., p.K:], p.next_state)
+    for ok in (0.0, SHIFT_MAX):
+        perturbed(p, ok, rng=0)
+    for bad in (-0.1, SHIFT_MAX + 0.1, np.nan, np.inf):
+        with pytest.raises(ValueError, match=rf"shift: expected an L1 distance in \[0, 2.0\], got {bad!r}"):
+            perturbed(p, bad, rng=0)
+    s0 = int(np.flatnonzero(live)[1])  # a live state of p that toward makes terminal, with no probability
+    gone = toward.replace(terminal=toward.terminal | (np.arange(6) == s0),
+                          prob=np.where((np.arange(6) == s0)[:, None, None], 0.0, toward.prob))
+    with pytest.raises(qm.ProblemError, match=rf"toward: pair \({s0}, 0\) has no successor to move probability to"):
+        perturbed(p, 0.3, rng=0, toward=gone)
 
 
 def test_the_checks_fail_without_the_widening(monkeypatch):

@@ -101,6 +101,44 @@ def test_dynamics_shift_is_the_l1_distance(pair):
     np.testing.assert_allclose(dynamics_shift(s3, s3), 0.0, atol=1e-12)  # to rounding: repeated slots merge
 
 
+@settings(max_examples=60, deadline=None)
+@given(pair=pairs())
+def test_the_widening_is_its_twin(pair):
+    """Every source's ``D_star`` and ``D_mu`` equal the dense twin's least fixed point (twins.py),
+    from above by at most the stop's and the rounding allowance's share."""
+    import twins
+
+    from dataclasses import replace
+
+    src, tgt = pair
+    solved = qm.source_variants(src, tol=1e-12)
+    eps = dynamics_shift(src, tgt)
+    tol = 1e-12
+    g = tgt.gamma
+    # the variants as solved (errors near 0), and with errors large enough for their terms to show
+    for v in (solved, replace(solved, error_star=solved.error_star + 0.05, error_mu=solved.error_mu + 0.03)):
+        d_star, d_mu = variant_widening(tgt, v, eps, src, tol=tol)
+        for i in range(tgt.n_sources):
+            for got, q, err, pick in ((d_star[i], v.q_star[i], v.error_star[i], np.max),
+                                      (d_mu[i], v.q_mu[i], v.error_mu[i], np.min)):
+                want = twins.variant_widening(tgt, src, i, q, float(err), eps, pick)
+                scale = max(1.0, float(np.abs(want).max()))
+                assert (got >= want - 1e-9 * scale).all()
+                assert (got <= want + g * tol / (1 - g) + 1e-9 * scale).all()
+
+
+def test_variants_of_another_shape_are_refused_by_name():
+    from dataclasses import replace
+
+    src, tgt = _pair(1)
+    v = qm.source_variants(src)
+    n, S, A = v.q_star.shape
+    for name in ("q_star", "q_mu"):
+        bad = replace(v, **{name: getattr(v, name)[:, :, :1]})
+        with pytest.raises(ValueError, match=rf"variants\.{name}: expected shape \({n}, {S}, {A}\), got \({n}, {S}, 1\)"):
+            variant_widening(tgt, bad, 0.1, src)
+
+
 def test_perturbed_moves_each_live_pair_by_the_stated_distance_toward_a_random_distribution():
     from qmanip.shift import SHIFT_MAX, perturbed
 
@@ -271,7 +309,10 @@ def test_a_wider_lite_model_widens_the_shift_too():
     c = np.abs(np.asarray(tgt.combination.weights))[:, None, None]
     live = ~tgt.terminal
     assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
-    assert b.shift_margin >= qm.mqm_bounds(tgt, source_problem=src).shift_margin
+    # here the wide support reaches more: every pair's widening grows, and the margin with them
+    n_star, n_mu = variant_widening(tgt, qm.source_variants(src), dynamics_shift(src, tgt), src)
+    assert (d_star > n_star).all() and (d_mu > n_mu).all()
+    assert b.shift_margin > qm.mqm_bounds(tgt, source_problem=src).shift_margin
 
 
 def test_the_start_is_cut_to_q_m_s_after_one_sweep():

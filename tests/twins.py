@@ -193,3 +193,47 @@ def count_intervals(counts, delta, support=None, known=None):
     unseen = np.where(tried, 1.0 - alpha ** (1.0 / np.maximum(n, 1)), 1.0)
     other = np.where(observed & ~seen, cp_hi, 0.0).sum(axis=2)
     return lo, hi, np.minimum(unseen + other, 1.0)
+
+
+
+def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14):
+    """The dynamics shift's widening of source ``i``'s Q-variant ``q`` ``(S, A)`` (``pick``
+    ``np.max`` for Q*, ``np.min`` for Q^mu; proven error ``err``; ``eps`` ``(S, A)`` L1 shifts),
+    slot by slot from the simulation lemma: ``D`` is the least fixed point of ``D(s, a) =
+    max_k [e(s, a) + gamma b(s'_k) + gamma max_a' D(s'_k, a')]`` over the target's support slots
+    ``k`` (``lite``, default ``prob > 0``), 0 at the target's terminals. ``e(s, a)`` is the
+    smaller of ``eps (span / 2 + gamma err)``, ``span`` the range of ``R_i + gamma V`` over both
+    models' slots (infinite where the source has no slot or is terminal), and the support-only
+    ``max(hi_t - q, q - lo_t) + (1 + gamma) err``; ``b = |V| + err`` at states terminal in the
+    target only, else 0; ``V = pick_a q``, 0 at the source's terminals."""
+    S, A = q.shape
+    g = target.gamma
+    lite = target.prob > 0 if lite is None else lite
+    V = np.array([0.0 if source.terminal[s] else pick(q[s]) for s in range(S)])
+    b = np.where(target.terminal & ~source.terminal, np.abs(V) + err, 0.0)
+    e = np.zeros((S, A))
+    for s in range(S):
+        if target.terminal[s]:
+            continue
+        for a in range(A):
+            gt = [target.source_rewards[i, s, a, k] + g * V[target.next_state[s, a, k]]
+                  for k in range(target.K) if lite[s, a, k]]
+            gs = [source.source_rewards[i, s, a, k] + g * V[source.next_state[s, a, k]]
+                  for k in range(source.K) if source.prob[s, a, k] > 0]
+            support_only = max(max(gt) - q[s, a], q[s, a] - min(gt)) + (1 + g) * err
+            if source.terminal[s] or not gs:
+                near = np.inf
+            else:
+                near = eps[s, a] * (0.5 * (max(gt + gs) - min(gt + gs)) + g * err)
+            e[s, a] = min(near, support_only)
+    live = lite & ~target.terminal[:, None, None]
+    slot = np.where(live, e[:, :, None] + g * b[target.next_state], -np.inf)  # e + gamma b, per slot
+    D = np.where(target.terminal[:, None], 0.0, max(slot.max(initial=0.0), 0.0) / (1 - g))
+    for _ in range(1_000_000):
+        Vd = np.where(target.terminal, 0.0, D.max(axis=1))
+        new = np.where(target.terminal[:, None], 0.0, np.where(live, slot + g * Vd[target.next_state], -np.inf).max(axis=2))
+        done = np.abs(new - D).max() <= tol * max(1.0, np.abs(new).max())
+        D = new
+        if done:
+            return D
+    raise AssertionError("the twin's widening did not converge")

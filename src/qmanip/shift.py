@@ -131,8 +131,9 @@ def variant_widening(target: Problem, variants: Variants, shift, source: Problem
     source = target if source is None else source
     check_pair(source, target)
     n, S, A = target.n_sources, target.S, target.A
-    if variants.q_star.shape != (n, S, A) or variants.q_mu.shape != (n, S, A):
-        raise ValueError(f"variants: expected Q arrays of shape {(n, S, A)}, got {variants.q_star.shape}")
+    for name in ("q_star", "q_mu"):
+        if getattr(variants, name).shape != (n, S, A):
+            raise ValueError(f"variants.{name}: expected shape {(n, S, A)}, got {getattr(variants, name).shape}")
     eps = shift_array(shift, S, A)
     g = target.gamma
     lite = target.lite_model if lite_model is None else lite_model

@@ -576,14 +576,15 @@ def cmd_learn(args) -> int:
     if args.json:
         print(_json(summary))
         return 0
-    st, bs = summary["steps_to_threshold_ci"], summary["baseline_steps_to_threshold_ci"]
+    ours_ci, base_ci = summary["steps_to_threshold_ci"], summary["baseline_steps_to_threshold_ci"]
     nan = lambda x: float("inf") if x is None else x  # noqa: E731
     print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each; "
           f"variant {res.variant}, protocol {res.protocol})")
     print(f"  steps to threshold, median: {fmt_steps(nan(summary['steps_to_threshold']))} "
-          f"(95% CI {fmt_range(nan(st[0]), nan(st[1]))}), {summary['censored']} of {args.seeds} seeds never reached it")
+          f"(95% CI {fmt_range(nan(ours_ci[0]), nan(ours_ci[1]))}), "
+          f"{summary['censored']} of {args.seeds} seeds never reached it")
     print(f"  {args.baseline}: {fmt_steps(nan(summary['baseline_steps_to_threshold']))} "
-          f"(95% CI {fmt_range(nan(bs[0]), nan(bs[1]))}), {summary['baseline_censored']} never reached it")
+          f"(95% CI {fmt_range(nan(base_ci[0]), nan(base_ci[1]))}), {summary['baseline_censored']} never reached it")
     if summary["area_ratio"] is not None:
         lo, hi = summary["area_ratio_ci"]
         ci = "" if lo is None else f" (95% CI {lo:.2f} to {hi:.2f})"
@@ -630,9 +631,9 @@ def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
            f"area ratio (95% CI)"
     print(head)
     for r in rows:
-        st, bs = r["steps_to_threshold_ci"], r["baseline_steps_to_threshold_ci"]
-        mine = f"{fmt_steps(inf(r['steps_to_threshold']))} ({fmt_range(inf(st[0]), inf(st[1]))})"
-        theirs = f"{fmt_steps(inf(r['baseline_steps_to_threshold']))} ({fmt_range(inf(bs[0]), inf(bs[1]))})"
+        ours_ci, base_ci = r["steps_to_threshold_ci"], r["baseline_steps_to_threshold_ci"]
+        mine = f"{fmt_steps(inf(r['steps_to_threshold']))} ({fmt_range(inf(ours_ci[0]), inf(ours_ci[1]))})"
+        theirs = f"{fmt_steps(inf(r['baseline_steps_to_threshold']))} ({fmt_range(inf(base_ci[0]), inf(base_ci[1]))})"
         lo, hi = r["area_ratio_ci"]
         area = "n/a" if r["area_ratio"] is None else \
             f"{r['area_ratio']:.2f}" + ("" if lo is None else f" ({lo:.2f} to {hi:.2f})")
@@ -757,11 +758,11 @@ def _add_bounds(sub) -> None:
 
 
 def _shift_args(p) -> None:
-    g = p.add_argument_group("a change of dynamics (mqm only; docs/SHIFT.md)")
-    g.add_argument("--sources", metavar="SOURCE.npz",
+    group = p.add_argument_group("a change of dynamics (mqm only; docs/SHIFT.md)")
+    group.add_argument("--sources", metavar="SOURCE.npz",
                    help="the Problem the sources were solved in (same states, actions, source rewards and discount); "
                         "PROBLEM is the target, and the shift is measured between the two unless --shift is given")
-    g.add_argument("--shift", type=_nonnegative, metavar="EPS",
+    group.add_argument("--shift", type=_nonnegative, metavar="EPS",
                    help="an L1 distance the target's dynamics may lie from the sources' (without --sources: PROBLEM's "
                         "dynamics are the sources', and the bounds hold for every target within EPS on its support)")
 
@@ -794,15 +795,15 @@ def _add_make(sub) -> None:
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default %(default)s)")
     p.add_argument("--gamma", type=_positive, help="override the domain's discount")
     p.add_argument("--out", metavar="FILE.npz", help="output file (default DOMAIN-sbfN-seedN.npz)")
-    g = p.add_argument_group("random domain only")
-    g.add_argument("--states", type=_int_at_least(2), help="S")
-    g.add_argument("--actions", type=_int_at_least(1), help="A")
-    g.add_argument("--successors", type=_int_at_least(1), help="K, successors per state-action")
-    g.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
-    g.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
-    g = p.add_argument_group("grid domain only")
-    g.add_argument("--side", type=_int_at_least(2), help="n: an n x n grid (n * n states)")
-    g.add_argument("--spacing", type=_int_at_least(2), help="reward cells every SPACING cells (default 16)")
+    group = p.add_argument_group("random domain only")
+    group.add_argument("--states", type=_int_at_least(2), help="S")
+    group.add_argument("--actions", type=_int_at_least(1), help="A")
+    group.add_argument("--successors", type=_int_at_least(1), help="K, successors per state-action")
+    group.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
+    group.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
+    group = p.add_argument_group("grid domain only")
+    group.add_argument("--side", type=_int_at_least(2), help="n: an n x n grid (n * n states)")
+    group.add_argument("--spacing", type=_int_at_least(2), help="reward cells every SPACING cells (default 16)")
     p.set_defaults(func=cmd_make)
 
 

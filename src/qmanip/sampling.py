@@ -25,8 +25,8 @@ def _rotl(x, k):
 
 
 @njit(inline="always")
-def _next(st):
-    s0, s1, s2, s3 = st[0], st[1], st[2], st[3]
+def _next(rng_state):
+    s0, s1, s2, s3 = rng_state[0], rng_state[1], rng_state[2], rng_state[3]
     out = _rotl(s1 * np.uint64(5), 7) * np.uint64(9)
     t = s1 << np.uint64(17)
     s2 ^= s0
@@ -35,14 +35,15 @@ def _next(st):
     s0 ^= s3
     s2 ^= t
     s3 = _rotl(s3, 45)
-    st[0], st[1], st[2], st[3] = s0, s1, s2, s3
+    rng_state[0], rng_state[1], rng_state[2], rng_state[3] = s0, s1, s2, s3
     return out
 
 
 @njit(inline="always")
-def uniform(st):
-    """A float64 uniform on ``[0, 1)`` from the stream ``st`` (uint64 ``(4,)``, advanced in place)."""
-    return float(_next(st) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
+def uniform(rng_state):
+    """A float64 uniform on ``[0, 1)`` from the xoshiro256** state ``rng_state`` (uint64 ``(4,)``,
+    advanced in place)."""
+    return float(_next(rng_state) >> np.uint64(11)) * (1.0 / 9007199254740992.0)
 
 
 def rng_states(seeds, stream: int = 0) -> np.ndarray:
@@ -81,12 +82,12 @@ def draw_slot(cum_row: np.ndarray, u: float) -> int:
 
 # ---- episodes --------------------------------------------------------------------------
 @njit(inline="always")
-def after_step(s2, done, t_ep, episodes, eps, init_cum, st):
+def after_step(s2, done, t_ep, episodes, eps, init_cum, rng_state):
     """After a step into ``s2``: ``(state, episode step, epsilon, 1 if an episode ended)``. With
     ``episodes = (horizon, eps_min, eps_decay)``, an episode ends on ``done`` or at ``horizon``
     steps (``horizon <= 0``: no cap); the next starts from ``init_cum`` and epsilon decays once."""
     horizon, eps_min, eps_decay = episodes
     t_ep += 1
     if done or (horizon > 0 and t_ep >= horizon):
-        return sample_slot(init_cum, uniform(st)), 0, max(eps_min, eps * eps_decay), 1
+        return sample_slot(init_cum, uniform(rng_state)), 0, max(eps_min, eps * eps_decay), 1
     return s2, t_ep, eps, 0

@@ -127,6 +127,22 @@ def test_the_widening_is_its_twin(pair):
                 assert (got <= want + g * tol / (1 - g) + 1e-9 * scale).all()
 
 
+def test_a_stated_shift_onto_a_wider_lite_model_keeps_the_start_sound():
+    """Only the lite model knows the slot of reward 20 (probability 0 in the file); a stated shift
+    of 0.5 allows a target that moves a quarter of the mass there. Its Q* is above anything the
+    file's own support gives, so the start's clamp must be read on the lite model too."""
+    nxt = np.array([[[0, 1]], [[1, 1]]])
+    p = qm.Problem(next_state=nxt, prob=np.array([[[1.0, 0.0]], [[0.0, 0.0]]]),
+                   source_rewards=np.array([[[[1.0, 20.0]], [[0.0, 0.0]]]]), terminal=[False, True],
+                   initial=[1.0, 0.0], gamma=0.9)
+    wide = np.array([[[True, True]], [[False, False]]])
+    target = p.replace(prob=np.array([[[0.75, 0.25]], [[0.0, 0.0]]]))
+    truth = brute_vi(target, target.target_reward)[0, 0]  # (0.75 + 0.25 * 20) / (1 - 0.75 * 0.9)
+    assert truth == pytest.approx(5.75 / 0.325) and truth > 1 / (1 - 0.9)
+    b = qm.mqm_bounds(p, shift=0.5, lite_model=wide, stop="tolerance")
+    assert b.lb[0, 0] <= truth <= b.ub[0, 0]
+
+
 def test_variants_of_another_shape_are_refused_by_name():
     from dataclasses import replace
 
@@ -212,14 +228,23 @@ def test_the_widening_is_what_the_start_needs():
 def test_a_mismatched_source_is_refused():
     rng = np.random.default_rng(1)
     p = make_problem(rng, 4, 2, 2, 2, 0.9, 1)
-    with pytest.raises(qm.ProblemError, match="gamma"):
-        qm.mqm_bounds(p, source_problem=p.replace(gamma=0.8))
-    with pytest.raises(qm.ProblemError, match="A \\(actions\\)"):
-        qm.mqm_bounds(p, source_problem=make_problem(rng, 4, 3, 2, 2, 0.9, 1))
-    with pytest.raises(qm.ProblemError, match="n_sources"):
-        qm.mqm_bounds(p, source_problem=make_problem(rng, 4, 2, 2, 3, 0.9, 1))
-    with pytest.raises(ValueError, match="shift: expected L1 distances >= 0"):
+    tail = ", the target's is {}; a dynamics shift needs the same states, actions, source rewards and discount"
+    for other, field, theirs, ours in ((p.replace(gamma=0.8), "gamma", 0.8, 0.9),
+                                       (make_problem(rng, 4, 3, 2, 2, 0.9, 1), "A (actions)", 3, 2),
+                                       (make_problem(rng, 4, 2, 2, 3, 0.9, 1), "n_sources", 3, 2),
+                                       (make_problem(rng, 5, 2, 2, 2, 0.9, 1), "S (states)", 5, 4)):
+        with pytest.raises(qm.ProblemError) as err:
+            qm.mqm_bounds(p, source_problem=other)
+        assert str(err.value) == f"source_problem: {field} is {theirs!r}" + tail.format(repr(ours))
+    with pytest.raises(ValueError, match=r"shift: expected L1 distances >= 0 \(finite\), got -0\.1$"):
         qm.mqm_bounds(p, shift=-0.1)
+    bad = np.full((4, 2), 0.1)
+    bad[1, 1], bad[2, 0] = -0.5, np.nan  # the first bad entry, in C order, is named
+    with pytest.raises(ValueError, match=r"got -0\.5$"):
+        qm.mqm_bounds(p, shift=bad)
+    bad[1, 1] = 0.2
+    with pytest.raises(ValueError, match=r"got nan$"):
+        qm.mqm_bounds(p, shift=bad)
     with pytest.raises(ValueError, match="shift: expected a number or an array of shape"):
         qm.mqm_bounds(p, shift=np.zeros(3))
     with pytest.raises(ValueError, match="linear combination"):
@@ -296,7 +321,14 @@ def test_the_shift_fields_are_what_the_widening_says():
     assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
     assert b.shift_margin > 0 and b.shift == float(eps[live].max())
     coarse = qm.mqm_bounds(tgt, source_problem=src, tol=1e-3)
-    assert coarse.margin > b.margin and coarse.shift_margin >= b.shift_margin
+    assert coarse.margin > b.margin and coarse.shift_margin > b.shift_margin
+    # the coarse one's sources and widening are solved to its own tol
+    d_star, d_mu = variant_widening(tgt, qm.source_variants(src, tol=1e-3), eps, src, tol=1e-3)
+    assert coarse.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()),
+                                                rel=1e-9)
+    # and the sweeps' trace comes back when asked for
+    traced, changes = qm.mqm_bounds(tgt, source_problem=src, trace=True, stop="tolerance")
+    assert len(changes) == traced.iterations > 0 and changes[-1] == traced.residual
 
 
 def test_a_wider_lite_model_widens_the_shift_too():

@@ -1,0 +1,69 @@
+"""Edges the mutation run at 1c66ccb found no test for (DEVELOPERS.md, "Mutation testing"): a
+user's lite model reaching prune's reachability and scale, the dispatcher's default and its
+interval methods, a reward with one infinite end, terminal values, an interval model whose unseen
+mass is exactly 1."""
+
+import numpy as np
+import pytest
+
+import qmanip as qm
+from qmanip.intervals import IntervalModel
+from qmanip.pruning import value_scale
+
+
+def _hidden_state_problem():
+    """State 0 loops on itself (deterministic, so its bounds meet); its second slot, of probability
+    0, leads to state 1, whose stochastic action leaves its bounds apart, and its reward is 20:
+    only a lite model that marks that slot reaches state 1."""
+    nxt = np.array([[[0, 1]], [[1, 2]], [[2, 2]]])
+    prob = np.array([[[1.0, 0.0]], [[0.5, 0.5]], [[1.0, 0.0]]])
+    rew = np.array([[[[1.0, 20.0]], [[3.0, -2.0]], [[0.0, 0.0]]]])
+    p = qm.Problem(next_state=nxt, prob=prob, source_rewards=rew, terminal=[False, False, True],
+                   initial=[1.0, 0.0, 0.0], gamma=0.9)
+    wide = p.lite_model.copy()
+    wide[0, 0, 1] = True
+    return p, wide
+
+
+def test_prune_reads_reachability_and_the_value_scale_through_the_given_lite_model():
+    p, wide = _hidden_state_problem()
+    b = qm.qm_bounds(p, stop="tolerance")          # bounds of the file's own support
+    narrow, through = qm.prune(p, b), qm.prune(p, b, lite_model=wide)
+    assert narrow.bounds_meet and narrow.zero_shot    # state 1 is never reached: the bounds meet
+    assert not through.bounds_meet and not through.zero_shot  # through the lite model it is, and they do not
+    assert through.zero_shot_epsilon > narrow.zero_shot_epsilon
+    assert through.value_scale == value_scale(p, wide) > value_scale(p) == narrow.value_scale
+
+
+def test_compute_bounds_is_m_q_m_by_default_and_the_interval_methods_ask_for_intervals():
+    p, _ = _hidden_state_problem()
+    np.testing.assert_array_equal(qm.compute_bounds(p).ub, qm.mqm_bounds(p).ub)
+    for method in ("iqm", "imqm"):
+        with pytest.raises(ValueError, match=rf"^method: '{method}' needs intervals= \(an IntervalModel\)$"):
+            qm.compute_bounds(p, method)
+
+
+@pytest.mark.parametrize("end", [np.inf, -np.inf, np.nan])
+def test_a_reward_with_one_non_finite_entry_is_refused(end):
+    p, _ = _hidden_state_problem()
+    r = np.array(p.target_reward)
+    r[1, 0, 1] = end
+    with pytest.raises(ValueError, match="^reward: contains non-finite values$"):
+        qm.value_iteration(p, r)
+
+
+def test_value_iteration_gives_state_values_zero_at_terminals():
+    p, _ = _hidden_state_problem()
+    sol = qm.value_iteration(p)
+    assert sol.v[2] == 0.0 and p.terminal[2]
+    np.testing.assert_array_equal(sol.v[:2], sol.q[:2].max(axis=1))
+
+
+def test_an_unseen_mass_of_exactly_one_is_in_range():
+    p, _ = _hidden_state_problem()
+    lo, hi = np.zeros(p.next_state.shape), np.ones(p.next_state.shape)
+    IntervalModel(lo, hi, np.ones((p.S, p.A))).validate(p)
+    miss = np.ones((p.S, p.A))
+    miss[1, 0] = 1.0 + 1e-12  # the entry out of range is named, not the first one at 1
+    with pytest.raises(qm.ProblemError, match=r"^intervals\.miss_hi\[1, 0\]: not in \[0, 1\]$"):
+        IntervalModel(lo, hi, miss).validate(p)

@@ -67,3 +67,37 @@ def test_an_unseen_mass_of_exactly_one_is_in_range():
     miss[1, 0] = 1.0 + 1e-12  # the entry out of range is named, not the first one at 1
     with pytest.raises(qm.ProblemError, match=r"^intervals\.miss_hi\[1, 0\]: not in \[0, 1\]$"):
         IntervalModel(lo, hi, miss).validate(p)
+
+
+def _random(seed=0):
+    return qm.domains.make("random", S=40, A=3, K=3, seed=seed)
+
+
+def test_source_variants_continue_from_a_start_and_count_its_sweeps():
+    p = _random()
+    coarse = qm.source_variants(p, tol=1e-3)
+    fresh = qm.source_variants(p, tol=1e-11)
+    more = qm.source_variants(p, tol=1e-11, start=coarse)
+    assert coarse.sweeps > 0 and more.sweeps > coarse.sweeps
+    assert more.sweeps - coarse.sweeps < fresh.sweeps  # it went on from the coarse tables,
+    assert not np.array_equal(more.q_star, fresh.q_star)  # so its last bits are its own
+    for a, b, e in ((more.q_star, fresh.q_star, more.error_star + fresh.error_star),
+                    (more.q_mu, fresh.q_mu, more.error_mu + fresh.error_mu)):
+        assert (np.abs(a - b).max(axis=(1, 2)) <= e).all()
+    # a start whose tables are not one block (the copy path) gives the same values
+    apart = qm.solve.Variants(q_star=coarse.q_star.copy(), q_mu=coarse.q_mu.copy(), error_star=coarse.error_star,
+                              error_mu=coarse.error_mu, sweeps=coarse.sweeps)
+    again = qm.source_variants(p, tol=1e-11, start=apart)
+    np.testing.assert_array_equal(again.q_star, more.q_star)
+    np.testing.assert_array_equal(again.q_mu, more.q_mu)
+    assert again.sweeps == more.sweeps
+
+
+def test_source_variants_take_their_evaluation_sweeps_and_absolute_values_as_asked():
+    p = _random(1)
+    mpi, vi = qm.source_variants(p), qm.source_variants(p, evals=0)
+    assert vi.sweeps > mpi.sweeps  # plain value iteration needs more full sweeps
+    assert mpi.q_abs is None
+    absolute = qm.source_variants(p, tol=1e-3, absolute=True)
+    for i, R in enumerate(p.source_rewards):
+        np.testing.assert_array_equal(absolute.q_abs[i], qm.value_iteration(p, np.abs(R), tol=1e-3).q)

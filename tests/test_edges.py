@@ -101,3 +101,24 @@ def test_source_variants_take_their_evaluation_sweeps_and_absolute_values_as_ask
     absolute = qm.source_variants(p, tol=1e-3, absolute=True)
     for i, R in enumerate(p.source_rewards):
         np.testing.assert_array_equal(absolute.q_abs[i], qm.value_iteration(p, np.abs(R), tol=1e-3).q)
+
+
+@pytest.mark.parametrize("low,high", [(-0.2, 0.3), (-0.3, -0.1), (0.1, 0.4)])
+def test_the_noisy_start_is_shifted_by_each_end_times_its_horizon(low, high):
+    """M-Q-M's start for a noisy target: the noise-free one moved by ``high h_hi`` and ``low h_lo``
+    (plus the margin): ``infinite`` takes ``1 / (1 - gamma)`` for an end that can only add up
+    (``high > 0``, ``low < 0``) and 1 for the other (its first step alone, an episode may end
+    there); ``episode`` takes the paper's ``(1 - gamma^T) / (1 - gamma)`` for both."""
+    from qmanip.iteration import initial_bounds
+
+    p = _random(2)
+    noisy = p.replace(combination=qm.Noisy(p.combination, low, high))
+    var = qm.source_variants(p)
+    g, live = p.gamma, ~p.terminal
+    ub, lb, margin, _ = initial_bounds(p, var)
+    horizon = {"infinite": (1 / (1 - g) if high > 0 else 1.0, 1 / (1 - g) if low < 0 else 1.0),
+               "episode": ((1 - g ** p.max_steps) / (1 - g),) * 2}
+    for mode, (h_hi, h_lo) in horizon.items():
+        nub, nlb, nmargin, _ = initial_bounds(noisy, var, noise_horizon=mode)
+        np.testing.assert_allclose((nub - nmargin)[live], (ub - margin)[live] + high * h_hi, rtol=0, atol=1e-12)
+        np.testing.assert_allclose((nlb + nmargin)[live], (lb + margin)[live] + low * h_lo, rtol=0, atol=1e-12)

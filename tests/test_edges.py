@@ -122,3 +122,33 @@ def test_the_noisy_start_is_shifted_by_each_end_times_its_horizon(low, high):
         nub, nlb, nmargin, _ = initial_bounds(noisy, var, noise_horizon=mode)
         np.testing.assert_allclose((nub - nmargin)[live], (ub - margin)[live] + high * h_hi, rtol=0, atol=1e-12)
         np.testing.assert_allclose((nlb + nmargin)[live], (lb + margin)[live] + low * h_lo, rtol=0, atol=1e-12)
+
+
+def test_the_widened_start_takes_each_term_at_its_end():
+    """With a change of dynamics' widening ``(D_star, D_mu)``, M-Q-M's start is the Lemma's start
+    (twins.py) of ``Q + sign(c) D`` for UB and of ``Q - sign(c) D`` for LB; a nonlinear target or
+    misshapen variants are refused by name."""
+    import twins
+    from qmanip.iteration import initial_bounds
+
+    p = _random(3).replace(combination=qm.Linear([1.5, -0.5]))
+    var = qm.source_variants(p)
+    rng = np.random.default_rng(0)
+    d_star, d_mu = rng.random(var.q_star.shape), rng.random(var.q_mu.shape)
+    ub, lb, margin, sound = initial_bounds(p, var, widening=(d_star, d_mu))
+    c = np.array([1.5, -0.5])
+    sign = np.sign(c)[:, None, None]
+    want_ub = twins.mqm_start(c, var.q_star + sign * d_star, var.q_mu + sign * d_mu)[0]
+    want_lb = twins.mqm_start(c, var.q_star - sign * d_star, var.q_mu - sign * d_mu)[1]
+    live = ~p.terminal
+    np.testing.assert_allclose((ub - margin)[live], want_ub[live], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose((lb + margin)[live], want_lb[live], rtol=1e-12, atol=1e-12)
+    cubic = p.replace(combination=qm.Power([1.0, 1.0], 3))
+    with pytest.raises(ValueError, match=r"^shift: a change of dynamics needs a linear combination \(the nonlinear "
+                                         r"start is not a proven bound to widen\)$"):
+        initial_bounds(cubic, qm.source_variants(cubic, absolute=True), widening=(d_star, d_mu))
+    n, S, A = var.q_star.shape
+    bad = qm.solve.Variants(var.q_star[:, :, :1], var.q_mu[:, :, :1], var.error_star, var.error_mu)
+    with pytest.raises(ValueError, match=rf"^variants: expected Q arrays of shape \({n}, {S}, {A}\), got "
+                                         rf"\({n}, {S}, 1\)$"):
+        initial_bounds(p, bad)

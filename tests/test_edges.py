@@ -152,3 +152,45 @@ def test_the_widened_start_takes_each_term_at_its_end():
     with pytest.raises(ValueError, match=rf"^variants: expected Q arrays of shape \({n}, {S}, {A}\), got "
                                          rf"\({n}, {S}, 1\)$"):
         initial_bounds(p, bad)
+
+
+def test_a_lite_model_is_checked_by_shape_dtype_and_reach():
+    p, wide = _hidden_state_problem()
+    shape = p.next_state.shape
+    for bad, got in ((wide.astype(np.int64), f"int64 {shape}"), (wide[:, :, :1], f"bool {shape[:2] + (1,)}")):
+        with pytest.raises(ValueError, match=rf"^lite_model: expected bool array of shape \(3, 1, 2\), got "
+                                             rf"{got.replace('(', '[(]').replace(')', '[)]')}$"):
+            qm.mqm_bounds(p, lite_model=bad)
+    holes = wide.copy()
+    holes[1] = False  # the live state 1 has no successor; the terminal state 2's row does not count
+    holes[2] = False
+    with pytest.raises(ValueError, match=r"^lite_model\[1, 0\]: no reachable successor for a non-terminal "
+                                         r"state-action$"):
+        qm.mqm_bounds(p, lite_model=holes)
+
+
+def test_the_shift_path_refuses_what_it_cannot_widen_and_reads_the_given_variants():
+    from dataclasses import replace
+
+    p = _random(4)
+    msg = (r"^shift: a change of dynamics works from the sources' variants on a known support; it does not take "
+           r"start=, intervals= or allow_unknown=True$")
+    iv = IntervalModel(np.zeros(p.next_state.shape), np.ones(p.next_state.shape), np.zeros((p.S, p.A)))
+    for kw in ({"intervals": iv}, {"allow_unknown": True}):
+        with pytest.raises(ValueError, match=msg):
+            qm.mqm_bounds(p, shift=0.1, **kw)
+    var = qm.source_variants(p)
+    loose = replace(var, error_star=var.error_star + 0.1, error_mu=var.error_mu + 0.1)
+    assert qm.mqm_bounds(p, shift=0.1, variants=loose).shift_margin > qm.mqm_bounds(p, shift=0.1, variants=var).shift_margin
+
+
+def test_the_nonlinear_start_carries_only_rounding_and_zero_terminal_rows():
+    from qmanip.iteration import initial_bounds
+
+    p = _random(5).replace(combination=qm.Power([1.0, 1.0], 3))
+    ub, lb, margin, sound = initial_bounds(p, qm.source_variants(p, absolute=True))
+    assert not sound and 0.0 < margin < 1e-9 * max(1.0, float(np.abs(ub).max()))
+    assert not ub[p.terminal].any() and not lb[p.terminal].any() and p.terminal.any()
+    with pytest.raises(ValueError, match=r"^variants: a nonlinear combination needs Q\*_\|R_i\| "
+                                         r"\(source_variants\(\.\.\., absolute=True\)\)$"):
+        initial_bounds(p, qm.source_variants(p))

@@ -194,3 +194,31 @@ def test_the_nonlinear_start_carries_only_rounding_and_zero_terminal_rows():
     with pytest.raises(ValueError, match=r"^variants: a nonlinear combination needs Q\*_\|R_i\| "
                                          r"\(source_variants\(\.\.\., absolute=True\)\)$"):
         initial_bounds(p, qm.source_variants(p))
+
+
+@pytest.mark.parametrize("stop", ["tolerance", "decisions"])
+def test_m_q_m_reads_the_given_variants_start_trace_and_allow_unknown(stop):
+    from dataclasses import replace
+
+    p, wide = _hidden_state_problem()
+    plain = qm.mqm_bounds(p, stop=stop)
+    holes = wide.copy()
+    holes[1] = False
+    qm.mqm_bounds(p, lite_model=holes, allow_unknown=True, stop=stop)  # allowed: no error
+    var = qm.source_variants(p)
+    loose = replace(var, error_star=var.error_star + 0.1, error_mu=var.error_mu + 0.1)
+    assert qm.mqm_bounds(p, variants=loose).margin > qm.mqm_bounds(p, variants=var).margin
+    assert qm.mqm_bounds(p, start=(plain.ub + 1.0, plain.lb - 1.0)).sound
+    b, changes = qm.mqm_bounds(p, trace=True)
+    assert len(changes) == b.iterations > 0
+
+
+def test_auto_settles_exactly_as_decisions_on_a_large_problem():
+    from qmanip.settle import SETTLE_MIN_SLOTS
+
+    p = _random(6)
+    big = qm.domains.make("random", S=SETTLE_MIN_SLOTS // 9 + 1, A=3, K=3, seed=6)
+    assert big.next_state.size >= SETTLE_MIN_SLOTS > p.next_state.size
+    for method in (qm.qm_bounds, qm.mqm_bounds):
+        np.testing.assert_array_equal(method(big).ub, method(big, stop="decisions").ub)
+        np.testing.assert_array_equal(method(p).ub, method(p, stop="tolerance").ub)

@@ -222,3 +222,11 @@ def test_auto_settles_exactly_as_decisions_on_a_large_problem():
     for method in (qm.qm_bounds, qm.mqm_bounds):
         np.testing.assert_array_equal(method(big).ub, method(big, stop="decisions").ub)
         np.testing.assert_array_equal(method(p).ub, method(p, stop="tolerance").ub)
+
+
+def test_an_unknown_stop_is_refused_with_the_choices():
+    from qmanip.settle import STOPS
+
+    p, _ = _hidden_state_problem()
+    with pytest.raises(ValueError, match=rf"^stop: expected one of {', '.join(STOPS)}, got 'early'$"):
+        qm.qm_bounds(p, stop="early")

@@ -230,3 +230,30 @@ def test_an_unknown_stop_is_refused_with_the_choices():
     p, _ = _hidden_state_problem()
     with pytest.raises(ValueError, match=rf"^stop: expected one of {', '.join(STOPS)}, got 'early'$"):
         qm.qm_bounds(p, stop="early")
+
+
+@pytest.mark.parametrize("stop", ["tolerance", "decisions"])
+def test_m_q_m_sweeps_over_a_wider_lite_model(stop):
+    """A lite model that marks every slot reachable loosens M-Q-M: its bounds reach the twin's
+    fixed point over that wider support (``stop="tolerance"``) or, widened, contain it
+    (``"decisions"``, which stops early), and lie above the file's own M-Q-M bounds by a clear amount."""
+    import twins
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(0), 12, 3, 3, 2, 0.9, 2, combination=qm.Linear([1.0, -0.5]))
+    wide = np.ones(p.next_state.shape, bool)
+    assert not p.lite_model.all()
+    var = qm.source_variants(p, tol=1e-14)
+    start = twins.mqm_start(p.combination.weights, var.q_star, var.q_mu)
+    fp = twins.fixed_point(lambda u, l: twins.qm(p.next_state, wide, p.target_reward, p.gamma, p.terminal, u, l,
+                                                 monotone=True), start)
+    b = qm.mqm_bounds(p, lite_model=wide, stop=stop, tol=1e-14)
+    live = (~p.terminal)[:, None]
+    ub, lb = b.ub - b.margin * live, b.lb + b.margin * live
+    if stop == "tolerance":
+        np.testing.assert_allclose(ub, fp[0], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(lb, fp[1], rtol=0, atol=1e-11)
+    else:
+        assert (b.ub >= fp[0] - 1e-11).all() and (b.lb <= fp[1] + 1e-11).all()
+    own = qm.mqm_bounds(p, stop=stop, tol=1e-14)
+    assert (b.ub - own.ub).max() > 0.1 and (own.lb - b.lb).max() > 0.1

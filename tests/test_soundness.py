@@ -238,6 +238,30 @@ def test_stopping_on_settled_decisions_keeps_what_full_precision_keeps(method, p
     _claims(p, early, brute_vi(p, p.target_reward))
 
 
+def test_the_threshold_reaches_the_scheduler():
+    """The scheduler settles the decisions at the caller's ``delta``, not at 0. Q-M on the race
+    track: at delta 1000 every action is kept after a few checks, at 0 it iterates on. M-Q-M, with
+    delta between a pair's coarse and fine gap: the coarse bounds of delta 0 keep that pair, full
+    precision prunes it, and the run at that delta does what full precision does."""
+    from qmanip.pruning import prune_gaps
+    from brute import make_problem
+
+    p = domains.make("race-track")
+    wide, fine = qm.qm_bounds(p, stop="decisions", delta=1e3), qm.qm_bounds(p, stop="decisions")
+    assert wide.iterations < fine.iterations / 4
+    assert qm.prune(p, wide, 1e3).keep.all()
+
+    p = make_problem(np.random.default_rng(1), 30, 4, 3, 2, 0.95, 2, combination=qm.Linear([1.0, -0.5]))
+    full, coarse = qm.mqm_bounds(p, stop="tolerance"), qm.mqm_bounds(p, stop="decisions")
+    g_full, g_coarse = prune_gaps(full.ub, full.lb), prune_gaps(coarse.ub, coarse.lb)
+    pruned = ~p.terminal[:, None] & (g_full > 0)
+    i = np.unravel_index(np.argmax(np.where(pruned, g_full - g_coarse, -np.inf)), g_full.shape)
+    assert g_full[i] - g_coarse[i] > 1e-6 and g_coarse[i] > 0
+    delta = float(g_full[i] + g_coarse[i]) / 2
+    assert qm.prune(p, coarse, delta).keep[i] and not qm.prune(p, full, delta).keep[i]
+    at = qm.mqm_bounds(p, stop="decisions", delta=delta)
+    np.testing.assert_array_equal(qm.prune(p, at, delta).keep, qm.prune(p, full, delta).keep)
+
 @pytest.mark.parametrize("method", ["qm", "mqm"])
 @pytest.mark.parametrize("name,kw", [("grid", {"n": 24, "spacing": 6}), ("random", {"S": 400, "A": 4, "K": 3})])
 def test_stopping_on_settled_decisions_saves_sweeps_on_larger_problems(method, name, kw):

@@ -88,20 +88,69 @@ def expected_reward(p: Problem, R: np.ndarray) -> np.ndarray:
 
 
 def brute_vi(p: Problem, R: np.ndarray, mode: str = "max", tol: float = 1e-14, max_iter: int = 200_000):
-    """Dense value iteration: Q* (``mode="max"``) or Q^mu (``"min"``) of slot reward ``R``."""
+    """Dense value iteration: Q* (``mode="max"``) or Q^mu (``"min"``) of slot reward ``R``, until a
+    backup changes Q by less than ``tol``. Every :data:`JUMP_EVERY` backups the iterate may jump to
+    the exact values of its greedy policy (a dense solve of ``(I - gamma P_pi) V = r_pi``, once per
+    policy), kept only where that backs up closer to its own backup: near gamma = 1 plain backups shrink the
+    error only gamma-fold. The stopping test is the plain backup's either way (or the rounding
+    floor, :data:`FLOOR_ULPS`)."""
     T = dense(p)
     r = expected_reward(p, R)
     agg = np.max if mode == "max" else np.min
-    Q = np.zeros_like(r)
-    for _ in range(max_iter):
+    pick = np.argmax if mode == "max" else np.argmin
+
+    def backup(Q):
         V = agg(Q, axis=1)
         V[p.terminal] = 0.0
         Qn = r + p.gamma * T @ V
         Qn[p.terminal] = 0.0
-        if np.abs(Qn - Q).max() < tol:
+        return Qn
+
+    Q = np.zeros_like(r)
+    jumped = None
+    for it in range(max_iter):
+        Qn = backup(Q)
+        change = np.abs(Qn - Q).max()
+        if change < tol or change <= FLOOR_ULPS * EPS * np.abs(Qn).max():
             return Qn
+        if it % JUMP_EVERY == JUMP_EVERY - 1:
+            policy = pick(Qn, axis=1)
+            if jumped is None or not np.array_equal(policy, jumped):  # once per policy
+                jumped = policy
+                J = _policy_q(p, T, r, policy)
+                if J is not None and np.abs(backup(J) - J).max() < np.abs(backup(Qn) - Qn).max():
+                    Qn = J
         Q = Qn
     return Q
+
+
+#: How often :func:`brute_vi` tries a jump to its greedy policy's exact values.
+JUMP_EVERY = 16
+
+#: :func:`brute_vi` also stops once a backup moves Q by at most this many units in the last place
+#: of its largest entry: a jump's values need not be an exact floating-point fixed point, and
+#: from there backups can cycle at the rounding level above an absolute ``tol`` of 1e-14.
+FLOOR_ULPS = 8
+
+EPS = float(np.finfo(np.float64).eps)
+
+
+def _policy_q(p: Problem, T: np.ndarray, r: np.ndarray, policy: np.ndarray):
+    """Q of the deterministic ``policy`` ``(S,)`` by a dense solve (terminal rows 0); ``None`` where
+    the system is singular or the solve not finite."""
+    S = p.S
+    P = T[np.arange(S), policy]
+    M = np.eye(S) - p.gamma * P
+    b = r[np.arange(S), policy]
+    M[p.terminal] = np.eye(S)[p.terminal]
+    b = np.where(p.terminal, 0.0, b)
+    try:
+        V = np.linalg.solve(M, b)
+    except np.linalg.LinAlgError:
+        return None
+    Q = r + p.gamma * T @ V
+    Q[p.terminal] = 0.0
+    return Q if np.isfinite(Q).all() else None
 
 
 def linear_solve(p: Problem, R: np.ndarray, policy: np.ndarray):

@@ -12,3 +12,13 @@ settings.register_profile(
     print_blob=True,
 )
 settings.load_profile("qmanip")
+
+# Under pytest-xdist each worker gets its share of numba's threads (one each on two cores): two
+# workers that both ran two-thread parallel sweeps left each sweep's threads waiting on the other
+# worker's, which made the tests with parallel sweeps 3-7x slower than alone. Tests that compare
+# thread counts set them themselves (numba.set_num_threads, up to NUMBA_NUM_THREADS).
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _workers > 1:
+    import numba
+
+    numba.set_num_threads(max(1, numba.config.NUMBA_NUM_THREADS // _workers))

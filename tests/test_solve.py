@@ -121,14 +121,15 @@ def test_modified_policy_iteration_meets_value_iteration(p):
     from qmanip import _kernels
 
     m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    exact = [(brute_vi(p, R), brute_vi(p, -R)) for R in p.source_rewards]
+    live = ~p.terminal
     for evals in (0, None, 1):
         q, _, changes = _kernels.pm_iterate(m, p.gamma, 1e-11, 10**6, 1, evals=evals)
         g = p.gamma
         err = g * changes / (1 - g) + 1e-9 * (1 + np.abs(q).max())
-        for i, R in enumerate(p.source_rewards):
-            live = ~p.terminal
-            assert np.abs(q[2 * i] - brute_vi(p, R))[live].max() <= err[2 * i]
-            assert np.abs(q[2 * i + 1] - brute_vi(p, -R))[live].max() <= err[2 * i + 1]
+        for i, (star, mu) in enumerate(exact):
+            assert np.abs(q[2 * i] - star)[live].max() <= err[2 * i]
+            assert np.abs(q[2 * i + 1] - mu)[live].max() <= err[2 * i + 1]
 
 
 @settings(max_examples=60, deadline=None)

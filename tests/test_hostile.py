@@ -167,10 +167,10 @@ def _peak_load(path):
       "initial": ((25_000_000,), "<f8", np.float64(1).tobytes())}, "prob[0, 0]: row sums to 0.0",
                  marks=pytest.mark.slow),
     # valid start and rows (400 MB each), the first successor out of range: refused at the first chunk
-    ({"next_state": ((25_000_000, 1, 1), "<i8", np.int64(7 * 10**9).tobytes()),
+    pytest.param({"next_state": ((25_000_000, 1, 1), "<i8", np.int64(7 * 10**9).tobytes()),
       "prob": ((25_000_000, 1, 1), "<f8", b"", 1.0), "source_rewards": ((1, 25_000_000, 1, 1), "<f8", b""),
       "terminal": ((25_000_000,), "|b1", b""), "initial": ((25_000_000,), "<f8", np.float64(1).tobytes())},
-     "next_state[0, 0, 0]: 7000000000 is out of range"),
+     "next_state[0, 0, 0]: 7000000000 is out of range", marks=pytest.mark.slow),
 ])
 def test_a_hostile_file_is_refused_before_it_takes_memory(tmp_path, big, says):
     f = _hostile(tmp_path / "bomb.npz", big)

@@ -19,6 +19,7 @@ for i in range(n):
 """
 
 
+@pytest.mark.slow  # subprocesses (CI runs it)
 def test_processes_saving_at_once_lose_no_entry_and_share_no_file(tmp_path):
     """Two processes save 300 overloads each into one index at once: every entry survives and
     loads its own data. numba's own save (read the index, pick a free number, write the index,
@@ -79,6 +80,7 @@ print(sum(kern.inner.stats.cache_hits.values()), min(len(c.reload_init) for c in
 """
 
 
+@pytest.mark.slow  # five subprocesses, each compiling or loading parallel kernels (CI runs it)
 def test_callers_of_a_cached_parallel_kernel_load_and_run(tmp_path):
     """numba #8578, as a cold ``pytest -n auto`` met it: one process compiles a parallel kernel
     alone; the next loads it from the cache and compiles a caller of it; a third loads the caller

@@ -78,6 +78,57 @@ def test_qm_and_mqm_sweeps(monotone, p, seed):
     _close(got[1], want[1], "LB sweep")
 
 
+@given(p=problems(combination=_noisy), seed=st.integers(0, 2**31))
+def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_bit(p, seed):
+    """The bound sweeps read a linear target of one or two sources as ``w_1 R_1 + w_2 R_2`` from
+    the sources' arrays (no ``(S, A, K)`` target): the same bits as sweeping the materialised
+    target, which :class:`~qmanip.combine.Linear` sums left to right; the drivers and prune never
+    materialise it. Three sources or more read the materialised target."""
+    w = np.asarray(p.combination.base.weights)
+    R = p.source_rewards
+    want = w[0] * R[0]
+    for i in range(1, len(w)):
+        want = want + w[i] * R[i]
+    fresh = p.replace()
+    np.testing.assert_array_equal(p.target_reward, want)
+    if len(w) > 2:  # three sources or more: the sweeps read the materialised target
+        with pytest.raises(ValueError, match=r"^weights: expected float64 \(-1,\), got float64 \(3,\)$"):
+            _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
+        assert qm.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
+        return
+    ub, lb = _iterates(p, seed)
+    through = _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
+    for sweep in (operators.qm_sweep, operators.mqm_sweep):
+        got, ref = sweep(through, _params(p), ub, lb), sweep(_lite(p), _params(p), ub, lb)
+        np.testing.assert_array_equal(got[0], ref[0])
+        np.testing.assert_array_equal(got[1], ref[1])
+    qm.compute_bounds(fresh, "mqm", stop="decisions")
+    assert qm.prune(fresh, qm.compute_bounds(fresh, "qm", stop="decisions")).keep.shape == (p.S, p.A)
+    assert "target_reward" not in fresh.__dict__
+    assert qm.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == len(w)
+
+
+@pytest.mark.parametrize("where", ["read", "none", "one"])
+@given(p=problems(combination=_noisy))
+def test_the_target_range_in_blocks_is_the_whole_arrays(where, p):
+    from qmanip import iteration
+
+    mask = {"read": p.read_slots().copy(), "none": np.zeros(p.next_state.shape, bool),
+            "one": np.zeros(p.next_state.shape, bool)}[where]
+    if where == "one":
+        mask.flat[0] = True
+    fresh = p.replace()
+    saved, iteration.TARGET_BLOCK_SLOTS = iteration.TARGET_BLOCK_SLOTS, 1   # a block per state
+    try:
+        got = iteration.target_range(fresh, mask), iteration.target_abs_max(fresh, mask)
+    finally:
+        iteration.TARGET_BLOCK_SLOTS = saved
+    assert "target_reward" not in fresh.__dict__
+    want = qm.bounds.reward_range(p.target_reward, mask)
+    assert got[0] == want and got[1] == qm.solve._abs_max(p.target_reward, mask)
+    assert iteration.target_range(p, mask) == want  # materialised: read from the array
+
+
 @pytest.mark.parametrize("monotone", [False, True])
 @given(p=problems(combination=_noisy), seed=st.integers(0, 2**31), width=st.sampled_from([0.0, 0.05, 0.3, 1.0]),
        counts=st.booleans())

@@ -5,8 +5,9 @@ The arrays a sweep reads are grouped into one record, checked once at the Python
 
 - :class:`SlotModel` ``(next_state, prob, reward, terminal)``: expectation backups (value
   iteration, policy evaluation, Q* and Q^mu together);
-- :class:`LiteModel` ``(next_state, reach, reward, terminal)``: the Q-M / M-Q-M backups,
-  which read only which slots are reachable;
+- :class:`LiteModel` ``(next_state, reach, rewards, weights, terminal)``: the Q-M / M-Q-M
+  backups, which read only which slots are reachable, and the reward ``w_1 R_1 + w_2 R_2`` of
+  a linear target of two sources from their own arrays (no ``(S, A, K)`` target array);
 - :class:`IntervalArrays` ``(next_state, lo, hi, miss, reward, terminal)``: interval Q-M / M-Q-M;
 - :class:`BoundParams` ``(gamma, ub_shift, lb_shift, monotone, r_lo, r_hi)``: the scalars of
   a bound sweep (noise shifts, M-Q-M's clamp, the rewards of unseen transitions);
@@ -79,11 +80,15 @@ class SlotModel(NamedTuple):
 
 
 class LiteModel(NamedTuple):
-    """What a Q-M / M-Q-M backup reads: ``reach`` bool ``(S, A, K)`` in place of ``prob``."""
+    """What a Q-M / M-Q-M backup reads: ``reach`` bool ``(S, A, K)`` in place of ``prob``, and
+    the slot reward ``w_1 R_1 + w_2 R_2`` (as :class:`qmanip.combine.Linear` sums it) of
+    ``rewards`` ``(n, S, A, K)`` and ``weights`` ``(n,)``, ``n`` 1 or 2; one reward of weight 1
+    is that reward, bit for bit (up to the sign of a zero)."""
 
     next_state: np.ndarray
     reach: np.ndarray
-    reward: np.ndarray
+    rewards: np.ndarray
+    weights: np.ndarray
     terminal: np.ndarray
 
 
@@ -152,10 +157,21 @@ def slot_model(next_state, prob, reward, terminal) -> SlotModel:
     return SlotModel(*read_only(next_state, prob, reward, terminal))
 
 
-def lite_model(next_state, reach, reward, terminal) -> LiteModel:
-    """A :class:`LiteModel` of read-only views, shapes and dtypes checked."""
-    _check_slots(next_state, terminal, reach=(reach, _BOOL), reward=(reward, _F64))
-    return LiteModel(*read_only(next_state, reach, reward, terminal))
+def lite_model(next_state, reach, reward, terminal, weights=None) -> LiteModel:
+    """A :class:`LiteModel` of read-only views, shapes and dtypes checked: ``reward`` ``(S, A, K)``,
+    or with ``weights`` ``(n,)`` the sources' ``(n, S, A, K)`` rewards of a linear target of one
+    or two sources (the sweep sums ``w_1 R_1 + w_2 R_2`` inline: a loop over more sources cost the
+    10^6-state sweep 40%)."""
+    if weights is None:
+        _check_slots(next_state, terminal, reach=(reach, _BOOL), reward=(reward, _F64))
+        rewards, w = reward[None], np.ones(1)
+    else:
+        w = np.ascontiguousarray(weights, dtype=np.float64)
+        _check("weights", w, _F64, (w.shape[0],) if w.ndim == 1 and 1 <= w.size <= 2 else (-1,))
+        _check("rewards", reward, _F64, (w.shape[0],) + next_state.shape)
+        _check_slots(next_state, terminal, reach=(reach, _BOOL))
+        rewards = reward
+    return LiteModel(*read_only(next_state, reach, rewards, w, terminal))
 
 
 def interval_arrays(next_state, lo, hi, miss, reward, terminal) -> IntervalArrays:
@@ -420,6 +436,9 @@ def _store(s, a, u, l, monotone, cur, nxt):
 def _bound_rows(lo, hi, m, bp, cur, nxt):
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
+    n = m.rewards.shape[0]
+    w0 = m.weights[0]
+    w1 = m.weights[1] if n > 1 else 0.0  # one reward: w0 R + 0 R, which is w0 R (R is finite)
     ub_shift = bp.ub_shift
     lb_shift = bp.lb_shift
     v_in = cur.v
@@ -432,14 +451,15 @@ def _bound_rows(lo, hi, m, bp, cur, nxt):
         vl = -np.inf
         ns = m.next_state[s]
         rm = m.reach[s]
-        rw = m.reward[s]
+        r0 = m.rewards[0, s]
+        r1 = m.rewards[1 if n > 1 else 0, s]
         for a in range(A):
             u = -np.inf
             l = np.inf
             for k in range(K):
                 if rm[a, k]:
                     j = ns[a, k]
-                    r = rw[a, k]
+                    r = w0 * r0[a, k] + w1 * r1[a, k]  # as combine.Linear sums it
                     u = max(u, (r + ub_shift) + v_in[j, 0])
                     l = min(l, (r + lb_shift) + v_in[j, 1])
             if u == -np.inf:  # no known successor (estimated lite models): keep the start

@@ -109,8 +109,18 @@ class Linear(Combination):
         return len(self.weights)
 
     def __call__(self, rewards):
+        """``w_1 R_1 + w_2 R_2 + ...`` summed left to right, each product rounded: the order the
+        bound kernels use when they read the sources' rewards instead of this array
+        (:func:`qmanip._kernels.lite_model` with ``weights``), so both give the same bits (a BLAS
+        ``tensordot`` fuses products and sums, differing in the last bit in a quarter of entries)."""
         r = self._stack(rewards)
-        return np.tensordot(np.asarray(self.weights), r, axes=(0, 0))
+        out = self.weights[0] * r[0]
+        if len(self.weights) > 1:
+            term = np.empty_like(out)
+            for w, ri in zip(self.weights[1:], r[1:]):
+                np.multiply(w, ri, out=term)
+                out += term
+        return out
 
     def to_dict(self):
         return {"kind": "linear", "weights": list(self.weights)}

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import _kernels
-from .iteration import Bounds, noise_shifts, reward_range_start
+from .iteration import Bounds, target_range_start
 from .problem import Problem
 
 __all__ = ["Pruning", "action_mask", "prune", "prune_gaps", "zero_shot", "zero_shot_tolerance", "greedy_gaps",
@@ -73,8 +73,7 @@ def value_scale(problem: Problem, lite_model: np.ndarray | None = None) -> float
     """The width of the range every Q* lies in: ``ub0 - lb0`` of Q-M's reward-range start over the
     reachable slots (``lite_model``, default the problem's; noise bounds included). 0 only when every
     reachable reward is 0, and then every policy is optimal."""
-    high, low = noise_shifts(problem)
-    u, lo = reward_range_start(problem.target_reward, problem.gamma, high, low, where=problem.read_slots(lite_model))
+    u, lo = target_range_start(problem, problem.read_slots(lite_model))
     return float(u - lo)
 
 

@@ -27,10 +27,10 @@ from dataclasses import replace
 
 import numpy as np
 
-from .iteration import Bounds, initial_bounds, iterate, mqm_from, qm_result, warn_unsound
+from .iteration import Bounds, initial_bounds, iterate, mqm_from, qm_result, target_abs_max, warn_unsound
 from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
-from .solve import _abs_max, _stage, _variants, rounding_allowance
+from .solve import _stage, _variants, rounding_allowance
 
 __all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles",
            "room", "settle_qm", "settle_mqm"]
@@ -126,7 +126,7 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
 def _first_source_tol(problem: Problem, tol: float) -> float:
     """The sources' first tolerance: :data:`FIRST_SOURCE_RELATIVE` of the target reward's scale
     (at least ``tol``)."""
-    scale = max(_abs_max(problem.target_reward, problem.read_slots()), 1e-300)
+    scale = max(target_abs_max(problem, problem.read_slots()), 1e-300)
     return max(scale * FIRST_SOURCE_RELATIVE, tol)
 
 

@@ -204,7 +204,7 @@ def test_interval_q_m_widens_by_its_own_rounding_allowance():
         inner_ub, inner_lb = ub[live] - b.margin, lb[live] + b.margin
         scale = max(inner_ub.max(), -inner_ub.min(), inner_lb.max(), -inner_lb.min())
         want = g * b.residual / (1 - g) + rounding_allowance(scale, terms, g)
-        assert b.margin == pytest.approx(want, rel=1e-6)
+        assert b.margin == pytest.approx(want, rel=1e-6, abs=0)
 
 
 def test_q_m_starts_from_the_noisy_reward_range():

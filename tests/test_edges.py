@@ -257,3 +257,76 @@ def test_m_q_m_sweeps_over_a_wider_lite_model(stop):
         assert (b.ub >= fp[0] - 1e-11).all() and (b.lb <= fp[1] + 1e-11).all()
     own = qm.mqm_bounds(p, stop=stop, tol=1e-14)
     assert (b.ub - own.ub).max() > 0.1 and (own.lb - b.lb).max() > 0.1
+
+
+def test_the_reward_range_and_the_absolute_maximum_at_their_edges():
+    """One entry is a range of one value; no entry (or none selected) is the empty range, and an
+    absolute maximum of 0; the scale is the larger end by magnitude, over the selected entries."""
+    from qmanip.iteration import reward_range
+    from qmanip.solve import _abs_max
+
+    assert reward_range(np.array([3.0])) == (3.0, 3.0)
+    assert reward_range(np.zeros(0)) == (np.inf, -np.inf)
+    assert reward_range(np.array([1.0, 2.0]), np.zeros(2, bool)) == (np.inf, -np.inf)
+    r = np.array([-3.0, 1.0, -7.0])
+    assert _abs_max(r) == 7.0 and _abs_max(r, np.array([True, True, False])) == 3.0
+    assert _abs_max(np.array([2.0, 5.0]), np.array([True, False])) == 2.0
+    assert _abs_max(np.zeros(0)) == 0.0 and _abs_max(r, np.zeros(3, bool)) == 0.0
+
+
+def test_the_reward_range_start_has_no_noise_by_default():
+    from qmanip.operators import qm_start
+
+    assert qm_start(-1.0, 2.0, 0.5) == qm_start(-1.0, 2.0, 0.5, 0.0, 0.0) == (4.0, -2.0)
+
+
+def _counted(seed=0):
+    """A random problem and count intervals with unseen mass and reward bounds of unseen
+    transitions that are not 0."""
+    p = _random(seed)
+    c = np.random.default_rng(seed).integers(0, 3, size=p.next_state.shape) * (p.prob > 0)
+    iv = qm.intervals.count_intervals(p, c, 0.1)
+    assert (iv.miss_hi > 0).any() and 0 != iv.r_lo != iv.r_hi != 0
+    return p, iv
+
+
+@pytest.mark.parametrize("method", ["iqm", "imqm"])
+def test_interval_drivers_iterate_their_sweeps_with_the_unseen_rewards(method):
+    """k sweeps of the interval drivers equal k interval sweeps of the twin, the unseen
+    transitions' reward bounds included; progress names the stage; a trace holds every change."""
+    import twins
+
+    p, iv = _counted()
+    ub0 = np.where(p.terminal[:, None], 0.0, 30.0 + np.arange(p.A))
+    lb0 = np.where(p.terminal[:, None], 0.0, -30.0 - np.arange(p.A))
+    high, low = qm.bounds.noise_shifts(p)
+    x = (ub0, lb0)
+    for _ in range(3):
+        x = twins.interval(p, iv, p.gamma, *x, high, low, monotone=method == "imqm")
+    seen = []
+    kw = dict(start=(ub0, lb0), intervals=iv, max_sweeps=3, tol=1e-300, stop="tolerance",
+              progress=lambda stage, n, change: seen.append(stage))
+    if method == "iqm":
+        b = qm.qm_bounds(p, **kw)
+    else:
+        b, tr = qm.mqm_bounds(p, trace=True, **kw)
+        assert len(tr) == b.iterations == 3 and tr[-1] == b.residual and (tr > 0).all()
+    live = (~p.terminal)[:, None]
+    np.testing.assert_allclose(b.ub - b.margin * live, x[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(b.lb + b.margin * live, x[1], rtol=1e-12, atol=1e-12)
+    assert set(seen) == {"interval M-Q-M" if method == "imqm" else "interval Q-M"}
+
+
+def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
+    """An interval backup sums K + 1 terms, a Q-M backup takes a max of 2: interval M-Q-M's
+    margin is its start's plus the rounding allowance of K + 1 terms."""
+    from qmanip.iteration import initial_bounds
+    from qmanip.solve import rounding_allowance
+
+    p, iv = _counted()
+    b = qm.mqm_bounds(p, intervals=iv, stop="tolerance")
+    margin0 = initial_bounds(p)[2]
+    live = (~p.terminal)[:, None]
+    ub, lb = b.ub - (b.margin - margin0) * live, b.lb + (b.margin - margin0) * live
+    scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
+    assert b.margin - margin0 == pytest.approx(rounding_allowance(scale, p.K + 1, p.gamma), rel=1e-9, abs=0)

@@ -267,7 +267,7 @@ def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
                  "--out", str(tmp_path / "b.npz")]) == 0
     got = json.loads(capsys.readouterr().out)
     b = qm.mqm_bounds(tgt, source_problem=src)
-    assert got["shift"] == pytest.approx(b.shift) and got["shift_margin"] == pytest.approx(b.shift_margin)
+    assert got["shift"] == pytest.approx(b.shift) and got["shift_margin"] == pytest.approx(b.shift_margin, abs=0)
     assert got["kept"] == qm.prune(tgt, b).kept
     saved = np.load(tmp_path / "b.npz")
     np.testing.assert_array_equal(saved["ub"], b.ub)
@@ -318,14 +318,14 @@ def test_the_shift_fields_are_what_the_widening_says():
     d_star, d_mu = variant_widening(tgt, qm.source_variants(src), eps, src)
     c = np.abs(np.asarray(tgt.combination.weights))[:, None, None]
     live = ~tgt.terminal
-    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
+    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9, abs=0)
     assert b.shift_margin > 0 and b.shift == float(eps[live].max())
     coarse = qm.mqm_bounds(tgt, source_problem=src, tol=1e-3)
     assert coarse.margin > b.margin and coarse.shift_margin > b.shift_margin
     # the coarse one's sources and widening are solved to its own tol
     d_star, d_mu = variant_widening(tgt, qm.source_variants(src, tol=1e-3), eps, src, tol=1e-3)
     assert coarse.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()),
-                                                rel=1e-9)
+                                                rel=1e-9, abs=0)
     # and the sweeps' trace comes back when asked for
     traced, changes = qm.mqm_bounds(tgt, source_problem=src, trace=True, stop="tolerance")
     assert len(changes) == traced.iterations > 0 and changes[-1] == traced.residual
@@ -340,7 +340,7 @@ def test_a_wider_lite_model_widens_the_shift_too():
     d_star, d_mu = variant_widening(tgt, qm.source_variants(src), dynamics_shift(src, tgt), src, lite_model=wide)
     c = np.abs(np.asarray(tgt.combination.weights))[:, None, None]
     live = ~tgt.terminal
-    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9)
+    assert b.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()), rel=1e-9, abs=0)
     # here the wide support reaches more: every pair's widening grows, and the margin with them
     n_star, n_mu = variant_widening(tgt, qm.source_variants(src), dynamics_shift(src, tgt), src)
     assert (d_star > n_star).all() and (d_mu > n_mu).all()

@@ -452,4 +452,4 @@ def test_the_settling_schedule_on_fixed_problems(case):
     b = qm.compute_bounds(p, method, stop="decisions", delta=delta, **extra)
     sweeps, margin, kept = SCHEDULE[case]
     assert (b.iterations, qm.prune(p, b, delta).kept) == (sweeps, kept)
-    assert b.margin == pytest.approx(margin, rel=1e-9)
+    assert b.margin == pytest.approx(margin, rel=1e-9, abs=0)

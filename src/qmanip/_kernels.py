@@ -689,12 +689,14 @@ def _interval_sweep(m, bp, nchunks, cur, nxt):
 
 
 @njit(cache=True)
-def _interval_loop(m, bp, stp, cur, nxt):
+def _interval_loop(m, bp, stp, trace, cur, nxt):
     _bound_values(cur, m.terminal, bp.gamma)
     change = np.inf
     sweeps = 0
     while sweeps < stp.max_sweeps:
         change = _interval_sweep(m, bp, stp.nchunks, cur, nxt)
+        if trace.shape[0] > sweeps:
+            trace[sweeps] = change
         sweeps += 1
         cur, nxt = nxt, cur
         if change <= stp.tol:
@@ -703,28 +705,30 @@ def _interval_loop(m, bp, stp, cur, nxt):
 
 
 @njit(cache=True)
-def _interval_alloc_loop(m, bp, stp, ub0, lb0):
+def _interval_alloc_loop(m, bp, stp, trace, ub0, lb0):
     S, A = ub0.shape
     cur = BoundTables(ub0.copy(), lb0.copy(), np.zeros((S, 2)))
-    return _interval_loop(m, bp, stp, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
+    return _interval_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
 def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int,
-                     progress=None):
+                     progress=None, trace=None):
     """Interval Q-M (``bp.monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
-    ``progress(sweeps, change)``, if given, is called every few sweeps.
+    ``progress(sweeps, change)``, if given, is called every few sweeps; ``trace`` (length
+    ``max_sweeps`` or 0, default 0) receives the change of every sweep, as in :func:`bound_iterate`.
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
     stp = stop(tol, max_sweeps, nchunks)
+    trace = np.zeros(0) if trace is None else trace
     if progress is None and _small(ub0):
-        cur, _, sweeps, change = _interval_alloc_loop(m, bp, stp, ub0, lb0)
+        cur, _, sweeps, change = _interval_alloc_loop(m, bp, stp, trace, ub0, lb0)
         return cur.ub, cur.lb, sweeps, change
     cur, nxt = _bound_tables(ub0, lb0)
 
-    def run(c, n_, k, _):
-        return _interval_loop(m, bp, stp._replace(max_sweeps=k), c, n_)
-    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress)
+    def run(c, n_, k, tr):
+        return _interval_loop(m, bp, stp._replace(max_sweeps=k), tr, c, n_)
+    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress, trace)
     return cur.ub, cur.lb, sweeps, change
 
 

@@ -267,15 +267,15 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
     nchunks = _kernels.chunks_for(S, A, K)
+    tr = np.zeros(max_sweeps if trace else 0)
     if intervals is not None:
         arrays = _kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
                                           problem.target_reward, problem.terminal)
         params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
                                       float(intervals.r_hi))
         ub, lb, sweeps, change = _kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
-                                                           nchunks, _stage(progress, stage))
-        return ub, lb, int(sweeps), float(change), np.zeros(0)
-    tr = np.zeros(max_sweeps if trace else 0)
+                                                           nchunks, _stage(progress, stage), tr)
+        return ub, lb, int(sweeps), float(change), tr[:sweeps]
     model = lite_reward_model(problem, lite)
     params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
     ub, lb, sweeps, change = _kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,

@@ -711,7 +711,7 @@ def _interval_alloc_loop(m, bp, stp, trace, ub0, lb0):
     return _interval_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
-def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int,
+def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, *,
                      progress=None, trace=None):
     """Interval Q-M (``bp.monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
     ``progress(sweeps, change)``, if given, is called every few sweeps; ``trace`` (length

@@ -274,7 +274,7 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
         params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
                                       float(intervals.r_hi))
         ub, lb, sweeps, change = _kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
-                                                           nchunks, _stage(progress, stage), tr)
+                                                           nchunks, progress=_stage(progress, stage), trace=tr)
         return ub, lb, int(sweeps), float(change), tr[:sweeps]
     model = lite_reward_model(problem, lite)
     params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))

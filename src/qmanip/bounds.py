@@ -119,7 +119,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                                  progress=progress, delta=delta, t0=t0))
     if intervals is not None:
         intervals.validate(problem)
-        lite = intervals.hi > 0
+        lite = None  # the interval sweeps read the intervals, whose support is hi > 0
     else:
         lite = lite_of(problem, lite_model, allow_unknown)
     if start is not None:

@@ -161,7 +161,8 @@ def lite_model(next_state, reach, reward, terminal, weights=None) -> LiteModel:
     """A :class:`LiteModel` of read-only views, shapes and dtypes checked: ``reward`` ``(S, A, K)``,
     or with ``weights`` ``(n,)`` the sources' ``(n, S, A, K)`` rewards of a linear target of one
     or two sources (the sweep sums ``w_1 R_1 + w_2 R_2`` inline: a loop over more sources cost the
-    10^6-state sweep 40%)."""
+    10^6-state sweep 40%). Rewards must be finite, as a Problem's are (one reward is read as
+    ``w R + 0 R``)."""
     if weights is None:
         _check_slots(next_state, terminal, reach=(reach, _BOOL), reward=(reward, _F64))
         rewards, w = reward[None], np.ones(1)

@@ -114,12 +114,14 @@ class Linear(Combination):
         (:func:`qmanip._kernels.lite_model` with ``weights``), so both give the same bits (a BLAS
         ``tensordot`` fuses products and sums, differing in the last bit in a quarter of entries)."""
         r = self._stack(rewards)
-        out = self.weights[0] * r[0]
-        if len(self.weights) > 1:
-            term = np.empty_like(out)
-            for w, ri in zip(self.weights[1:], r[1:]):
-                np.multiply(w, ri, out=term)
-                out += term
+        out = np.multiply(self.weights[0], r[0], dtype=np.float64)
+        flat, rows = out.reshape(-1), r.reshape(r.shape[0], -1)
+        step = 1 << 16  # each product rounded in a block-sized scratch array, not a second out
+        for lo in range(0, flat.size, step):
+            block, term = flat[lo:lo + step], np.empty(min(step, flat.size - lo))
+            for w, ri in zip(self.weights[1:], rows[1:]):
+                np.multiply(w, ri[lo:lo + step], out=term)
+                block += term
         return out
 
     def to_dict(self):

@@ -25,9 +25,10 @@ from dataclasses import replace
 import numpy as np
 
 from ._defaults import BOUND_METHODS
-from .combine import Linear, Noisy
-from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, noise_shifts, qm_start_tables,
-                        qm_to_tolerance, range_start, reward_range, reward_range_start, user_start, warn_unsound)
+from .combine import Linear
+from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts,
+                        qm_start_tables, qm_to_tolerance, range_start, reward_range, reward_range_start, user_start,
+                        warn_unsound)
 from .errors import ProblemError
 from .problem import Problem
 from .settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
@@ -111,7 +112,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                                progress=progress, t0=t0)
         finite(out)
         return (out, tr) if trace else out
-    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    base = noise_free(problem)
     if (settles(problem, stop) and start is None and variants is None and intervals is None and not trace
             and isinstance(base, Linear)):
         lite = lite_of(problem, lite_model, allow_unknown)
@@ -139,7 +140,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
 def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: Variants | None, *, tol, max_sweeps,
                  noise_horizon, lite, trace, progress, t0):
     """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
-    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    base = noise_free(problem)
     if not isinstance(base, Linear):
         raise ValueError("shift: a change of dynamics needs a linear combination (the nonlinear start is not a "
                          "proven bound to widen)")

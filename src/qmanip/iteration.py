@@ -119,10 +119,20 @@ def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low
                        where: np.ndarray | None = None) -> tuple[float, float]:
     """:func:`range_start` over the range of ``rewards`` (:func:`reward_range`, ``where`` as
     there); no rewards count as ``[0, 0]``."""
-    lo, hi = reward_range(rewards, where)
+    return _start_over(*reward_range(rewards, where), gamma, high, low)
+
+
+def _start_over(lo: float, hi: float, gamma: float, high: float, low: float) -> tuple[float, float]:
+    """:func:`range_start` of the reward range ``[lo, hi]``; an empty one (``lo > hi``) counts as ``[0, 0]``."""
     if lo > hi:
         lo = hi = 0.0
     return range_start(lo, hi, gamma, high, low)
+
+
+def noise_free(problem: Problem):
+    """``problem``'s combination without its noise: a :class:`Noisy` one's ``base``, any other as it is."""
+    c = problem.combination
+    return c.base if isinstance(c, Noisy) else c
 
 
 def noise_shifts(problem: Problem) -> tuple[float, float]:
@@ -216,7 +226,7 @@ def lite_reward_model(problem: Problem, lite: np.ndarray) -> _kernels.LiteModel:
     problem's; the sweep streams one more array and took 6% longer at 10^6 random states, the
     same on the 10^6-cell grid); its value per slot is :attr:`Problem.target_reward`'s, bit for
     bit. Any other target, or one already materialised, reads that array."""
-    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    base = noise_free(problem)
     if isinstance(base, Linear) and len(base.weights) <= 2 and "target_reward" not in problem.__dict__:
         return _kernels.lite_model(problem.next_state, lite, problem.source_rewards, problem.terminal,
                                    weights=np.asarray(base.weights, dtype=np.float64))
@@ -228,7 +238,7 @@ def target_range(problem: Problem, where: np.ndarray) -> tuple[float, float]:
     :func:`reward_range` of :attr:`Problem.target_reward` but, for a linear target not yet
     materialised, in blocks of states: no ``(S, A, K)`` array (a block's values are the whole
     array's, bit for bit)."""
-    base = problem.combination.base if isinstance(problem.combination, Noisy) else problem.combination
+    base = noise_free(problem)
     if not isinstance(base, Linear) or "target_reward" in problem.__dict__:
         return reward_range(problem.target_reward, where)
     lo, hi = np.inf, -np.inf
@@ -249,11 +259,8 @@ def target_abs_max(problem: Problem, where: np.ndarray) -> float:
 def target_range_start(problem: Problem, where: np.ndarray) -> tuple[float, float]:
     """Q-M's reward-range start :func:`reward_range_start` of the target reward over ``where``,
     noise included, read through :func:`target_range`."""
-    lo, hi = target_range(problem, where)
-    if lo > hi:
-        lo = hi = 0.0
     high, low = noise_shifts(problem)
-    return range_start(lo, hi, problem.gamma, high, low)
+    return _start_over(*target_range(problem, where), problem.gamma, high, low)
 
 
 #: Slots per block of :func:`target_range`.
@@ -347,7 +354,7 @@ def mqm_from(problem, lite, ub0, lb0, *, margin0, sound, tol, max_sweeps, trace=
 def warn_unsound(problem: Problem, stacklevel: int = 4) -> None:
     """Warn that M-Q-M's start is not proven (``stacklevel`` 4: the caller of ``mqm_bounds``)."""
     why = ("the nonlinear initialisation f(Q*_|R|) is approximate"
-           if not isinstance(getattr(problem.combination, "base", problem.combination), Linear)
+           if not isinstance(noise_free(problem), Linear)
            else "the episode noise horizon does not bound the infinite-horizon Q*")
     warnings.warn(f"M-Q-M bounds are not proven sound: {why}; optimal actions may be pruned",
                   ApproximateBoundsWarning, stacklevel=stacklevel)

@@ -841,53 +841,124 @@ def _pm_values(m, gamma, t):
 
 
 class EvalWork(NamedTuple):
-    """The sources' policy evaluation's work arrays: ``spare`` ``(S, 2)`` values, the greedy
-    ``policy`` ``(2, S)`` of both channels, ``last`` ``(2,)``, the last full sweep's residuals, and
-    ``extrapolate`` ``(3,)``: whether the evaluation still shifts the values by its estimate of
-    the slowest (constant) error mode (1 or 0), the lowest residual so far and the rounds since."""
+    """The sources' policy evaluation's work arrays.
 
-    spare: np.ndarray
+    - ``policy`` ``(2, S)``: the greedy action of each channel (``-1`` before the first round);
+    - ``next_state``, ``prob``, ``reward`` ``(2, S, K)``: that action's slots, copied when it
+      changes, so that an evaluation sweep streams them instead of reading one scattered row of
+      each ``(S, A, K)`` array per state (10^6 random states, A = K = 9: 0.08 s a sweep against
+      0.28 s);
+    - ``values``, ``spare`` ``(2, S)``: gamma times each channel's values during the evaluation,
+      one channel contiguous (a sweep evaluates one channel after the other, and one channel's
+      values stay in the caches better than both interleaved);
+    - ``last`` ``(2,)``: the last full sweep's residuals;
+    - ``extrapolate`` ``(3,)``: whether the evaluation still shifts the values by its estimate of
+      the slowest (constant) error mode (1 or 0), the lowest residual so far and the rounds since."""
+
     policy: np.ndarray
+    next_state: np.ndarray
+    prob: np.ndarray
+    reward: np.ndarray
+    values: np.ndarray
+    spare: np.ndarray
     last: np.ndarray
     extrapolate: np.ndarray
 
 
-def eval_work(S: int) -> EvalWork:
-    """Fresh :class:`EvalWork` for ``S`` states."""
-    return EvalWork(np.empty((S, 2)), np.full((2, S), -1, np.int64), np.full(2, np.inf), np.array([1.0, np.inf, 0.0]))
+def eval_work(S: int, K: int, index_dtype) -> EvalWork:
+    """Fresh :class:`EvalWork` for ``S`` states of ``K`` slots, successors of ``index_dtype``."""
+    return EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), index_dtype), np.empty((2, S, K)),
+                    np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
+                    np.array([1.0, np.inf, 0.0]))
 
 
-@njit(cache=True, nogil=True, error_model="numpy")
-def _pm_eval_rows(lo, hi, m, gamma, policy, v_in, v_out, moved):
-    # one evaluation sweep of the greedy policies (2, S) of both channels: v (S, 2) = gamma * V;
-    # moved (2,) gets each channel's largest |change|
+@njit(cache=True, nogil=True)
+def _pm_greedy_rows(lo, hi, m, q, work):
+    # policy[c, s] = the first action of largest q[c, s] for the states lo..hi, its slots copied
+    # where it changed; returns how many entries changed
+    A = q.shape[2]
     K = m.next_state.shape[2]
-    moved[:] = 0.0
-    for s in range(lo, hi):
-        if m.terminal[s]:
-            v_out[s, 0] = 0.0
-            v_out[s, 1] = 0.0
-            continue
-        for c in range(2):
-            a = policy[c, s]
-            sign = 1.0 if c == 0 else -1.0
-            acc = 0.0
-            for k in range(K):
-                p = m.prob[s, a, k]
-                if p != 0.0:
-                    acc += p * (sign * m.reward[s, a, k] + v_in[m.next_state[s, a, k], c])
-            v_out[s, c] = gamma * acc
-            moved[c] = max(moved[c], abs(v_out[s, c] - v_in[s, c]))
+    changed = 0
+    for c in range(2):
+        for s in range(lo, hi):
+            best = 0
+            for a in range(1, A):
+                if q[c, s, a] > q[c, s, best]:
+                    best = a
+            if work.policy[c, s] != best:
+                changed += 1
+                work.policy[c, s] = best
+                for k in range(K):
+                    work.next_state[c, s, k] = m.next_state[s, best, k]
+                    work.prob[c, s, k] = m.prob[s, best, k]
+                    work.reward[c, s, k] = m.reward[s, best, k]
+    return changed
 
 
 @njit(cache=True, parallel=True)
-def _pm_eval_par(nchunks, m, gamma, policy, v_in, v_out, moved):
-    S = m.next_state.shape[0]
-    per = np.empty((nchunks, 2))
+def _pm_greedy_par(nchunks, m, q, work):
+    S = q.shape[1]
+    per = np.zeros(nchunks, np.int64)
     for c in prange(nchunks):
-        _pm_eval_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, policy, v_in, v_out, per[c])
+        per[c] = _pm_greedy_rows(c * S // nchunks, (c + 1) * S // nchunks, m, q, work)
+    return per.sum()
+
+
+@njit(cache=True)
+def _pm_greedy(nchunks, m, q, work):
+    """The greedy policies of ``q`` ``(2, S, A)`` into ``work`` (:func:`_pm_greedy_rows`); returns
+    how many entries changed."""
+    if nchunks == 1:
+        S = q.shape[1]
+        return _pm_greedy_rows(S - S, S, m, q, work)
+    return _pm_greedy_par(nchunks, m, q, work)
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _pm_eval_rows(lo, hi, terminal, work, gamma, c, v_in, v_out):
+    # one evaluation sweep of channel c's greedy policy over the states lo..hi, from its copied
+    # slots: v (2, S) = gamma * V; returns the largest |change|
+    K = work.next_state.shape[2]
+    sign = 1.0 if c == 0 else -1.0
+    vi, vo = v_in[c], v_out[c]
+    ns, pr, rw = work.next_state[c], work.prob[c], work.reward[c]
+    moved = 0.0
+    for s in range(lo, hi):
+        if terminal[s]:
+            vo[s] = 0.0
+            continue
+        acc = 0.0
+        for k in range(K):
+            p = pr[s, k]
+            if p != 0.0:
+                acc += p * (sign * rw[s, k] + vi[ns[s, k]])
+        vo[s] = gamma * acc
+        moved = max(moved, abs(vo[s] - vi[s]))
+    return moved
+
+
+@njit(cache=True, parallel=True)
+def _pm_eval_par(nchunks, terminal, work, gamma, v_in, v_out, moved):
+    S = v_in.shape[1]
+    per = np.empty((nchunks, 2))
+    for c in range(2):  # all threads on one channel's values, then on the other's
+        for ch in prange(nchunks):
+            per[ch, c] = _pm_eval_rows(ch * S // nchunks, (ch + 1) * S // nchunks, terminal, work, gamma, c, v_in,
+                                       v_out)
     moved[0] = per[:, 0].max()
     moved[1] = per[:, 1].max()
+
+
+@njit(cache=True)
+def _pm_eval_sweep(nchunks, terminal, work, gamma, v_in, v_out, moved):
+    """One evaluation sweep of both channels' greedy policies from ``v_in`` into ``v_out``
+    ``(2, S)``; ``moved`` ``(2,)`` gets each channel's largest change."""
+    if nchunks == 1:
+        S = v_in.shape[1]
+        for c in range(2):
+            moved[c] = _pm_eval_rows(S - S, S, terminal, work, gamma, c, v_in, v_out)
+    else:
+        _pm_eval_par(nchunks, terminal, work, gamma, v_in, v_out, moved)
 
 
 #: States per block of :func:`_pm_mean_change`'s sums: fixed, so that the sums are the same
@@ -897,12 +968,12 @@ SUM_BLOCK = 1 << 14
 
 @njit(cache=True, nogil=True)
 def _pm_block_change(b, terminal, v_in, v_out, part):
-    # part[b] = the sum of v_out - v_in over the live states of block b, in state order
-    S = v_in.shape[0]
+    # part[b, c] = the sum of v_out[c] - v_in[c] over the live states of block b, in state order
+    S = v_in.shape[1]
     for s in range(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK)):
         if not terminal[s]:
-            part[b, 0] += v_out[s, 0] - v_in[s, 0]
-            part[b, 1] += v_out[s, 1] - v_in[s, 1]
+            part[b, 0] += v_out[0, s] - v_in[0, s]
+            part[b, 1] += v_out[1, s] - v_in[1, s]
 
 
 @njit(cache=True, parallel=True)
@@ -913,10 +984,11 @@ def _pm_mean_change_par(terminal, v_in, v_out, part):
 
 @njit(cache=True)
 def _pm_mean_change(nchunks, terminal, v_in, v_out, out):
-    """``out[c]`` = the sum over live states of ``v_out[:, c] - v_in[:, c]``, in blocks of
-    :data:`SUM_BLOCK` states added in order: the same bits serial (``nchunks == 1``, which spares
-    small problems a parallel launch per evaluation sweep) and with any number of threads."""
-    S = v_in.shape[0]
+    """``out[c]`` = the sum over live states of ``v_out[c] - v_in[c]`` (``(2, S)`` tables), in
+    blocks of :data:`SUM_BLOCK` states added in order: the same bits serial (``nchunks == 1``,
+    which spares small problems a parallel launch per evaluation sweep) and with any number of
+    threads."""
+    S = v_in.shape[1]
     part = np.zeros(((S + SUM_BLOCK - 1) // SUM_BLOCK, 2))
     if nchunks == 1:
         for b in range(part.shape[0]):
@@ -933,14 +1005,14 @@ def _pm_mean_change(nchunks, terminal, v_in, v_out, out):
 def _pm_shift_rows(lo, hi, terminal, v, shift):
     for s in range(lo, hi):
         if not terminal[s]:
-            v[s, 0] += shift[0]
-            v[s, 1] += shift[1]
+            v[0, s] += shift[0]
+            v[1, s] += shift[1]
 
 
 @njit(cache=True, parallel=True)
 def _pm_shift_par(nchunks, terminal, v, shift):
-    """``v[s, c] += shift[c]`` on every live state ``s``."""
-    S = v.shape[0]
+    """``v[c, s] += shift[c]`` on every live state ``s`` (``v`` ``(2, S)``)."""
+    S = v.shape[1]
     for c in prange(nchunks):
         _pm_shift_rows(c * S // nchunks, (c + 1) * S // nchunks, terminal, v, shift)
 
@@ -1004,23 +1076,6 @@ def _pm_solve_policy(m, gamma, policy, w):
 
 
 @njit(cache=True)
-def _pm_greedy(q, policy):
-    """``policy[c, s]`` = the first action of largest ``q[c, s]``; returns how many entries changed."""
-    C, S, A = q.shape
-    changed = 0
-    for c in range(C):
-        for s in range(S):
-            best = 0
-            for a in range(1, A):
-                if q[c, s, a] > q[c, s, best]:
-                    best = a
-            if policy[c, s] != best:
-                changed += 1
-                policy[c, s] = best
-    return changed
-
-
-@njit(cache=True)
 def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     """Modified policy iteration of both channels: per round, ``evals`` Jacobi evaluation sweeps of
     the greedy policies of ``cur.q`` (over ``(S, K)``: 1/A of a full sweep's slots), then one full
@@ -1042,10 +1097,14 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     ``work`` carries the last residual and the switch in and out, so a restarted loop continues
     exactly where it stopped.
 
+    ``nxt.q`` may be ``cur.q`` (the callers here pass one table): a full sweep reads each entry of
+    Q before it writes it, and everything else reads the values ``v``, so Q is updated in place
+    with the same bits and without a second ``(2, S, A)`` table.
+
     Above :data:`EXTRAPOLATE_MAX_GAMMA`, on at most :data:`DENSE_EVAL_STATES` states, each policy
     is evaluated exactly instead (:func:`_pm_solve_policy`: policy iteration), and the loop stops
     once a full sweep keeps the policy. With :data:`FLOOR_STALLS`, it stops at the rounding floor."""
-    spare, policy, last, ext = work.spare, work.policy, work.last, work.extrapolate
+    policy, last, ext = work.policy, work.last, work.extrapolate
     _pm_values(m, gamma, cur)
     changes = last.copy()
     moved = np.empty(2)
@@ -1060,12 +1119,15 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
         if dense:
             # policy iteration: a policy the last full sweep kept is optimal up to rounding, and
             # its exact values are what that sweep read, so no round can lower the residual
-            if _pm_greedy(cur.q, policy) == 0 or ext[2] >= FLOOR_STALLS:
+            if _pm_greedy(stp.nchunks, m, cur.q, work) == 0 or ext[2] >= FLOOR_STALLS:
                 break
             _pm_solve_policy(m, gamma, policy, cur.v)
         elif evals > 0:
-            changed = _pm_greedy(cur.q, policy)
-            v_in, v_out = cur.v, spare
+            changed = _pm_greedy(stp.nchunks, m, cur.q, work)
+            v_in, v_out = work.values, work.spare
+            for s in range(S):  # (S, 2) -> (2, S): one channel's values contiguous
+                v_in[0, s] = cur.v[s, 0]
+                v_in[1, s] = cur.v[s, 1]
             # evaluate until well below the last residual, and no further than the tolerance asks;
             # a policy the last full sweep kept is evaluated to the tolerance (policy iteration)
             enough = gamma * 0.5 * stp.tol if changed == 0 else \
@@ -1073,10 +1135,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             on = ext[0] != 0.0 and gamma <= EXTRAPOLATE_MAX_GAMMA
             worst_before = np.inf
             for it in range(evals):
-                if stp.nchunks == 1:
-                    _pm_eval_rows(S - S, S, m, gamma, policy, v_in, v_out, moved)
-                else:
-                    _pm_eval_par(stp.nchunks, m, gamma, policy, v_in, v_out, moved)
+                _pm_eval_sweep(stp.nchunks, m.terminal, work, gamma, v_in, v_out, moved)
                 worst = max(moved[0], moved[1])
                 if on and live > 0:
                     if it > 0 and worst > worst_before:  # a shift overshot: plain sweeps this round
@@ -1096,8 +1155,9 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
                 v_in, v_out = v_out, v_in
                 if worst <= enough:
                     break
-            if v_in is not cur.v:
-                cur.v[:] = v_in
+            for s in range(S):
+                cur.v[s, 0] = v_in[0, s]
+                cur.v[s, 1] = v_in[1, s]
         q_change = _pm_sweep(m, gamma, stp.nchunks, cur, nxt)
         sweeps += 1
         if evals == 0:  # value iteration: the change of Q between sweeps (>= the residual of V)
@@ -1126,11 +1186,13 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
 
 @njit(cache=True)
 def _pm_alloc_loop(m, gamma, stp, evals, q0):
-    C, S, A = q0.shape
+    S = q0.shape[1]
+    K = m.next_state.shape[2]
     cur = ValueTables(q0.copy(), np.zeros((S, 2)))
-    work = EvalWork(np.empty((S, 2)), np.full((2, S), -1, np.int64), np.full(2, np.inf),
-                    np.array([1.0, np.inf, 0.0]))  # as eval_work(S), which numba cannot call
-    return _pm_loop(m, gamma, stp, evals, cur, ValueTables(np.empty((C, S, A)), np.empty((S, 2))), work)
+    work = EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), m.next_state.dtype), np.empty((2, S, K)),
+                    np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
+                    np.array([1.0, np.inf, 0.0]))  # as eval_work, which numba cannot call
+    return _pm_loop(m, gamma, stp, evals, cur, ValueTables(cur.q, np.empty((S, 2))), work)
 
 
 #: The sources' evaluation extrapolates only up to this discount (measured there; nearer 1 a wrong
@@ -1206,13 +1268,12 @@ def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunk
         if progress is None and S * A * 8 < HUGE_PAGE_BYTES:
             cur, _, sweeps, ch = _pm_alloc_loop(one, gamma, stp, evals, start)
         else:
-            work = eval_work(S)
+            work = eval_work(S, K, m.next_state.dtype)
 
             def run(c, n_, k, _, one=one, work=work):
                 return _pm_loop(one, gamma, stp._replace(max_sweeps=k), evals, c, n_, work)
-            cur, sweeps, ch = _chunked(run, ValueTables(start, np.zeros((S, 2))),
-                                       ValueTables(np.empty_like(start), np.empty((S, 2))), max_sweeps, tol,
-                                       m.next_state.size, progress)
+            cur, sweeps, ch = _chunked(run, ValueTables(start, np.zeros((S, 2))), ValueTables(start, np.empty((S, 2))),
+                                       max_sweeps, tol, m.next_state.size, progress)
         if cur.q.ctypes.data != start.ctypes.data:
             start[...] = cur.q
         changes[2 * i:2 * i + 2] = ch

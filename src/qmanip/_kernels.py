@@ -765,70 +765,101 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _pm_rows(lo, hi, m, gamma, cur, nxt):
-    # one source (m: a SlotModel of its reward): q (2, S, A) for +R and -R; v (S, 2) gamma * V of each
+def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
+    # one source (m: a SlotModel of its reward): q (2, S, A) for +R and -R; v (S, 2) gamma * V of
+    # each. Returns the largest change of q and of v of each channel, and with track, how many
+    # entries of work.policy changed: each channel's first action of largest new q (as
+    # _pm_greedy_rows), adopted with its slots while they are in the cache
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
     q_in, v_in, q_out, v_out = cur.q, cur.v, nxt.q, nxt.v
     cp = 0.0
     cm = 0.0
+    dp = 0.0
+    dm = 0.0
+    changed = 0
     for s in range(lo, hi):
+        ns = m.next_state[s]
+        pr = m.prob[s]
+        rw = m.reward[s]
         if m.terminal[s]:
             for a in range(A):
                 q_out[0, s, a] = 0.0
                 q_out[1, s, a] = 0.0
             v_out[s, 0] = 0.0
             v_out[s, 1] = 0.0
-            continue
-        bp = -np.inf
-        bm = -np.inf
-        ns = m.next_state[s]
-        pr = m.prob[s]
-        rw = m.reward[s]
-        for a in range(A):
-            qp = 0.0
-            qn = 0.0
-            for k in range(K):
-                p = pr[a, k]
-                if p != 0.0:
-                    j = ns[a, k]
-                    r = rw[a, k]
-                    qp += p * (r + v_in[j, 0])
-                    qn += p * (-r + v_in[j, 1])
-            cp = max(cp, abs(qp - q_in[0, s, a]))
-            cm = max(cm, abs(qn - q_in[1, s, a]))
-            q_out[0, s, a] = qp
-            q_out[1, s, a] = qn
-            bp = max(bp, qp)
-            bm = max(bm, qn)
-        v_out[s, 0] = gamma * bp
-        v_out[s, 1] = gamma * bm
-    return cp, cm
+            ap = 0
+            am = 0
+        else:
+            bp = -np.inf
+            bm = -np.inf
+            ap = 0
+            am = 0
+            for a in range(A):
+                qp = 0.0
+                qn = 0.0
+                for k in range(K):
+                    p = pr[a, k]
+                    if p != 0.0:
+                        j = ns[a, k]
+                        r = rw[a, k]
+                        qp += p * (r + v_in[j, 0])
+                        qn += p * (-r + v_in[j, 1])
+                cp = max(cp, abs(qp - q_in[0, s, a]))
+                cm = max(cm, abs(qn - q_in[1, s, a]))
+                q_out[0, s, a] = qp
+                q_out[1, s, a] = qn
+                if a > 0 and qp > q_out[0, s, ap]:
+                    ap = a
+                if a > 0 and qn > q_out[1, s, am]:
+                    am = a
+                bp = max(bp, qp)
+                bm = max(bm, qn)
+            v_out[s, 0] = gamma * bp
+            v_out[s, 1] = gamma * bm
+        dp = max(dp, abs(v_out[s, 0] - v_in[s, 0]))
+        dm = max(dm, abs(v_out[s, 1] - v_in[s, 1]))
+        if track:
+            for c in range(2):
+                best = ap if c == 0 else am
+                if work.policy[c, s] != best:
+                    changed += 1
+                    work.policy[c, s] = best
+                    for k in range(K):
+                        work.next_state[c, s, k] = ns[best, k]
+                        work.prob[c, s, k] = pr[best, k]
+                        work.reward[c, s, k] = rw[best, k]
+    return cp, cm, dp, dm, changed
 
 
 @njit(cache=True, parallel=True)
-def _pm_par(nchunks, m, gamma, cur, nxt):
+def _pm_par(nchunks, m, gamma, cur, nxt, work, track):
     S = m.next_state.shape[0]
-    per = np.zeros((nchunks, 2))
+    per = np.zeros((nchunks, 4))
+    adopted = np.zeros(nchunks, np.int64)
     for c in prange(nchunks):
-        per[c, 0], per[c, 1] = _pm_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, cur, nxt)
-    out = np.zeros(2)
+        per[c, 0], per[c, 1], per[c, 2], per[c, 3], adopted[c] = _pm_rows(
+            c * S // nchunks, (c + 1) * S // nchunks, m, gamma, cur, nxt, work, track)
+    out = np.zeros(5)
     for c in range(nchunks):
-        out[0] = max(out[0], per[c, 0])
-        out[1] = max(out[1], per[c, 1])
+        for i in range(4):
+            out[i] = max(out[i], per[c, i])
+    out[4] = adopted.sum()
     return out
 
 
 @njit(cache=True)
-def _pm_sweep(m, gamma, nchunks, cur, nxt):
-    """One synchronous sweep of Q*_R and Q*_{-R} from ``cur`` into ``nxt``; returns both changes ``(2,)``."""
+def _pm_sweep(m, gamma, nchunks, cur, nxt, work, track):
+    """One synchronous sweep of Q*_R and Q*_{-R} from ``cur`` into ``nxt`` (``nxt.q`` may be
+    ``cur.q``); returns ``(5,)``: the largest change of Q of each channel, of gamma V of each, and
+    with ``track`` how many greedy actions changed (adopted into ``work`` with their slots)."""
     if nchunks == 1:
-        out = np.empty(2)
+        out = np.empty(5)
         # the first state as an int64, not the literal 0, for which numba compiles the rows again
         S = m.next_state.shape[0]
-        out[0], out[1] = _pm_rows(S - S, S, m, gamma, cur, nxt)
+        out[0], out[1], out[2], out[3], out[4] = _pm_rows(S - S, S, m, gamma, cur, nxt, work, track)
         return out
-    return _pm_par(nchunks, m, gamma, cur, nxt)
+    return _pm_par(nchunks, m, gamma, cur, nxt, work, track)
 
 
 @njit(cache=True)
@@ -853,7 +884,10 @@ class EvalWork(NamedTuple):
       values stay in the caches better than both interleaved);
     - ``last`` ``(2,)``: the last full sweep's residuals;
     - ``extrapolate`` ``(3,)``: whether the evaluation still shifts the values by its estimate of
-      the slowest (constant) error mode (1 or 0), the lowest residual so far and the rounds since."""
+      the slowest (constant) error mode (1 or 0), the lowest residual so far and the rounds since;
+    - ``adopted`` ``(1,)``: how many entries of ``policy`` the last full sweep changed when it
+      adopted the greedy actions of the Q it wrote, or -1 when ``policy`` is not yet greedy for
+      the current Q (a fresh start)."""
 
     policy: np.ndarray
     next_state: np.ndarray
@@ -863,13 +897,14 @@ class EvalWork(NamedTuple):
     spare: np.ndarray
     last: np.ndarray
     extrapolate: np.ndarray
+    adopted: np.ndarray
 
 
 def eval_work(S: int, K: int, index_dtype) -> EvalWork:
     """Fresh :class:`EvalWork` for ``S`` states of ``K`` slots, successors of ``index_dtype``."""
     return EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), index_dtype), np.empty((2, S, K)),
                     np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
-                    np.array([1.0, np.inf, 0.0]))
+                    np.array([1.0, np.inf, 0.0]), np.full(1, -1, np.int64))
 
 
 @njit(cache=True, nogil=True)
@@ -912,6 +947,18 @@ def _pm_greedy(nchunks, m, q, work):
         S = q.shape[1]
         return _pm_greedy_rows(S - S, S, m, q, work)
     return _pm_greedy_par(nchunks, m, q, work)
+
+
+@njit(cache=True)
+def _pm_policy(nchunks, m, q, work):
+    """Make ``work.policy`` greedy for ``q``: what the last full sweep adopted, or on a fresh start
+    :func:`_pm_greedy`; returns how many entries changed."""
+    if work.adopted[0] >= 0:
+        changed = work.adopted[0]
+    else:
+        changed = _pm_greedy(nchunks, m, q, work)
+    work.adopted[0] = -1
+    return changed
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -1119,11 +1166,11 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
         if dense:
             # policy iteration: a policy the last full sweep kept is optimal up to rounding, and
             # its exact values are what that sweep read, so no round can lower the residual
-            if _pm_greedy(stp.nchunks, m, cur.q, work) == 0 or ext[2] >= FLOOR_STALLS:
+            if _pm_policy(stp.nchunks, m, cur.q, work) == 0 or ext[2] >= FLOOR_STALLS:
                 break
             _pm_solve_policy(m, gamma, policy, cur.v)
         elif evals > 0:
-            changed = _pm_greedy(stp.nchunks, m, cur.q, work)
+            changed = _pm_policy(stp.nchunks, m, cur.q, work)
             v_in, v_out = work.values, work.spare
             for s in range(S):  # (S, 2) -> (2, S): one channel's values contiguous
                 v_in[0, s] = cur.v[s, 0]
@@ -1158,16 +1205,15 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             for s in range(S):
                 cur.v[s, 0] = v_in[0, s]
                 cur.v[s, 1] = v_in[1, s]
-        q_change = _pm_sweep(m, gamma, stp.nchunks, cur, nxt)
+        swept = _pm_sweep(m, gamma, stp.nchunks, cur, nxt, work, evals > 0)
         sweeps += 1
         if evals == 0:  # value iteration: the change of Q between sweeps (>= the residual of V)
-            changes[:] = q_change
+            changes[0] = swept[0]
+            changes[1] = swept[1]
         else:
+            work.adopted[0] = np.int64(swept[4])
             for c in range(2):  # the residual of the values the sweep read (v holds gamma V)
-                worst = 0.0
-                for s in range(S):
-                    worst = max(worst, abs(nxt.v[s, c] - cur.v[s, c]))
-                changes[c] = worst / gamma
+                changes[c] = swept[2 + c] / gamma
             if changes.max() < ext[1]:
                 ext[1] = changes.max()
                 ext[2] = 0.0
@@ -1191,7 +1237,7 @@ def _pm_alloc_loop(m, gamma, stp, evals, q0):
     cur = ValueTables(q0.copy(), np.zeros((S, 2)))
     work = EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), m.next_state.dtype), np.empty((2, S, K)),
                     np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
-                    np.array([1.0, np.inf, 0.0]))  # as eval_work, which numba cannot call
+                    np.array([1.0, np.inf, 0.0]), np.full(1, -1, np.int64))  # as eval_work, which numba cannot call
     return _pm_loop(m, gamma, stp, evals, cur, ValueTables(cur.q, np.empty((S, 2))), work)
 
 
@@ -1288,5 +1334,5 @@ def pm_sweep(m: SlotModel, gamma: float, q, nchunks: int = 1):
     cur = ValueTables(np.array(q, dtype=np.float64), np.zeros((S, 2)))
     _pm_values(m, gamma, cur)
     nxt = ValueTables(np.empty((C, S, A)), np.empty((S, 2)))
-    _pm_sweep(m, gamma, int(nchunks), cur, nxt)
+    _pm_sweep(m, gamma, int(nchunks), cur, nxt, eval_work(0, m.next_state.shape[2], m.next_state.dtype), False)
     return nxt.q

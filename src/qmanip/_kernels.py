@@ -584,17 +584,27 @@ def reachable_states(next_state, reach, terminal, start, policy):
 @njit(cache=True, nogil=True, error_model="numpy")
 def greedy_mass(vals, width, order, n, rest, best_first):
     """Extra value from giving ``rest`` mass on top of the lower ends: to the largest
-    ``vals`` first (``best_first``) or the smallest first, at most ``width`` each."""
-    # insertion sort of order[:n] by vals
-    for i in range(n):
-        order[i] = i
-    for i in range(1, n):
-        x = order[i]
-        j = i - 1
-        while j >= 0 and ((vals[order[j]] < vals[x]) if best_first else (vals[order[j]] > vals[x])):
-            order[j + 1] = order[j]
-            j -= 1
-        order[j + 1] = x
+    ``vals`` first (``best_first``) or the smallest first, at most ``width`` each; equal values
+    in index order (a stable sort's order). ``order`` ``(>= n,)`` is scratch."""
+    if rest <= 0.0:
+        return 0.0
+    # order[r] = the item of rank r, each rank counted by comparisons without branches: two
+    # insertion sorts per state-action pair, whose mispredicted branches were the interval
+    # sweep's cost, took twice as long (130 ns a call on 9 successors against 66)
+    for k in range(n):
+        x = vals[k]
+        r = 0
+        if best_first:
+            for j in range(k):
+                r += vals[j] >= x
+            for j in range(k + 1, n):
+                r += vals[j] > x
+        else:
+            for j in range(k):
+                r += vals[j] <= x
+            for j in range(k + 1, n):
+                r += vals[j] < x
+        order[r] = k
     extra = 0.0
     m = rest
     for i in range(n):

@@ -1018,6 +1018,34 @@ def _pm_eval_sweep(nchunks, terminal, work, gamma, v_in, v_out, moved):
         _pm_eval_par(nchunks, terminal, work, gamma, v_in, v_out, moved)
 
 
+@njit(cache=True, nogil=True)
+def _pm_transpose_rows(lo, hi, v, w, back):
+    for s in range(lo, hi):
+        if back:
+            v[s, 0] = w[0, s]
+            v[s, 1] = w[1, s]
+        else:
+            w[0, s] = v[s, 0]
+            w[1, s] = v[s, 1]
+
+
+@njit(cache=True, parallel=True)
+def _pm_transpose_par(nchunks, v, w, back):
+    S = v.shape[0]
+    for c in prange(nchunks):
+        _pm_transpose_rows(c * S // nchunks, (c + 1) * S // nchunks, v, w, back)
+
+
+@njit(cache=True)
+def _pm_transpose(nchunks, v, w, back):
+    """``w`` ``(2, S)`` = ``v`` ``(S, 2)`` transposed, or with ``back`` the other way."""
+    if nchunks == 1:
+        S = v.shape[0]
+        _pm_transpose_rows(S - S, S, v, w, back)
+    else:
+        _pm_transpose_par(nchunks, v, w, back)
+
+
 #: States per block of :func:`_pm_mean_change`'s sums: fixed, so that the sums are the same
 #: whatever the chunks and threads.
 SUM_BLOCK = 1 << 14
@@ -1162,7 +1190,8 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     is evaluated exactly instead (:func:`_pm_solve_policy`: policy iteration), and the loop stops
     once a full sweep keeps the policy. With :data:`FLOOR_STALLS`, it stops at the rounding floor."""
     policy, last, ext = work.policy, work.last, work.extrapolate
-    _pm_values(m, gamma, cur)
+    if work.adopted[0] < 0:  # a fresh start; a continued loop's values are its last full sweep's
+        _pm_values(m, gamma, cur)
     changes = last.copy()
     moved = np.empty(2)
     total = np.empty(2)
@@ -1182,9 +1211,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
         elif evals > 0:
             changed = _pm_policy(stp.nchunks, m, cur.q, work)
             v_in, v_out = work.values, work.spare
-            for s in range(S):  # (S, 2) -> (2, S): one channel's values contiguous
-                v_in[0, s] = cur.v[s, 0]
-                v_in[1, s] = cur.v[s, 1]
+            _pm_transpose(stp.nchunks, cur.v, v_in, False)  # (S, 2) -> (2, S): one channel contiguous
             # evaluate until well below the last residual, and no further than the tolerance asks;
             # a policy the last full sweep kept is evaluated to the tolerance (policy iteration)
             enough = gamma * 0.5 * stp.tol if changed == 0 else \
@@ -1212,9 +1239,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
                 v_in, v_out = v_out, v_in
                 if worst <= enough:
                     break
-            for s in range(S):
-                cur.v[s, 0] = v_in[0, s]
-                cur.v[s, 1] = v_in[1, s]
+            _pm_transpose(stp.nchunks, cur.v, v_in, True)
         swept = _pm_sweep(m, gamma, stp.nchunks, cur, nxt, work, evals > 0)
         sweeps += 1
         if evals == 0:  # value iteration: the change of Q between sweeps (>= the residual of V)

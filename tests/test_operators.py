@@ -3,6 +3,8 @@
 K = 1, gamma near 0 and 1): each sweep from arbitrary iterates, each start, each fixed point the
 drivers reach, and the kept sets and zero-shot decisions that follow, to 1e-12 relative."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, strategies as st
@@ -64,6 +66,71 @@ def test_source_sweep_backs_up_the_reward_and_its_negation(p, seed):
     m = _kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(R), p.terminal)
     want = twins.source_pair(dense(p), expected_reward(p, R), p.gamma, p.terminal, np.stack([a, b]))
     _close(operators.source_sweep(m, p.gamma, np.stack([a, b])), want, "source sweep")
+
+
+def _tied(rng, shape):
+    """Random values with ties (rounded), so that first-of-largest choices are exercised."""
+    return np.round(rng.normal(scale=2.0, size=shape), 0)
+
+
+@pytest.mark.parametrize("nchunks", [1, 3])
+@given(p=problems(), seed=st.integers(0, 2**31))
+def test_the_sources_full_sweep_adopts_the_greedy_actions_and_their_slots(nchunks, p, seed):
+    # the modified policy iteration's full sweep: the twin's backup, the first action of largest
+    # new Q per channel with that action's slots copied where it changed, the count of changes,
+    # and the residual of gamma V
+    rng = np.random.default_rng(seed)
+    # every other state's action 1 repeats action 0, so the new Q ties there
+    ns, pr, R = (np.array(x) for x in (p.next_state, p.prob, p.source_rewards[0]))
+    for x in (ns, pr, R):
+        x[::2, 1:2] = x[::2, :1]
+    p = replace(p, next_state=ns, prob=pr, source_rewards=np.stack([R] * p.n_sources))
+    m = _kernels.slot_model(p.next_state, p.prob, R, p.terminal)
+    q = _tied(rng, (2, p.S, p.A))
+    cur = _kernels.ValueTables(q.copy(), np.zeros((p.S, 2)))
+    _kernels._pm_values(m, p.gamma, cur)
+    nxt = _kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2)))
+    work = _kernels.eval_work(p.S, p.K, p.next_state.dtype)
+    old = rng.integers(0, p.A, (2, p.S))
+    work.policy[:] = old
+    for c in range(2):
+        work.next_state[c], work.prob[c], work.reward[c] = (x[np.arange(p.S), old[c]] for x in (p.next_state, p.prob, R))
+    out = _kernels._pm_sweep(m, p.gamma, nchunks, cur, nxt, work, True)
+    want = twins.source_pair(dense(p), expected_reward(p, R), p.gamma, p.terminal, q)
+    _close(nxt.q, want, "source sweep")
+    best = nxt.q.argmax(axis=2)  # the first of the largest
+    assert np.array_equal(work.policy, best)
+    assert out[4] == (best != old).sum()
+    for c in range(2):
+        for x, full in ((work.next_state, p.next_state), (work.prob, p.prob), (work.reward, R)):
+            assert np.array_equal(x[c], full[np.arange(p.S), best[c]])
+    assert np.array_equal(out[2:4], np.abs(nxt.v - cur.v).max(axis=0))
+    plain = _kernels._pm_sweep(m, p.gamma, nchunks, cur, _kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2))),
+                               _kernels.eval_work(0, p.K, p.next_state.dtype), False)
+    assert plain[4] == 0 and np.array_equal(plain[:4], out[:4])
+
+
+@pytest.mark.parametrize("nchunks", [1, 3])
+@given(p=problems(), seed=st.integers(0, 2**31))
+def test_the_sources_evaluation_sweep_backs_up_the_greedy_policies(nchunks, p, seed):
+    rng = np.random.default_rng(seed)
+    R = np.ascontiguousarray(p.source_rewards[-1])
+    m = _kernels.slot_model(p.next_state, p.prob, R, p.terminal)
+    work = _kernels.eval_work(p.S, p.K, p.next_state.dtype)
+    q = _tied(rng, (2, p.S, p.A))
+    assert _kernels._pm_greedy(nchunks, m, q, work) == 2 * p.S  # every entry was -1
+    assert np.array_equal(work.policy, q.argmax(axis=2))
+    v_in = rng.normal(size=(2, p.S))
+    v_out = np.full((2, p.S), np.nan)
+    moved = np.empty(2)
+    _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved)
+    T, r = dense(p), expected_reward(p, R)
+    for c, sign in ((0, 1.0), (1, -1.0)):
+        want = twins.policy_values(T, sign * r, p.gamma, p.terminal, work.policy[c], v_in[c])
+        _close(v_out[c], want, f"evaluation sweep, channel {c}")
+        live = ~p.terminal
+        assert moved[c] == np.abs(v_out[c] - v_in[c])[live].max(initial=0.0)
+    assert _kernels._pm_greedy(nchunks, m, q, work) == 0  # already greedy: nothing changes
 
 
 @pytest.mark.parametrize("monotone", [False, True])

@@ -237,3 +237,12 @@ def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14)
         if done:
             return D
     raise AssertionError("the twin's widening did not converge")
+
+
+def policy_values(T, r, gamma, term, policy, v):
+    """One evaluation backup of ``policy`` ``(S,)``: ``gamma (r_pi + T_pi v)`` ``(S,)``, 0 at terminal
+    states (``v`` holds gamma times the values, as the sources' evaluation keeps them)."""
+    S = len(policy)
+    rows = np.arange(S)
+    out = gamma * (r[rows, policy] + T[rows, policy] @ v)
+    return np.where(term, 0.0, out)

@@ -330,3 +330,53 @@ def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
     ub, lb = b.ub - (b.margin - margin0) * live, b.lb + (b.margin - margin0) * live
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
     assert b.margin - margin0 == pytest.approx(rounding_allowance(scale, p.K + 1, p.gamma), rel=1e-9, abs=0)
+
+
+def _spy_allowance(monkeypatch, module, value):
+    """Replace ``module.rounding_allowance`` by one that records its arguments and returns
+    ``value``: an allowance of about 1e-15 of the scale is below what a comparison with a twin can
+    see, so the tests below check what it is computed from, and that it is added."""
+    seen = []
+    monkeypatch.setattr(module, "rounding_allowance", lambda scale, K, g: seen.append((scale, K, g)) or value)
+    return seen
+
+
+def test_value_iteration_adds_the_rounding_allowance_of_its_value_scale(monkeypatch):
+    import qmanip.solve as solve
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(11), S=15, A=3, K=4, n=2, gamma=0.8, n_term=2, signed=True)
+    r = 7.0 * p.target_reward  # values above 1, where the allowance's scale is not clipped
+    tol = 1e-9
+    seen = _spy_allowance(monkeypatch, solve, 0.5)
+    sol = qm.value_iteration(p, r, tol=tol)
+    read = p.read_slots()
+    assert seen == [(float(np.abs(r[read]).max()) / (1 - p.gamma), p.K, p.gamma)]
+    assert 0.5 <= sol.error <= 0.5 + p.gamma * tol / (1 - p.gamma)
+
+
+def test_the_dynamics_widening_adds_the_rounding_allowance_of_its_read_slots(monkeypatch):
+    import qmanip.shift as shift
+    from brute import make_problem
+
+    rng = np.random.default_rng(12)
+    p = make_problem(rng, S=14, A=3, K=3, n=2, gamma=0.85, n_term=2, signed=True)
+    live = p.lite_model & (rng.random(p.next_state.shape) < 0.8)
+    reward = rng.random(p.next_state.shape)
+    reward[~live] = 50.0  # unread slots: the largest rewards, which the allowance must not read
+    seen = _spy_allowance(monkeypatch, shift, 0.25)
+    d = shift._least_fixed_point(p, live, reward, 1e-13)
+    g = p.gamma
+    top = float(reward[live].max())
+    assert seen == [(top / (1 - g), 2, g)]
+    # the least fixed point D = max over live slots of reward + gamma max_a D(s'), dense, from above
+    want = np.full((p.S, p.A), top / (1 - g))
+    for _ in range(2000):
+        v = np.where(p.terminal, 0.0, want.max(axis=1))
+        nxt = np.where(live, reward + g * v[p.next_state], -np.inf).max(axis=2)
+        nxt = np.where(np.isfinite(nxt), np.minimum(nxt, want), want)
+        nxt[p.terminal] = 0.0
+        want = nxt
+    live_pairs = ~p.terminal
+    assert np.abs((d - 0.25)[live_pairs] - np.maximum(want, 0.0)[live_pairs]).max() <= 1e-9
+    assert (d[p.terminal] == 0.0).all()

@@ -453,3 +453,85 @@ def test_the_settling_schedule_on_fixed_problems(case):
     sweeps, margin, kept = SCHEDULE[case]
     assert (b.iterations, qm.prune(p, b, delta).kept) == (sweeps, kept)
     assert b.margin == pytest.approx(margin, rel=1e-9, abs=0)
+
+
+def _spy(monkeypatch, module, name):
+    """Record ``(args, kwargs, result)`` of every call of ``module.name``, arrays copied (a later
+    stage continues in the tables an earlier one returned)."""
+    calls, real = [], getattr(module, name)
+
+    def copied(x):
+        return tuple(copied(y) for y in x) if isinstance(x, tuple) else np.copy(x) if isinstance(x, np.ndarray) else x
+
+    def spy(*args, **kwargs):
+        seen = copied(args)
+        out = real(*args, **kwargs)
+        calls.append((seen, kwargs, copied(out)))
+        return out
+    monkeypatch.setattr(module, name, spy)
+    return calls
+
+
+#: Problems for the replayed Q-M schedule: the schedule table's, two domains with their defaults,
+#: and the random problem with rewards of minus its magnitudes ("negative": the bounds' largest
+#: magnitude is the lower bound's) and 0.01 times that ("small-negative": rooms below 1), for the
+#: rule's other branches.
+_REPLAY = sorted(c for c in SCHEDULE if c[2] != "mqm") + [("dollar-euro", 0.0, "qm"), ("frozen-lake", 0.0, "qm"),
+                                                          ("negative", 0.0, "qm"), ("small-negative", 0.0, "qm"),
+                                                          ("small-negative", 0.0, "iqm")]
+
+
+def _replay_problem(name):
+    from dataclasses import replace
+
+    if name in _SCHEDULE_PROBLEMS:
+        kw, seed = _SCHEDULE_PROBLEMS[name]
+        return domains.make(name, seed=seed, **kw)
+    if name not in ("negative", "small-negative"):
+        return domains.make(name)
+    kw, seed = _SCHEDULE_PROBLEMS["random"]
+    p = domains.make("random", seed=seed, **kw)
+    return replace(p, source_rewards=-(0.01 if name == "small-negative" else 1.0) * np.abs(p.source_rewards))
+
+
+@pytest.mark.parametrize("case", _REPLAY)
+def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
+    # settle_qm's rule (its module docstring), replayed from what each check saw: the room is read on
+    # the bounds widened by the proven margin m + rnd (m = gamma change / (1 - gamma), rnd the
+    # rounding allowance of the bounds' largest magnitude over 2 terms, K + 1 for intervals), with a
+    # slack of 4 (m + rnd); the next check comes once the slack may have shrunk below the room, after
+    # ceil(log(room / slack) / log(gamma)) sweeps and at least SETTLE_EVERY, and never again when the
+    # bounds may meet (room 0) or the room shrank about as fast as the slack
+    from qmanip import settle
+    from qmanip.solve import rounding_allowance
+
+    name, delta, method = case
+    p = _replay_problem(name)
+    extra = {"intervals": IntervalModel.widened(p, 0.05)} if method == "iqm" else {}
+    iterates, rooms = _spy(monkeypatch, settle, "iterate"), _spy(monkeypatch, settle, "room")
+    budget, tol = 50_000, 1e-10
+    b = qm.compute_bounds(p, method, stop="decisions", delta=delta, max_sweeps=budget, tol=tol, **extra)
+    g, terms = p.gamma, (2 if method == "qm" else p.K + 1)
+    sweeps, step, last, seen = 0, settle.SETTLE_EVERY, None, []
+    for i, (_, kwargs, (ub, lb, n, change, _)) in enumerate(iterates):
+        assert kwargs["max_sweeps"] == min(step, budget - sweeps)
+        sweeps += n
+        if change <= tol or sweeps >= budget:
+            break
+        m = g * change / (1 - g)
+        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g)
+        args, kw_room, r = rooms[i]
+        assert np.array_equal(args[1], ub + m + rnd) and np.array_equal(args[2], lb - m - rnd)
+        assert (kw_room["slack"], kw_room["margin"], kw_room["residual"], kw_room["delta"]) == \
+            (4 * (m + rnd), m + rnd, change, delta)
+        seen.append(r)
+        if r is None:
+            break
+        ratio = r / (4 * (m + rnd))
+        if r <= 0.0 or (last is not None and ratio < 1.2 * last):
+            step = budget
+        else:
+            step = max(settle.SETTLE_EVERY, int(np.ceil(np.log(ratio) / np.log(g))))
+        last = ratio
+    assert i == len(iterates) - 1 and len(rooms) == len(seen) and b.iterations == sweeps
+    assert seen, "no check was made: the case tests nothing"

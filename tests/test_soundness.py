@@ -535,3 +535,97 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
         last = ratio
     assert i == len(iterates) - 1 and len(rooms) == len(seen) and b.iterations == sweeps
     assert seen, "no check was made: the case tests nothing"
+
+
+@pytest.mark.parametrize("slack, r, want", [
+    (1.0, 0.0, "tol"),          # a pair on the threshold (or bounds that may meet): full precision at once
+    (1.0, -1.0, "tol"),
+    (0.0, 1.0, "tol"),          # no slack: full precision
+    (1.0, 0.1, 0.05),           # aimed at half the room: 0.5 r / slack
+    (1.0, 0.5, 0.25),
+    (2.0, 0.4, 0.1),            # the room relative to the slack
+    (1.0, 1.0, 1 / 3),          # at most a third of the last tolerance
+    (1.0, 10.0, 1 / 3),
+    (1.0, 1e-3, 1e-3),          # at least a thousandth
+    (1.0, 1e-9, 1e-3),
+])
+def test_the_next_source_tolerance_is_aimed_at_half_the_room(slack, r, want):
+    from qmanip.settle import _next_source_tol
+
+    tol_s, tol = 1e-2, 1e-12
+    got = _next_source_tol(tol_s, slack, r, tol)
+    assert got == (tol if want == "tol" else pytest.approx(tol_s * want, rel=1e-15, abs=0))
+
+
+def test_the_next_source_tolerance_goes_to_tol_once_within_100x_of_it():
+    from qmanip.settle import _next_source_tol
+
+    tol = 2.0**-20  # powers of two: the products below are exact
+    # a room of half the slack aims at a quarter of the last tolerance: exactly 100 tol is full
+    # precision, a quarter of 401 tol is not
+    assert _next_source_tol(400 * tol, 1.0, 0.5, tol) == tol
+    assert _next_source_tol(401 * tol, 1.0, 0.5, tol) == 100.25 * tol
+    assert _next_source_tol(4 * tol, 1.0, 0.5, tol) == tol
+
+
+def test_the_sources_first_tolerance_is_relative_to_the_target_reward():
+    from dataclasses import replace
+    from qmanip.settle import FIRST_SOURCE_RELATIVE, _first_source_tol
+
+    p = domains.make("random", S=50, A=3, K=3, seed=1)
+    for scale in (1e-3, 1.0, 1e3):
+        q = replace(p, source_rewards=scale * p.source_rewards)
+        want = float(np.abs(q.target_reward[q.read_slots()]).max()) * FIRST_SOURCE_RELATIVE
+        assert _first_source_tol(q, 1e-300) == pytest.approx(want, rel=1e-12, abs=0)
+    assert _first_source_tol(replace(p, source_rewards=1e-3 * p.source_rewards), 1.0) == 1.0  # never below tol
+    zero = replace(p, source_rewards=0.0 * p.source_rewards)
+    assert _first_source_tol(zero, 1e-12) == 1e-12
+
+
+_REPLAY_MQM = sorted(c for c in SCHEDULE if c[2] == "mqm") + [("negative", 0.0, "mqm"), ("slow", 0.0, "mqm")]
+
+
+@pytest.mark.parametrize("case", _REPLAY_MQM)
+def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
+    # settle_mqm's rule, replayed from what each stage saw: the sources to FIRST_SOURCE_RELATIVE of
+    # the target reward's scale first; a coarse stage's M-Q-M runs at most STAGE_MQM_SWEEPS sweeps
+    # and its room is read with a slack of 4 margins only at its fixed point (a room of 0, full
+    # precision next, otherwise); the next tolerance is _next_source_tol's (tested above)
+    from qmanip import settle
+
+    name, delta, _ = case
+    if name == "slow":  # near-1 discount: a coarse stage's M-Q-M stops short of its fixed point
+        from brute import make_problem
+
+        p = make_problem(np.random.default_rng(5), S=40, A=3, K=3, n=2, gamma=0.995, n_term=2)
+    else:
+        p = _replay_problem(name)
+    variants, stages = _spy(monkeypatch, settle, "_variants"), _spy(monkeypatch, settle, "mqm_from")
+    rooms = _spy(monkeypatch, settle, "room")
+    budget, tol = 50_000, 1e-10
+    b = qm.mqm_bounds(p, stop="decisions", delta=delta, max_sweeps=budget, tol=tol)
+    tol_s, read, residuals = settle._first_source_tol(p, tol), 0, []
+    for i, (args, _, _) in enumerate(variants):
+        assert args[2] == tol_s
+        _, kw, (stage, _) = stages[i]
+        final = tol_s <= tol
+        assert kw["max_sweeps"] == (budget if final else min(budget, settle.STAGE_MQM_SWEEPS))
+        if final:
+            break
+        slack = 4 * stage.margin
+        residuals.append(stage.residual)
+        if stage.residual == 0.0:
+            r_args, r_kw, r = rooms[read]
+            read += 1
+            assert np.array_equal(r_args[1], stage.ub) and np.array_equal(r_args[2], stage.lb)
+            assert (r_kw["slack"], r_kw["margin"], r_kw["residual"], r_kw["delta"]) == (slack, stage.margin, 0.0, delta)
+            if r is None:
+                break
+        else:
+            r = 0.0
+        tol_s = settle._next_source_tol(tol_s, slack, r, tol)
+    assert i == len(variants) - 1 == len(stages) - 1 and read == len(rooms)
+    assert b.margin == stages[-1][2][0].margin
+    assert residuals, "no coarse stage: the case tests nothing"
+    if name == "slow":
+        assert residuals[0] > 0.0, "the coarse stage reached its fixed point: the case tests nothing"

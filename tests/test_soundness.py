@@ -629,3 +629,58 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     assert residuals, "no coarse stage: the case tests nothing"
     if name == "slow":
         assert residuals[0] > 0.0, "the coarse stage reached its fixed point: the case tests nothing"
+
+
+def test_the_room_is_the_nearest_undecided_pairs_distance_or_the_meeting_slack():
+    # settle.room on hand-made bounds: every live state the same, two actions
+    from brute import make_problem
+    from qmanip.pruning import bound_scale, zero_shot_tolerance
+    from qmanip.settle import room
+
+    p = make_problem(np.random.default_rng(9), S=6, A=2, K=2, n=2, gamma=0.9, n_term=1, signed=True)
+    live = ~p.terminal
+
+    def tables(u, lo):
+        ub, lb = np.zeros((p.S, p.A)), np.zeros((p.S, p.A))
+        ub[live], lb[live] = u, lo
+        return ub, lb
+
+    # an undecided pair (action 0: gap 0.9 - 1.0) within the slack of the threshold 0, action 1
+    # pruned (gap 0.1): the room is action 0's distance to the threshold
+    ub, lb = tables([1.0, 0.8], [0.9, 0.5])
+    assert room(p, ub, lb, slack=0.5, delta=0.0, margin=1e-3, residual=0.0) == -(0.9 - 1.0)
+    assert room(p, ub, lb, slack=0.5, delta=0.05, margin=1e-3, residual=0.0) == 0.05 - (0.9 - 1.0)
+    # the same pair beyond the slack: decided; the greedy action's bounds 0.1 apart, beyond the
+    # meeting tolerance plus the slack: settled
+    assert room(p, ub, lb, slack=0.05, delta=0.0, margin=1e-3, residual=0.0) is None
+    # bounds that meet on the greedy states: no early stop, a room of 0
+    ub, lb = tables([1.0, 0.2], [1.0, 0.1])
+    assert room(p, ub, lb, slack=0.0, delta=0.0, margin=1e-3, residual=0.0) == 0.0
+    # bounds 1e-3 apart there, within the meeting tolerance: the slack under which they would be
+    # told apart, in proportion
+    ub, lb = tables([1.0, 0.2], [1.0 - 1e-3, 0.1])
+    slack, margin = 1e-4, 1e-3
+    meet = zero_shot_tolerance(margin, 0.0, p.gamma, bound_scale(ub, lb)) + slack
+    assert room(p, ub, lb, slack=slack, delta=0.0, margin=margin, residual=0.0) == pytest.approx(
+        1e-3 * slack / meet, rel=1e-12, abs=0)
+    assert room(p, ub, lb, slack=slack, delta=0.0, margin=1e-5, residual=0.0) is None
+    # exactly on each comparison (values of at most 1, so the bounds' scale is 1): a pair exactly at
+    # the threshold is undecided; one exactly a slack below it is decided; bounds exactly the
+    # meeting tolerance apart may still meet
+    ub, lb = tables([1.0, 0.25], [0.5, 0.0])
+    assert room(p, ub, lb, slack=0.5, delta=0.25, margin=1e-3, residual=0.0) == 0.0
+    ub, lb = tables([1.0, 0.0], [0.5, 0.0])
+    assert room(p, ub, lb, slack=0.75, delta=0.25, margin=1e-3, residual=0.0) == pytest.approx(
+        0.5 * 0.75 / (zero_shot_tolerance(1e-3, 0.0, p.gamma, 1.0) + 0.75), rel=1e-12, abs=0)
+    slack = 0.125
+    meet = zero_shot_tolerance(1e-3, 0.0, p.gamma, 1.0) + slack
+    ub, lb = tables([meet, -0.4], [0.0, -0.5])
+    assert room(p, ub, lb, slack=slack, delta=0.0, margin=1e-3, residual=0.0) == pytest.approx(slack, rel=1e-12, abs=0)
+
+
+def test_auto_checks_the_decisions_from_exactly_settle_min_slots():
+    from qmanip.settle import SETTLE_MIN_SLOTS, settles
+
+    for S, want in ((SETTLE_MIN_SLOTS // 16, True), (SETTLE_MIN_SLOTS // 16 - 1, False)):
+        p = domains.make("random", S=S, A=4, K=4, seed=0)
+        assert settles(p, "auto") is want and settles(p, "decisions") and not settles(p, "tolerance")

@@ -684,3 +684,33 @@ def test_auto_checks_the_decisions_from_exactly_settle_min_slots():
     for S, want in ((SETTLE_MIN_SLOTS // 16, True), (SETTLE_MIN_SLOTS // 16 - 1, False)):
         p = domains.make("random", S=S, A=4, K=4, seed=0)
         assert settles(p, "auto") is want and settles(p, "decisions") and not settles(p, "tolerance")
+
+
+def test_a_pair_exactly_on_the_threshold_sends_q_m_to_full_precision(monkeypatch):
+    # A room of exactly 0 at a check (a pair whose widened gap equals delta to the last bit) sends
+    # settle_qm to full precision at once; a ratio of 0 would ask for log(0) sweeps. Three states:
+    # the start's action 0 ends the episode with reward 1 (its bounds exact), action 1 moves to a
+    # state worth 0.9 there (pruned once the bounds are close); a start near the fixed point puts
+    # action 1's positive gap into the first check, which does not depend on delta
+    from qmanip import settle
+    from qmanip.problem import Problem
+    from qmanip.pruning import prune_gaps
+
+    r = np.zeros((2, 3, 2, 1))
+    r[0, 0, 0, 0], r[0, 1, :, 0] = 1.0, 0.1
+    p = Problem(next_state=np.array([[[2], [1]], [[1], [1]], [[2], [2]]]), prob=np.ones((3, 2, 1)), source_rewards=r,
+                terminal=np.array([False, False, True]), initial=np.array([1.0, 0.0, 0.0]), gamma=0.9,
+                combination=qm.Linear([1.0, 1.0]), max_steps=50, name="threshold")
+    fine = qm.qm_bounds(p, stop="tolerance")
+    start = (fine.ub + 1e-6, fine.lb - 1e-6)
+    rooms = _spy(monkeypatch, settle, "room")
+    qm.qm_bounds(p, start=start, stop="decisions")
+    args, _, _ = rooms[0]
+    gaps = prune_gaps(args[1], args[2])[~p.terminal]
+    delta = float(gaps[gaps > 0].min())
+    rooms.clear()
+    iterates = _spy(monkeypatch, settle, "iterate")
+    b = qm.qm_bounds(p, start=start, stop="decisions", delta=delta, max_sweeps=5000)
+    assert rooms[0][2] == 0.0
+    assert [kw["max_sweeps"] for _, kw, _ in iterates] == [settle.SETTLE_EVERY, 5000 - settle.SETTLE_EVERY]
+    assert b.residual <= 1e-10

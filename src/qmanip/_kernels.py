@@ -774,6 +774,20 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
     return SourceModel(*read_only(next_state, prob, rewards, terminal))
 
 
+@njit(cache=True, nogil=True)
+def _pm_adopt(work, c, s, a, ns, pr, rw):
+    # channel c's greedy action at state s is a (ns, pr, rw: the state's (A, K) slot rows): where
+    # it changed, record it and copy its slots; returns 1 if it changed, else 0
+    if work.policy[c, s] == a:
+        return 0
+    work.policy[c, s] = a
+    for k in range(ns.shape[1]):
+        work.next_state[c, s, k] = ns[a, k]
+        work.prob[c, s, k] = pr[a, k]
+        work.reward[c, s, k] = rw[a, k]
+    return 1
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
     # one source (m: a SlotModel of its reward): q (2, S, A) for +R and -R; v (S, 2) gamma * V of
@@ -830,15 +844,7 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
         dp = max(dp, abs(v_out[s, 0] - v_in[s, 0]))
         dm = max(dm, abs(v_out[s, 1] - v_in[s, 1]))
         if track:
-            for c in range(2):
-                best = ap if c == 0 else am
-                if work.policy[c, s] != best:
-                    changed += 1
-                    work.policy[c, s] = best
-                    for k in range(K):
-                        work.next_state[c, s, k] = ns[best, k]
-                        work.prob[c, s, k] = pr[best, k]
-                        work.reward[c, s, k] = rw[best, k]
+            changed += _pm_adopt(work, 0, s, ap, ns, pr, rw) + _pm_adopt(work, 1, s, am, ns, pr, rw)
     return cp, cm, dp, dm, changed
 
 
@@ -922,7 +928,6 @@ def _pm_greedy_rows(lo, hi, m, q, work):
     # policy[c, s] = the first action of largest q[c, s] for the states lo..hi, its slots copied
     # where it changed; returns how many entries changed
     A = q.shape[2]
-    K = m.next_state.shape[2]
     changed = 0
     for c in range(2):
         for s in range(lo, hi):
@@ -930,13 +935,7 @@ def _pm_greedy_rows(lo, hi, m, q, work):
             for a in range(1, A):
                 if q[c, s, a] > q[c, s, best]:
                     best = a
-            if work.policy[c, s] != best:
-                changed += 1
-                work.policy[c, s] = best
-                for k in range(K):
-                    work.next_state[c, s, k] = m.next_state[s, best, k]
-                    work.prob[c, s, k] = m.prob[s, best, k]
-                    work.reward[c, s, k] = m.reward[s, best, k]
+            changed += _pm_adopt(work, c, s, best, m.next_state[s], m.prob[s], m.reward[s])
     return changed
 
 

@@ -65,7 +65,7 @@ def copy_bandwidth(repeats):
     n = (1 << 30) // 8
     src = np.random.default_rng(0).random(n)
     dst = np.empty_like(src)
-    _par_copy(src[:1000], dst[:1000])
+    _par_copy(src, dst)  # compiles, and touches dst: a first timed copy paid its page faults (1.4-1.7 GB/s)
     res = {}
     for name, fn in (("numba 2-thread copy", lambda: _par_copy(src, dst)), ("numpy copy", lambda: np.copyto(dst, src))):
         times = []

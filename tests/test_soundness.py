@@ -568,6 +568,25 @@ def test_the_next_source_tolerance_goes_to_tol_once_within_100x_of_it():
     assert _next_source_tol(4 * tol, 1.0, 0.5, tol) == tol
 
 
+@pytest.mark.parametrize("r, slack, last, want", [
+    (0.0, 1.0, None, "never"),     # the bounds may meet: no further check
+    (-0.5, 1.0, None, "never"),
+    (0.5, 1.0, None, 69),          # first check: ceil(log 0.5 / log 0.99) sweeps
+    (0.999, 1.0, None, 8),         # at least SETTLE_EVERY
+    (0.3, 0.5, None, 51),          # the room relative to the slack: 0.6
+    (0.6, 1.0, 0.5, 51),           # exactly 1.2 times the last ratio (1.2 * 0.5 == 0.6): not slower
+    (0.59, 1.0, 0.5, "never"),     # below 1.2 times: the room shrank about as fast as the slack
+    (0.7, 1.0, 0.5, 36),
+    (0.65, 1.0, 0.6, "never"),
+])
+def test_the_next_q_m_check_waits_for_the_slack_to_reach_the_room(r, slack, last, want):
+    from qmanip.settle import _next_check
+
+    step, ratio = _next_check(r, slack, last, 0.99, 1000)
+    assert ratio == r / slack
+    assert step == (1000 if want == "never" else want)
+
+
 def test_the_sources_first_tolerance_is_relative_to_the_target_reward():
     from dataclasses import replace
     from qmanip.settle import FIRST_SOURCE_RELATIVE, _first_source_tol

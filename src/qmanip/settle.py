@@ -111,16 +111,22 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
         r = room(problem, ub + m + rnd, lb - m - rnd, slack=slack, delta=delta, margin=m + rnd, residual=change)
         if r is None:
             break
-        # the slack shrinks about gamma-fold a sweep: check again once it may be below the room;
-        # never again when the bounds may meet, or when the room shrank about as fast as the slack
-        ratio = r / slack
-        if r <= 0.0 or (last_ratio is not None and ratio < 1.2 * last_ratio):
-            step = max_sweeps
-        else:
-            step = max(SETTLE_EVERY, int(np.ceil(np.log(ratio) / np.log(g))))
-        last_ratio = ratio
+        step, last_ratio = _next_check(r, slack, last_ratio, g, max_sweeps)
         ub0, lb0 = ub, lb
     return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0)
+
+
+def _next_check(r: float, slack: float, last_ratio: float | None, gamma: float,
+                max_sweeps: int) -> tuple[int, float]:
+    """Sweeps until :func:`settle_qm`'s next check, and this check's ``r / slack``. The slack
+    shrinks about gamma-fold a sweep: check again once it may be below the room ``r`` (at least
+    :data:`SETTLE_EVERY` sweeps on); never again (``max_sweeps``) when the bounds may meet
+    (``r <= 0``) or when the room shrank about as fast as the slack (its ratio grew less than
+    1.2-fold since ``last_ratio``)."""
+    ratio = r / slack
+    if r <= 0.0 or (last_ratio is not None and ratio < 1.2 * last_ratio):
+        return max_sweeps, ratio
+    return max(SETTLE_EVERY, int(np.ceil(np.log(ratio) / np.log(gamma)))), ratio
 
 
 def _first_source_tol(problem: Problem, tol: float) -> float:

@@ -192,11 +192,11 @@ def test_every_path_names_its_method_and_times_itself(method, stop):
 
 def test_interval_q_m_widens_by_its_own_rounding_allowance():
     """Q-M's margin is gamma change / (1 - gamma) plus the rounding allowance of its backups: 2
-    terms for the lite model, K + 1 for the interval sums."""
+    terms for the lite model, 4 K + 10 for the interval backups (their sums and the LP dual)."""
     from qmanip.solve import rounding_allowance
 
     p = _p(2)
-    for kw, terms in (({}, 2), ({"intervals": IntervalModel.widened(p, 0.05)}, p.K + 1)):
+    for kw, terms in (({}, 2), ({"intervals": IntervalModel.widened(p, 0.05)}, 4 * p.K + 10)):
         b = qm.qm_bounds(p, stop="tolerance", **kw)
         g = p.gamma
         ub, lb = b.ub, b.lb

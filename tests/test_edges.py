@@ -318,8 +318,9 @@ def test_interval_drivers_iterate_their_sweeps_with_the_unseen_rewards(method):
 
 
 def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
-    """An interval backup sums K + 1 terms, a Q-M backup takes a max of 2: interval M-Q-M's
-    margin is its start's plus the rounding allowance of K + 1 terms."""
+    """An interval backup sums K + 1 products and evaluates the LP dual, a Q-M backup takes a
+    max of 2: interval M-Q-M's margin is its start's plus the rounding allowance of 4 K + 10
+    terms (iteration.rounding_terms)."""
     from qmanip.iteration import initial_bounds
     from qmanip.solve import rounding_allowance
 
@@ -329,7 +330,7 @@ def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
     live = (~p.terminal)[:, None]
     ub, lb = b.ub - (b.margin - margin0) * live, b.lb + (b.margin - margin0) * live
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
-    assert b.margin - margin0 == pytest.approx(rounding_allowance(scale, p.K + 1, p.gamma), rel=1e-9, abs=0)
+    assert b.margin - margin0 == pytest.approx(rounding_allowance(scale, 4 * p.K + 10, p.gamma), rel=1e-9, abs=0)
 
 
 def _spy_allowance(monkeypatch, module, value):

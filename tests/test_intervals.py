@@ -72,6 +72,67 @@ def test_greedy_inner_problem_equals_linear_programming(n, seed):
         assert abs(greedy - sign * lp.fun) < 1e-9
 
 
+def _exact_mass(vals, width, rest, best_first):
+    """The inner problem solved in exact rationals: the mass ``rest`` to the best values first,
+    at most ``width`` each (the LP's optimum)."""
+    from fractions import Fraction
+
+    m, out = Fraction(rest), Fraction(0)
+    for k in sorted(range(len(vals)), key=lambda k: vals[k], reverse=best_first):
+        give = min(Fraction(width[k]), m)
+        out += give * Fraction(vals[k])
+        m -= give
+    return out, m
+
+
+@st.composite
+def _inner_problems(draw):
+    """Items of the interval inner problem with the awkward cases: ties, zero widths, one item,
+    lengths around the vector widths (7-9, 15-17), widths summing to exactly the mass, values of
+    one sign and large magnitudes."""
+    n = draw(st.sampled_from([1, 2, 3, 4, 7, 8, 9, 10, 15, 16, 17]))
+    seed = draw(st.integers(0, 2**31))
+    rng = np.random.default_rng(seed)
+    scale = draw(st.sampled_from([1.0, 1e-3, 1e6]))
+    kind = draw(st.sampled_from(["normal", "ties", "positive", "negative"]))
+    vals = rng.normal(size=n) * scale
+    if kind == "ties":
+        vals = rng.integers(-2, 3, size=n) * scale * 0.5
+    elif kind == "positive":
+        vals = np.abs(vals) + scale
+    elif kind == "negative":
+        vals = -np.abs(vals) - scale
+    width = rng.random(n) * draw(st.sampled_from([0.05, 0.3, 1.0]))
+    width[rng.random(n) < 0.2] = 0.0
+    total = float(width.sum())
+    rest = draw(st.sampled_from(["inside", "all", "zero", "over"]))
+    rest = {"inside": total * rng.random(), "all": total, "zero": 0.0, "over": total * 1.5 + 1e-3}[rest]
+    return vals, width, min(rest, 1.0)
+
+
+@given(_inner_problems())
+def test_the_dual_inner_problem_is_the_exact_lp_within_its_rounding(case):
+    """``interval_mass`` (the LP dual at its threshold) against the exact optimum in
+    rationals, within the rounding its docstring states: ``3 (n + 2)`` roundings of the values'
+    scale. Where the widths cannot hold the mass, the greedy decides: the remainder goes to the
+    extreme value, so the upper bound stays above and the lower below."""
+    vals, width, rest = case
+    n = len(vals)
+    size = max((n + 7) // 8 * 8, (n + 2) // 3 * 3)
+    bu, bl, w = np.zeros(size), np.zeros(size), np.zeros(size)
+    bu[:n], bl[:n], w[:n] = vals, vals, width
+    work = (np.zeros(size), np.zeros(size), np.empty(n, dtype=np.int64))
+    up, down = _kernels.interval_mass((bu, bl, w), n, rest, float(width.sum()), (float(vals.max()), float(vals.min())), work)
+    scale = max(float(np.abs(vals).max()), 1e-300)
+    tol = 3 * (n + 2) * np.finfo(float).eps * scale
+    for got, best_first in ((up, True), (down, False)):
+        exact, left = _exact_mass(vals, width, rest, best_first)
+        if left > 0:   # infeasible: the remainder to the extreme value
+            exact += left * (max(vals) if best_first else min(vals))
+        assert abs(got - float(exact)) <= tol, (got, float(exact), tol)
+    assert np.array_equal(w[:n], width) and np.array_equal(bu[:n], vals)  # the items are left as they were
+
+
 def test_count_intervals_cover_at_the_promised_rate():
     rng = np.random.default_rng(0)
     p = domains.make("dollar-euro", sbf=4, seed=1)

@@ -427,17 +427,19 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
 #: change meant to reschedule, and say why in its commit. (The M-Q-M rows changed three times, with
 #: the kept sets unchanged, in #23: when the sources' solver became modified policy iteration, when
 #: its evaluation began to extrapolate the constant error mode, and when the first source tolerance
-#: fell from 1e-2 to 1e-6 of the reward scale.)
+#: fell from 1e-2 to 1e-6 of the reward scale. The interval rows' margins grew by 2e-13 to 2e-12,
+#: with sweeps and kept sets unchanged, when the interval backup became the LP dual and its
+#: rounding allowance 4 K + 10 terms instead of K + 1.)
 SCHEDULE = {
     ("grid", 0.0, "qm"): (69, 4.2632564145605973e-14, 2240), ("grid", 0.01, "qm"): (69, 4.2632564145605973e-14, 2240),
     ("grid", 0.0, "mqm"): (17, 1.2497367207974872e-05, 1994), ("grid", 0.01, "mqm"): (17, 1.2497367207974872e-05, 2037),
-    ("grid", 0.0, "iqm"): (89, 1.677272082757302e-09, 969), ("grid", 0.01, "iqm"): (89, 1.677272082757302e-09, 1175),
+    ("grid", 0.0, "iqm"): (89, 1.6774292416463562e-09, 969), ("grid", 0.01, "iqm"): (89, 1.6774292416463562e-09, 1175),
     ("random", 0.0, "qm"): (24, 2.157811512866499, 1596), ("random", 0.0, "mqm"): (8, 2.9461072224676358e-05, 1593),
-    ("random", 0.0, "iqm"): (232, 8.276187011056069e-10, 1504),
+    ("random", 0.0, "iqm"): (232, 8.296752386485769e-10, 1504),
     ("dollar-euro", 0.0, "qm"): (51, 3.4944724709513093e-14, 164),
     ("dollar-euro", 0.0, "mqm"): (10, 6.29410984093873e-10, 145),
     ("dollar-euro", 0.01, "mqm"): (10, 7.939958457634282e-06, 148),
-    ("dollar-euro", 0.01, "iqm"): (68, 9.013888706482142e-10, 66),
+    ("dollar-euro", 0.01, "iqm"): (68, 9.015461219094069e-10, 66),
 }
 _SCHEDULE_PROBLEMS = {"grid": (dict(n=24, spacing=6), 3), "random": (dict(S=400, A=4, K=3), 3),
                       "dollar-euro": (dict(sbf=3), 5)}
@@ -498,7 +500,7 @@ def _replay_problem(name):
 def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     # settle_qm's rule (its module docstring), replayed from what each check saw: the room is read on
     # the bounds widened by the proven margin m + rnd (m = gamma change / (1 - gamma), rnd the
-    # rounding allowance of the bounds' largest magnitude over 2 terms, K + 1 for intervals), with a
+    # rounding allowance of the bounds' largest magnitude over 2 terms, 4 K + 10 for intervals), with a
     # slack of 4 (m + rnd); the next check comes once the slack may have shrunk below the room, after
     # ceil(log(room / slack) / log(gamma)) sweeps and at least SETTLE_EVERY, and never again when the
     # bounds may meet (room 0) or the room shrank about as fast as the slack
@@ -511,7 +513,7 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     iterates, rooms = _spy(monkeypatch, settle, "iterate"), _spy(monkeypatch, settle, "room")
     budget, tol = 50_000, 1e-10
     b = qm.compute_bounds(p, method, stop="decisions", delta=delta, max_sweeps=budget, tol=tol, **extra)
-    g, terms = p.gamma, (2 if method == "qm" else p.K + 1)
+    g, terms = p.gamma, (2 if method == "qm" else 4 * p.K + 10)
     sweeps, step, last, seen = 0, settle.SETTLE_EVERY, None, []
     for i, (_, kwargs, (ub, lb, n, change, _)) in enumerate(iterates):
         assert kwargs["max_sweeps"] == min(step, budget - sweeps)

@@ -579,7 +579,8 @@ def reachable_states(next_state, reach, terminal, start, policy):
 
 
 # --------------------------------------------------------------------------------------
-# Interval Q-M / M-Q-M: the greedy inner maximisation / minimisation over the intervals
+# Interval Q-M / M-Q-M: the inner maximisation / minimisation over the intervals, by the LP's
+# dual at every candidate threshold (interval_mass); the greedy is its fallback and its check
 # --------------------------------------------------------------------------------------
 @njit(cache=True, nogil=True, error_model="numpy")
 def greedy_mass(vals, width, order, n, rest, best_first):
@@ -619,15 +620,92 @@ def greedy_mass(vals, width, order, n, rest, best_first):
     return extra
 
 
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def _hinge3(acc, item, cand, nn, first):
+    """``acc[0][j]`` (+)= ``sum w_i (u_i - bu_j)^+`` and ``acc[1][j]`` (+)= ``sum w_i (bl_j - l_i)^+``
+    over three items, ``item = (u0, l0, w0, u1, l1, w1, u2, l2, w2)``, for every candidate
+    ``j < nn`` of ``cand = (bu, bl)``: three items a pass (read once, as scalars), added in a fixed
+    order, so the sums are the same at any vector width."""
+    u0, l0, w0, u1, l1, w1, u2, l2, w2 = item
+    bu, bl = cand
+    accu, accl = acc
+    for j in range(nn):
+        cu = bu[j]
+        cl = bl[j]
+        a0 = u0 - cu
+        a1 = u1 - cu
+        a2 = u2 - cu
+        b0 = cl - l0
+        b1 = cl - l1
+        b2 = cl - l2
+        tu = (w0 * (a0 if a0 > 0.0 else 0.0) + w1 * (a1 if a1 > 0.0 else 0.0)) + w2 * (a2 if a2 > 0.0 else 0.0)
+        tl = (w0 * (b0 if b0 > 0.0 else 0.0) + w1 * (b1 if b1 > 0.0 else 0.0)) + w2 * (b2 if b2 > 0.0 else 0.0)
+        if first:
+            accu[j] = tu
+            accl[j] = tl
+        else:
+            accu[j] += tu
+            accl[j] += tl
+
+
+@njit(cache=True, nogil=True, error_model="numpy", inline="always")
+def interval_mass(items, n, rest, wsum, ends, work):
+    """``(max, min)`` over ``q`` with ``0 <= q <= w`` and ``sum q = rest`` of ``sum q bu`` and of
+    ``sum q bl``: the extra value of the mass left above the lower ends. ``items = (bu, bl, w)``:
+    the ``n`` items, in arrays at least ``n`` rounded up to a multiple of 8 and of 3 long (the
+    entries from ``n`` on are scratch); ``wsum`` the widths' sum, ``ends = (max bu, min bl)``;
+    ``work = (accu, accl, order)``: scratch, as long and ``(>= n,)``.
+
+    By LP duality the max is ``min_lam lam rest + sum_i w_i (bu_i - lam)^+`` (at any ``lam`` an
+    upper bound), a convex piecewise linear function of ``lam`` whose minimum lies at one of the
+    ``bu_j``. Every candidate is evaluated: ``n^2`` hinge terms vectorised over the candidates, no
+    sort. Each candidate's value is taken relative to ``top rest`` (the candidate ``top``, whose
+    terms are all exactly 0), so where one item can take all the mass (the support model) the
+    result is ``top rest`` exactly, as the greedy's. The min is ``max_lam lam rest - sum_i w_i
+    (lam - bl_i)^+``, relative to ``bottom rest``. The value is the greedy's (:func:`greedy_mass`)
+    up to rounding: ``n + 2`` roundings of a value at most 3 times the values' scale. Where the
+    widths cannot hold ``rest`` (``wsum < rest``, by rounding), the greedy, which gives the
+    remainder to the extreme value (conservative), decides."""
+    bu, bl, w = items
+    top, bottom = ends
+    accu, accl, order = work
+    eu = 0.0
+    el = 0.0
+    if rest > 0.0 and wsum < rest:
+        eu = greedy_mass(bu, w, order, n, rest, True)
+        el = greedy_mass(bl, w, order, n, rest, False)
+    elif rest > 0.0:
+        n3 = (n + 2) // 3 * 3
+        for i in range(n, n3):  # items of zero width: their terms are 0
+            w[i] = 0.0
+            bu[i] = bu[0]
+            bl[i] = bl[0]
+        nn = (n + 7) // 8 * 8  # whole vectors of candidates; those from n3 on are not read
+        for i in range(0, n3, 3):
+            _hinge3((accu, accl), (bu[i], bl[i], w[i], bu[i + 1], bl[i + 1], w[i + 1], bu[i + 2], bl[i + 2], w[i + 2]),
+                    (bu, bl), nn, i == 0)
+        gu = np.inf
+        gl = -np.inf
+        for j in range(n):
+            gu = min(gu, accu[j] - (top - bu[j]) * rest)
+            gl = max(gl, (bl[j] - bottom) * rest - accl[j])
+        eu = top * rest + gu
+        el = bottom * rest + gl
+    return eu, el
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
     # unseen: (2,) the backed-up values of unseen successors, for UB and LB
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
     v_in = cur.v
-    bu = np.empty(K + 1)
-    bl = np.empty(K + 1)
-    w = np.empty(K + 1)
+    width = max((K + 8) // 8 * 8, (K + 3) // 3 * 3)  # K + 1 items, padded as interval_mass does
+    bu = np.zeros(width)
+    bl = np.zeros(width)
+    w = np.zeros(width)
+    accu = np.zeros(width)
+    accl = np.zeros(width)
     order = np.empty(K + 1, dtype=np.int64)
     change = 0.0
     for s in range(lo_s, hi_s):
@@ -641,6 +719,9 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
             base_u = 0.0
             base_l = 0.0
             mass = 0.0
+            wsum = 0.0
+            top = -np.inf
+            bottom = np.inf
             for k in range(K):
                 h = m.hi[s, a, k]
                 if h > 0.0:
@@ -655,19 +736,25 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
                     base_u += p * x
                     base_l += p * y
                     mass += p
+                    wsum += h - p
+                    top = max(top, x)
+                    bottom = min(bottom, y)
                     n += 1
             if m.miss[s, a] > 0.0:
                 bu[n] = unseen[0]
                 bl[n] = unseen[1]
                 w[n] = m.miss[s, a]
+                wsum += m.miss[s, a]
+                top = max(top, unseen[0])
+                bottom = min(bottom, unseen[1])
                 n += 1
             if n == 0:  # nothing known: keep the start
                 u = cur.ub[s, a]
                 l = cur.lb[s, a]
             else:
-                rest = 1.0 - mass
-                u = base_u + greedy_mass(bu, w, order, n, rest, True)
-                l = base_l + greedy_mass(bl, w, order, n, rest, False)
+                eu, el = interval_mass((bu, bl, w), n, 1.0 - mass, wsum, (top, bottom), (accu, accl, order))
+                u = base_u + eu
+                l = base_l + el
             d, u, l = _store(s, a, u, l, bp.monotone, cur, nxt)
             change = max(change, d)
             vu = max(vu, u)

@@ -290,10 +290,19 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
     return ub, lb, int(sweeps), float(change), tr[:sweeps]
 
 
+def rounding_terms(problem: Problem, intervals) -> int:
+    """The terms of one backup for :func:`~qmanip.solve.rounding_allowance`: 2 for a Q-M or
+    M-Q-M backup (a max or min of two), ``4 K + 10`` for an interval backup: the lower ends'
+    sum of ``K + 1`` products, the LP dual's chosen candidate (``_kernels.interval_mass``:
+    ``K + 3`` roundings of a value at most 3 times the scale) and the final addition, which
+    with the allowance's own 2 make ``4 (K + 3)``."""
+    return 2 if intervals is None else 4 * problem.K + 10
+
+
 def widen(problem: Problem, ub: np.ndarray, lb: np.ndarray, error: float, intervals) -> float:
     """Widen ``ub``/``lb`` in place by ``error`` plus the float-rounding allowance of the
     backups (terminal rows stay exactly 0); returns the total widening."""
-    terms = 2 if intervals is None else problem.K + 1  # max/min backups vs. interval sums
+    terms = rounding_terms(problem, intervals)
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
     margin = error + rounding_allowance(scale, terms, problem.gamma)
     live = (~problem.terminal)[:, None]

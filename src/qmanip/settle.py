@@ -27,7 +27,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from .iteration import Bounds, initial_bounds, iterate, mqm_from, qm_result, target_abs_max, warn_unsound
+from .iteration import (Bounds, initial_bounds, iterate, mqm_from, qm_result, rounding_terms, target_abs_max,
+                        warn_unsound)
 from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
 from .solve import _stage, _variants, rounding_allowance
@@ -94,7 +95,7 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
               progress=None, delta: float = 0.0, t0: float) -> Bounds:
     """Q-M from ``(ub0, lb0)``, stopped once no decision at ``delta`` can change (module docstring)."""
     g = problem.gamma
-    terms = 2 if intervals is None else problem.K + 1
+    terms = rounding_terms(problem, intervals)
     step = SETTLE_EVERY
     sweeps = 0
     last_ratio = None

@@ -5,9 +5,10 @@ The support-only lite model is the special case ``[0, 1]`` on every reachable sl
 operators then equal the paper's exactly); the exact model is ``p_lo = p_hi = p`` (and both
 bounds converge to Q*, zero-shot on stochastic MDPs). In between, the upper backup is the
 largest expected backed-up value over all distributions inside the intervals, the lower
-backup the smallest: the classic greedy solution of interval value iteration (start from
-``p_lo``, then give the remaining mass to the successors in order of their value, best
-first for the upper bound, worst first for the lower).
+backup the smallest. That is the small LP of interval value iteration: start from ``p_lo``,
+then give the remaining mass to the successors in order of their value, best first for the
+upper bound, worst first for the lower (the classic greedy solution). The kernels solve it by
+its dual at every candidate threshold, which needs no sort (``_kernels.interval_mass``).
 
 An interval model may also give each state-action an *unseen* mass ``[0, miss_hi]``: the
 probability of successors never observed (count-based intervals). Its backed-up value is

@@ -680,7 +680,7 @@ def interval_mass(items, n, rest, wsum, ends, work):
             w[i] = 0.0
             bu[i] = bu[0]
             bl[i] = bl[0]
-        nn = (n + 7) // 8 * 8  # whole vectors of candidates; those from n3 on are not read
+        nn = (n + 7) // 8 * 8  # whole vectors of candidates: those from n on are summed, never used
         for i in range(0, n3, 3):
             _hinge3((accu, accl), (bu[i], bl[i], w[i], bu[i + 1], bl[i + 1], w[i + 1], bu[i + 2], bl[i + 2], w[i + 2]),
                     (bu, bl), nn, i == 0)

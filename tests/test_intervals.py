@@ -118,7 +118,7 @@ def test_the_dual_inner_problem_is_the_exact_lp_within_its_rounding(case):
     extreme value, so the upper bound stays above and the lower below."""
     vals, width, rest = case
     n = len(vals)
-    size = max((n + 7) // 8 * 8, (n + 2) // 3 * 3)
+    size = _kernels.mass_width(n)
     bu, bl, w = np.zeros(size), np.zeros(size), np.zeros(size)
     bu[:n], bl[:n], w[:n] = vals, vals, width
     work = (np.zeros(size), np.zeros(size), np.empty(n, dtype=np.int64))

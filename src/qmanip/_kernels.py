@@ -620,6 +620,13 @@ def greedy_mass(vals, width, order, n, rest, best_first):
     return extra
 
 
+@njit(cache=True, nogil=True)
+def mass_width(n):
+    """The length :func:`interval_mass` needs of its item and scratch arrays for ``n`` items:
+    ``n`` rounded up to a multiple of 8 (whole vectors of candidates) and of 3 (items a pass)."""
+    return max((n + 7) // 8 * 8, (n + 2) // 3 * 3)
+
+
 @njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _hinge3(acc, item, cand, nn, first):
     """``acc[0][j]`` (+)= ``sum w_i (u_i - bu_j)^+`` and ``acc[1][j]`` (+)= ``sum w_i (bl_j - l_i)^+``
@@ -652,8 +659,8 @@ def _hinge3(acc, item, cand, nn, first):
 def interval_mass(items, n, rest, wsum, ends, work):
     """``(max, min)`` over ``q`` with ``0 <= q <= w`` and ``sum q = rest`` of ``sum q bu`` and of
     ``sum q bl``: the extra value of the mass left above the lower ends. ``items = (bu, bl, w)``:
-    the ``n`` items, in arrays at least ``n`` rounded up to a multiple of 8 and of 3 long (the
-    entries from ``n`` on are scratch); ``wsum`` the widths' sum, ``ends = (max bu, min bl)``;
+    the ``n`` items, in arrays at least :func:`mass_width` ``(n)`` long (the entries from ``n``
+    on are scratch); ``wsum`` the widths' sum, ``ends = (max bu, min bl)``;
     ``work = (accu, accl, order)``: scratch, as long and ``(>= n,)``.
 
     By LP duality the max is ``min_lam lam rest + sum_i w_i (bu_i - lam)^+`` (at any ``lam`` an
@@ -700,7 +707,7 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
     v_in = cur.v
-    width = max((K + 8) // 8 * 8, (K + 3) // 3 * 3)  # K + 1 items, padded as interval_mass does
+    width = mass_width(K + 1)  # K successors and the unseen mass
     bu = np.zeros(width)
     bl = np.zeros(width)
     w = np.zeros(width)

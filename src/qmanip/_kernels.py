@@ -48,6 +48,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+from ._prefetch import prefetch
 
 __all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",
            "BoundTables", "slot_model", "lite_model", "interval_arrays", "source_model", "stop", "expect_iterate",
@@ -64,6 +65,18 @@ PARALLEL_SLOTS = 200_000
 #: With a progress callback, each compiled call runs about this many slot updates
 #: (at least one sweep) before reporting.
 PROGRESS_SLOTS = 20_000_000
+
+#: A sweep hints the successors' values of the slots this far ahead into the caches
+#: (:mod:`qmanip._prefetch`), rounded up to whole states. 10^6 random states, A = K = 9, the
+#: sources' full sweep (scratch, same process, min of 5): 0.56 s without, 0.34 s 16 slots ahead,
+#: 0.23 s 64, 0.21 s 160.
+PREFETCH_SLOTS = 96
+
+
+@njit(cache=True, nogil=True)
+def _ahead(slots):
+    """How many states ahead a sweep of ``slots`` slots per state prefetches (at least 1)."""
+    return max(1, (PREFETCH_SLOTS + slots - 1) // slots)
 
 
 # --------------------------------------------------------------------------------------
@@ -259,6 +272,7 @@ def _expect_rows(lo, hi, m, gamma, policy, cur, nxt):
     K = m.next_state.shape[2]
     use_policy = policy.shape[0] > 0
     q_in, v_in, q_out, v_out = cur.q, cur.v, nxt.q, nxt.v
+    ahead = _ahead(A * K)
     change = 0.0
     for s in range(lo, hi):
         if m.terminal[s]:
@@ -266,6 +280,7 @@ def _expect_rows(lo, hi, m, gamma, policy, cur, nxt):
                 q_out[s, a] = 0.0
             v_out[s] = 0.0
             continue
+        t = min(s + ahead, hi - 1)
         best = -np.inf
         acc = 0.0
         ns = m.next_state[s]
@@ -274,6 +289,7 @@ def _expect_rows(lo, hi, m, gamma, policy, cur, nxt):
         for a in range(A):
             q = 0.0
             for k in range(K):
+                prefetch(v_in, m.next_state[t, a, k])
                 p = pr[a, k]
                 if p != 0.0:
                     q += p * (rw[a, k] + v_in[ns[a, k]])
@@ -443,11 +459,13 @@ def _bound_rows(lo, hi, m, bp, cur, nxt):
     ub_shift = bp.ub_shift
     lb_shift = bp.lb_shift
     v_in = cur.v
+    ahead = _ahead(A * K)
     change = 0.0
     for s in range(lo, hi):
         if m.terminal[s]:
             _zero_state(s, nxt)
             continue
+        t = min(s + ahead, hi - 1)
         vu = -np.inf
         vl = -np.inf
         ns = m.next_state[s]
@@ -458,6 +476,7 @@ def _bound_rows(lo, hi, m, bp, cur, nxt):
             u = -np.inf
             l = np.inf
             for k in range(K):
+                prefetch(v_in, m.next_state[t, a, k])
                 if rm[a, k]:
                     j = ns[a, k]
                     r = w0 * r0[a, k] + w1 * r1[a, k]  # as combine.Linear sums it
@@ -714,11 +733,13 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
     accu = np.zeros(width)
     accl = np.zeros(width)
     order = np.empty(K + 1, dtype=np.int64)
+    ahead = _ahead(A * K)
     change = 0.0
     for s in range(lo_s, hi_s):
         if m.terminal[s]:
             _zero_state(s, nxt)
             continue
+        t = min(s + ahead, hi_s - 1)
         vu = -np.inf
         vl = -np.inf
         for a in range(A):
@@ -730,6 +751,7 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
             top = -np.inf
             bottom = np.inf
             for k in range(K):
+                prefetch(v_in, m.next_state[t, a, k])
                 h = m.hi[s, a, k]
                 if h > 0.0:
                     j = m.next_state[s, a, k]
@@ -896,10 +918,12 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
     dp = 0.0
     dm = 0.0
     changed = 0
+    ahead = _ahead(A * K)
     for s in range(lo, hi):
         ns = m.next_state[s]
         pr = m.prob[s]
         rw = m.reward[s]
+        t = min(s + ahead, hi - 1)
         if m.terminal[s]:
             for a in range(A):
                 q_out[0, s, a] = 0.0
@@ -917,6 +941,7 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
                 qp = 0.0
                 qn = 0.0
                 for k in range(K):
+                    prefetch(v_in, m.next_state[t, a, k])
                     p = pr[a, k]
                     if p != 0.0:
                         j = ns[a, k]
@@ -1072,13 +1097,16 @@ def _pm_eval_rows(lo, hi, terminal, work, gamma, c, v_in, v_out):
     sign = 1.0 if c == 0 else -1.0
     vi, vo = v_in[c], v_out[c]
     ns, pr, rw = work.next_state[c], work.prob[c], work.reward[c]
+    ahead = _ahead(K)
     moved = 0.0
     for s in range(lo, hi):
         if terminal[s]:
             vo[s] = 0.0
             continue
+        t = min(s + ahead, hi - 1)
         acc = 0.0
         for k in range(K):
+            prefetch(vi, ns[t, k])
             p = pr[s, k]
             if p != 0.0:
                 acc += p * (sign * rw[s, k] + vi[ns[s, k]])

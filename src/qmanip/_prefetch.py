@@ -1,0 +1,42 @@
+"""A cache hint for the sweeps' random reads: ``prefetch(table, i)`` asks the processor to bring
+the cache line of ``table[i, 0, ...]`` into its caches, and does nothing else (LLVM's
+``llvm.prefetch``: read, keep in all cache levels; never faults, changes no value).
+
+Every sweep gathers ``V(s')`` for each slot from a table of all states, a read that misses the
+caches on large problems with scattered successors. Out-of-order execution overlaps only the
+few of those misses that fit in its window; a sweep that asks for the successors of a state a
+few dozen slots ahead keeps many more of them in flight. The sources' full sweep on 10^6
+random states (A = K = 9) took 0.21-0.23 s with the hint against 0.56 s without, bit for bit
+the same (benchmarks/README.md).
+"""
+
+from __future__ import annotations
+
+from llvmlite import ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+
+@intrinsic
+def prefetch(typingctx, table, i):
+    """Hint ``table[i, 0, ...]`` (``table`` an array, ``i`` an integer) into the caches."""
+    if not isinstance(table, types.Array) or not isinstance(i, types.Integer):
+        return None
+    sig = types.void(table, i)
+
+    def codegen(context, builder, signature, args):
+        arrty = signature.args[0]
+        arr = context.make_array(arrty)(context, builder, args[0])
+        first = context.cast(builder, args[1], signature.args[1], types.intp)
+        zero = context.get_constant(types.intp, 0)
+        ptr = cgutils.get_item_pointer(context, builder, arrty, arr, [first] + [zero] * (arrty.ndim - 1),
+                                       wraparound=False)
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = builder.module.declare_intrinsic("llvm.prefetch", [i8p], ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]))
+        # read (0), keep in every level (3), data cache (1)
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
+
+    return sig, codegen

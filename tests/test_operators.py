@@ -122,14 +122,18 @@ def test_the_sources_evaluation_sweep_backs_up_the_greedy_policies(nchunks, p, s
     assert np.array_equal(work.policy, q.argmax(axis=2))
     v_in = rng.normal(size=(2, p.S))
     v_out = np.full((2, p.S), np.nan)
-    moved = np.empty(2)
-    _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved)
+    moved, total = np.empty(2), np.empty(2)
+    _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
     T, r = dense(p), expected_reward(p, R)
     for c, sign in ((0, 1.0), (1, -1.0)):
         want = twins.policy_values(T, sign * r, p.gamma, p.terminal, work.policy[c], v_in[c])
         _close(v_out[c], want, f"evaluation sweep, channel {c}")
         live = ~p.terminal
         assert moved[c] == np.abs(v_out[c] - v_in[c])[live].max(initial=0.0)
+        want_total = 0.0
+        for d in (v_out[c] - v_in[c])[live]:  # in state order (one block: these problems are small)
+            want_total += d
+        assert total[c] == want_total
     assert _kernels._pm_greedy(nchunks, m, q, work) == 0  # already greedy: nothing changes
 
 
@@ -339,3 +343,32 @@ def test_support_and_exact_interval_models(p, seed):
     inside = ex.contains(moved)
     assert inside[s, a] == bool(np.allclose(moved[s, a], p.prob[s, a]))
     assert ex.contains(moved, tol=1.0).all()
+
+
+def test_the_evaluation_sweeps_sums_are_blocked_in_order_and_the_same_on_any_threads():
+    """Over several :data:`~qmanip._kernels.SUM_BLOCK` blocks: ``total`` is each block's sum in
+    state order, the blocks added in order, and serial and parallel sweeps give the same bits."""
+    S = 2 * _kernels.SUM_BLOCK + 1234
+    p = qm.domains.make("random", S=S, A=3, K=4, seed=3)
+    m = _kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(p.source_rewards[0]), p.terminal)
+    work = _kernels.eval_work(S, p.K, p.next_state.dtype)
+    rng = np.random.default_rng(0)
+    _kernels._pm_greedy(1, m, rng.normal(size=(2, S, p.A)), work)
+    v_in = rng.normal(size=(2, S))
+    got = []
+    for nchunks in (1, 4):
+        v_out, moved, total = np.full((2, S), np.nan), np.empty(2), np.empty(2)
+        _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
+        got.append((v_out, moved, total))
+    for a, b in zip(*got):
+        assert np.array_equal(a, b)
+    v_out, moved, total = got[0]
+    for c in range(2):
+        want = 0.0
+        for b in range(0, S, _kernels.SUM_BLOCK):
+            part = 0.0
+            for d in (v_out[c] - v_in[c])[b:b + _kernels.SUM_BLOCK][~p.terminal[b:b + _kernels.SUM_BLOCK]]:
+                part += d
+            want += part
+        assert total[c] == want
+        assert moved[c] == np.abs(v_out[c] - v_in[c])[~p.terminal].max()

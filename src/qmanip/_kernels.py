@@ -890,17 +890,19 @@ def source_model(next_state, prob, rewards, terminal) -> SourceModel:
     return SourceModel(*read_only(next_state, prob, rewards, terminal))
 
 
-@njit(cache=True, nogil=True)
-def _pm_adopt(work, c, s, a, ns, pr, rw):
-    # channel c's greedy action at state s is a (ns, pr, rw: the state's (A, K) slot rows): where
-    # it changed, record it and copy its slots; returns 1 if it changed, else 0
+@njit(cache=True, nogil=True, inline="always")
+def _pm_adopt(work, c, s, a, m):
+    # channel c's greedy action at state s is a: where it changed, record it and copy its slots
+    # from the model m; returns 1 if it changed, else 0. Indexes m's arrays and takes no row
+    # views: views passed to a call cost reference counts on both threads (10^7-cell grid:
+    # 0.53 s a full sweep with them, 0.25 s without)
     if work.policy[c, s] == a:
         return 0
     work.policy[c, s] = a
-    for k in range(ns.shape[1]):
-        work.next_state[c, s, k] = ns[a, k]
-        work.prob[c, s, k] = pr[a, k]
-        work.reward[c, s, k] = rw[a, k]
+    for k in range(m.next_state.shape[2]):
+        work.next_state[c, s, k] = m.next_state[s, a, k]
+        work.prob[c, s, k] = m.prob[s, a, k]
+        work.reward[c, s, k] = m.reward[s, a, k]
     return 1
 
 
@@ -920,9 +922,6 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
     changed = 0
     ahead = _ahead(A * K)
     for s in range(lo, hi):
-        ns = m.next_state[s]
-        pr = m.prob[s]
-        rw = m.reward[s]
         t = min(s + ahead, hi - 1)
         if m.terminal[s]:
             for a in range(A):
@@ -942,10 +941,10 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
                 qn = 0.0
                 for k in range(K):
                     prefetch(v_in, m.next_state[t, a, k])
-                    p = pr[a, k]
+                    p = m.prob[s, a, k]
                     if p != 0.0:
-                        j = ns[a, k]
-                        r = rw[a, k]
+                        j = m.next_state[s, a, k]
+                        r = m.reward[s, a, k]
                         qp += p * (r + v_in[j, 0])
                         qn += p * (-r + v_in[j, 1])
                 cp = max(cp, abs(qp - q_in[0, s, a]))
@@ -963,7 +962,7 @@ def _pm_rows(lo, hi, m, gamma, cur, nxt, work, track):
         dp = max(dp, abs(v_out[s, 0] - v_in[s, 0]))
         dm = max(dm, abs(v_out[s, 1] - v_in[s, 1]))
         if track:
-            changed += _pm_adopt(work, 0, s, ap, ns, pr, rw) + _pm_adopt(work, 1, s, am, ns, pr, rw)
+            changed += _pm_adopt(work, 0, s, ap, m) + _pm_adopt(work, 1, s, am, m)
     return cp, cm, dp, dm, changed
 
 
@@ -1054,7 +1053,7 @@ def _pm_greedy_rows(lo, hi, m, q, work):
             for a in range(1, A):
                 if q[c, s, a] > q[c, s, best]:
                     best = a
-            changed += _pm_adopt(work, c, s, best, m.next_state[s], m.prob[s], m.reward[s])
+            changed += _pm_adopt(work, c, s, best, m)
     return changed
 
 
@@ -1089,16 +1088,23 @@ def _pm_policy(nchunks, m, q, work):
     return changed
 
 
+#: States per block of the evaluation sweep's sums of changes (:func:`_pm_eval_sweep`): fixed,
+#: so that the sums are the same whatever the threads.
+SUM_BLOCK = 1 << 14
+
+
 @njit(cache=True, nogil=True, error_model="numpy")
 def _pm_eval_rows(lo, hi, terminal, work, gamma, c, v_in, v_out):
     # one evaluation sweep of channel c's greedy policy over the states lo..hi, from its copied
-    # slots: v (2, S) = gamma * V; returns the largest |change|
+    # slots: v (2, S) = gamma * V; returns the largest |change| and the sum of the changes over
+    # the live states, added in state order
     K = work.next_state.shape[2]
     sign = 1.0 if c == 0 else -1.0
     vi, vo = v_in[c], v_out[c]
     ns, pr, rw = work.next_state[c], work.prob[c], work.reward[c]
     ahead = _ahead(K)
     moved = 0.0
+    total = 0.0
     for s in range(lo, hi):
         if terminal[s]:
             vo[s] = 0.0
@@ -1111,32 +1117,43 @@ def _pm_eval_rows(lo, hi, terminal, work, gamma, c, v_in, v_out):
             if p != 0.0:
                 acc += p * (sign * rw[s, k] + vi[ns[s, k]])
         vo[s] = gamma * acc
-        moved = max(moved, abs(vo[s] - vi[s]))
-    return moved
+        d = vo[s] - vi[s]
+        moved = max(moved, abs(d))
+        total += d
+    return moved, total
 
 
 @njit(cache=True, parallel=True)
-def _pm_eval_par(nchunks, terminal, work, gamma, v_in, v_out, moved):
+def _pm_eval_par(terminal, work, gamma, v_in, v_out, per):
     S = v_in.shape[1]
-    per = np.empty((nchunks, 2))
     for c in range(2):  # all threads on one channel's values, then on the other's
-        for ch in prange(nchunks):
-            per[ch, c] = _pm_eval_rows(ch * S // nchunks, (ch + 1) * S // nchunks, terminal, work, gamma, c, v_in,
-                                       v_out)
-    moved[0] = per[:, 0].max()
-    moved[1] = per[:, 1].max()
+        for b in prange(per.shape[0]):
+            per[b, c, 0], per[b, c, 1] = _pm_eval_rows(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK), terminal, work,
+                                                       gamma, c, v_in, v_out)
 
 
 @njit(cache=True)
-def _pm_eval_sweep(nchunks, terminal, work, gamma, v_in, v_out, moved):
+def _pm_eval_sweep(nchunks, terminal, work, gamma, v_in, v_out, moved, total):
     """One evaluation sweep of both channels' greedy policies from ``v_in`` into ``v_out``
-    ``(2, S)``; ``moved`` ``(2,)`` gets each channel's largest change."""
+    ``(2, S)``; ``moved`` ``(2,)`` gets each channel's largest change and ``total`` ``(2,)`` the
+    sum of its changes over the live states, in blocks of :data:`SUM_BLOCK` states, each added in
+    state order and the blocks in order: the same bits serial (``nchunks == 1``) and on any
+    number of threads."""
+    S = v_in.shape[1]
+    per = np.empty(((S + SUM_BLOCK - 1) // SUM_BLOCK, 2, 2))
     if nchunks == 1:
-        S = v_in.shape[1]
-        for c in range(2):
-            moved[c] = _pm_eval_rows(S - S, S, terminal, work, gamma, c, v_in, v_out)
+        for b in range(per.shape[0]):
+            for c in range(2):
+                per[b, c, 0], per[b, c, 1] = _pm_eval_rows(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK), terminal, work,
+                                                           gamma, c, v_in, v_out)
     else:
-        _pm_eval_par(nchunks, terminal, work, gamma, v_in, v_out, moved)
+        _pm_eval_par(terminal, work, gamma, v_in, v_out, per)
+    for c in range(2):
+        moved[c] = 0.0
+        total[c] = 0.0
+        for b in range(per.shape[0]):
+            moved[c] = max(moved[c], per[b, c, 0])
+            total[c] += per[b, c, 1]
 
 
 @njit(cache=True, nogil=True)
@@ -1165,46 +1182,6 @@ def _pm_transpose(nchunks, v, w, back):
         _pm_transpose_rows(S - S, S, v, w, back)
     else:
         _pm_transpose_par(nchunks, v, w, back)
-
-
-#: States per block of :func:`_pm_mean_change`'s sums: fixed, so that the sums are the same
-#: whatever the chunks and threads.
-SUM_BLOCK = 1 << 14
-
-
-@njit(cache=True, nogil=True)
-def _pm_block_change(b, terminal, v_in, v_out, part):
-    # part[b, c] = the sum of v_out[c] - v_in[c] over the live states of block b, in state order
-    S = v_in.shape[1]
-    for s in range(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK)):
-        if not terminal[s]:
-            part[b, 0] += v_out[0, s] - v_in[0, s]
-            part[b, 1] += v_out[1, s] - v_in[1, s]
-
-
-@njit(cache=True, parallel=True)
-def _pm_mean_change_par(terminal, v_in, v_out, part):
-    for b in prange(part.shape[0]):
-        _pm_block_change(np.int64(b), terminal, v_in, v_out, part)  # as the serial loop's b
-
-
-@njit(cache=True)
-def _pm_mean_change(nchunks, terminal, v_in, v_out, out):
-    """``out[c]`` = the sum over live states of ``v_out[c] - v_in[c]`` (``(2, S)`` tables), in
-    blocks of :data:`SUM_BLOCK` states added in order: the same bits serial (``nchunks == 1``,
-    which spares small problems a parallel launch per evaluation sweep) and with any number of
-    threads."""
-    S = v_in.shape[1]
-    part = np.zeros(((S + SUM_BLOCK - 1) // SUM_BLOCK, 2))
-    if nchunks == 1:
-        for b in range(part.shape[0]):
-            _pm_block_change(b, terminal, v_in, v_out, part)
-    else:
-        _pm_mean_change_par(terminal, v_in, v_out, part)
-    out[:] = 0.0
-    for b in range(part.shape[0]):
-        out[0] += part[b, 0]
-        out[1] += part[b, 1]
 
 
 @njit(cache=True, nogil=True)
@@ -1340,13 +1317,12 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             on = ext[0] != 0.0 and gamma <= EXTRAPOLATE_MAX_GAMMA
             worst_before = np.inf
             for it in range(evals):
-                _pm_eval_sweep(stp.nchunks, m.terminal, work, gamma, v_in, v_out, moved)
+                _pm_eval_sweep(stp.nchunks, m.terminal, work, gamma, v_in, v_out, moved, total)
                 worst = max(moved[0], moved[1])
                 if on and live > 0:
                     if it > 0 and worst > worst_before:  # a shift overshot: plain sweeps this round
                         on = False
                     else:
-                        _pm_mean_change(stp.nchunks, m.terminal, v_in, v_out, total)
                         for c in range(2):  # the mean change's decay rate, at most gamma (Aitken)
                             rho = 0.0 if it == 0 or before[c] == 0.0 else total[c] / before[c]
                             rho = min(max(rho, 0.0), gamma, EXTRAPOLATE_RATE) if np.isfinite(rho) else 0.0

@@ -996,13 +996,35 @@ def _pm_sweep(m, gamma, nchunks, cur, nxt, work, track):
     return _pm_par(nchunks, m, gamma, cur, nxt, work, track)
 
 
+@njit(cache=True, nogil=True)
+def _pm_values_rows(lo, hi, m, gamma, t):
+    A = t.q.shape[2]
+    for s in range(lo, hi):
+        for c in range(2):
+            if m.terminal[s]:
+                t.v[s, c] = 0.0
+            else:
+                best = t.q[c, s, 0]
+                for a in range(1, A):
+                    best = max(best, t.q[c, s, a])
+                t.v[s, c] = gamma * best
+
+
+@njit(cache=True, parallel=True)
+def _pm_values_par(nchunks, m, gamma, t):
+    S = t.q.shape[1]
+    for c in prange(nchunks):
+        _pm_values_rows(c * S // nchunks, (c + 1) * S // nchunks, m, gamma, t)
+
+
 @njit(cache=True)
-def _pm_values(m, gamma, t):
+def _pm_values(m, gamma, t, nchunks=1):
     """Fill ``t.v`` with gamma times the state values of ``t.q``'s two tables (0 at terminal states)."""
     S = t.q.shape[1]
-    for s in range(S):
-        for c in range(2):
-            t.v[s, c] = 0.0 if m.terminal[s] else gamma * t.q[c, s].max()
+    if nchunks == 1:
+        _pm_values_rows(S - S, S, m, gamma, t)
+    else:
+        _pm_values_par(nchunks, m, gamma, t)
 
 
 class EvalWork(NamedTuple):
@@ -1289,7 +1311,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     once a full sweep keeps the policy. With :data:`FLOOR_STALLS`, it stops at the rounding floor."""
     policy, last, ext = work.policy, work.last, work.extrapolate
     if work.adopted[0] < 0:  # a fresh start; a continued loop's values are its last full sweep's
-        _pm_values(m, gamma, cur)
+        _pm_values(m, gamma, cur, stp.nchunks)
     changes = last.copy()
     moved = np.empty(2)
     total = np.empty(2)

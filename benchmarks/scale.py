@@ -2,8 +2,9 @@
 
 Run:  python benchmarks/scale.py [--states 1000000] [--repeats 3] [--grid 100,316,1000]
 
-Ends with the targets of issue #15, each printed as met or by how much not, against the
-copy bandwidth and the gather-only kernel measured in the same run.
+Ends with the targets of issues #15 and #23, each printed as met or by how much not, against
+the copy bandwidth and the gather-only kernel measured in the same run (#23's 10^7-cell grid
+target needs ``--grid ...,3163``).
 
 1. Copy bandwidth: a 2-thread numba copy and numpy's copy of a 1 GiB float64 array
    (bytes read + bytes written per second; the faster of the two is the reference).
@@ -227,7 +228,8 @@ def main():
     ap.add_argument("--sweeps-only", action="store_true", help="stop after the sweep tables")
     ap.add_argument("--no-learning", action="store_true", help="skip the learning loop")
     args = ap.parse_args()
-    targets = []
+    targets = []  # issue #15's
+    later = []  # issue #23's
     stage("copy bandwidth")
     bw = copy_bandwidth(args.repeats)
     ref = max(bw.values())
@@ -276,9 +278,12 @@ def main():
                         f"{ts / gather_s:.2f}x", verdict(ts / gather_s, 1.2)))
         targets.append((f"{name} sweep >= 50% of copy bandwidth (local)", f"{100 * share:.0f}%",
                         verdict(share, 0.5, lower_is_better=False)))
+        if name == "interval M-Q-M":
+            later.append((f"{name} sweep >= 25% of copy bandwidth (local)", f"{100 * share:.0f}%",
+                          verdict(share, 0.25, lower_is_better=False)))
     del uni, loc, local
     if args.sweeps_only:
-        _targets(targets)
+        _targets(targets, later)
         return
 
     print("\nwhole qm_bounds / mqm_bounds calls, source value iterations included; 'same kept' compares "
@@ -294,6 +299,9 @@ def main():
         if r["stop"] == "decisions":
             targets.append((f"{r['method']}_bounds at S = {S:,} end to end <= 15 s", f"{r['seconds']:.1f} s "
                             f"({r['seconds'] / gather_s:.0f} gather-only sweeps)", verdict(r["seconds"], 15.0)))
+            later.append((f"{r['method']}_bounds at S = {S:,} end to end <= 15 s, same kept set as full precision",
+                          f"{r['seconds']:.1f} s, {'same' if r['same'] else 'NOT the same'} kept set",
+                          verdict(r["seconds"], 15.0) if r["same"] else "no"))
             targets.append((f"{r['method']}_bounds: kept set as stop='tolerance' (or smaller), Q* contained",
                             "same" if r["same"] else ("smaller" if r["subset"] else "LARGER"),
                             "yes" if r["subset"] and ok[(r["method"], "decisions")] else "no"))
@@ -312,6 +320,9 @@ def main():
             if g.S >= 10**6:
                 targets.append((f"grid, {g.S:,} cells: {dec['method']}_bounds end to end <= 15 s",
                                 f"{dec['seconds']:.1f} s, {100 * dec['pruned']:.1f}% pruned", verdict(dec["seconds"], 15.0)))
+            if g.S >= 10**7:
+                later.append((f"grid, {g.S:,} cells: {dec['method']}_bounds end to end <= 60 s",
+                              f"{dec['seconds']:.1f} s, {100 * dec['pruned']:.1f}% pruned", verdict(dec["seconds"], 60.0)))
         del g
 
     stage(f"memory: Problem.load + bounds in a fresh process, S = {S:,}")
@@ -328,8 +339,9 @@ def main():
             print(f"| after {method}_bounds (load + bounds) | {peak / GB:.2f} | {peak / arrays:.2f} |")
             targets.append((f"peak memory of load + {method}_bounds <= 1.5x the arrays", f"{peak / arrays:.2f}x",
                             verdict(peak / arrays, 1.5)))
+            later.append(targets[-1])
     if args.no_learning:
-        _targets(targets)
+        _targets(targets, later)
         return
     # learning: two budgets, so the steps' own rate is separated from the fixed cost of the two
     # exact finite-horizon evaluations per seed (steps 0 and the last), which dominate at 10^6
@@ -348,13 +360,16 @@ def main():
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e6
     print(f"\npeak resident memory of this process: {peak:.2f} GB "
           f"(the S = {S:,} problem's own arrays: {(p.next_state.nbytes + p.prob.nbytes + p.source_rewards.nbytes + p.target_reward.nbytes + p.lite_model.nbytes) / GB:.2f} GB)")
-    _targets(targets)
+    _targets(targets, later)
 
 
-def _targets(targets):
-    print("\n## issue #15 targets, this run\n\n| target | measured | met |\n|---|---|---|")
-    for name, value, ok in targets:
-        print(f"| {name} | {value} | {ok} |")
+def _targets(targets, later):
+    """Print issue #15's targets and then #23's, each ``(name, measured, met)``."""
+    for issue, rows in (("#15", targets), ("#23", later)):
+        print(f"\n## issue {issue} targets, this run\n\n| target | measured | met |\n|---|---|---|")
+        for name, value, ok in rows:
+            print(f"| {name} | {value} | {ok} |")
+
 
 
 if __name__ == "__main__":

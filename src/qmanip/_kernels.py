@@ -31,6 +31,13 @@ second to every first call. The loops therefore stay one per backup; they share 
 (:func:`_bound_values`), the row helpers (:func:`_zero_state`, :func:`_store`) and the
 Python driver (:func:`_chunked`).
 
+Every sweep's slot loop also hints the value-table rows of the successors
+:data:`PREFETCH_SLOTS` slots ahead into the caches (:mod:`qmanip._prefetch`): a hint, so the
+same bits, and on scattered successors the loads' misses overlap (10^6 random states, the
+sources' full sweep: 0.21-0.23 s against 0.56 s). The sources' kernels index the model's arrays
+directly instead of taking per-state row views, whose reference counts both threads contend
+for when a view is passed to a call.
+
 Work tables: for large problems the entry points allocate them with NumPy and pass them to
 the compiled loops: NumPy advises transparent huge pages for arrays of 4 MB and more on
 Linux, so the randomly gathered value tables cost fewer TLB misses than tables allocated

@@ -377,3 +377,43 @@ def test_the_evaluation_sweeps_sums_are_blocked_in_order_and_the_same_on_any_thr
             want += part
         assert total[c] == want
         assert moved[c] == np.abs(v_out[c] - v_in[c])[~p.terminal].max()
+
+
+@pytest.mark.parametrize("all_actions", [False, True])
+@given(p=problems(), seed=st.integers(0, 2**31))
+def test_reachable_states_are_the_closure_of_the_start(all_actions, p, seed):
+    """The breadth-first search with its cache hints against a plain closure: the start (any
+    mass, terminal states included), then every successor of a reached live state through a
+    reachable slot of the policy's action (of every action with ``-1``)."""
+    rng = np.random.default_rng(seed)
+    policy = np.full(p.S, -1, np.int64) if all_actions else rng.integers(0, p.A, p.S).astype(np.int64)
+    start = rng.random(p.S) < 0.3 if seed % 2 else p.initial > 0
+    got = _kernels.reachable_states(*_kernels.read_only(p.next_state, p.lite_model, p.terminal), start, policy)
+    want = start.copy()
+    frontier = list(np.flatnonzero(start))
+    while frontier:
+        s = frontier.pop()
+        if p.terminal[s]:
+            continue
+        for a in (range(p.A) if policy[s] < 0 else [policy[s]]):
+            for k in range(p.K):
+                j = p.next_state[s, a, k]
+                if p.lite_model[s, a, k] and not want[j]:
+                    want[j] = True
+                    frontier.append(j)
+    assert np.array_equal(got, want)
+
+
+def test_reachable_states_over_many_queue_hints():
+    """A chain longer than the hints' lead (``REACH_AHEAD``): every state, in both orders."""
+    S = 10 * _kernels.REACH_AHEAD
+    nxt = np.zeros((S, 2, 1), np.int32)
+    nxt[:, 0, 0] = np.minimum(np.arange(S) + 1, S - 1)
+    nxt[:, 1, 0] = np.maximum(np.arange(S) - 1, 0)
+    reach = np.ones((S, 2, 1), bool)
+    term = np.zeros(S, bool)
+    for start_at, action, want in ((0, 0, S), (S - 1, 1, S), (S // 2, 0, S - S // 2)):
+        start = np.zeros(S, bool)
+        start[start_at] = True
+        got = _kernels.reachable_states(nxt, reach, term, start, np.full(S, action, np.int64))
+        assert got.sum() == want

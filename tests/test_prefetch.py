@@ -10,7 +10,7 @@ import pytest
 from numba import njit
 from numba.core.errors import TypingError
 
-from qmanip._prefetch import prefetch
+from qmanip._prefetch import prefetch, prefetch_row
 
 
 @njit(cache=False)
@@ -47,6 +47,36 @@ def test_the_hint_compiles_for_each_table_and_changes_nothing(shape, index_dtype
     assert _gather(ro, rows, index) == want
     assert _gather(table[::2], rows[::2], index // 2) == _in_order(table[::2], index // 2)
     np.testing.assert_array_equal(table, before)
+
+
+@njit(cache=False)
+def _row_sum(table, rows, index, action):
+    # the sum of rows[index[i], action[i], 0] (rows: table as (S, A, -1)) over i, each row hinted
+    # in table first
+    acc = 0.0
+    for i in range(index.shape[0]):
+        prefetch_row(table, index[i], action[i])
+        acc += rows[index[i], action[i], 0]
+    return acc
+
+
+@pytest.mark.parametrize("shape", [(30, 4), (30, 4, 3)])
+def test_the_row_hint_compiles_for_tables_of_two_dimensions_or_more(shape):
+    rng = np.random.default_rng(1)
+    table = rng.standard_normal(shape)
+    index = rng.integers(0, shape[0], 50).astype(np.int32)
+    action = rng.integers(0, shape[1], 50)
+    want = 0.0
+    for i, a in zip(index, action):
+        want += float(table[i, a].ravel()[0])
+    assert _row_sum(table, table.reshape(shape[0], shape[1], -1), index, action) == want
+
+    @njit
+    def one_d(t):
+        prefetch_row(t, 0, 0)
+
+    with pytest.raises(TypingError):
+        one_d(np.zeros(3))
 
 
 def test_the_hint_refuses_what_is_not_an_array_and_an_integer():

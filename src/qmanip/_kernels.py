@@ -55,7 +55,7 @@ import numpy as np
 from numba import njit, prange
 
 from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
-from ._prefetch import prefetch
+from ._prefetch import prefetch, prefetch_row
 
 __all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",
            "BoundTables", "slot_model", "lite_model", "interval_arrays", "source_model", "stop", "expect_iterate",
@@ -574,21 +574,37 @@ def bound_sweep(m: LiteModel, bp: BoundParams, ub, lb, nchunks: int = 1):
     return nxt.ub, nxt.lb
 
 
+#: How far down its queue :func:`reachable_states` hints a state's slot rows into the caches.
+REACH_AHEAD = 16
+
+
 @njit(cache=True)
 def reachable_states(next_state, reach, terminal, start, policy):
     """States reachable from ``start`` (bool ``(S,)``) following ``policy`` (``(S,)`` ints, or
-    ``-1`` everywhere for all actions) through reachable slots; terminal states end paths."""
+    ``-1`` everywhere for all actions) through reachable slots; terminal states end paths.
+
+    Breadth first, so that the states to expand next are known a while ahead: the slot rows of
+    the state ``REACH_AHEAD`` places down the queue are hinted into the caches, its policy entry
+    twice as far (10^6 random states: 0.31 s a call depth first, without hints)."""
     S, A, K = next_state.shape
     seen = start.copy()
-    stack = np.empty(S, dtype=np.int64)
-    top = 0
+    queue = np.empty(S, dtype=np.int64)  # each state enters at most once
+    tail = 0
     for s in range(S):
         if seen[s]:
-            stack[top] = s
-            top += 1
-    while top > 0:
-        top -= 1
-        s = stack[top]
+            queue[tail] = s
+            tail += 1
+    head = 0
+    while head < tail:
+        if head + 2 * REACH_AHEAD < tail:
+            prefetch(policy, queue[head + 2 * REACH_AHEAD])
+        if head + REACH_AHEAD < tail:
+            ahead = queue[head + REACH_AHEAD]
+            b = policy[ahead]
+            prefetch_row(next_state, ahead, max(b, 0))
+            prefetch_row(reach, ahead, max(b, 0))
+        s = queue[head]
+        head += 1
         if terminal[s]:
             continue
         for a in range(A):
@@ -599,8 +615,8 @@ def reachable_states(next_state, reach, terminal, start, policy):
                     j = next_state[s, a, k]
                     if not seen[j]:
                         seen[j] = True
-                        stack[top] = j
-                        top += 1
+                        queue[tail] = j
+                        tail += 1
     return seen
 
 

@@ -1,6 +1,7 @@
 """A cache hint for the sweeps' random reads: ``prefetch(table, i)`` asks the processor to bring
-the cache line of ``table[i, 0, ...]`` into its caches, and does nothing else (LLVM's
-``llvm.prefetch``: read, keep in all cache levels; never faults, changes no value).
+the cache line of ``table[i, 0, ...]`` into its caches, ``prefetch_row(table, i, j)`` that of
+``table[i, j, 0, ...]``, and neither does anything else (LLVM's ``llvm.prefetch``: read, keep in
+all cache levels; never faults, changes no value).
 
 Every sweep gathers ``V(s')`` for each slot from a table of all states, a read that misses the
 caches on large problems with scattered successors. Out-of-order execution overlaps only the

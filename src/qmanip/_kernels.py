@@ -585,7 +585,8 @@ def reachable_states(next_state, reach, terminal, start, policy):
 
     Breadth first, so that the states to expand next are known a while ahead: the slot rows of
     the state ``REACH_AHEAD`` places down the queue are hinted into the caches, its policy entry
-    twice as far (10^6 random states: 0.31 s a call depth first, without hints)."""
+    twice as far (10^6 random states and a policy: 0.14 s a call, against 0.30 s depth first
+    without hints; benchmarks/README.md)."""
     S, A, K = next_state.shape
     seen = start.copy()
     queue = np.empty(S, dtype=np.int64)  # each state enters at most once
@@ -1168,13 +1169,19 @@ def _pm_eval_rows(lo, hi, terminal, work, gamma, c, v_in, v_out):
     return moved, total
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pm_eval_block(b, c, terminal, work, gamma, v_in, v_out, per):
+    # per[b, c] = (largest |change|, sum of changes) of channel c over block b's states
+    S = v_in.shape[1]
+    per[b, c, 0], per[b, c, 1] = _pm_eval_rows(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK), terminal, work, gamma,
+                                               c, v_in, v_out)
+
+
 @njit(cache=True, parallel=True)
 def _pm_eval_par(terminal, work, gamma, v_in, v_out, per):
-    S = v_in.shape[1]
     for c in range(2):  # all threads on one channel's values, then on the other's
         for b in prange(per.shape[0]):
-            per[b, c, 0], per[b, c, 1] = _pm_eval_rows(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK), terminal, work,
-                                                       gamma, c, v_in, v_out)
+            _pm_eval_block(b, c, terminal, work, gamma, v_in, v_out, per)
 
 
 @njit(cache=True)
@@ -1189,8 +1196,7 @@ def _pm_eval_sweep(nchunks, terminal, work, gamma, v_in, v_out, moved, total):
     if nchunks == 1:
         for b in range(per.shape[0]):
             for c in range(2):
-                per[b, c, 0], per[b, c, 1] = _pm_eval_rows(b * SUM_BLOCK, min(S, (b + 1) * SUM_BLOCK), terminal, work,
-                                                           gamma, c, v_in, v_out)
+                _pm_eval_block(b, c, terminal, work, gamma, v_in, v_out, per)
     else:
         _pm_eval_par(terminal, work, gamma, v_in, v_out, per)
     for c in range(2):

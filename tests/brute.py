@@ -279,3 +279,27 @@ def l1_shift(source: Problem, target: Problem) -> np.ndarray:
     out[source.terminal & ~target.terminal] = 2.0
     out[target.terminal] = 0.0
     return out
+
+
+def documented_row_sum_error(p: Problem) -> float:
+    """The bound docs/TOLERANCES.md gives for ``|sum_k prob[s, a, k] - 1|`` over non-terminal rows
+    (exact arithmetic), recomputed from the stored rows: ``d + (m - 1) eps (1 + d)``, ``d`` the
+    largest ``|float sum - 1|``, ``m`` the most positive slots of a non-terminal row."""
+    live = ~p.terminal
+    d = float(np.abs(p.prob.sum(axis=2)[live] - 1.0).max(initial=0.0))
+    m = int((p.prob > 0).sum(axis=2)[live].max(initial=0))
+    return d + max(m - 1, 0) * EPS * (1.0 + d)
+
+
+def documented_contraction(p: Problem) -> float:
+    """docs/TOLERANCES.md's bound of gamma times a row's mass: gamma when the rows sum to exactly 1,
+    else ``gamma (1 + row_sum_error)`` rounded up."""
+    d = documented_row_sum_error(p)
+    return p.gamma if d == 0.0 else float(np.nextafter(p.gamma * (1.0 + d), np.inf))
+
+
+def documented_row_sum_allowance(p: Problem, r_abs: float) -> float:
+    """docs/TOLERANCES.md's widening of the lite-model bounds for rows that sum to 1 within ``d``:
+    ``2 d r_abs / ((1 - c) (1 - gamma))``, ``r_abs`` the largest ``|reward| + noise`` a backup reads."""
+    d = documented_row_sum_error(p)
+    return 0.0 if d == 0.0 else 2.0 * d * r_abs / ((1.0 - documented_contraction(p)) * (1.0 - p.gamma))

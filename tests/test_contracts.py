@@ -191,19 +191,26 @@ def test_every_path_names_its_method_and_times_itself(method, stop):
 
 
 def test_interval_q_m_widens_by_its_own_rounding_allowance():
-    """Q-M's margin is gamma change / (1 - gamma) plus the rounding allowance of its backups: 2
-    terms for the lite model, 4 K + 10 for the interval backups (their sums and the LP dual)."""
+    """Q-M's margin is gamma change / (1 - gamma) plus the rounding allowance of its backups (2
+    terms for the lite model, 4 K + 10 for the interval backups: their sums and the LP dual) plus
+    the rows' own rounding priced at the largest reward a backup reads (docs/TOLERANCES.md)."""
     from qmanip.solve import rounding_allowance
 
+    from brute import documented_row_sum_allowance
+
     p = _p(2)
-    for kw, terms in (({}, 2), ({"intervals": IntervalModel.widened(p, 0.05)}, 4 * p.K + 10)):
+    r_read = float(np.abs(p.target_reward[p.read_slots()]).max())
+    iv = IntervalModel.widened(p, 0.05)
+    for kw, terms, r_abs in (({}, 2, r_read), ({"intervals": iv}, 4 * p.K + 10, max(r_read, abs(iv.r_lo), abs(iv.r_hi)))):
         b = qm.qm_bounds(p, stop="tolerance", **kw)
         g = p.gamma
         ub, lb = b.ub, b.lb
         live = ~p.terminal
         inner_ub, inner_lb = ub[live] - b.margin, lb[live] + b.margin
         scale = max(inner_ub.max(), -inner_ub.min(), inner_lb.max(), -inner_lb.min())
-        want = g * b.residual / (1 - g) + rounding_allowance(scale, terms, g)
+        rows = documented_row_sum_allowance(p, r_abs)
+        assert rows > 0
+        want = g * b.residual / (1 - g) + rounding_allowance(scale, terms, g) + rows
         assert b.margin == pytest.approx(want, rel=1e-6, abs=0)
 
 
@@ -213,10 +220,13 @@ def test_q_m_starts_from_the_noisy_reward_range():
 
     base = _p(2)
     p = base.replace(combination=qm.Noisy(qm.Linear([1, 1]), -0.3, 0.2))
+    from brute import documented_contraction
+
     ub0, lb0, sound = qm_start_tables(p, None, p.lite_model)
-    u, l = reward_range_start(p.target_reward, p.gamma, 0.2, -0.3, where=p.read_slots())
+    c = documented_contraction(p)  # the start bounds the stored rows' Q*, whose discount is c
+    u, l = reward_range_start(p.target_reward, c, 0.2, -0.3, where=p.read_slots())
     assert sound and (ub0 == u).all() and (lb0 == l).all()
-    u0, l0 = reward_range_start(p.target_reward, p.gamma, where=p.read_slots())
+    u0, l0 = reward_range_start(p.target_reward, c, where=p.read_slots())
     assert u > u0 and l < l0
     assert reward_range_start(np.zeros((2, 1, 1)), 0.5, where=np.zeros((2, 1, 1), bool)) == (0.0, 0.0)
     # a user start with a pair of no known successor is kept there, unproven
@@ -233,8 +243,10 @@ def test_user_starts_are_checked_and_broadcast():
     ub0, lb0 = user_start(p, (5, np.full(p.A, -5)))
     assert ub0.shape == lb0.shape == (p.S, p.A) and (ub0 == 5).all() and (lb0 == -5).all()
     assert ub0.dtype == np.float64 and user_start(p, (np.ones((p.S, p.A), int), 0))[0].dtype == np.float64
-    for start, says in (((np.nan, 0), "start.ub0: contains non-finite values"),
-                        ((0, np.inf), "start.lb0: contains non-finite values"),
+    for start, says in (((np.nan, 0), r"start.ub0\[0, 0\]: nan is not finite"),
+                        ((0, np.inf), r"start.lb0\[0, 0\]: inf is not finite"),
+                        ((0, np.r_[0, 0, 1e-300]), r"start: lb0\[1, 2\] = 1e-300 is above ub0\[1, 2\] = 0.0; a start "
+                                                   r"must hold lb0 <= Q\* <= ub0"),
                         ((np.ones(p.S + 1), 0), r"start.ub0: shape \(7,\) does not broadcast to \(S, A\) = \(6, 3\)"),
                         ((0, 1e300), "start.lb0: values up to 1e.300 leave no room"),
                         (5, r"start: expected a pair \(ub0, lb0\)")):
@@ -257,8 +269,19 @@ def test_user_start_limits_at_their_edges():
                                   f"backups and margins (at most {limit:.3g} at gamma {p.gamma!r})")
     one = np.zeros((p.S, p.A))
     one[1, 1] = np.inf
-    with pytest.raises(ValueError, match="start.ub0: contains non-finite values"):
+    with pytest.raises(ValueError, match=r"start.ub0\[1, 1\]: inf is not finite"):
         user_start(p, (one, 0))
+    # a crossed start is a bound of nothing; at a terminal state every start is read as 0
+    term, live = int(np.flatnonzero(p.terminal)[0]), int(np.flatnonzero(~p.terminal)[0])
+    crossed = np.zeros((p.S, p.A))
+    crossed[term] = -1.0
+    user_start(p, (crossed, 0))
+    crossed[live, 2] = -1.0
+    with pytest.raises(ValueError) as err:
+        user_start(p, (crossed, 0))
+    assert str(err.value) == (f"start: lb0[{live}, 2] = 0.0 is above ub0[{live}, 2] = -1.0; a start must hold "
+                              f"lb0 <= Q* <= ub0")
+    assert user_start(p, (crossed, 0), bound=False)[0][live, 2] == -1  # Q-M's start may be anything finite
 
 
 @pytest.mark.parametrize("method", ["qm", "mqm"])

@@ -324,13 +324,22 @@ def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
     from qmanip.iteration import initial_bounds
     from qmanip.solve import rounding_allowance
 
+    from brute import documented_row_sum_allowance
+
     p, iv = _counted()
     b = qm.mqm_bounds(p, intervals=iv, stop="tolerance")
     margin0 = initial_bounds(p)[2]
     live = (~p.terminal)[:, None]
     ub, lb = b.ub - (b.margin - margin0) * live, b.lb + (b.margin - margin0) * live
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
-    assert b.margin - margin0 == pytest.approx(rounding_allowance(scale, 4 * p.K + 10, p.gamma), rel=1e-9, abs=0)
+    # the rows' own rounding (they sum to 1 within ~K eps) is priced at the largest reward an interval
+    # backup reads: the target's on the read slots and the unseen transitions' bounds
+    high, low = qm.bounds.noise_shifts(p)
+    r_abs = max(float(np.abs(p.target_reward[p.read_slots()]).max()), abs(iv.r_lo), abs(iv.r_hi)) + max(high, -low)
+    rows = documented_row_sum_allowance(p, r_abs)
+    assert rows > 0
+    want = rounding_allowance(scale, 4 * p.K + 10, p.gamma) + rows
+    assert b.margin - margin0 == pytest.approx(want, rel=1e-9, abs=0)
 
 
 def _spy_allowance(monkeypatch, module, value):
@@ -346,14 +355,18 @@ def test_value_iteration_adds_the_rounding_allowance_of_its_value_scale(monkeypa
     import qmanip.solve as solve
     from brute import make_problem
 
+    from brute import documented_contraction
+
     p = make_problem(np.random.default_rng(11), S=15, A=3, K=4, n=2, gamma=0.8, n_term=2, signed=True)
     r = 7.0 * p.target_reward  # values above 1, where the allowance's scale is not clipped
     tol = 1e-9
     seen = _spy_allowance(monkeypatch, solve, 0.5)
     sol = qm.value_iteration(p, r, tol=tol)
     read = p.read_slots()
-    assert seen == [(float(np.abs(r[read]).max()) / (1 - p.gamma), p.K, p.gamma)]
-    assert 0.5 <= sol.error <= 0.5 + p.gamma * tol / (1 - p.gamma)
+    c = documented_contraction(p)  # the rows' contraction: a few ulps above gamma (Dirichlet rows)
+    assert c > p.gamma
+    assert seen == [(float(np.abs(r[read]).max()) / (1 - c), p.K, c)]
+    assert 0.5 <= sol.error <= 0.5 + c * tol / (1 - c)
 
 
 def test_the_dynamics_widening_adds_the_rounding_allowance_of_its_read_slots(monkeypatch):
@@ -365,9 +378,11 @@ def test_the_dynamics_widening_adds_the_rounding_allowance_of_its_read_slots(mon
     live = p.lite_model & (rng.random(p.next_state.shape) < 0.8)
     reward = rng.random(p.next_state.shape)
     reward[~live] = 50.0  # unread slots: the largest rewards, which the allowance must not read
+    from brute import documented_contraction
+
     seen = _spy_allowance(monkeypatch, shift, 0.25)
     d = shift._least_fixed_point(p, live, reward, 1e-13)
-    g = p.gamma
+    g = documented_contraction(p)  # D's discount is gamma times the rows' mass
     top = float(reward[live].max())
     assert seen == [(top / (1 - g), 2, g)]
     # the least fixed point D = max over live slots of reward + gamma max_a D(s'), dense, from above

@@ -60,18 +60,23 @@ def test_the_prune_rule_at_its_edges():
 
 
 def test_the_claim_states_its_numbers_exactly():
-    """``zero_shot_epsilon`` is the largest gap along the greedy policy over ``1 - gamma``;
-    ``value_scale`` is Q-M's noisy reward-range start's width over the read slots; ``delta`` is kept."""
+    """``zero_shot_epsilon`` is the largest gap along the greedy policy over ``1 - c`` (``c`` the
+    rows' contraction: gamma times the largest row mass); ``value_scale`` is Q-M's noisy
+    reward-range start's width over the read slots; ``delta`` is kept."""
     from qmanip.iteration import reward_range_start
     from qmanip.pruning import greedy_gaps
+
+    from brute import documented_contraction
 
     p = make_problem(np.random.default_rng(5), 6, 3, 2, 2, 0.8, 1)
     noisy = p.replace(combination=qm.Noisy(qm.Linear([1.0, 1.0]), -0.2, 0.3))
     b = qm.mqm_bounds(noisy, tol=1e-3)
     pr = qm.prune(noisy, b, 0.01)
     gaps, _ = greedy_gaps(noisy, b.ub, b.lb, pr.keep)
-    assert pr.zero_shot_epsilon == max(float(gaps.max(initial=0.0)), 0.0) / (1 - noisy.gamma)
-    u, lo = reward_range_start(noisy.target_reward, noisy.gamma, 0.3, -0.2, where=noisy.read_slots())
+    c = documented_contraction(noisy)
+    assert c > noisy.gamma
+    assert pr.zero_shot_epsilon == max(float(gaps.max(initial=0.0)), 0.0) / (1 - c)
+    u, lo = reward_range_start(noisy.target_reward, c, 0.3, -0.2, where=noisy.read_slots())
     assert pr.value_scale == float(u - lo)
     assert pr.delta == 0.01
 

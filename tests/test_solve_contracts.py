@@ -105,17 +105,20 @@ def test_policy_evaluation_states_its_error_exactly(p):
     pol = np.zeros(p.S, int)
     w = np.zeros((p.S, p.A))
     w[:, 0] = 1.0
+    from brute import documented_contraction
+
     S, A, K = p.next_state.shape
     g = p.gamma
+    c = documented_contraction(p)  # T_pi's Lipschitz constant: gamma times the largest row mass
     model = _kernels.slot_model(p.next_state, p.prob, r, p.terminal)
     lin = qm.evaluate_policy(small, pol, r, method="linear")
     _, _, _, rho = _kernels.expect_iterate(model, g, lin.q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
     read = np.abs(r[small.read_slots()]).max()
     scale = max(np.abs(lin.q).max(), read)
     assert scale < 1
-    assert lin.error == rho / (1 - g) + (K + 2) * 4 * np.finfo(float).eps * 1.0 / (1 - g)
+    assert lin.error == rho / (1 - c) + (K + 2) * 4 * np.finfo(float).eps * 1.0 / (1 - c)
     it = qm.evaluate_policy(small, pol, r, method="iterative")
     _, _, sweeps, change = _kernels.expect_iterate(model, g, np.zeros((S, A)), solve.DEFAULT_TOL, 1_000_000,
                                                    _kernels.chunks_for(S, A, K), policy=w)
     assert it.sweeps == sweeps
-    assert it.error == g * change / (1 - g) + solve.rounding_allowance(read / (1 - g), K, g)
+    assert it.error == c * change / (1 - c) + solve.rounding_allowance(read / (1 - c), K, c)

@@ -429,17 +429,19 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
 #: its evaluation began to extrapolate the constant error mode, and when the first source tolerance
 #: fell from 1e-2 to 1e-6 of the reward scale. The interval rows' margins grew by 2e-13 to 2e-12,
 #: with sweeps and kept sets unchanged, when the interval backup became the LP dual and its
-#: rounding allowance 4 K + 10 terms instead of K + 1.)
+#: rounding allowance 4 K + 10 terms instead of K + 1. Every margin grew, sweeps and kept sets
+#: unchanged, in #35, when the bounds began to carry the rows' own rounding, ``|sum p - 1|`` within a
+#: few ulps: docs/TOLERANCES.md.)
 SCHEDULE = {
-    ("grid", 0.0, "qm"): (69, 4.2632564145605973e-14, 2240), ("grid", 0.01, "qm"): (69, 4.2632564145605973e-14, 2240),
-    ("grid", 0.0, "mqm"): (17, 1.2497367207974872e-05, 1994), ("grid", 0.01, "mqm"): (17, 1.2497367207974872e-05, 2037),
-    ("grid", 0.0, "iqm"): (89, 1.6774292416463562e-09, 969), ("grid", 0.01, "iqm"): (89, 1.6774292416463562e-09, 1175),
-    ("random", 0.0, "qm"): (24, 2.157811512866499, 1596), ("random", 0.0, "mqm"): (8, 2.9461072224676358e-05, 1593),
-    ("random", 0.0, "iqm"): (232, 8.296752386485769e-10, 1504),
-    ("dollar-euro", 0.0, "qm"): (51, 3.4944724709513093e-14, 164),
-    ("dollar-euro", 0.0, "mqm"): (10, 6.29410984093873e-10, 145),
-    ("dollar-euro", 0.01, "mqm"): (10, 7.939958457634282e-06, 148),
-    ("dollar-euro", 0.01, "iqm"): (68, 9.015461219094069e-10, 66),
+    ("grid", 0.0, "qm"): (69, 2.557953848736371e-13, 2240), ("grid", 0.01, "qm"): (69, 2.557953848736371e-13, 2240),
+    ("grid", 0.0, "mqm"): (17, 1.2497367421137778e-05, 1994), ("grid", 0.01, "mqm"): (17, 1.2497367421137778e-05, 2037),
+    ("grid", 0.0, "iqm"): (89, 1.6776424044670842e-09, 969), ("grid", 0.01, "iqm"): (89, 1.6776424044670842e-09, 1175),
+    ("random", 0.0, "qm"): (24, 2.157811512867147, 1596), ("random", 0.0, "mqm"): (8, 2.946107300067008e-05, 1593),
+    ("random", 0.0, "iqm"): (232, 8.30451232153382e-10, 1504),
+    ("dollar-euro", 0.0, "qm"): (51, 3.213768944596228e-13, 164),
+    ("dollar-euro", 0.0, "mqm"): (10, 6.296974162636291e-10, 145),
+    ("dollar-euro", 0.01, "mqm"): (10, 7.939958744066526e-06, 148),
+    ("dollar-euro", 0.01, "iqm"): (68, 9.01832554079157e-10, 66),
 }
 _SCHEDULE_PROBLEMS = {"grid": (dict(n=24, spacing=6), 3), "random": (dict(S=400, A=4, K=3), 3),
                       "dollar-euro": (dict(sbf=3), 5)}
@@ -507,9 +509,16 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     from qmanip import settle
     from qmanip.solve import rounding_allowance
 
+    from brute import documented_row_sum_allowance
+
     name, delta, method = case
     p = _replay_problem(name)
     extra = {"intervals": IntervalModel.widened(p, 0.05)} if method == "iqm" else {}
+    # the rows' own rounding, priced at the largest reward a backup reads (docs/TOLERANCES.md)
+    r_abs = float(np.abs(p.target_reward[p.read_slots()]).max())
+    if extra:
+        r_abs = max(r_abs, abs(extra["intervals"].r_lo), abs(extra["intervals"].r_hi))
+    rows = documented_row_sum_allowance(p, r_abs)
     iterates, rooms = _spy(monkeypatch, settle, "iterate"), _spy(monkeypatch, settle, "room")
     budget, tol = 50_000, 1e-10
     b = qm.compute_bounds(p, method, stop="decisions", delta=delta, max_sweeps=budget, tol=tol, **extra)
@@ -521,7 +530,7 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
         if change <= tol or sweeps >= budget:
             break
         m = g * change / (1 - g)
-        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g)
+        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g) + rows
         args, kw_room, r = rooms[i]
         assert np.array_equal(args[1], ub + m + rnd) and np.array_equal(args[2], lb - m - rnd)
         assert (kw_room["slack"], kw_room["margin"], kw_room["residual"], kw_room["delta"]) == \

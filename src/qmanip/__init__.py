@@ -31,7 +31,7 @@ _WHERE = {
     "qm_bounds": "bounds",
     "Combination": "combine", "Linear": "combine", "Monotone": "combine", "Noisy": "combine", "Power": "combine",
     "combination_from_spec": "combine",
-    "ApproximateBoundsWarning": "errors", "ProblemError": "errors",
+    "ApproximateBoundsWarning": "errors", "ProblemError": "errors", "TerminalValuesWarning": "errors",
     "Problem": "problem",
     "LearnResult": "learn", "LEARN_METHODS": "learn",
     "Pruning": "pruning", "action_mask": "pruning", "prune": "pruning", "zero_shot": "pruning",

@@ -33,7 +33,7 @@ from .errors import ProblemError
 from .problem import Problem
 from .settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
 from .shift import check_pair, dynamics_shift, shift_array, variant_widening
-from .solve import DEFAULT_TOL, Variants, source_variants
+from .solve import DEFAULT_TOL, Variants, check_variants, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "finite", "initial_bounds", "noise_shifts",
            "reward_range", "range_start", "reward_range_start", "METHODS", "SETTLE_MIN_SLOTS"]
@@ -79,7 +79,10 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                delta: float = 0.0, shift=None, source_problem: Problem | None = None) -> Bounds | tuple[Bounds, np.ndarray]:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
-    A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound.
+    A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound (a start with
+    ``lb0 > ub0`` at a non-terminal pair is refused; terminal rows are read as 0). User
+    ``variants`` are checked first (:func:`~qmanip.solve.check_variants`: shapes, finite values,
+    errors ``>= 0``, ``Q^mu <= Q*``; values at terminal states are read as 0, with a warning).
     ``noise_horizon="episode"`` uses the paper's ``(1 - gamma^T)/(1 - gamma)`` noise
     factor, which does not bound the infinite-horizon Q* (``sound=False``).
     ``lite_model``/``allow_unknown``/``intervals`` as :func:`qm_bounds` (interval M-Q-M is
@@ -103,6 +106,10 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     """
     t0 = time.perf_counter()
     tol, max_sweeps = check_stop(tol, max_sweeps)
+    if source_problem is not None and not isinstance(source_problem, Problem):
+        raise ValueError(f"source_problem: expected a qmanip.Problem, got {type(source_problem).__name__}")
+    if variants is not None:  # checked against the model they were solved in, before any work
+        variants = check_variants(problem if source_problem is None else source_problem, variants)
     if shift is not None or source_problem is not None:
         if start is not None or intervals is not None or allow_unknown:
             raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "

@@ -1,6 +1,6 @@
 """Errors and warnings raised by qmanip."""
 
-__all__ = ["ProblemError", "PublishedError", "ApproximateBoundsWarning", "StoreError"]
+__all__ = ["ProblemError", "PublishedError", "ApproximateBoundsWarning", "TerminalValuesWarning", "StoreError"]
 
 
 class ProblemError(ValueError):
@@ -14,6 +14,11 @@ class PublishedError(ProblemError):
 
 class ApproximateBoundsWarning(UserWarning):
     """Bounds come from an approximate initialisation (nonlinear combination): not proven sound."""
+
+
+class TerminalValuesWarning(UserWarning):
+    """User-supplied Q-variants held values other than 0 at terminal states, where every value is 0 by
+    definition; they were read as 0 (the message names the first such row)."""
 
 
 class StoreError(RuntimeError):

@@ -26,7 +26,7 @@ from .problem import VALUE_LIMIT, Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
-           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start"]
+           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start", "row_sum_allowance"]
 
 
 
@@ -73,8 +73,11 @@ def lite_of(problem: Problem, lite_model, allow_unknown: bool = False) -> np.nda
     return m
 
 
-def user_start(problem: Problem, start, field: str = "start") -> tuple[np.ndarray, np.ndarray]:
-    """A user's start ``(ub0, lb0)``, each broadcast to ``(S, A)`` float64 and checked finite."""
+def user_start(problem: Problem, start, field: str = "start", *, bound: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """A user's start ``(ub0, lb0)``, each broadcast to ``(S, A)`` float64 and checked before any
+    work: finite and small enough for float64's room; with ``bound`` (a start taken as a proven
+    bound of Q*, M-Q-M's) also ``lb0 <= ub0`` at every non-terminal pair. Terminal rows are read
+    as 0 whatever the start holds there."""
     try:
         ub0, lb0 = start
     except (TypeError, ValueError) as exc:
@@ -89,15 +92,25 @@ def user_start(problem: Problem, start, field: str = "start") -> tuple[np.ndarra
             except ValueError:
                 raise ValueError(f"{field}.{name}: shape {x.shape} does not broadcast to (S, A) = {shape}") from None
         x = np.ascontiguousarray(x)  # the kernels copy their start; no copy needed here
-        hi, lo = float(x.max()), float(x.min())
+        with np.errstate(invalid="ignore"):
+            hi, lo = float(x.max()), float(x.min())
         if not (np.isfinite(hi) and np.isfinite(lo)):
-            raise ValueError(f"{field}.{name}: contains non-finite values")
+            bad = np.argwhere(~np.isfinite(x))[0]
+            raise ValueError(f"{field}.{name}[{bad[0]}, {bad[1]}]: {float(x[tuple(bad)])!r} is not finite")
         if max(hi, -lo) > VALUE_LIMIT * (1 - problem.gamma):
             raise ValueError(f"{field}.{name}: values up to {max(hi, -lo):.3g} leave no room in float64 for the "
                              f"backups and margins (at most {VALUE_LIMIT * (1 - problem.gamma):.3g} at gamma "
                              f"{problem.gamma!r})")
         out.append(x)
-    return out[0], out[1]
+    ub0, lb0 = out
+    if not bound:
+        return ub0, lb0
+    crossed = (lb0 > ub0) & ~problem.terminal[:, None]
+    if crossed.any():
+        s, a = map(int, np.argwhere(crossed)[0])
+        raise ValueError(f"{field}: lb0[{s}, {a}] = {float(lb0[s, a])!r} is above ub0[{s}, {a}] = {float(ub0[s, a])!r}; a start "
+                         f"must hold lb0 <= Q* <= ub0")
+    return ub0, lb0
 
 
 def reward_range(rewards: np.ndarray, where: np.ndarray | None = None) -> tuple[float, float]:
@@ -148,10 +161,12 @@ def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float,
         h = (1 - g ** problem.max_steps) / (1 - g)
         return h, h, False
     if noise_horizon == "infinite":
-        # Q* includes the first reward and then up to 1/(1-gamma) discounted steps: the
-        # extreme noise contribution is h * N with h in [1, 1/(1-gamma)].
+        # Q* includes the first reward and then up to c/(1-c) more discounted steps (c the stored
+        # rows' contraction, gamma when they sum to 1): the extreme noise contribution is h * N
+        # with h in [1, 1/(1-c)].
         high, low = noise_shifts(problem)
-        return (1 / (1 - g) if high > 0 else 1.0), (1 / (1 - g) if low < 0 else 1.0), True
+        c = problem.contraction
+        return (1 / (1 - c) if high > 0 else 1.0), (1 / (1 - c) if low < 0 else 1.0), True
     raise ValueError(f"noise_horizon: expected 'infinite' or 'episode', got {noise_horizon!r}")
 
 
@@ -260,7 +275,7 @@ def target_range_start(problem: Problem, where: np.ndarray) -> tuple[float, floa
     """Q-M's reward-range start :func:`reward_range_start` of the target reward over ``where``,
     noise included, read through :func:`target_range`."""
     high, low = noise_shifts(problem)
-    return _start_over(*target_range(problem, where), problem.gamma, high, low)
+    return _start_over(*target_range(problem, where), problem.contraction, high, low)
 
 
 #: Slots per block of :func:`target_range`.
@@ -299,12 +314,37 @@ def rounding_terms(problem: Problem, intervals) -> int:
     return 2 if intervals is None else 4 * problem.K + 10
 
 
-def widen(problem: Problem, ub: np.ndarray, lb: np.ndarray, error: float, intervals) -> float:
+def row_sum_allowance(problem: Problem, intervals=None) -> float:
+    """What the lite-model backups may miss of the stored rows' backups: ``2 d M / (1 - gamma)``.
+
+    A lite backup reads a row as a distribution: ``max_k B_k`` bounds ``sum_k p_k B_k`` when
+    ``sum_k p_k = 1``. The stored rows sum to 1 within ``d`` = :attr:`Problem.row_sum_error`
+    (exact arithmetic), so at Q* each backup may miss by ``d |max_k B_k|``, with ``|B_k| <= M =
+    (R + N) / (1 - c)`` (``R`` the largest ``|target reward|`` the rows read, ``N`` the noise bound,
+    ``c`` :attr:`Problem.contraction`; an interval model's unseen rewards ``r_lo``, ``r_hi`` count
+    in ``R``, since the dual's slopes are the items' values). Through the gamma-contraction of the
+    lite operators that is at most ``d M / (1 - gamma)`` in the bounds; doubled for the rounding
+    of this very sum. 0 (no pass over the rewards) when ``d`` is 0."""
+    d = problem.row_sum_error
+    if d == 0.0:
+        return 0.0
+    r = target_abs_max(problem, problem.read_slots())
+    if intervals is not None:
+        r = max(r, abs(float(intervals.r_lo)), abs(float(intervals.r_hi)))
+    high, low = noise_shifts(problem)
+    r += max(abs(high), abs(low))
+    return 2.0 * d * r / ((1.0 - problem.contraction) * (1.0 - problem.gamma))
+
+
+def widen(problem: Problem, ub: np.ndarray, lb: np.ndarray, error: float, intervals,
+          rows: float | None = None) -> float:
     """Widen ``ub``/``lb`` in place by ``error`` plus the float-rounding allowance of the
-    backups (terminal rows stay exactly 0); returns the total widening."""
+    backups and :func:`row_sum_allowance` (``rows``, computed when None); terminal rows stay
+    exactly 0. Returns the total widening."""
     terms = rounding_terms(problem, intervals)
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
-    margin = error + rounding_allowance(scale, terms, problem.gamma)
+    rows = row_sum_allowance(problem, intervals) if rows is None else rows
+    margin = error + rounding_allowance(scale, terms, problem.gamma) + rows
     live = (~problem.terminal)[:, None]
     ub += margin * live
     lb -= margin * live
@@ -328,7 +368,7 @@ def qm_start_tables(problem: Problem, start, lite: np.ndarray) -> tuple[np.ndarr
         u, l = target_range_start(problem, problem.read_slots(lite))
         return np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l), True
     unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
-    ub0, lb0 = user_start(problem, start)
+    ub0, lb0 = user_start(problem, start, bound=False)
     return ub0, lb0, not unknown
 
 
@@ -341,10 +381,11 @@ def qm_to_tolerance(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float
     return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0)
 
 
-def qm_result(problem: Problem, ub, lb, *, sweeps: int, change: float, sound: bool, intervals, t0: float) -> Bounds:
-    """The :class:`Bounds` of a Q-M iterate ``(ub, lb)`` (widened in place)."""
+def qm_result(problem: Problem, ub, lb, *, sweeps: int, change: float, sound: bool, intervals, t0: float,
+              rows: float | None = None) -> Bounds:
+    """The :class:`Bounds` of a Q-M iterate ``(ub, lb)`` (widened in place; ``rows`` as :func:`widen`)."""
     g = problem.gamma
-    margin = widen(problem, ub, lb, g * change / (1 - g), intervals)
+    margin = widen(problem, ub, lb, g * change / (1 - g), intervals, rows)
     return Bounds(ub=ub, lb=lb, method="qm" if intervals is None else "iqm", iterations=sweeps, residual=change,
                   margin=margin, sound=sound, seconds=time.perf_counter() - t0)
 

@@ -96,6 +96,8 @@ def qm_start(r_lo: float, r_hi: float, gamma: float, high: float = 0.0, low: flo
     With ``U`` the largest Q* of a non-terminal pair, ``Q* <= r_hi + gamma max(0, U)`` (a terminal
     successor is worth 0); for ``r_hi >= 0`` that gives ``U <= r_hi / (1 - gamma)``, for ``r_hi < 0``
     it gives ``U <= 0`` and so ``U <= r_hi`` (``R_max / (1 - gamma)`` would then be below Q*).
+    For rows that may hold more than mass 1, pass their contraction (:attr:`Problem.contraction
+    <qmanip.Problem>`, gamma times the largest row mass) as ``gamma``: the same steps hold with it.
     """
     hi, lo = r_hi + high, r_lo + low
     return hi + gamma * max(hi, 0.0) / (1 - gamma), lo + gamma * min(lo, 0.0) / (1 - gamma)

@@ -163,7 +163,7 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     visits = est.counts.sum(axis=3).min(axis=0)
     unknown = ((visits < min_visits) | ~est.lite_model.any(axis=2)) & ~problem.terminal[:, None]
     high, low = noise_shifts(problem)
-    ub0[unknown], lb0[unknown] = reward_range_start(guess.target_reward, problem.gamma, high, low,
+    ub0[unknown], lb0[unknown] = reward_range_start(guess.target_reward, problem.contraction, high, low,
                                                     where=problem.read_slots(est.lite_model))
     b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
     b = replace(b, method="mqm-practice", sound=False)
@@ -175,6 +175,6 @@ def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:
     intervals can reach, unseen transitions' ``[r_lo, r_hi]`` included."""
     lo, hi = reward_range(problem.target_reward, where=problem.read_slots(iv.hi > 0))
     high, low = noise_shifts(problem)
-    u, l = range_start(min(lo, iv.r_lo), max(hi, iv.r_hi), problem.gamma, high, low)
+    u, l = range_start(min(lo, iv.r_lo), max(hi, iv.r_hi), problem.contraction, high, low)
     shape = (problem.S, problem.A)
     return np.full(shape, u), np.full(shape, l)

@@ -43,6 +43,8 @@ __all__ = ["Problem", "ROW_SUM_TOL"]
 
 #: Non-terminal probability rows and the start distribution must sum to 1 within this.
 ROW_SUM_TOL = 1e-9
+#: float64's machine epsilon, ``2**-52``.
+EPS = float(np.finfo(np.float64).eps)
 #: ``combination=`` spellings of the plain sum of the sources (besides None and a JSON spec).
 SUM_SPELLINGS = ("sum", "linear")
 #: The largest episode cap (it is stored as int64).
@@ -157,6 +159,63 @@ def _value_bound(comb: Combination, mags: np.ndarray, gamma: float) -> tuple[flo
     if noise > base:
         field = "combination.low/high"
     return exp(math.log(base + noise) + h) if base + noise > 0 else 0.0, field
+
+
+def _normalised_rows(prob: np.ndarray, sums: np.ndarray, term: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(prob, row_sum_error)``: the rows every part of qmanip reads, and a proven bound of
+    ``|sum_k prob[s, a, k] - 1|`` in exact arithmetic over the non-terminal rows.
+
+    A non-terminal row whose float64 sum ``sums[s, a]`` lies further than ``(K + 1) eps`` from 1
+    (beyond what rounding the probabilities gives; validation accepts up to :data:`ROW_SUM_TOL`)
+    is divided by that sum, in a copy: the caller's array is never written. The rest are kept
+    bit for bit. The bound is ``d + (m - 1) eps (1 + d)``: ``d`` the largest ``|sum - 1|`` of the
+    stored rows' float sums (exact: Sterbenz), ``m`` the most positive slots of a non-terminal
+    row, ``(m - 1) eps`` twice the textbook bound ``gamma_{m-1}`` of an ``m``-term float sum's
+    error in any order (adding a 0 is exact). It is 0 when every row is one slot of probability
+    exactly 1 (deterministic dynamics)."""
+    K = prob.shape[2]
+    dev = np.abs(sums - 1.0)
+    dev[term] = 0.0
+    far = dev > (K + 1) * EPS
+    if far.any():
+        prob = np.array(prob)
+        rows = prob[far]
+        rows /= sums[far][:, None]
+        prob[far] = rows
+        dev[far] = np.abs(rows.sum(axis=1) - 1.0)
+        prob.flags.writeable = False
+    worst = float(dev.max(initial=0.0))
+    slots = np.count_nonzero(prob, axis=2)
+    slots[term] = 0
+    m = int(slots.max(initial=0))
+    return prob, worst + max(m - 1, 0) * EPS * (1.0 + worst)
+
+
+def _normalised_start(init: np.ndarray) -> np.ndarray:
+    """``init`` divided by its sum when that float64 sum lies further than ``(S + 1) eps`` from 1
+    (in a copy), else ``init`` itself."""
+    total = float(init.sum())
+    if abs(total - 1.0) <= (init.size + 1) * EPS:
+        return init
+    out = init / total
+    out.flags.writeable = False
+    return out
+
+
+def _contraction(gamma: float, row_error: float) -> float:
+    """A proven upper bound of ``gamma * max_(s, a) sum_k prob[s, a, k]`` (exact arithmetic): the
+    Lipschitz constant of the stored rows' Bellman operators. ``gamma`` itself when the rows sum to
+    exactly 1. A problem is refused unless it leaves at least half of ``1 - gamma``, so that
+    ``1 / (1 - contraction) <= 2 / (1 - gamma)`` and the values stay finite (:data:`VALUE_LIMIT`)."""
+    if row_error == 0.0:
+        return gamma
+    c = float(np.nextafter(gamma * (1.0 + row_error), np.inf))
+    if not 1.0 - c >= 0.5 * (1.0 - gamma):
+        raise ProblemError(f"gamma: {gamma!r} with rows that sum to 1 only within {row_error:.3g} (float64 "
+                           f"rounding of the probabilities) discounts a row's mass by up to {c!r}, which leaves less "
+                           f"than half of 1 - gamma: no proven finite Q*; lower gamma to at most "
+                           f"{1.0 - 4.0 * row_error:.17g}")
+    return c
 
 
 def _check_scale(rew: np.ndarray, prob: np.ndarray, term: np.ndarray, gamma: float, comb: Combination) -> None:
@@ -401,6 +460,16 @@ class Problem:
 
     Construction validates every field and raises :class:`ProblemError` naming the field
     and the first offending index. Arrays are stored as read-only views.
+
+    **One MDP for every part of qmanip.** Validation accepts a non-terminal row (and the start
+    distribution) summing to 1 within :data:`ROW_SUM_TOL`; a row further from 1 than its
+    float64 rounding explains is divided by its sum here, so ``prob`` is what the solvers,
+    the bounds, evaluation and learning all read. What rounding leaves is proven and carried:
+    ``row_sum_error`` bounds ``|sum_k prob[s, a, k] - 1|`` over non-terminal rows in exact
+    arithmetic (0 when every row is a single slot of probability 1), and ``contraction``
+    bounds ``gamma`` times a row's mass, the Lipschitz constant of the Bellman operators of
+    ``prob`` (``gamma`` itself when ``row_sum_error`` is 0). Every proven error of qmanip
+    uses them (docs/TOLERANCES.md).
     """
 
     next_state: np.ndarray
@@ -412,6 +481,8 @@ class Problem:
     combination: Combination = field(default=None)  # type: ignore[assignment]
     max_steps: int = 100
     name: str = "problem"
+    row_sum_error: float = field(init=False, repr=False, default=0.0)
+    contraction: float = field(init=False, repr=False, default=0.0)
 
     def __post_init__(self):
         set_ = lambda k, v: object.__setattr__(self, k, v)  # noqa: E731
@@ -450,12 +521,15 @@ class Problem:
         if off.any():
             i = np.unravel_index(int(np.flatnonzero(off.ravel())[0]), off.shape)
             raise ProblemError(f"prob{_first(off)}: row sums to {float(sums[i])!r}, expected 1 (non-terminal state)")
+        prob, row_error = _normalised_rows(prob, sums, term)
+        del sums
         _finite(rew, "source_rewards")
         _finite(init, "initial")
         if (init < 0).any():
             raise ProblemError(f"initial{_first(init < 0)}: negative probability")
         if abs(init.sum() - 1.0) > ROW_SUM_TOL:
             raise ProblemError(f"initial: sums to {float(init.sum())!r}, expected 1")
+        init = _normalised_start(init)
         if (init[term] > 0).any():
             s0 = int(np.flatnonzero(term & (init > 0))[0])
             raise ProblemError(f"initial[{s0}]: probability {float(init[s0])!r} on a terminal state; an episode "
@@ -467,6 +541,7 @@ class Problem:
         gamma = float(gamma)
         if not (0.0 < gamma < 1.0):
             raise ProblemError(f"gamma: {gamma!r} is not in the open interval (0, 1)")
+        contraction = _contraction(gamma, row_error)
         steps = _scalar(self.max_steps, "max_steps")
         if isinstance(steps, (float, np.floating)) and math.isfinite(steps) and float(steps).is_integer():
             steps = int(steps)
@@ -486,6 +561,8 @@ class Problem:
         for k, v in dict(next_state=ns, prob=prob, source_rewards=rew, terminal=term, initial=init,
                          gamma=gamma, combination=comb, max_steps=int(steps), name=name).items():
             set_(k, v)
+        set_("row_sum_error", row_error)
+        set_("contraction", contraction)
 
     # ---- shape -------------------------------------------------------------------------
     @property

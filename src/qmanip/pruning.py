@@ -3,8 +3,9 @@ prune rule and the zero-shot rule, each defined here once (:mod:`qmanip.settle` 
 
 A zero-shot claim is a proof with a stated ``epsilon``: where the greedy policy ``pi`` of the lower
 bounds reaches, ``Q*(s, pi(s)) >= V*(s) - g`` with ``g`` the largest gap ``max_a ub(s, a) -
-lb(s, pi(s))`` there, so ``V^pi >= V* - epsilon`` with ``epsilon = g / (1 - gamma)`` (the
-performance-difference lemma). It is made only when the bounds are sound, meet (``g`` within
+lb(s, pi(s))`` there, so ``V^pi >= V* - epsilon`` with ``epsilon = g / (1 - c)`` (the
+performance-difference lemma; ``c`` is :attr:`Problem.contraction <qmanip.Problem>`, gamma when
+the rows sum to exactly 1). It is made only when the bounds are sound, meet (``g`` within
 :func:`zero_shot_tolerance`) *and* ``epsilon`` is at most :data:`ZERO_SHOT_RELATIVE` of the
 problem's value scale (:func:`value_scale`); meeting bounds that fail the last test are
 "unproven" (``Pruning.bounds_meet`` without ``Pruning.zero_shot``).
@@ -117,9 +118,9 @@ class Pruning:
     alone chose the action (one kept) and at terminal states. Where ``decided`` is False the bounds
     have not chosen, and ``policy`` there is only the lower bounds' best guess, not a decision;
     ``bounds_meet``: the bounds meet (within ``zero_shot_tol``) at every state the policy
-    reaches from the start; ``zero_shot_epsilon``: the largest gap there over ``1 - gamma``, the
-    policy's proven distance from optimal *if* the bounds are sound (``inf`` when nothing is
-    reached); ``value_scale``: :func:`value_scale`; ``zero_shot``: the bounds meet, are proven
+    reaches from the start; ``zero_shot_epsilon``: the largest gap there over ``1 - c``
+    (``c`` :attr:`Problem.contraction`), the policy's proven distance from optimal *if* the
+    bounds are sound (``inf`` when nothing is reached); ``value_scale``: :func:`value_scale`; ``zero_shot``: the bounds meet, are proven
     sound, and ``zero_shot_epsilon <= ZERO_SHOT_RELATIVE * value_scale``, so the policy is
     ``zero_shot_epsilon``-optimal and that is small (see the module docstring). Meeting unsound
     bounds proves nothing, and a large epsilon (a loose ``tol``, a ``max_sweeps`` cut, gamma near 1)
@@ -157,15 +158,15 @@ def zero_shot(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
 
 def claim_epsilon(problem: Problem, bounds: Bounds, keep: np.ndarray | None = None,
                   lite_model: np.ndarray | None = None) -> float:
-    """``max gap / (1 - gamma)`` over the states the greedy policy reaches (:func:`greedy_gaps`):
+    """``max gap / (1 - c)`` over the states the greedy policy reaches (:func:`greedy_gaps`):
     the proven suboptimality of that policy when the bounds are sound; ``inf`` if not finite."""
     gaps, _ = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
-    return _epsilon(gaps, problem.gamma)
+    return _epsilon(gaps, problem.contraction)
 
 
-def _epsilon(gaps: np.ndarray, gamma: float) -> float:
-    """:func:`claim_epsilon` from the greedy policy's gaps."""
-    eps = max(float(gaps.max(initial=0.0)), 0.0) / (1.0 - gamma)
+def _epsilon(gaps: np.ndarray, contraction: float) -> float:
+    """:func:`claim_epsilon` from the greedy policy's gaps: ``max gap / (1 - contraction)``."""
+    eps = max(float(gaps.max(initial=0.0)), 0.0) / (1.0 - contraction)
     return eps if np.isfinite(eps) else np.inf
 
 
@@ -181,7 +182,7 @@ def prune(problem: Problem, bounds: Bounds, delta: float = 0.0, lite_model: np.n
     gaps, policy = greedy_gaps(problem, bounds.ub, bounds.lb, keep, lite_model)
     tol = zero_shot_tolerance(bounds.margin, bounds.residual, problem.gamma, bound_scale(bounds.ub, bounds.lb))
     meet = _meet(gaps, tol)
-    eps = _epsilon(gaps, problem.gamma)
+    eps = _epsilon(gaps, problem.contraction)
     scale = value_scale(problem, lite_model)
     small = eps <= ZERO_SHOT_RELATIVE * scale or scale == 0.0
     return Pruning(keep=keep, kept=kept, total=total, pruned_fraction=1.0 - kept / total if total else 0.0,

@@ -27,8 +27,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from .iteration import (Bounds, initial_bounds, iterate, mqm_from, qm_result, rounding_terms, target_abs_max,
-                        warn_unsound)
+from .iteration import (Bounds, initial_bounds, iterate, mqm_from, qm_result, rounding_terms, row_sum_allowance,
+                        target_abs_max, warn_unsound)
 from .problem import Problem
 from .pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
 from .solve import _stage, _variants, rounding_allowance
@@ -96,6 +96,7 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
     """Q-M from ``(ub0, lb0)``, stopped once no decision at ``delta`` can change (module docstring)."""
     g = problem.gamma
     terms = rounding_terms(problem, intervals)
+    rows = row_sum_allowance(problem, intervals)
     step = SETTLE_EVERY
     sweeps = 0
     last_ratio = None
@@ -107,14 +108,15 @@ def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_
         if change <= tol or sweeps >= max_sweeps:
             break
         m = g * change / (1 - g)
-        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g)
+        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g) + rows
         slack = 4 * (m + rnd)
         r = room(problem, ub + m + rnd, lb - m - rnd, slack=slack, delta=delta, margin=m + rnd, residual=change)
         if r is None:
             break
         step, last_ratio = _next_check(r, slack, last_ratio, g, max_sweeps)
         ub0, lb0 = ub, lb
-    return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0)
+    return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0,
+                     rows=rows)
 
 
 def _next_check(r: float, slack: float, last_ratio: float | None, gamma: float,

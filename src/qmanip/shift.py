@@ -98,15 +98,25 @@ def dynamics_shift(source: Problem, target: Problem) -> np.ndarray:
     return np.minimum(eps, SHIFT_MAX)
 
 
+def _abs_extreme(*extremes: np.ndarray) -> np.ndarray:
+    """The largest finite ``|x|`` of the given ``(S, A)`` extremes, per pair (``+-inf`` marks a pair
+    with no slot in that model and is skipped; 0 when none is finite)."""
+    out = np.zeros(extremes[0].shape)
+    for x in extremes:
+        np.maximum(out, np.where(np.isfinite(x), np.abs(x), 0.0), out=out)
+    return out
+
+
 def _masked_extremes(g: np.ndarray, live: np.ndarray):
     return g.max(axis=2, where=live, initial=-np.inf), g.min(axis=2, where=live, initial=np.inf)
 
 
 def _least_fixed_point(target: Problem, live_t: np.ndarray, reward: np.ndarray, tol: float) -> np.ndarray:
-    """An upper bound of the least ``D >= 0`` with ``D(s,a) = max_k [reward(s,a,k) + gamma max_a' D(s'_k, a')]``
-    over ``live_t`` (0 at the target's terminals): M-Q-M's upper backup iterated from
-    ``max(reward) / (1 - gamma)``, which every iterate stays above the fixed point from."""
-    g = target.gamma
+    """An upper bound of the least ``D >= 0`` with ``D(s,a) = max_k [reward(s,a,k) + c max_a' D(s'_k, a')]``
+    over ``live_t`` (0 at the target's terminals; ``c`` the target's :attr:`~qmanip.Problem.contraction`,
+    which bounds gamma times a row's mass): M-Q-M's upper backup iterated from
+    ``max(reward) / (1 - c)``, which every iterate stays above the fixed point from."""
+    g = target.contraction  # the discounted mass of a target row: gamma when the rows sum to 1
     top = float(reward.max(where=live_t, initial=0.0))
     ub0 = np.full((target.S, target.A), top / (1 - g))
     ub0[target.terminal] = 0.0
@@ -127,6 +137,8 @@ def variant_widening(target: Problem, variants: Variants, shift, source: Problem
     target's ``prob > 0``) and within ``shift`` (L1, a number or ``(S, A)``) of ``source``'s
     dynamics lie from ``variants`` (solved on ``source``; default ``target`` itself, that is, the
     target's file gives the sources' model and its support), the variants' own errors included.
+    The sources' values are 0 at the sources' terminal states; where ``variants`` hold something
+    else there, ``D`` covers the distance from what they hold.
     """
     source = target if source is None else source
     check_pair(source, target)
@@ -136,6 +148,7 @@ def variant_widening(target: Problem, variants: Variants, shift, source: Problem
             raise ValueError(f"variants.{name}: expected shape {(n, S, A)}, got {getattr(variants, name).shape}")
     eps = shift_array(shift, S, A)
     g = target.gamma
+    rows = target.row_sum_error + source.row_sum_error
     lite = target.lite_model if lite_model is None else lite_model
     live_t = target.read_slots(lite)
     live_s = source.read_slots()
@@ -160,10 +173,15 @@ def variant_widening(target: Problem, variants: Variants, shift, source: Problem
                 near = eps * (0.5 * span + g * eta)
             near[source.terminal[:, None] | ~live_s.any(axis=2)] = np.inf  # no source row to compare with
             e = np.minimum(near, support_only)
+            if rows:  # rows that sum to 1 only within d move E g by up to d max |g| (docs/SHIFT.md)
+                e += rows * (_abs_extreme(t_hi, t_lo, s_hi, s_lo) + g * eta)
             e[target.terminal] = 0.0
             boundary = np.where(t_only, np.abs(v) + eta, 0.0)
             reward = e[:, :, None] + g * np.where(into_t, boundary[target.next_state], 0.0)
             d_all[i] = _least_fixed_point(target, live_t, np.ascontiguousarray(reward), tol)
+            # D is the distance from the variant read as 0 at the sources' terminal rows; where the
+            # supplied tables hold something else there, that distance grows by what they hold
+            d_all[i] += np.where(source.terminal[:, None] & ~target.terminal[:, None], np.abs(q_all[i]), 0.0)
         out.append(d_all)
     return out[0], out[1]
 

@@ -1,8 +1,11 @@
 """Exact solvers on the padded arrays: value iteration, Q-variants, policy evaluation.
 
 All results carry a proven sup-norm error bound ``error`` on Q: synchronous value
-iteration stopped when ``||Q_{k+1} - Q_k|| <= eps`` is within ``gamma eps / (1 - gamma)``
-of its fixed point, plus an allowance for float rounding (:func:`rounding_allowance`).
+iteration stopped when ``||Q_{k+1} - Q_k|| <= eps`` is within ``c eps / (1 - c)`` of its
+fixed point, plus an allowance for float rounding (:func:`rounding_allowance`). ``c`` is
+:attr:`Problem.contraction <qmanip.Problem>`, the Lipschitz constant of the stored rows'
+Bellman operator: ``gamma`` when the rows sum to exactly 1, a few units in the last place
+above it when rounding leaves them a little off (docs/TOLERANCES.md).
 """
 
 from __future__ import annotations
@@ -24,11 +27,24 @@ __all__ = [
     "evaluate_policy",
     "greedy_policy",
     "rounding_allowance",
+    "check_variants",
     "DEFAULT_TOL",
 ]
 
 from ._defaults import DEFAULT_TOL  # noqa: E402
 _EPS = np.finfo(np.float64).eps
+
+
+def stop_error(problem: Problem, change) -> float | np.ndarray:
+    """``c change / (1 - c)``, ``c`` = ``problem.contraction``: how far an iterate of the stored
+    rows' Bellman operator whose last sweep (or residual) moved by ``change`` is from its fixed point."""
+    c = problem.contraction
+    return c * change / (1 - c)
+
+
+def _value_scale(problem: Problem, reward: np.ndarray) -> float:
+    """``max |reward| / (1 - c)`` over the slots backups read: a bound of every ``|Q|`` of ``reward``."""
+    return _abs_max(reward, problem.read_slots()) / (1 - problem.contraction)
 
 
 def rounding_allowance(scale: float, K: int, gamma: float) -> float:
@@ -108,9 +124,8 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
     q, gv, sweeps, change = _kernels.expect_iterate(
         _slots(problem, r), problem.gamma, q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
         progress=_stage(progress, "value iteration"))
-    g = problem.gamma
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
-    err = g * change / (1 - g) + rounding_allowance(_abs_max(r, problem.read_slots()) / (1 - g), K, g)
+    err = stop_error(problem, change) + rounding_allowance(_value_scale(problem, r), K, problem.contraction)
     return Solution(q=q, v=v, sweeps=int(sweeps), error=float(err))
 
 
@@ -142,6 +157,63 @@ class Variants:
     sweeps: int = 0
 
 
+def check_variants(problem: Problem, variants: "Variants", field: str = "variants",
+                   stacklevel: int = 3) -> "Variants":
+    """User-supplied ``variants`` checked against the ``problem`` they were solved in, before any
+    work: ``q_star`` and ``q_mu`` of shape ``(n, S, A)`` and finite, ``error_star`` and ``error_mu``
+    of shape ``(n,)``, finite and ``>= 0``, ``q_abs`` (when given) ``(n, S, A)`` and finite, and
+    ``Q^mu <= Q*`` within the stated errors (the worst policy never beats the best). Values at
+    ``problem``'s terminal states, 0 by definition, are read as 0: when any is not, a copy with
+    those rows zeroed is returned, with a :class:`~qmanip.errors.TerminalValuesWarning` naming
+    the first. Anything else wrong raises ``ValueError`` naming the field and the entry."""
+    import warnings
+
+    from .errors import TerminalValuesWarning
+
+    n, S, A = problem.n_sources, problem.S, problem.A
+    if not isinstance(variants, Variants):
+        raise ValueError(f"{field}: expected a qmanip.solve.Variants, got {type(variants).__name__}")
+    tables = {"q_star": variants.q_star, "q_mu": variants.q_mu}
+    if variants.q_abs is not None:
+        tables["q_abs"] = variants.q_abs
+    for name, q in tables.items():
+        q = np.asarray(q)
+        if q.shape != (n, S, A) or q.dtype.kind not in "fiu":
+            raise ValueError(f"{field}.{name}: expected numbers of shape {(n, S, A)}, got {q.dtype} {q.shape}")
+        bad = ~np.isfinite(q)
+        if bad.any():
+            raise ValueError(f"{field}.{name}{list(map(int, np.argwhere(bad)[0]))}: {float(q[bad][0])!r} is not finite")
+    for name in ("error_star", "error_mu"):
+        e = np.asarray(getattr(variants, name), dtype=np.float64)
+        if e.shape != (n,):
+            raise ValueError(f"{field}.{name}: expected shape ({n},), got {e.shape}")
+        bad = ~(np.isfinite(e) & (e >= 0))
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(f"{field}.{name}[{i}]: {float(e[i])!r} is not a finite error >= 0")
+    live = ~problem.terminal
+    slack = (np.asarray(variants.error_star, dtype=np.float64) + np.asarray(variants.error_mu, dtype=np.float64))
+    over = (np.asarray(variants.q_mu) - np.asarray(variants.q_star) > slack[:, None, None]) & live[None, :, None]
+    if over.any():
+        i, s, a = map(int, np.argwhere(over)[0])
+        raise ValueError(f"{field}: q_mu[{i}, {s}, {a}] = {float(variants.q_mu[i, s, a])!r} exceeds q_star[{i}, {s}, "
+                         f"{a}] = {float(variants.q_star[i, s, a])!r} by more than their errors: the worst policy's value cannot "
+                         f"exceed the best's, so these are not the Q-variants of this problem")
+    term = problem.terminal
+    off = {name: np.asarray(q)[:, term] != 0 for name, q in tables.items()} if term.any() else {}
+    first = next(((name, m) for name, m in off.items() if m.any()), None)
+    if first is None:
+        return variants
+    name, m = first
+    i, j, a = map(int, np.argwhere(m)[0])
+    s = int(np.flatnonzero(term)[j])
+    warnings.warn(f"{field}.{name}[{i}, {s}, {a}] is {float(tables[name][i, s, a])!r} at a terminal state of the sources' "
+                  f"model, where every value is 0; the terminal rows were read as 0",
+                  TerminalValuesWarning, stacklevel=stacklevel)
+    zeroed = {name: np.where(term[None, :, None], 0.0, np.asarray(q, dtype=np.float64)) for name, q in tables.items()}
+    return replace(variants, **zeroed)
+
+
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
               start: "Variants | None" = None, consume: bool = False, evals: int | None = None) -> "Variants":
     """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by value iteration, one
@@ -162,12 +234,10 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
             np.negative(start.q_mu, out=q0[1::2])
     q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
                                              q0=q0, evals=evals)
-    g = problem.gamma
-    read = problem.read_slots()
-    rnd = np.array([rounding_allowance(_abs_max(r, read) / (1 - g), K, g) for r in rewards])
+    rnd = np.array([rounding_allowance(_value_scale(problem, r), K, problem.contraction) for r in rewards])
     np.negative(q[1::2], out=q[1::2])  # Q^mu = -Q*_{-R}, in place: both are views of one table
-    return Variants(q_star=q[0::2], q_mu=q[1::2], error_star=g * changes[0::2] / (1 - g) + rnd,
-                    error_mu=g * changes[1::2] / (1 - g) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
+    return Variants(q_star=q[0::2], q_mu=q[1::2], error_star=stop_error(problem, changes[0::2]) + rnd,
+                    error_mu=stop_error(problem, changes[1::2]) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
 
 
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
@@ -220,9 +290,9 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
 
     ``method="linear"`` solves ``(I - gamma P_pi) V = R_pi`` (dense) and proves its ``error`` from
     the residual of the result: with ``rho = ||T_pi q - q||`` (one backup of the solved ``q``),
-    ``||q - Q^pi|| <= rho / (1 - gamma)`` because ``T_pi`` is a gamma-contraction, plus the
-    rounding allowance of that one backup. ``"iterative"`` runs synchronous policy evaluation
-    with the proven bound ``gamma eps / (1 - gamma)``; ``"auto"`` is linear up to
+    ``||q - Q^pi|| <= rho / (1 - c)`` because ``T_pi`` is a ``c``-contraction (``c`` the problem's
+    :attr:`~qmanip.Problem.contraction`), plus the rounding allowance of that one backup.
+    ``"iterative"`` runs synchronous policy evaluation with the proven bound ``c eps / (1 - c)``; ``"auto"`` is linear up to
     :data:`DENSE_STATES` states.
     """
     w = _policy_weights(problem, policy)
@@ -248,7 +318,8 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         # one backup of q gives its residual (compiled, no temporaries), hence a proven error
         _, _, _, rho = _kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
         scale = max(_abs_max(q), _abs_max(r, problem.read_slots()))
-        error = rho / (1 - g) + (K + 2) * 4 * _EPS * max(scale, 1.0) / (1 - g)
+        c = problem.contraction
+        error = rho / (1 - c) + (K + 2) * 4 * _EPS * max(scale, 1.0) / (1 - c)
         return Solution(q=q, v=V, sweeps=0, error=float(error))
     if method == "iterative":
         tol = _check_tol(tol)
@@ -256,8 +327,8 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
             _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K), policy=w)
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
         return Solution(q=q, v=v, sweeps=int(sweeps),
-                        error=float(g * change / (1 - g)
-                                    + rounding_allowance(_abs_max(r, problem.read_slots()) / (1 - g), K, g)))
+                        error=float(stop_error(problem, change)
+                                    + rounding_allowance(_value_scale(problem, r), K, problem.contraction)))
     raise ValueError(f"method: expected 'auto', 'linear' or 'iterative', got {method!r}")
 
 

@@ -1,0 +1,277 @@
+"""The edges of what validation accepts (issue #35, docs/TOLERANCES.md): rows that sum to 1 only
+within ROW_SUM_TOL or within a few ulps, discounts next to 1, one-sign rewards far from 0, and
+user Q-variants at terminal rows. Every check is against an exact rational oracle on the stored
+problem (brute.exact_policy_iteration), so no float reference can hide a miss."""
+
+from __future__ import annotations
+
+import warnings
+from fractions import Fraction
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+import qmanip as qm
+from qmanip.problem import ROW_SUM_TOL
+from qmanip.solve import Variants
+
+from brute import documented_contraction, documented_row_sum_error, exact_policy_iteration
+
+
+def _one_state(rows, gamma, rewards):
+    """One live state with self-loop actions: ``rows[a]`` the probabilities of its slots (every slot a
+    self-loop) and ``rewards[a]`` the reward of each."""
+    rows = np.asarray(rows, dtype=np.float64)
+    A, K = rows.shape
+    R = np.broadcast_to(np.asarray(rewards, dtype=np.float64)[:, None], (A, K))[None, None].copy()
+    return qm.Problem(next_state=np.zeros((1, A, K), np.int64), prob=rows[None], source_rewards=R,
+                      terminal=np.array([False]), initial=np.array([1.0]), gamma=gamma)
+
+
+def _exact_q(p):
+    """Exact Q* (Fractions, ``[s][a]``) and V* of the stored problem's target reward."""
+    V, Q, evaluate = exact_policy_iteration(p, p.target_reward)
+    return V, Q, evaluate
+
+
+def _contains(p, b, Q):
+    """``lb <= Q* <= ub`` at every live pair, compared exactly."""
+    for s in np.flatnonzero(~p.terminal):
+        for a in range(p.A):
+            assert Fraction(float(b.lb[s, a])) <= Q[s][a] <= Fraction(float(b.ub[s, a])), (s, a, b.lb[s, a], b.ub[s, a])
+
+
+def test_a_row_just_inside_the_row_sum_tolerance_is_the_same_mdp_everywhere():
+    """Issue #35's first reproducer: action 1's row sums to 1 - 9e-10 and pays 5e-7 more. On the rows
+    as given, action 0 is optimal, and the bounds said action 1 (pruning 0, a false zero-shot claim,
+    crossed M-Q-M bounds). The row is normalised at construction: every part of qmanip solves the
+    same rows, and the bounds contain their exact Q*."""
+    p = _one_state([[1.0, 0.0], [1 - 9e-10, 0.0]], 0.999, [1.0, 1.0 + 5e-7])
+    assert p.prob[0, 1, 0] == 1.0 and p.row_sum_error == 0.0 and p.contraction == p.gamma
+    V, Q, evaluate = _exact_q(p)
+    opt = qm.value_iteration(p)
+    for a in range(2):
+        assert abs(Fraction(float(opt.q[0, a])) - Q[0][a]) <= Fraction(opt.error)
+    for method in ("qm", "mqm"):
+        b = qm.compute_bounds(p, method)
+        assert b.sound and (b.lb <= b.ub).all()
+        _contains(p, b, Q)
+        pr = qm.prune(p, b)
+        assert pr.keep[0, 1]                       # the optimal action of the stored rows
+        if pr.zero_shot:
+            loss = V[0] - evaluate([int(pr.policy[0])])[0]
+            assert loss <= Fraction(pr.zero_shot_epsilon)
+    # the README's own check
+    b = qm.mqm_bounds(p)
+    assert (b.lb <= opt.q + opt.error).all() and (opt.q - opt.error <= b.ub).all()
+
+
+def test_a_row_above_one_next_to_gamma_one_is_normalised_and_bounded():
+    """Issue #35's second reproducer: a row of mass 1 + 9e-10 at gamma 1 - 1e-10 has gamma * mass > 1
+    (no finite Q* for the rows as given). Normalised, the problem is a proper MDP and the bounds
+    contain its exact Q*."""
+    p = _one_state([[1 + 9e-10, 0.0], [0.5, 0.5 + 9e-10]], 1 - 1e-10, [1.0, 0.5])
+    assert p.contraction < 1 and p.row_sum_error == documented_row_sum_error(p) <= 2 * np.finfo(float).eps
+    _, Q, _ = _exact_q(p)
+    b = qm.qm_bounds(p)
+    assert b.sound
+    _contains(p, b, Q)
+
+
+def test_a_discount_that_the_rows_rounding_leaves_no_room_is_refused():
+    """gamma times a row's mass must stay below 1 with room: a discount within the rows' own
+    rounding of 1 is refused, naming gamma, before any work."""
+    rows = [[0.1, 0.2, 0.7]]                       # sums to 1 in float64, not exactly
+    _one_state(rows, 1 - 1e-12, [1.0])
+    with pytest.raises(qm.ProblemError, match=r"^gamma: 0.9999999999999999 with rows that sum to 1 only within"):
+        _one_state(rows, 1 - 1e-16, [1.0])
+    assert _one_state([[1.0]], 1 - 1e-16, [1.0]).contraction == 1 - 1e-16   # exact rows: gamma itself
+
+
+def test_the_row_sum_error_is_the_documented_bound_and_holds_exactly():
+    """``row_sum_error`` is docs/TOLERANCES.md's ``d + (m - 1) eps (1 + d)`` (written out in
+    brute.documented_row_sum_error), ``contraction`` is gamma times ``1 + row_sum_error`` rounded up,
+    and the bound holds in exact arithmetic on random rows of up to 40 slots."""
+    rng = np.random.default_rng(3)
+    for K in (1, 2, 3, 7, 40):
+        prob = rng.dirichlet(np.ones(K) * 0.3, size=(5, 3))
+        prob[0, 0] = 0.0
+        prob[0, 0, 0] = 1.0
+        p = qm.Problem(next_state=rng.integers(0, 5, size=(5, 3, K)), prob=prob,
+                       source_rewards=rng.normal(size=(1, 5, 3, K)), terminal=np.zeros(5, bool),
+                       initial=np.eye(5)[0], gamma=0.9)
+        assert p.row_sum_error == documented_row_sum_error(p)
+        assert p.contraction == documented_contraction(p)
+        exact = max(abs(sum(Fraction(float(x)) for x in row) - 1) for row in p.prob.reshape(-1, K))
+        assert exact <= Fraction(p.row_sum_error)
+        if K == 1:   # one slot: the float sum is the row itself, so the bound is exact
+            assert Fraction(p.row_sum_error) == exact
+
+
+@pytest.mark.parametrize("off", [1e-12, 9.9e-10, -9.9e-10])
+def test_normalising_keeps_the_support_and_the_callers_array(off):
+    prob = np.array([[[0.25, 0.75 + off, 0.0]]])
+    given = prob.copy()
+    p = qm.Problem(next_state=np.zeros((1, 1, 3), np.int64), prob=prob, source_rewards=np.ones((1, 1, 1, 3)),
+                   terminal=np.array([False]), initial=np.array([1.0]), gamma=0.9)
+    assert np.array_equal(prob, given) and not p.prob.flags.writeable
+    assert np.array_equal(p.lite_model, prob > 0)
+    assert abs(p.prob.sum() - 1.0) <= 2 * np.finfo(float).eps
+    near = np.array([[[0.25, 0.75 + 2e-16, 0.0]]])   # within rounding: kept bit for bit
+    q = qm.Problem(next_state=np.zeros((1, 1, 3), np.int64), prob=near, source_rewards=np.ones((1, 1, 1, 3)),
+                   terminal=np.array([False]), initial=np.array([1.0]), gamma=0.9)
+    assert np.array_equal(q.prob, near)
+
+
+def test_a_start_distribution_within_the_tolerance_is_normalised():
+    init = np.array([0.5, 0.5 - 9e-10])
+    p = qm.Problem(next_state=np.zeros((2, 1, 1), np.int64), prob=np.ones((2, 1, 1)), source_rewards=np.ones((1, 2, 1, 1)),
+                   terminal=np.zeros(2, bool), initial=init, gamma=0.9)
+    assert p.initial.sum() == 1.0 and p.initial[0] > 0.5
+    assert init[1] == 0.5 - 9e-10
+
+
+# ---- the property test: every edge of the tolerances against the exact oracle ----------------
+#: Discounts of the edge problems: up to 1 - 1e-6 (the rational oracle stays fast there).
+_GAMMAS = [0.5, 0.9, 0.99, 0.999, 1 - 1e-6]
+
+
+def _nudge(row: np.ndarray, ulps: int, k: int) -> np.ndarray:
+    """``row`` with slot ``k`` moved by ``ulps`` units in its last place (up or down)."""
+    out = row.copy()
+    for _ in range(abs(ulps)):
+        out[k] = np.nextafter(out[k], np.inf if ulps > 0 else 0.0)
+    return out
+
+
+@st.composite
+def edge_problems(draw):
+    """Tiny problems whose non-terminal rows sit at the edges validation accepts: scaled to a mass
+    of ``1 + t ROW_SUM_TOL`` (``t`` up to +-0.99), nudged by a few ulps, or as drawn; one-sign
+    rewards far from 0 (the rows' missing mass then costs most), terminal rows of probability 0 or
+    self-loops, and discounts up to 1 - 1e-6."""
+    S = draw(st.integers(1, 4))
+    A = draw(st.integers(1, 3))
+    K = draw(st.integers(1, 3))
+    n = draw(st.integers(1, 2))
+    gamma = draw(st.sampled_from(_GAMMAS))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    det = draw(st.booleans())
+    nxt = rng.integers(0, S, size=(S, A, K))
+    if det:
+        prob = np.zeros((S, A, K))
+        prob[np.arange(S)[:, None], np.arange(A)[None, :], rng.integers(0, K, size=(S, A))] = 1.0
+    else:
+        prob = rng.dirichlet(np.ones(K), size=(S, A))
+    edge = draw(st.sampled_from(["tolerance", "ulps", "mixed", "as drawn"]))
+    for s in range(S):
+        for a in range(A):
+            kind = edge if edge != "mixed" else ("tolerance", "ulps", "as drawn")[int(rng.integers(3))]
+            if kind == "tolerance":
+                prob[s, a] *= 1.0 + float(rng.uniform(-0.99, 0.99)) * ROW_SUM_TOL
+            elif kind == "ulps":
+                k = int(np.argmax(prob[s, a]))
+                prob[s, a] = _nudge(prob[s, a], int(rng.integers(-4, 5)), k)
+    n_term = draw(st.integers(0, S - 1))
+    term = np.zeros(S, bool)
+    term[rng.permutation(S)[:n_term]] = True
+    if draw(st.booleans()):
+        prob[term] = 0.0
+    sign = draw(st.sampled_from(["positive", "negative", "signed"]))
+    base = {"positive": 1.0, "negative": -1.0, "signed": 0.0}[sign]
+    rew = base + rng.uniform(-1.0, 1.0, size=(n, S, A, K)) * (1e-6 if draw(st.booleans()) else 0.5)
+    weights = [float(w) for w in rng.choice([-1.0, 0.5, 1.0, 2.0], size=n)]
+    init = np.zeros(S)
+    init[rng.choice(np.flatnonzero(~term))] = 1.0
+    return qm.Problem(next_state=nxt, prob=prob, source_rewards=rew, terminal=term, initial=init, gamma=gamma,
+                      combination=qm.Linear(weights), max_steps=50, name="edge")
+
+
+@pytest.mark.parametrize("method", ["qm", "mqm"])
+@given(p=edge_problems())
+def test_bounds_pruning_and_claims_hold_exactly_at_the_edges_of_the_tolerances(method, p):
+    """At the edges of every tolerance validation accepts: the bounds contain the stored problem's
+    exact Q*, no optimal action is pruned, and a zero-shot claim's policy is within its epsilon."""
+    V, Q, evaluate = _exact_q(p)
+    b = qm.compute_bounds(p, method, stop="tolerance")
+    assert b.sound and np.isfinite(b.ub).all() and np.isfinite(b.lb).all()
+    _contains(p, b, Q)
+    pr = qm.prune(p, b)
+    for s in np.flatnonzero(~p.terminal):
+        best = max(Q[s])
+        for a in range(p.A):
+            if Q[s][a] == best:
+                assert pr.keep[s, a], (s, a)
+    if pr.zero_shot:
+        Vpi = evaluate([int(a) for a in pr.policy])
+        start = np.flatnonzero(p.initial > 0)
+        assert max(V[s] - Vpi[s] for s in start) <= Fraction(pr.zero_shot_epsilon)
+    opt = qm.value_iteration(p)
+    for s in np.flatnonzero(~p.terminal):
+        for a in range(p.A):
+            assert abs(Fraction(float(opt.q[s, a])) - Q[s][a]) <= Fraction(opt.error)
+
+
+# ---- user Q-variants ---------------------------------------------------------------------
+def _terminal_switch():
+    """Issue #35's smallest case: state 0 is terminal in the sources' model and live in the target,
+    where both actions loop at -1 (gamma 0.9: Q* = -10); the user's variants hold +100 there."""
+    ns = np.zeros((2, 2, 1), np.int64)
+    ns[1] = 1
+    R = np.zeros((1, 2, 2, 1))
+    R[0, 0] = -1.0
+    kw = dict(next_state=ns, prob=np.ones((2, 2, 1)), source_rewards=R, gamma=0.9)
+    target = qm.Problem(terminal=np.array([False, True]), initial=np.array([1.0, 0.0]), **kw)
+    source = qm.Problem(terminal=np.array([True, False]), initial=np.array([0.0, 1.0]), **kw)
+    q = np.array([[[100.0, 100.0], [0.0, 0.0]]])
+    return target, source, Variants(q_star=q, q_mu=q.copy(), error_star=np.zeros(1), error_mu=np.zeros(1))
+
+
+def test_user_variants_at_the_sources_terminal_rows_are_read_as_zero():
+    target, source, var = _terminal_switch()
+    with pytest.warns(qm.errors.TerminalValuesWarning, match=r"^variants.q_star\[0, 0, 0\] is 100.0 at a terminal"):
+        b = qm.mqm_bounds(target, source_problem=source, variants=var)
+    assert b.sound
+    assert (b.lb[0] <= -10).all() and (b.ub[0] >= -10).all()
+    assert var.q_star[0, 0, 0] == 100.0            # the caller's tables are not written
+
+
+def test_the_widening_covers_what_user_variants_hold_at_terminal_rows():
+    """The lower-level path, without mqm_bounds' check: variant_widening's D is the distance from
+    the tables as supplied, so the start built from them still contains Q*."""
+    from qmanip.iteration import initial_bounds
+    from qmanip.shift import dynamics_shift, variant_widening
+
+    target, source, var = _terminal_switch()
+    wd = variant_widening(target, var, dynamics_shift(source, target), source)
+    ub0, lb0, _, sound = initial_bounds(target, var, widening=wd)
+    assert sound and (lb0[0] <= -10).all() and (ub0[0] >= -10).all()
+
+
+def test_user_variants_are_checked_before_any_work():
+    p = qm.domains.make("dollar-euro")
+    var = qm.source_variants(p)
+    good = dict(q_star=var.q_star, q_mu=var.q_mu, error_star=var.error_star, error_mu=var.error_mu)
+    n, S, A = var.q_star.shape
+    bad_q = var.q_star.copy()
+    bad_q[1, 3, 2] = np.nan
+    crossed = var.q_mu.copy()
+    live = int(np.flatnonzero(~p.terminal)[0])
+    crossed[0, live, 1] = var.q_star[0, live, 1] + 1.0
+    cases = [
+        (dict(q_star=var.q_star[:, :5]), rf"^variants.q_star: expected numbers of shape \({n}, {S}, {A}\)"),
+        (dict(q_star=bad_q), r"^variants.q_star\[1, 3, 2\]: nan is not finite"),
+        (dict(error_mu=np.array([0.0, -1e-9])), r"^variants.error_mu\[1\]: -1e-09 is not a finite error >= 0"),
+        (dict(error_star=np.zeros(3)), rf"^variants.error_star: expected shape \({n},\), got \(3,\)"),
+        (dict(q_mu=crossed), rf"^variants: q_mu\[0, {live}, 1\] = .* exceeds q_star\[0, {live}, 1\]"),
+    ]
+    for change, says in cases:
+        with pytest.raises(ValueError, match=says):
+            qm.mqm_bounds(p, variants=Variants(**{**good, **change}))
+    with pytest.raises(ValueError, match=r"^variants: expected a qmanip.solve.Variants, got tuple"):
+        qm.mqm_bounds(p, variants=(var.q_star, var.q_mu))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        b = qm.mqm_bounds(p, variants=var)          # the solver's own variants pass silently
+    assert b.sound

@@ -339,14 +339,15 @@ def test_support_and_exact_interval_models(p, seed):
     np.testing.assert_array_equal(sup.hi, p.lite_model.astype(float))
     np.testing.assert_array_equal(sup.miss_hi, np.zeros(p.next_state.shape[:2]))
     ex = IntervalModel.exact(p)
-    np.testing.assert_array_equal(ex.lo, p.prob)
-    np.testing.assert_array_equal(ex.hi, p.prob)
-    assert sup.contains(np.asarray(p.prob)).all() and ex.contains(np.asarray(p.prob)).all()
-    moved = np.array(p.prob)
+    live_rows = np.where(p.terminal[:, None, None], 0.0, p.prob)  # terminal rows, never read, hold 0
+    np.testing.assert_array_equal(ex.lo, live_rows)
+    np.testing.assert_array_equal(ex.hi, live_rows)
+    assert sup.contains(np.asarray(p.prob)).all() and ex.contains(live_rows).all()
+    moved = np.array(live_rows)
     s, a = np.unravel_index(int(np.argmax(moved.max(axis=2))), moved.shape[:2])
     moved[s, a] = np.roll(moved[s, a], 1)
     inside = ex.contains(moved)
-    assert inside[s, a] == bool(np.allclose(moved[s, a], p.prob[s, a]))
+    assert inside[s, a] == bool(np.allclose(moved[s, a], live_rows[s, a]))
     assert ex.contains(moved, tol=1.0).all()
 
 

@@ -188,13 +188,22 @@ def edge_problems(draw):
                       combination=qm.Linear(weights), max_steps=50, name="edge")
 
 
-@pytest.mark.parametrize("method", ["qm", "mqm"])
+@pytest.mark.parametrize("method", ["qm", "mqm", "iqm exact", "imqm widened"])
 @given(p=edge_problems())
 def test_bounds_pruning_and_claims_hold_exactly_at_the_edges_of_the_tolerances(method, p):
     """At the edges of every tolerance validation accepts: the bounds contain the stored problem's
-    exact Q*, no optimal action is pruned, and a zero-shot claim's policy is within its epsilon."""
+    exact Q*, no optimal action is pruned, and a zero-shot claim's policy is within its epsilon.
+    The interval methods run on the exact model (``lo = hi = p``, whose sums may exceed 1 by
+    ulps: no distribution inside) and on intervals widened by 0.05."""
     V, Q, evaluate = _exact_q(p)
-    b = qm.compute_bounds(p, method, stop="tolerance")
+    method, _, kind = method.partition(" ")
+    kw = {}
+    if kind:
+        kw["intervals"] = qm.intervals.IntervalModel.exact(p) if kind == "exact" else \
+            qm.intervals.IntervalModel.widened(p, 0.05)
+    # 20,000 sweeps converge below gamma 0.999; at 1 - 1e-6 they are a cut, whose proven widening the
+    # containment checks too
+    b = qm.compute_bounds(p, method, stop="tolerance", max_sweeps=20_000, **kw)
     assert b.sound and np.isfinite(b.ub).all() and np.isfinite(b.lb).all()
     _contains(p, b, Q)
     pr = qm.prune(p, b)
@@ -207,7 +216,7 @@ def test_bounds_pruning_and_claims_hold_exactly_at_the_edges_of_the_tolerances(m
         Vpi = evaluate([int(a) for a in pr.policy])
         start = np.flatnonzero(p.initial > 0)
         assert max(V[s] - Vpi[s] for s in start) <= Fraction(pr.zero_shot_epsilon)
-    opt = qm.value_iteration(p)
+    opt = qm.value_iteration(p, max_sweeps=20_000)
     for s in np.flatnonzero(~p.terminal):
         for a in range(p.A):
             assert abs(Fraction(float(opt.q[s, a])) - Q[s][a]) <= Fraction(opt.error)
@@ -275,3 +284,91 @@ def test_user_variants_are_checked_before_any_work():
         warnings.simplefilter("error")
         b = qm.mqm_bounds(p, variants=var)          # the solver's own variants pass silently
     assert b.sound
+
+
+# ---- models that cannot prove anything about this problem ----------------------------------
+def test_a_lite_model_missing_a_successor_is_not_proven_sound():
+    """A lite model without a slot of positive probability bounds another MDP: sound=False. A pair it
+    knows nothing of (allow_unknown) keeps its start, sized over the problem's own slots too."""
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(4), S=6, A=2, K=3, n=1, gamma=0.9, n_term=1)
+    s, a, k = map(int, np.argwhere(p.read_slots() & (p.read_slots().sum(axis=2) > 1)[:, :, None])[0])
+    lite = np.array(p.lite_model)
+    lite[s, a, k] = False
+    for method in ("qm", "mqm"):
+        assert qm.compute_bounds(p, method, lite_model=p.lite_model.copy()).sound
+        assert not qm.compute_bounds(p, method, lite_model=lite).sound
+    empty = np.array(p.lite_model)
+    empty[s, a] = False
+    b = qm.qm_bounds(p, lite_model=empty, allow_unknown=True)
+    _, Q, _ = _exact_q(p)
+    assert b.sound
+    _contains(p, b, Q)
+
+
+def test_intervals_that_miss_the_problems_rows_are_not_proven_sound():
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(5), S=6, A=2, K=3, n=1, gamma=0.9, n_term=1)
+    ex = qm.intervals.IntervalModel.exact(p)
+    assert qm.qm_bounds(p, intervals=ex).sound
+    s, a = map(int, np.argwhere((p.prob > 0).sum(axis=2) > 1)[0])
+    lo, hi = ex.lo.copy(), ex.hi.copy()
+    k = int(np.argmax(p.prob[s, a]))
+    lo[s, a, k] = hi[s, a, k] = np.nextafter(p.prob[s, a, k], 0.0)   # one ulp below the row
+    off = qm.intervals.IntervalModel(lo, hi, ex.miss_hi.copy())
+    assert not qm.qm_bounds(p, intervals=off).sound
+    assert not qm.mqm_bounds(p, intervals=off).sound
+
+
+def test_a_stochastic_policy_within_the_tolerance_is_normalised_and_its_error_holds():
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(6), S=5, A=3, K=2, n=1, gamma=0.99, n_term=1)
+    w = np.full((p.S, p.A), 1 / 3)
+    w[:, 0] += 9e-10                               # rows of mass 1 + 9e-10: normalised
+    for method in ("linear", "iterative"):
+        sol = qm.evaluate_policy(p, w, method=method)
+        exact = _exact_policy_q(p, w / w.sum(axis=1, keepdims=True))
+        for s in np.flatnonzero(~p.terminal):
+            for a in range(p.A):
+                assert abs(Fraction(float(sol.q[s, a])) - exact[s][a]) <= Fraction(sol.error)
+
+
+def _exact_policy_q(p, w):
+    """Exact Q^pi of the stochastic policy ``w`` (rational Gaussian elimination on ``S`` states)."""
+    S, A, K = p.next_state.shape
+    g = Fraction(p.gamma)
+    W = [[Fraction(float(x)) for x in row] for row in w]
+    T = [[{} for _ in range(A)] for _ in range(S)]
+    r = [[Fraction(0)] * A for _ in range(S)]
+    R = p.target_reward
+    for s in range(S):
+        if p.terminal[s]:
+            continue
+        for a in range(A):
+            for k in range(K):
+                pk = Fraction(float(p.prob[s, a, k]))
+                if pk:
+                    s2 = int(p.next_state[s, a, k])
+                    T[s][a][s2] = T[s][a].get(s2, Fraction(0)) + pk
+                    r[s][a] += pk * Fraction(float(R[s, a, k]))
+    M = [[Fraction(int(i == j)) for j in range(S)] + [Fraction(0)] for i in range(S)]
+    for s in range(S):
+        if p.terminal[s]:
+            continue
+        for a in range(A):
+            for s2, pk in T[s][a].items():
+                M[s][s2] -= g * W[s][a] * pk
+            M[s][S] += W[s][a] * r[s][a]
+    for c in range(S):
+        piv = next(i for i in range(c, S) if M[i][c] != 0)
+        M[c], M[piv] = M[piv], M[c]
+        for i in range(S):
+            if i != c and M[i][c] != 0:
+                f = M[i][c] / M[c][c]
+                M[i] = [x - f * y for x, y in zip(M[i], M[c])]
+    V = [M[i][S] / M[i][i] for i in range(S)]
+    return [[Fraction(0) if p.terminal[s] else r[s][a] + g * sum(pk * V[s2] for s2, pk in T[s][a].items())
+             for a in range(A)] for s in range(S)]

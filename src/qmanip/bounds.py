@@ -26,7 +26,7 @@ import numpy as np
 
 from ._defaults import BOUND_METHODS
 from .combine import Linear
-from .iteration import (Bounds, check_stop, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts,
+from .iteration import (Bounds, check_stop, covers, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts,
                         qm_start_tables, qm_to_tolerance, range_start, reward_range, reward_range_start, user_start,
                         warn_unsound)
 from .errors import ProblemError
@@ -52,7 +52,10 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     sign). Sound for every combination, since Q-M reads only the target reward. A custom
     ``lite_model`` (bool ``(S, A, K)``) replaces ``prob > 0``; with ``allow_unknown`` a pair
     with no known successor keeps its start bounds (so a user ``start`` there makes the result
-    ``sound=False``: qmanip cannot check it). ``progress(stage, sweeps, change)``, if
+    ``sound=False``: qmanip cannot check it). A lite model that lacks a slot of positive
+    probability, or an interval model that does not contain the problem's own rows, proves
+    nothing about this problem: the result is then ``sound=False``
+    (:func:`~qmanip.iteration.covers`). ``progress(stage, sweeps, change)``, if
     given, is called every few sweeps; the bounds are the same with or without it.
 
     ``stop="decisions"`` stops as soon as no pruning decision at threshold ``delta`` can change
@@ -66,6 +69,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     settle = settles(problem, stop)
     lite = lite_of(problem, lite_model, allow_unknown)
     ub0, lb0, sound = qm_start_tables(problem, start, lite)
+    sound = sound and covers(problem, lite, intervals)
     run = settle_qm if settle else qm_to_tolerance
     kw = {"delta": delta} if settle else {}
     return finite(run(problem, lite, ub0, lb0, sound=sound, tol=tol, max_sweeps=max_sweeps, intervals=intervals,
@@ -123,8 +127,9 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     if (settles(problem, stop) and start is None and variants is None and intervals is None and not trace
             and isinstance(base, Linear)):
         lite = lite_of(problem, lite_model, allow_unknown)
-        return finite(settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
-                                 progress=progress, delta=delta, t0=t0))
+        out = settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
+                         progress=progress, delta=delta, t0=t0)
+        return finite(out if covers(problem, lite) else replace(out, sound=False))
     if intervals is not None:
         intervals.validate(problem)
         lite = None  # the interval sweeps read the intervals, whose support is hi > 0
@@ -138,6 +143,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                                                   progress=progress)
         if not sound:
             warn_unsound(problem, stacklevel=3)
+    sound = sound and covers(problem, lite, intervals)
     out, tr = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
                        trace=trace, intervals=intervals, progress=progress, t0=t0)
     finite(out)

@@ -93,8 +93,8 @@ class IntervalModel:
 
     @classmethod
     def exact(cls, problem: Problem) -> "IntervalModel":
-        """``p_lo = p_hi = p``: the full model."""
-        p = np.array(problem.prob)
+        """``p_lo = p_hi = p``: the full model (terminal rows, never read, hold 0)."""
+        p = _live_rows(problem)
         return cls(p, p.copy(), np.zeros(p.shape[:2]), name="exact").validate(problem)
 
     @classmethod
@@ -104,7 +104,7 @@ class IntervalModel:
         width = float(width)
         if not (math.isfinite(width) and width >= 0):
             raise ValueError(f"width: expected a finite number >= 0, got {width!r}")
-        p = problem.prob
+        p = _live_rows(problem)
         reach = p > 0
         lo = np.where(reach, np.maximum(p - width, 0.0), 0.0)
         hi = np.where(reach, np.minimum(p + width, 1.0), 0.0)
@@ -181,6 +181,12 @@ def count_intervals(problem: Problem, counts: np.ndarray, delta: float = 0.05, r
         reward_bounds = (float(r.min()), float(r.max())) if r.size else (0.0, 0.0)
     return IntervalModel(lo, hi, miss, float(reward_bounds[0]), float(reward_bounds[1]),
                          name=f"counts, delta {delta:g}").validate(problem)
+
+
+def _live_rows(problem: Problem) -> np.ndarray:
+    """A copy of ``problem.prob`` with its terminal rows 0: validation reads nothing there, so a
+    terminal row may hold anything, a mass above 1 included."""
+    return np.where(problem.terminal[:, None, None], 0.0, problem.prob)
 
 
 def _first(mask):

@@ -26,7 +26,8 @@ from .problem import VALUE_LIMIT, Problem
 from .solve import DEFAULT_TOL, Variants, _stage, _variants, rounding_allowance, source_variants
 
 __all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
-           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start", "row_sum_allowance"]
+           "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start", "row_sum_allowance",
+           "covers"]
 
 
 
@@ -71,6 +72,30 @@ def lite_of(problem: Problem, lite_model, allow_unknown: bool = False) -> np.nda
         s, a = np.argwhere(empty)[0]
         raise ValueError(f"lite_model[{s}, {a}]: no reachable successor for a non-terminal state-action")
     return m
+
+
+def covers(problem: Problem, lite: np.ndarray | None, intervals=None) -> bool:
+    """Whether the bounds over ``lite`` (or ``intervals``) can be proven for ``problem``'s own rows:
+    a lite model must hold every slot of positive probability of each non-terminal pair it knows
+    anything of (a lite backup's max over fewer successors bounds nothing; a pair it knows nothing
+    of keeps its start, under ``allow_unknown``), and an interval model must contain every
+    live row (each slot inside its interval, or outside every interval's support, ``hi == 0``,
+    with that mass within the unseen mass ``miss_hi``). A user's model that fails makes the
+    result ``sound=False``."""
+    if intervals is not None:
+        live = ~problem.terminal
+        p = problem.prob
+        outside = (intervals.hi == 0.0) & (p > 0)
+        inside = ((p >= intervals.lo) & (p <= intervals.hi)) | outside
+        unseen = np.where(outside, p, 0.0).sum(axis=2)
+        ok = inside.all(axis=2) & (unseen <= intervals.miss_hi)
+        return bool(ok[live].all())
+    if lite is None or lite is problem.lite_model:
+        return True
+    # a pair with no known successor (allow_unknown) keeps its start, which qm_start_tables sizes
+    # over the problem's own slots too
+    missing = problem.read_slots() & ~lite & lite.any(axis=2)[:, :, None]
+    return not bool(missing.any())
 
 
 def user_start(problem: Problem, start, field: str = "start", *, bound: bool = True) -> tuple[np.ndarray, np.ndarray]:
@@ -364,8 +389,9 @@ def qm_start_tables(problem: Problem, start, lite: np.ndarray) -> tuple[np.ndarr
     """``(ub0, lb0, sound)``: Q-M's start, the user's ``start`` or the reward-range start of the
     target reward over ``lite``'s slots (noise included). A user start is unchecked where a pair
     has no known successor (it keeps its start there), so the result is then not proven sound."""
-    if start is None:
-        u, l = target_range_start(problem, problem.read_slots(lite))
+    if start is None:  # over the lite model's slots and the problem's own (a pair lite knows nothing of)
+        where = problem.read_slots(lite) if lite is problem.lite_model else problem.read_slots(lite) | problem.read_slots()
+        u, l = target_range_start(problem, where)
         return np.full((problem.S, problem.A), u), np.full((problem.S, problem.A), l), True
     unknown = bool((~lite.any(axis=2) & ~problem.terminal[:, None]).any())
     ub0, lb0 = user_start(problem, start, bound=False)

@@ -161,34 +161,37 @@ def _value_bound(comb: Combination, mags: np.ndarray, gamma: float) -> tuple[flo
     return exp(math.log(base + noise) + h) if base + noise > 0 else 0.0, field
 
 
-def _normalised_rows(prob: np.ndarray, sums: np.ndarray, term: np.ndarray) -> tuple[np.ndarray, float]:
-    """``(prob, row_sum_error)``: the rows every part of qmanip reads, and a proven bound of
-    ``|sum_k prob[s, a, k] - 1|`` in exact arithmetic over the non-terminal rows.
+def normalised_rows(rows: np.ndarray, sums: np.ndarray, skip: np.ndarray) -> tuple[np.ndarray, float]:
+    """``(rows, row_sum_error)``: distributions along the last axis as every part of qmanip reads
+    them, and a proven bound of ``|sum - 1|`` in exact arithmetic over the rows not ``skip``-ped
+    (``sums``, ``skip``: the float sums and a bool mask, of ``rows.shape[:-1]``).
 
-    A non-terminal row whose float64 sum ``sums[s, a]`` lies further than ``(K + 1) eps`` from 1
-    (beyond what rounding the probabilities gives; validation accepts up to :data:`ROW_SUM_TOL`)
-    is divided by that sum, in a copy: the caller's array is never written. The rest are kept
-    bit for bit. The bound is ``d + (m - 1) eps (1 + d)``: ``d`` the largest ``|sum - 1|`` of the
-    stored rows' float sums (exact: Sterbenz), ``m`` the most positive slots of a non-terminal
-    row, ``(m - 1) eps`` twice the textbook bound ``gamma_{m-1}`` of an ``m``-term float sum's
-    error in any order (adding a 0 is exact). It is 0 when every row is one slot of probability
-    exactly 1 (deterministic dynamics)."""
-    K = prob.shape[2]
+    A row whose float64 sum lies further than ``(K + 1) eps`` from 1 (beyond what rounding the
+    entries gives; validation accepts up to :data:`ROW_SUM_TOL`) is divided by that sum, in a copy:
+    the caller's array is never written; so is a row with an entry above 1 (then every entry lies
+    in ``[0, 1]``). The rest are kept bit for bit. The bound is ``d + (m - 1) eps (1 + d)``: ``d``
+    the largest ``|sum - 1|`` of the stored rows' float sums (exact: Sterbenz), ``m`` the most
+    positive entries of a row, ``(m - 1) eps`` twice the textbook bound ``gamma_{m-1}`` of an
+    ``m``-term float sum's error in any order (adding a 0 is exact). It is 0 when every row is one
+    entry of exactly 1 (deterministic dynamics, a deterministic policy)."""
+    K = rows.shape[-1]
     dev = np.abs(sums - 1.0)
-    dev[term] = 0.0
+    dev[skip] = 0.0
     far = dev > (K + 1) * EPS
+    if _first_bad(rows, lambda b: b > 1.0) is not None:
+        far |= (rows > 1.0).any(axis=-1) & ~skip
     if far.any():
-        prob = np.array(prob)
-        rows = prob[far]
-        rows /= sums[far][:, None]
-        prob[far] = rows
-        dev[far] = np.abs(rows.sum(axis=1) - 1.0)
-        prob.flags.writeable = False
+        rows = np.array(rows)
+        part = rows[far]
+        part /= sums[far][:, None]
+        rows[far] = part
+        dev[far] = np.abs(part.sum(axis=-1) - 1.0)
+        rows.flags.writeable = False
     worst = float(dev.max(initial=0.0))
-    slots = np.count_nonzero(prob, axis=2)
-    slots[term] = 0
+    slots = np.count_nonzero(rows, axis=-1)
+    slots[skip] = 0
     m = int(slots.max(initial=0))
-    return prob, worst + max(m - 1, 0) * EPS * (1.0 + worst)
+    return rows, worst + max(m - 1, 0) * EPS * (1.0 + worst)
 
 
 def _normalised_start(init: np.ndarray) -> np.ndarray:
@@ -202,7 +205,7 @@ def _normalised_start(init: np.ndarray) -> np.ndarray:
     return out
 
 
-def _contraction(gamma: float, row_error: float) -> float:
+def row_contraction(gamma: float, row_error: float) -> float:
     """A proven upper bound of ``gamma * max_(s, a) sum_k prob[s, a, k]`` (exact arithmetic): the
     Lipschitz constant of the stored rows' Bellman operators. ``gamma`` itself when the rows sum to
     exactly 1. A problem is refused unless it leaves at least half of ``1 - gamma``, so that
@@ -521,7 +524,7 @@ class Problem:
         if off.any():
             i = np.unravel_index(int(np.flatnonzero(off.ravel())[0]), off.shape)
             raise ProblemError(f"prob{_first(off)}: row sums to {float(sums[i])!r}, expected 1 (non-terminal state)")
-        prob, row_error = _normalised_rows(prob, sums, term)
+        prob, row_error = normalised_rows(prob, sums, np.broadcast_to(term[:, None], sums.shape))
         del sums
         _finite(rew, "source_rewards")
         _finite(init, "initial")
@@ -541,7 +544,7 @@ class Problem:
         gamma = float(gamma)
         if not (0.0 < gamma < 1.0):
             raise ProblemError(f"gamma: {gamma!r} is not in the open interval (0, 1)")
-        contraction = _contraction(gamma, row_error)
+        lipschitz = row_contraction(gamma, row_error)
         steps = _scalar(self.max_steps, "max_steps")
         if isinstance(steps, (float, np.floating)) and math.isfinite(steps) and float(steps).is_integer():
             steps = int(steps)
@@ -562,7 +565,7 @@ class Problem:
                          gamma=gamma, combination=comb, max_steps=int(steps), name=name).items():
             set_(k, v)
         set_("row_sum_error", row_error)
-        set_("contraction", contraction)
+        set_("contraction", lipschitz)
 
     # ---- shape -------------------------------------------------------------------------
     @property

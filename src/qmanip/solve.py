@@ -261,7 +261,13 @@ def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: boo
     return var
 
 
-def _policy_weights(problem: Problem, policy) -> np.ndarray:
+def _policy_weights(problem: Problem, policy) -> tuple[np.ndarray, float]:
+    """``(w, c)``: the policy as ``(S, A)`` weights and the Lipschitz constant of its evaluation
+    operator, ``problem.contraction`` times the largest weight row's mass (exact arithmetic). Rows
+    of an ``(S, A)`` policy may sum to 1 within :data:`~qmanip.problem.ROW_SUM_TOL`; they are
+    normalised as the problem's rows are (:func:`~qmanip.problem.normalised_rows`)."""
+    from .problem import ROW_SUM_TOL, normalised_rows
+
     pol = np.asarray(policy)
     S, A = problem.S, problem.A
     if pol.shape == (S,):
@@ -269,12 +275,20 @@ def _policy_weights(problem: Problem, policy) -> np.ndarray:
             raise ValueError(f"policy: expected action indices in 0..{A - 1}, shape ({S},)")
         w = np.zeros((S, A))
         w[np.arange(S), pol] = 1.0
-        return w
+        return w, problem.contraction
     if pol.shape == (S, A):
         w = np.asarray(pol, dtype=np.float64)
-        if not np.isfinite(w).all() or (w < 0).any() or (np.abs(w.sum(1) - 1) > 1e-9).any():
+        sums = w.sum(1)
+        if not np.isfinite(w).all() or (w < 0).any() or (np.abs(sums - 1) > ROW_SUM_TOL).any():
             raise ValueError("policy: each row of an (S, A) policy must be a probability distribution")
-        return w
+        w, err = normalised_rows(w, sums, problem.terminal)
+        if err == 0.0:
+            return w, problem.contraction
+        c = float(np.nextafter(problem.contraction * (1.0 + err), np.inf))
+        if not c < 1.0:
+            raise ValueError(f"policy: rows that sum to 1 only within {err:.3g} (float64 rounding) at gamma "
+                             f"{problem.gamma!r} leave no proven finite Q^pi")
+        return w, c
     raise ValueError(f"policy: expected shape ({S},) or ({S}, {A}), got {pol.shape}")
 
 
@@ -291,14 +305,17 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
     ``method="linear"`` solves ``(I - gamma P_pi) V = R_pi`` (dense) and proves its ``error`` from
     the residual of the result: with ``rho = ||T_pi q - q||`` (one backup of the solved ``q``),
     ``||q - Q^pi|| <= rho / (1 - c)`` because ``T_pi`` is a ``c``-contraction (``c`` the problem's
-    :attr:`~qmanip.Problem.contraction`), plus the rounding allowance of that one backup.
-    ``"iterative"`` runs synchronous policy evaluation with the proven bound ``c eps / (1 - c)``; ``"auto"`` is linear up to
-    :data:`DENSE_STATES` states.
+    :attr:`~qmanip.Problem.contraction`, times the largest weight row's mass for an ``(S, A)``
+    policy), plus the rounding allowance of that one backup (``K`` terms, ``K + A`` for a
+    stochastic policy). ``"iterative"`` runs synchronous policy evaluation with the proven bound
+    ``c eps / (1 - c)``; ``"auto"`` is linear up to :data:`DENSE_STATES` states.
     """
-    w = _policy_weights(problem, policy)
+    w, c = _policy_weights(problem, policy)
     r = _reward(problem, reward)
     S, A, K = problem.next_state.shape
     g = problem.gamma
+    # a stochastic policy's value sums A weighted terms more per backup than a deterministic one's
+    terms = K + (A if (np.count_nonzero(w, axis=1) > 1).any() else 0)
     if method == "auto":
         method = "linear" if S <= DENSE_STATES else "iterative"
     if method == "linear" and S > LINEAR_MAX_STATES:
@@ -318,17 +335,16 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         # one backup of q gives its residual (compiled, no temporaries), hence a proven error
         _, _, _, rho = _kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
         scale = max(_abs_max(q), _abs_max(r, problem.read_slots()))
-        c = problem.contraction
-        error = rho / (1 - c) + (K + 2) * 4 * _EPS * max(scale, 1.0) / (1 - c)
+        error = rho / (1 - c) + (terms + 2) * 4 * _EPS * max(scale, 1.0) / (1 - c)
         return Solution(q=q, v=V, sweeps=0, error=float(error))
     if method == "iterative":
         tol = _check_tol(tol)
         q, _, sweeps, change = _kernels.expect_iterate(
             _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K), policy=w)
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
+        scale = _abs_max(r, problem.read_slots()) / (1 - c)
         return Solution(q=q, v=v, sweeps=int(sweeps),
-                        error=float(stop_error(problem, change)
-                                    + rounding_allowance(_value_scale(problem, r), K, problem.contraction)))
+                        error=float(c * change / (1 - c) + rounding_allowance(scale, terms, c)))
     raise ValueError(f"method: expected 'auto', 'linear' or 'iterative', got {method!r}")
 
 

@@ -184,3 +184,55 @@ def test_regenerated_dollar_euro_matches_the_stored_layout(clone):
     # the 0.65 the fixture wrote on the three overwritten entries is 0.6 again, as in the regenerated variant
     np.testing.assert_allclose(got[reach], src[reach])
     assert dollar_euro.REFERENCE_ENTER["B"] == 1.2
+
+
+def _peak_above_baseline(root, argv_tail) -> tuple[float, str, int]:
+    """``(peak RSS above the interpreter's own after importing qmanip, MB; stderr; exit code)`` of a
+    fresh process running ``qmanip bounds dollar-euro --published root ...``."""
+    import subprocess
+    import sys
+
+    code = ("import sys\nfrom qmanip.cli import main\nimport qmanip.bounds, qmanip.domains.authors\n"
+            "def kb(key):\n    return int([l for l in open('/proc/self/status') if l.startswith(key)][0].split()[1])\n"
+            "base = kb('VmRSS')\nrc = main(sys.argv[1:])\nprint((kb('VmHWM') - base) / 1024)\nsys.exit(rc)")
+    out = subprocess.run([sys.executable, "-c", code, "bounds", "dollar-euro", "--published", str(root), *argv_tail],
+                         capture_output=True, text=True, timeout=300)
+    return float(out.stdout.strip().splitlines()[-1]), out.stderr.strip(), out.returncode
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("body, says", [
+    # the issue's file: just under the 64 MiB cap, short tokens, on lines of a valid row's count
+    (lambda S: b"45\n4\n" + (b"0 " * 44 + b"0\n") * 740_000, "gridworld_mdp(r1+r2).txt: gamma line '0 0 0"),
+    # one line of short tokens after a valid head
+    (lambda S: b"45\n4\n" + b"0 " * 33_000_000, "line 3 is longer than 2,944 bytes"),
+    # millions of short lines
+    (lambda S: b"45\n4\n" + b"0\n" * 33_000_000, "line 3 holds 1 numbers, expected 45"),
+])
+def test_a_hostile_text_file_is_refused_in_little_memory(tmp_path, body, says):
+    """Every published text file qmanip refuses is refused within about 200 MB of the interpreter's
+    baseline: lines are streamed and checked before any array is built (#35)."""
+    root = authors_clone.write(tmp_path, runs=(0,), which=("dollar-euro",))
+    text = root / "Exp Gridworlds/Dollar-Euro" / authors.DOLLAR_EURO_SOURCES
+    data = body(45)[: authors.MAX_TEXT_BYTES - 1]
+    text.write_bytes(data)
+    assert 60 << 20 < len(data) < authors.MAX_TEXT_BYTES
+    peak, err, rc = _peak_above_baseline(root, ["--sbf", "2", "--seed", "0"])
+    assert rc == 2 and says in err and "Traceback" not in err, err
+    assert peak < 200, f"peak RSS {peak:.0f} MB above the baseline before the error"
+
+
+def test_a_text_file_that_is_not_utf8_is_named(tmp_path, capsys):
+    from qmanip.cli import main
+
+    root = authors_clone.write(tmp_path, runs=(0,), which=("dollar-euro",))
+    text = root / "Exp Gridworlds/Dollar-Euro" / authors.DOLLAR_EURO_SOURCES
+    lines = text.read_bytes().split(b"\n")
+    lines[3] = lines[3][:10] + b"\x80" + lines[3][10:]
+    text.write_bytes(b"\n".join(lines))
+    with pytest.raises(PublishedError, match=r"gridworld_mdp\(r1\+r2\)\.txt: line 4 is not UTF-8 text \(invalid start "
+                                             r"byte at byte 11 of the line\)"):
+        domains.published(root, "dollar-euro", 0, 2)
+    assert main(["bounds", "dollar-euro", "--published", str(root), "--sbf", "2"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "gridworld_mdp(r1+r2).txt: line 4 is not UTF-8" in err and "Traceback" not in err

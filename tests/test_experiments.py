@@ -314,3 +314,68 @@ def test_the_across_domain_section_has_its_statistics_and_figure(tmp_path):
         assert (root / "figures" / "tinyacross_across-paper.png").stat().st_size > 10_000
     finally:
         del SPECS["tinyacross"]
+
+
+# ---- two runs into one store (#35) ----------------------------------------------------------------
+@pytest.mark.slow
+def test_two_runs_into_one_store_share_the_work(tmp_path):
+    """Started together, two ``reproduce`` runs into one folder compute every unit once between them
+    (each skips what the other claimed, then waits for it), both end with the whole store, and the
+    store equals an uninterrupted run's unit for unit."""
+    args = [sys.executable, "-m", "qmanip.cli", "reproduce", "gridworlds", "--quick", "--seeds", "10",
+            "--workers", "1", "--no-progress"]
+    shared = tmp_path / "shared"
+    runs = [subprocess.Popen(args + ["--out", str(shared)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+            for _ in range(2)]
+    errs = [r.communicate(timeout=600)[1] for r in runs]
+    assert [r.returncode for r in runs] == [0, 0], errs
+    assert subprocess.run(args + ["--out", str(tmp_path / "whole")]).returncode == 0
+    total = len(units_for(["gridworlds"], 10, True))
+    history = Store(shared).manifest()["runs"]
+    assert len(history) == 2 and sum(r["computed"] for r in history) == total, history
+    assert all(r["computed"] + r["by_another_run"] + r["skipped"] == total for r in history), history
+    _same({"learn": _tables(shared)["learn"]}, {"learn": _tables(tmp_path / "whole")["learn"]})
+    df = Store(shared).read("learn")
+    assert not df.duplicated(["domain", "sbf", "method", "options", "seed", "fidelity"]).any()
+    assert not list((shared / ".claims").glob("*.lock"))
+
+
+def _hold_claims(store, keys, seconds):
+    """A process that holds the claims of ``keys`` for ``seconds`` and exits without storing them
+    (a run that dies mid-task); returns it once it holds them."""
+    code = ("import fcntl, os, sys, time\nd = sys.argv[1]\nos.makedirs(d, exist_ok=True)\nfds = []\n"
+            "for k in sys.argv[3:]:\n    fd = os.open(os.path.join(d, k + '.lock'), os.O_RDWR | os.O_CREAT)\n"
+            "    fcntl.flock(fd, fcntl.LOCK_EX)\n    fds.append(fd)\nprint('held', flush=True)\n"
+            "time.sleep(float(sys.argv[2]))\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(store / ".claims"), str(seconds), *keys],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "held"
+    return proc
+
+
+def test_units_another_run_holds_are_waited_for_and_redone_when_it_dies(tiny, tmp_path):
+    from qmanip.experiments.specs import units_for as _units
+
+    out = tmp_path / "s"
+    units = _units([tiny], 2, True)
+    keys = [u.key for u in units[:3]]
+    holder = _hold_claims(out, keys, 1.5)
+    t0 = time.perf_counter()
+    r = reproduce([tiny], seeds=2, quick=True, workers=1, out=out, progress=False)
+    holder.wait()
+    assert r["computed"] == len(units) and time.perf_counter() - t0 >= 1.0   # it waited, then redid them
+    assert Store(out).done() == {u.key for u in units}
+    assert not list((out / ".claims").glob("*.lock"))
+
+
+def test_a_claim_a_killed_run_left_is_taken_over(tiny, tmp_path):
+    from qmanip.experiments.specs import units_for as _units
+
+    out = tmp_path / "s"
+    units = _units([tiny], 2, True)
+    (out / ".claims").mkdir(parents=True)
+    for u in units[:4]:
+        (out / ".claims" / f"{u.key}.lock").write_text("")   # no process holds these
+    r = reproduce([tiny], seeds=2, quick=True, workers=1, out=out, progress=False)
+    assert r["computed"] == len(units) and Store(out).done() == {u.key for u in units}
+    assert not list((out / ".claims").glob("*.lock"))

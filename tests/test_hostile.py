@@ -349,3 +349,69 @@ def test_a_worker_whose_driver_died_before_it_started_exits():
             "_exit_with_parent(driver=os.getppid() + 10**7)\ntime.sleep(30)\n")
     done = subprocess.run([sys.executable, "-c", code], timeout=20, capture_output=True, text=True)
     assert (done.returncode, done.stderr) == (1, "")  # os._exit(1) from the watch, not an error
+
+
+# ---- quiet refusals -------------------------------------------------------------------------------
+def _raw_problem_files(root):
+    """Problem files that validation refuses, written member by member (Problem.save would refuse
+    them first): ``{name: path}``."""
+    import json as _json
+
+    base = qm.domains.make("dollar-euro", sbf=2).to_arrays()
+
+    def write(name, **change):
+        arrays = {**base, **change}
+        np.savez(root / f"{name}.npz", **arrays)
+        return root / f"{name}.npz"
+    rows = base["prob"].copy()
+    rows[1, 0] *= 0.5
+    lin = lambda w: np.array(_json.dumps({"kind": "linear", "weights": w}))  # noqa: E731
+    return {
+        "weights": write("weights", combination=lin([1e308, 1e308])),
+        "one weight": write("one-weight", combination=lin([1e308, 1.0])),
+        "noise": write("noise", combination=np.array(_json.dumps({"kind": "noisy", "base": {"kind": "linear",
+                       "weights": [1, 1]}, "low": -1e308, "high": 1e308}))),
+        "power": write("power", combination=np.array(_json.dumps({"kind": "power", "weights": [1e200, 1e200],
+                       "exponent": 3}))),
+        "rewards": write("rewards", source_rewards=base["source_rewards"] * 1e306),
+        "gamma": write("gamma", gamma=np.array(1.5)),
+        "gamma next to 1": write("gamma-near", gamma=np.array(1 - 1e-16)),
+        "rows": write("rows", prob=rows),
+    }
+
+
+@pytest.mark.slow
+def test_every_refusal_of_bounds_solve_and_learn_is_quiet_under_W_error(tmp_path):
+    """No NumPy or Python warning before a clean refusal (#35): each refusal runs in a process started
+    with ``-W error``, where a warning would end it with a traceback instead of the one-line error."""
+    import subprocess
+    import sys
+
+    files = _raw_problem_files(tmp_path)
+    junk = tmp_path / "junk.npz"
+    junk.write_bytes(b"PK\x03\x04 not really")
+    cases = []
+    for what, f in files.items():
+        for cmd in (["bounds", str(f)], ["solve", str(f)], ["learn", str(f), "--seeds", "1", "--steps", "20"]):
+            cases.append((what, cmd))
+    cases += [("junk", ["bounds", str(junk)]), ("junk", ["solve", str(junk)]),
+              ("junk", ["learn", str(junk), "--seeds", "1"]), ("missing", ["solve", str(tmp_path / "none.npz")]),
+              ("width", ["bounds", "dollar-euro", "--sbf", "2", "--method", "imqm", "--width", "2"]),
+              ("sbf", ["learn", "dollar-euro", "--sbf", "99", "--seeds", "1"]),
+              ("eval-every", ["learn", "dollar-euro", "--sbf", "2", "--steps", "10", "--eval-every", "100"]),
+              ("seed on a file", ["bounds", str(files["rows"]).replace("rows", "junk"), "--seed", "0"])]
+    code = ("import io, json, sys, contextlib\nfrom qmanip.cli import main\nout = []\n"
+            "for argv in json.loads(sys.argv[1]):\n    err = io.StringIO()\n"
+            "    with contextlib.redirect_stderr(err):\n        try:\n            rc = main(argv)\n"
+            "        except SystemExit as exc:\n            rc = exc.code\n"
+            "    out.append((rc, err.getvalue()))\nprint(json.dumps(out))")
+    done = subprocess.run([sys.executable, "-W", "error", "-c", code, json.dumps([c for _, c in cases])],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    results = json.loads(done.stdout.strip().splitlines()[-1])
+    for (what, argv), (rc, err) in zip(cases, results):
+        lines = err.strip().splitlines()
+        assert rc == 2, (what, argv, rc, err)
+        assert len(lines) == 1 and lines[0].startswith("qmanip: error: "), (what, argv, err)
+        assert "Warning" not in err and "Traceback" not in err, (what, argv, err)
+    assert done.stderr == ""

@@ -677,7 +677,8 @@ def cmd_reproduce(args) -> int:
     res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
                     ray_address=args.ray_address, out=args.out, progress=not args.no_progress,
                     fidelities=fidelities, published=args.published)
-    print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored) in "
+    other = f", {res['by_another_run']} by another run into this store" if res["by_another_run"] else ""
+    print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored{other}) in "
           f"{res['seconds']:.1f} s on {res['workers']} {res['backend']} workers; results in {args.out}/")
     print(f"next: qmanip report {args.out}")
     return 0

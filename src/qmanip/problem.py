@@ -142,11 +142,16 @@ def _value_bound(comb: Combination, mags: np.ndarray, gamma: float) -> tuple[flo
 
     def exp(x):
         return math.inf if x > 709.0 else math.exp(x)
+
+    def dot(w, m):  # inf, not an overflow warning, when too large
+        with np.errstate(over="ignore", invalid="ignore"):
+            return float(np.asarray(w, dtype=np.float64) @ m)
     if isinstance(comb, Linear):
-        base = float(np.abs(np.asarray(comb.weights)) @ mags)
-        field = "source_rewards"
+        w = np.abs(np.asarray(comb.weights, dtype=np.float64))
+        base = dot(w, mags)
+        field = "combination.weights" if w.max(initial=0.0) > mags.max(initial=0.0) else "source_rewards"
     elif isinstance(comb, Power):
-        inner = float(np.asarray(comb.weights) @ mags)
+        inner = dot(comb.weights, mags)
         p = comb.exponent
         if inner == 0.0:
             base = 0.0
@@ -214,9 +219,9 @@ def row_contraction(gamma: float, row_error: float) -> float:
         return gamma
     c = float(np.nextafter(gamma * (1.0 + row_error), np.inf))
     if not 1.0 - c >= 0.5 * (1.0 - gamma):
-        raise ProblemError(f"gamma: {gamma!r} with rows that sum to 1 only within {row_error:.3g} (float64 "
-                           f"rounding of the probabilities) discounts a row's mass by up to {c!r}, which leaves less "
-                           f"than half of 1 - gamma: no proven finite Q*; lower gamma to at most "
+        raise ProblemError(f"gamma: {gamma!r} with rows that sum to 1 only within {row_error:.3g} (the float64 "
+                           f"rounding of the probabilities) makes gamma times a row's mass up to {c!r}, leaving less "
+                           f"than half of 1 - gamma: no finite Q* is proven; use a gamma of at most "
                            f"{1.0 - 4.0 * row_error:.17g}")
     return c
 
@@ -235,7 +240,7 @@ def _check_scale(rew: np.ndarray, prob: np.ndarray, term: np.ndarray, gamma: flo
     if v > VALUE_LIMIT:
         raise ProblemError(f"{field}: with source rewards up to {mags.max():.3g} in magnitude and gamma {gamma!r}, "
                            f"{comb!r} gives values, margins or tolerances of {v:.3g}, beyond the {VALUE_LIMIT:g} "
-                           f"that float64 bounds can hold; rescale the rewards or lower gamma")
+                           f"that float64 bounds can hold; rescale the rewards or the weights, or lower gamma")
 
 
 #: Bytes read from an archive member at a time (the only transient copy while loading).

@@ -160,33 +160,63 @@ def _npy(path: Path, shape: tuple, kinds: str) -> np.ndarray:
     return out
 
 
+#: The longest line an MDP text file may hold, per number of its rows (bytes); far beyond any
+#: float's text (theirs use at most 25).
+MAX_BYTES_PER_NUMBER = 64
+
+
 def _text(path: Path, S: int, A: int, trailer: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """``(R1, R2)`` ``(S, A, S)`` and the ``trailer`` lines after the three matrices of an MDP text file."""
+    """``(R1, R2)`` ``(S, A, S)`` and the ``trailer`` lines after the three matrices of an MDP text file.
+
+    Streamed a line at a time, each read up to its longest valid length, so that a refused file
+    takes no more memory than one line: a line too long, a row that is not ``S`` finite numbers,
+    too few lines or bytes that are not UTF-8 are refused naming the file and the line."""
     size = os.path.getsize(path)
     if size > MAX_TEXT_BYTES:
         raise PublishedError(f"{path}: {size:,} bytes, more than an MDP text file of this layout holds")
-    lines = path.read_text().splitlines()
     rows = S * A
     need = 2 + 3 * rows + trailer
-    if len(lines) < need:
-        raise PublishedError(f"{path}: {len(lines)} lines, expected {need} (S, A, three matrices of {rows} rows, "
-                             f"{trailer} more)")
-    for i, (name, want) in enumerate((("S", S), ("A", A))):
-        if lines[i].strip() != str(want):
-            raise PublishedError(f"{path}: line {i + 1} ({name}) is {lines[i].strip()!r}, expected {want}")
-    mats = []
-    for m in range(2):
-        start = 2 + m * rows
-        try:
-            block = np.array([ln.split() for ln in lines[start:start + rows]], dtype=np.float64)
-        except ValueError as exc:
-            raise PublishedError(f"{path}: lines {start + 1} to {start + rows} are not {rows} rows of {S} numbers "
-                                 f"({exc})") from exc
-        if block.shape != (rows, S) or not np.isfinite(block).all():
-            raise PublishedError(f"{path}: lines {start + 1} to {start + rows} are not {rows} rows of {S} finite "
-                                 f"numbers")
-        mats.append(block.reshape(S, A, S))
-    return mats[0], mats[1], lines[2 + 3 * rows:2 + 3 * rows + trailer]
+    longest = MAX_BYTES_PER_NUMBER * (S + 1)
+    mats = [np.empty((rows, S)), np.empty((rows, S))]
+    tail: list[str] = []
+    with open(path, "rb") as fh:
+        for i in range(need):
+            raw = fh.readline(longest + 1)
+            if not raw:
+                raise PublishedError(f"{path}: {i} lines, expected {need} (S, A, three matrices of {rows} rows, "
+                                     f"{trailer} more)")
+            if len(raw) > longest and not raw.endswith(b"\n"):
+                raise PublishedError(f"{path}: line {i + 1} is longer than {longest:,} bytes, more than a row of {S} "
+                                     f"numbers takes")
+            try:
+                line = raw.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise PublishedError(f"{path}: line {i + 1} is not UTF-8 text ({exc.reason} at byte {exc.start + 1} "
+                                     f"of the line)") from None
+            if i < 2:
+                name, want = ("S", S) if i == 0 else ("A", A)
+                if line.strip() != str(want):
+                    raise PublishedError(f"{path}: line {i + 1} ({name}) is {line.strip()!r}, expected {want}")
+            elif i < 2 + 2 * rows:
+                m, r = divmod(i - 2, rows)
+                mats[m][r] = _row(path, i, line, S)
+            elif i >= 2 + 3 * rows:
+                tail.append(line.rstrip("\r\n"))
+    return mats[0].reshape(S, A, S), mats[1].reshape(S, A, S), tail
+
+
+def _row(path: Path, i: int, line: str, S: int) -> np.ndarray:
+    """Line ``i`` (0-based) of an MDP text file as a row of ``S`` finite numbers."""
+    parts = line.split()
+    if len(parts) != S:
+        raise PublishedError(f"{path}: line {i + 1} holds {len(parts)} numbers, expected {S}")
+    try:
+        row = np.array(parts, dtype=np.float64)
+    except ValueError as exc:
+        raise PublishedError(f"{path}: line {i + 1} is not a row of {S} numbers ({exc})") from None
+    if not np.isfinite(row).all():
+        raise PublishedError(f"{path}: line {i + 1} holds a number that is not finite")
+    return row
 
 
 def _gamma(path: Path, line: str) -> float:

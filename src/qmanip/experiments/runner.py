@@ -3,6 +3,8 @@
 Units are grouped by :attr:`Unit.group` and split into chunks of at most ``chunk`` seeds;
 each chunk is one task. Workers only compute; the driver writes every finished task as one
 file, atomically, so the store never holds a partial unit and a rerun skips finished ones.
+A task is claimed just before it is submitted (:mod:`.claims`), so two runs into one store
+share the work: each computes what the other has not claimed, then waits for the rest.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from collections import defaultdict
 from itertools import islice
 
+from .claims import Claims
 from .specs import Unit, units_for
 from .store import Store, StoreError
 from .tasks import run_group
@@ -68,46 +71,115 @@ def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
     return sorted(tasks, key=lambda t: (-weight[t[0].kind] * sampled(t[0]) * len(t), t[0].key))
 
 
-def _serial(tasks, published):
-    for t in tasks:
-        yield run_group(t, published)
+class _Serial:
+    """Runs each task as it is submitted (one at a time)."""
+
+    window = 1
+
+    def __init__(self, published):
+        self.published, self.ready = published, []
+
+    def submit(self, task):
+        self.ready.append(run_group(task, published=self.published))
+
+    def next(self):
+        return self.ready.pop(0)
+
+    def close(self, failed: bool):
+        pass
 
 
-def _loky(tasks, workers, published):
-    from loky import as_completed, get_reusable_executor
+class _Loky:
+    """A loky pool of ``workers`` processes; at most two tasks per worker are in flight, so that
+    a task is claimed only shortly before it runs (:mod:`.claims`)."""
 
-    ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
-                               timeout=60)
-    futures = [ex.submit(run_group, t, published) for t in tasks]
-    try:
-        for f in as_completed(futures):
-            yield f.result()
-    except BaseException:  # Ctrl-C or a failed task: stop the workers now, not after their tasks
-        ex.shutdown(wait=False, kill_workers=True)
-        raise
+    def __init__(self, workers, published):
+        from loky import get_reusable_executor
+
+        self.ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
+                                        timeout=60)
+        self.published, self.window, self.pending = published, 2 * workers, set()
+
+    def submit(self, task):
+        self.pending.add(self.ex.submit(run_group, task, self.published))
+
+    def next(self):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
+        done, _ = wait(self.pending, return_when=FIRST_COMPLETED)
+        f = min(done, key=id)
+        self.pending.discard(f)
+        return f.result()
+
+    def close(self, failed: bool):
+        if failed:  # Ctrl-C or a failed task: stop the workers now, not after their tasks
+            self.ex.shutdown(wait=False, kill_workers=True)
 
 
-def _ray(tasks, workers, address, published):
-    import ray
+class _Ray:
+    """Ray tasks of one CPU each, on a local Ray started here or the cluster at ``address``."""
 
-    started = not ray.is_initialized()
-    if started:
-        kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
-        ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
-    try:
-        remote = ray.remote(num_cpus=1)(_ray_task)
-        pending = [remote.remote(t, published) for t in tasks]
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(ready[0])
-    finally:
-        if started:
+    def __init__(self, workers, address, published):
+        import ray
+
+        self.started = not ray.is_initialized()
+        if self.started:
+            kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
+            ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
+        self.remote = ray.remote(num_cpus=1)(_ray_task)
+        self.published, self.window, self.pending = published, 2 * workers, []
+
+    def submit(self, task):
+        self.pending.append(self.remote.remote(task, self.published))
+
+    def next(self):
+        import ray
+
+        ready, self.pending = ray.wait(self.pending, num_returns=1)
+        return ray.get(ready[0])
+
+    def close(self, failed: bool):
+        import ray
+
+        if self.started:
             ray.shutdown()
 
 
 def _ray_task(task, published):
     _init_worker()
     return run_group(task, published)
+
+
+def _run(tasks: list[list[Unit]], claims: Claims, pool, chunk: int, store: Store, bar) -> int:
+    """Compute ``tasks`` on ``pool`` and store each as it finishes: claim a task just before it is
+    submitted (its busy units wait), keep at most ``pool.window`` in flight, then take the busy
+    units once their claims come free (:mod:`.claims`). Returns the units this run computed."""
+    todo, busy, in_flight, computed = list(reversed(tasks)), [], 0, 0
+    while True:
+        while todo and in_flight < pool.window:
+            task = todo.pop()
+            mine, theirs = claims.take(task)
+            busy += theirs
+            bar.advance(len(task) - len(mine) - len(theirs))   # stored by another run meanwhile
+            if mine:
+                pool.submit(mine)
+                in_flight += 1
+        if in_flight:
+            finished = pool.next()
+            in_flight -= 1
+            units = [u for u, _ in finished]
+            store.write(units, [df for _, df in finished])
+            claims.release(units)
+            computed += len(finished)
+            bar.advance(len(finished))
+            continue
+        if not busy:
+            return computed
+        # another run holds these: wait for each claim, then compute what it left undone
+        left = claims.wait_for(busy)
+        bar.advance(len(busy) - len(left))
+        busy = []
+        todo = list(reversed(plan(left, chunk)))
 
 
 def _check_store_kind(store: Store, quick: bool) -> None:
@@ -157,28 +229,31 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     todo = [u for u in units if u.key not in done]
     tasks = plan(todo, chunk)
     t0 = time.perf_counter()
-    if not tasks:
-        results = iter(())
-    elif backend == "serial" or (backend == "loky" and workers == 1):
-        results = _serial(tasks, published)
-    elif backend == "loky":
-        results = _loky(tasks, workers, published)
-    else:
-        results = _ray(tasks, workers, ray_address, published)
     computed = 0
     bar = _progress(progress, len(units), len(units) - len(todo))
+    claims = Claims(store, done)
+    pool = None
+    failed = True
     try:
-        for finished in results:
-            store.write([u for u, _ in finished], [df for _, df in finished])
-            computed += len(finished)
-            bar.advance(len(finished))
+        if tasks:
+            if backend == "serial" or (backend == "loky" and workers == 1):
+                pool = _Serial(published)
+            elif backend == "loky":
+                pool = _Loky(workers, published)
+            else:
+                pool = _Ray(workers, ray_address, published)
+            computed = _run(tasks, claims, pool, chunk, store, bar)
+        failed = False
     finally:
+        claims.release_all()
+        if pool is not None:
+            pool.close(failed)
         bar.stop()
     seconds = time.perf_counter() - t0
     config = {"specs": list(specs), "seeds": seeds, "quick": quick, "workers": workers, "backend": backend,
               "fidelities": list(fidelities), "published": None if published is None else str(published),
               "units": len(units), "computed": computed,
-              "skipped": len(units) - len(todo), "seconds": seconds}
+              "skipped": len(units) - len(todo), "by_another_run": len(todo) - computed, "seconds": seconds}
     store.record_run(config)
     return config
 

@@ -195,6 +195,22 @@ class Store:
             raise StoreError(f"{f}: unreadable manifest ({exc})") from exc
 
     def record_run(self, config: dict) -> None:
+        """Add a run to the manifest. The read, change and atomic write happen under an OS lock on
+        ``.manifest.lock``, so two runs that end together both stay in its history."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.root / ".manifest.lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                import fcntl
+
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            except ImportError:  # pragma: no cover - no flock (Windows): runs that end together may race
+                pass
+            self._record_run(config)
+        finally:
+            os.close(fd)
+
+    def _record_run(self, config: dict) -> None:
         m = self.manifest()
         m.setdefault("created", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
         m["versions"] = versions()

@@ -379,3 +379,23 @@ def test_a_claim_a_killed_run_left_is_taken_over(tiny, tmp_path):
     r = reproduce([tiny], seeds=2, quick=True, workers=1, out=out, progress=False)
     assert r["computed"] == len(units) and Store(out).done() == {u.key for u in units}
     assert not list((out / ".claims").glob("*.lock"))
+
+
+def test_a_hostile_manifest_is_named_before_it_is_read(tmp_path, capsys):
+    from qmanip.experiments.store import MAX_MANIFEST_BYTES
+
+    root = tmp_path / "s"
+    root.mkdir()
+    f = root / "manifest.json"
+    for data, says in ((b'{"runs": [\x80]}', "unreadable manifest"), (b"[1, 2]", "not a manifest (a JSON list"),
+                       (None, f"more than a manifest holds ({MAX_MANIFEST_BYTES:,} at most)")):
+        if data is None:
+            with open(f, "wb") as fh:   # sparse: 17 MiB on paper, nothing on disk or in memory
+                fh.truncate(MAX_MANIFEST_BYTES + (1 << 20))
+        else:
+            f.write_bytes(data)
+        with pytest.raises(Exception, match=re.escape(says)):
+            Store(root).manifest()
+        assert main(["report", str(root)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "manifest.json" in err[0] and "Traceback" not in err[0]

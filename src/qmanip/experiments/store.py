@@ -31,6 +31,9 @@ from .specs import Unit
 
 __all__ = ["Store", "StoreError", "META_COLUMNS", "versions", "git_commit"]
 
+#: The largest ``manifest.json`` a store may hold (a run adds about 1 kB).
+MAX_MANIFEST_BYTES = 16 << 20
+
 META_COLUMNS = ("kind", "domain", "sbf", "method", "options", "seed", "quick", "fidelity")
 #: Columns renamed since a store was first written: old name -> new (stores keep working).
 RENAMED = {"variant": "options"}
@@ -186,13 +189,21 @@ class Store:
         return df if keys is None else df[df["unit"].isin(keys)].reset_index(drop=True)
 
     def manifest(self) -> dict:
+        """The store's ``manifest.json`` (``{}`` when there is none); one that is not a JSON object,
+        not UTF-8, or larger than :data:`MAX_MANIFEST_BYTES` raises :class:`StoreError` naming it."""
         f = self.root / "manifest.json"
         if not f.exists():
             return {}
         try:
-            return json.loads(f.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
+            size = f.stat().st_size
+            if size > MAX_MANIFEST_BYTES:
+                raise StoreError(f"{f}: {size:,} bytes, more than a manifest holds ({MAX_MANIFEST_BYTES:,} at most)")
+            m = json.loads(f.read_bytes().decode("utf-8"))
+        except (OSError, ValueError) as exc:   # JSONDecodeError and UnicodeDecodeError are ValueErrors
             raise StoreError(f"{f}: unreadable manifest ({exc})") from exc
+        if not isinstance(m, dict):
+            raise StoreError(f"{f}: not a manifest (a JSON {type(m).__name__}, not an object)")
+        return m
 
     def record_run(self, config: dict) -> None:
         """Add a run to the manifest. The read, change and atomic write happen under an OS lock on

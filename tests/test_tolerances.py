@@ -10,7 +10,7 @@ from fractions import Fraction
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip.problem import ROW_SUM_TOL
@@ -372,3 +372,256 @@ def _exact_policy_q(p, w):
     V = [M[i][S] / M[i][i] for i in range(S)]
     return [[Fraction(0) if p.terminal[s] else r[s][a] + g * sum(pk * V[s2] for s2, pk in T[s][a].items())
              for a in range(A)] for s in range(S)]
+
+
+# ---- the documented formulas, stated (a loosened or dropped term fails them) -------------------
+def _stochastic(seed=7, **kw):
+    from brute import make_problem
+
+    args = dict(S=6, A=3, K=3, n=2, gamma=0.9, n_term=1)
+    args.update(kw)
+    return make_problem(np.random.default_rng(seed), args["S"], args["A"], args["K"], args["n"], args["gamma"],
+                        args["n_term"], combination=kw.get("combination"))
+
+
+def _with_row_error(p, d):
+    """``p`` pretending its rows sum to 1 only within ``d``: what the margins are computed from, made
+    large enough for a term's sign or a dropped operand to show."""
+    from dataclasses import replace
+
+    q = replace(p)
+    object.__setattr__(q, "row_sum_error", d)
+    object.__setattr__(q, "contraction", float(np.nextafter(p.gamma * (1 + d), np.inf)))
+    return q
+
+
+def test_the_row_sum_allowance_is_the_documented_formula():
+    """``2 d r / ((1 - c) (1 - gamma))``, ``r`` the largest ``|target reward|`` on the rows' slots plus
+    the noise bound; with intervals, their unseen rewards' bounds count in ``r`` too."""
+    from qmanip.intervals import IntervalModel
+    from qmanip.iteration import row_sum_allowance
+
+    base = _with_row_error(_stochastic(), 1e-6)
+    read = float(np.abs(base.target_reward[base.read_slots()]).max())
+    d, c, g = 1e-6, base.contraction, base.gamma
+
+    def want(r):
+        return 2 * d * r / ((1 - c) * (1 - g))
+    assert row_sum_allowance(base) == pytest.approx(want(read), rel=1e-12)
+    noisy = _with_row_error(base.replace(combination=qm.Noisy(qm.Linear([1, 1]), -0.7, 0.2)), 1e-6)
+    assert row_sum_allowance(noisy) == pytest.approx(want(read + 0.7), rel=1e-12)
+    iv = IntervalModel.widened(base, 0.05)
+    for r_lo, r_hi, r in ((-50.0, 1.0, 50.0), (-1.0, 60.0, 60.0), (-0.0, 0.0, read)):
+        model = IntervalModel(iv.lo, iv.hi, iv.miss_hi, r_lo, r_hi)
+        assert row_sum_allowance(base, model) == pytest.approx(want(r), rel=1e-12), (r_lo, r_hi)
+    assert row_sum_allowance(qm.domains.make("dollar-euro", sbf=1)) == 0.0   # deterministic rows: no pass, no term
+
+
+@pytest.mark.parametrize("stop", ["tolerance", "decisions"])
+def test_interval_margins_price_the_rows_at_the_unseen_rewards_bounds(stop):
+    """Q-M over intervals whose unseen rewards reach 80: the margin carries the rows' allowance at
+    80, on both stop paths (the settling check too)."""
+    from qmanip.intervals import IntervalModel
+    from qmanip.iteration import row_sum_allowance
+    from qmanip.solve import rounding_allowance
+
+    p = _with_row_error(_stochastic(), 1e-7)
+    iv = IntervalModel.widened(p, 0.05)
+    iv = IntervalModel(iv.lo, iv.hi, iv.miss_hi, -80.0, 2.0)
+    b = qm.qm_bounds(p, intervals=iv, stop=stop, tol=1e-10)
+    live = ~p.terminal
+    inner_ub, inner_lb = b.ub[live] - b.margin, b.lb[live] + b.margin
+    scale = max(inner_ub.max(), -inner_ub.min(), inner_lb.max(), -inner_lb.min())
+    g = p.gamma
+    rows = row_sum_allowance(p, iv)
+    assert rows == pytest.approx(2 * 1e-7 * 80 / ((1 - p.contraction) * (1 - g)), rel=1e-12)
+    want = g * b.residual / (1 - g) + rounding_allowance(scale, 4 * p.K + 10, g) + rows
+    assert b.margin == pytest.approx(want, rel=1e-9)
+
+
+@pytest.mark.parametrize("extreme", ["ub max", "ub min", "lb max", "lb min"])
+def test_the_rounding_allowance_reads_the_largest_magnitude_of_either_bound(extreme):
+    """widen's scale is ``max(ub.max, -ub.min, lb.max, -lb.min)``: each of the four, made the
+    largest in turn, sets the allowance."""
+    from qmanip.iteration import widen
+    from qmanip.solve import rounding_allowance
+
+    p = _stochastic()
+    ub, lb = np.full((p.S, p.A), 1.0), np.full((p.S, p.A), -1.0)
+    which = {"ub max": (ub, 0, 500.0), "ub min": (ub, 1, -600.0), "lb max": (lb, 2, 700.0), "lb min": (lb, 3, -800.0)}
+    table, s, value = which[extreme]
+    table[s, 0] = value
+    m = widen(p, ub.copy(), lb.copy(), 0.0, None, rows=0.0)
+    assert m == rounding_allowance(abs(value), 2, p.gamma)
+
+
+def test_a_user_start_names_the_entry_it_refuses():
+    p = _stochastic()
+    ub0 = np.zeros((p.S, p.A))
+    ub0[1, 2] = np.nan
+    with pytest.raises(ValueError, match=r"^start.ub0\[1, 2\]: nan is not finite$"):
+        qm.mqm_bounds(p, start=(ub0, 0.0))
+
+
+def test_a_pair_the_lite_model_knows_nothing_of_starts_over_the_problems_own_rewards():
+    """The unknown pair's successors pay 50, more than any slot the lite model keeps: its start (and
+    so its bounds) must reach that, or they miss Q*."""
+    p = _stochastic()
+    s = int(np.flatnonzero(~p.terminal)[0])
+    rew = np.array(p.source_rewards)
+    rew[:, s, 0] = 25.0       # two sources of 25: a target of 50 on every slot of (s, 0)
+    p = p.replace(source_rewards=rew)
+    lite = np.array(p.lite_model)
+    lite[s, 0] = False
+    b = qm.qm_bounds(p, lite_model=lite, allow_unknown=True, stop="tolerance")
+    _, Q, _ = _exact_q(p)
+    assert b.sound
+    _contains(p, b, Q)
+
+
+def test_covers_counts_unseen_mass_and_reads_live_rows_only():
+    """An interval model may leave a successor out of every interval (``hi == 0``) as long as its
+    mass is within the unseen mass: covered, and not covered once that mass exceeds it. Intervals
+    at terminal rows, never read, may hold anything."""
+    from qmanip.intervals import IntervalModel
+    from qmanip.iteration import covers
+
+    p = _stochastic()
+    ex = IntervalModel.exact(p)
+    s, a = map(int, np.argwhere(((p.prob > 0).sum(axis=2) > 1) & ~p.terminal[:, None])[0])
+    k = int(np.flatnonzero(p.prob[s, a] > 0)[0])
+    lo, hi, miss = ex.lo.copy(), ex.hi.copy(), ex.miss_hi.copy()
+    lo[s, a, k] = hi[s, a, k] = 0.0
+    miss[s, a] = p.prob[s, a, k]
+    assert covers(p, None, IntervalModel(lo, hi, miss))
+    miss[s, a] = np.nextafter(p.prob[s, a, k], 0.0)
+    assert not covers(p, None, IntervalModel(lo, hi, miss))
+    t = int(np.flatnonzero(p.terminal)[0])
+    lo, hi = ex.lo.copy(), ex.hi.copy()
+    lo[t], hi[t] = 0.25, 0.5                      # a terminal row's intervals: never read
+    assert covers(p, None, IntervalModel(lo, hi, ex.miss_hi.copy()))
+
+
+def test_checked_variants_zero_the_terminal_rows_of_every_table():
+    from qmanip.solve import check_variants
+
+    p = _stochastic(combination=qm.Power([1, 1], 3))
+    var = qm.source_variants(p, absolute=True)
+    t = int(np.flatnonzero(p.terminal)[0])
+    dirty = {name: np.array(getattr(var, name)) for name in ("q_star", "q_mu", "q_abs")}
+    for q in dirty.values():
+        q[:, t] = 3.0
+    from dataclasses import replace
+
+    with pytest.warns(qm.TerminalValuesWarning, match=rf"^variants.q_star\[0, {t}, 0\] is 3.0"):
+        out = check_variants(p, replace(var, **dirty))
+    for name in dirty:
+        got = getattr(out, name)
+        assert (got[:, t] == 0).all() and np.array_equal(np.delete(got, t, axis=1), np.delete(dirty[name], t, axis=1))
+    bad = dirty["q_abs"].copy()
+    bad[0, 0, 0] = np.inf
+    with pytest.raises(ValueError, match=r"^variants.q_abs\[0, 0, 0\]: inf is not finite"):
+        check_variants(p, replace(var, q_abs=bad))
+    with pytest.raises(ValueError, match=r"^variants.q_abs: expected numbers of shape"):
+        check_variants(p, replace(var, q_abs=dirty["q_abs"][:, :2]))
+
+
+def test_q_mu_may_exceed_q_star_by_their_two_errors_together():
+    from dataclasses import replace
+
+    from qmanip.solve import check_variants
+
+    p = _stochastic()
+    var = qm.source_variants(p)
+    s = int(np.flatnonzero(~p.terminal)[0])
+    q_mu = np.array(var.q_mu)
+    q_mu[0, s, 0] = var.q_star[0, s, 0] + 0.25      # within error_star + error_mu = 0.1 + 0.2
+    ok = replace(var, q_mu=q_mu, error_star=np.full(p.n_sources, 0.1), error_mu=np.full(p.n_sources, 0.2))
+    check_variants(p, ok)
+    with pytest.raises(ValueError, match="exceeds q_star"):
+        check_variants(p, replace(ok, error_mu=np.full(p.n_sources, 0.1)))
+
+
+def test_a_policys_contraction_is_the_problems_times_its_rows_mass():
+    """An (S, A) policy of one-hot rows evaluates with the problem's contraction itself; rows that
+    sum to 1 within ``e`` (rounding) with ``c (1 + e)`` rounded up; the error states both."""
+    from qmanip.solve import _policy_weights
+
+    p = _stochastic(gamma=0.99)
+    onehot = np.eye(p.A)[np.zeros(p.S, int)]
+    assert _policy_weights(p, onehot)[1] == p.contraction
+    w = np.full((p.S, p.A), 1 / 3)
+    got, c = _policy_weights(p, w)
+    from brute import EPS
+
+    live = ~p.terminal
+    d = float(np.abs(w.sum(axis=1)[live] - 1).max())
+    e = d + (p.A - 1) * EPS * (1 + d)
+    assert c == float(np.nextafter(p.contraction * (1 + e), np.inf)) and c > p.contraction
+    near = _one_state([[1.0]], 1 - 1e-16, [1.0])         # gamma next to 1, rows exact
+    with pytest.raises(ValueError, match=r"^policy: rows that sum to 1 only within .* leave no proven finite Q\^pi"):
+        _policy_weights(near, np.array([[1.0 - 2e-16]]))
+
+
+def test_a_stochastic_policys_error_counts_its_actions_terms():
+    """The linear evaluation's error is ``rho / (1 - c) + (K + A + 2) 4 eps max(scale, 1) / (1 - c)``
+    for a stochastic policy, ``K + 2`` for a deterministic one."""
+    from qmanip import _kernels
+    from qmanip.solve import _policy_weights
+
+    from brute import EPS
+
+    p = _stochastic(gamma=0.95)
+    small = p.replace(source_rewards=0.1 * p.source_rewards)
+    w = np.zeros((p.S, p.A))
+    w[:, :2] = 0.5          # two actions a row: stochastic, with fewer nonzero weights than actions
+    _, c = _policy_weights(small, w)
+    sol = qm.evaluate_policy(small, w, method="linear")
+    r = small.target_reward
+    S, A, K = p.next_state.shape
+    model = _kernels.slot_model(small.next_state, small.prob, r, small.terminal)
+    _, _, _, rho = _kernels.expect_iterate(model, small.gamma, sol.q, 0.0, 1, _kernels.chunks_for(S, A, K),
+                                           policy=_policy_weights(small, w)[0])
+    scale = max(float(np.abs(sol.q).max()), float(np.abs(r[small.read_slots()]).max()))
+    assert sol.error == rho / (1 - c) + (K + A + 2) * 4 * EPS * max(scale, 1.0) / (1 - c)
+
+
+@settings(max_examples=40, deadline=None)
+@given(pair=st.integers(0, 2**31))
+def test_the_widening_carries_the_rows_sums_as_its_twin_does(pair):
+    """With row-sum errors made large (1e-4 and 2e-4), the widening equals the twin's, which adds
+    ``(d_t + d_s)(max |g| + gamma eta)`` to ``e`` and takes the target's contraction as the
+    fixed point's discount."""
+    import twins
+
+    from brute import make_problem, shifted_problem
+    from qmanip.shift import dynamics_shift, variant_widening
+
+    from dataclasses import replace
+
+    rng = np.random.default_rng(pair)
+    src = make_problem(rng, 5, 2, 2, 2, 0.9, 1)
+    # a target with a successor the source lacks (its extremes differ) and a terminal flag switched
+    # (pairs with no source row, whose extremes are infinite and skipped)
+    gained = shifted_problem(rng, src, 0.2, extra=1, flip=1)
+    # and one that loses a successor of every pair with two (the source's extremes are its own)
+    prob = np.array(src.prob)
+    for s_ in range(src.S):
+        for a in range(src.A):
+            live = np.flatnonzero(prob[s_, a] > 0)
+            if len(live) > 1 and not src.terminal[s_]:
+                prob[s_, a, live[-1]] += prob[s_, a, live[0]]
+                prob[s_, a, live[0]] = 0.0
+    lost = src.replace(prob=prob)
+    v = qm.source_variants(src, tol=1e-12)
+    v = replace(v, error_star=v.error_star + 0.05, error_mu=v.error_mu + 0.03)   # the eta terms show
+    src = _with_row_error(src, 2e-4)
+    for tgt in (_with_row_error(gained, 1e-4), _with_row_error(lost, 1e-4)):
+        eps = dynamics_shift(src, tgt)
+        d_star, d_mu = variant_widening(tgt, v, eps, src, tol=1e-13)
+        for i in range(tgt.n_sources):
+            for got, q, err, pick in ((d_star[i], v.q_star[i], v.error_star[i], np.max),
+                                      (d_mu[i], v.q_mu[i], v.error_mu[i], np.min)):
+                want = twins.variant_widening(tgt, src, i, q, float(err), eps, pick, rows=3e-4, gamma=tgt.contraction)
+                scale = max(1.0, float(np.abs(want).max()))
+                assert np.abs(got - want).max() <= 1e-9 * scale, np.abs(got - want).max()

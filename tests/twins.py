@@ -196,7 +196,7 @@ def count_intervals(counts, delta, support=None, known=None):
 
 
 
-def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14):
+def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14, rows=0.0, gamma=None):
     """The dynamics shift's widening of source ``i``'s Q-variant ``q`` ``(S, A)`` (``pick``
     ``np.max`` for Q*, ``np.min`` for Q^mu; proven error ``err``; ``eps`` ``(S, A)`` L1 shifts),
     slot by slot from the simulation lemma: ``D`` is the least fixed point of ``D(s, a) =
@@ -205,9 +205,14 @@ def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14)
     smaller of ``eps (span / 2 + gamma err)``, ``span`` the range of ``R_i + gamma V`` over both
     models' slots (infinite where the source has no slot or is terminal), and the support-only
     ``max(hi_t - q, q - lo_t) + (1 + gamma) err``; ``b = |V| + err`` at states terminal in the
-    target only, else 0; ``V = pick_a q``, 0 at the source's terminals."""
+    target only, else 0; ``V = pick_a q``, 0 at the source's terminals. Rows that sum to 1 only
+    within ``rows`` (the two problems' row-sum errors together) add ``rows (max |g| + gamma err)``
+    to ``e``, ``max |g|`` over both models' slots, and the fixed point's discount is ``gamma`` (the
+    target's contraction; default its discount). At the sources' terminal rows ``D`` grows by
+    ``|q|``, the distance from what the table holds to the source's value 0 there."""
     S, A = q.shape
     g = target.gamma
+    c = g if gamma is None else gamma
     lite = target.prob > 0 if lite is None else lite
     V = np.array([0.0 if source.terminal[s] else pick(q[s]) for s in range(S)])
     b = np.where(target.terminal & ~source.terminal, np.abs(V) + err, 0.0)
@@ -218,24 +223,24 @@ def variant_widening(target, source, i, q, err, eps, pick, lite=None, tol=1e-14)
         for a in range(A):
             gt = [target.source_rewards[i, s, a, k] + g * V[target.next_state[s, a, k]]
                   for k in range(target.K) if lite[s, a, k]]
-            gs = [source.source_rewards[i, s, a, k] + g * V[source.next_state[s, a, k]]
-                  for k in range(source.K) if source.prob[s, a, k] > 0]
+            gs = [] if source.terminal[s] else [source.source_rewards[i, s, a, k] + g * V[source.next_state[s, a, k]]
+                                                for k in range(source.K) if source.prob[s, a, k] > 0]
             support_only = max(max(gt) - q[s, a], q[s, a] - min(gt)) + (1 + g) * err
             if source.terminal[s] or not gs:
                 near = np.inf
             else:
                 near = eps[s, a] * (0.5 * (max(gt + gs) - min(gt + gs)) + g * err)
-            e[s, a] = min(near, support_only)
+            e[s, a] = min(near, support_only) + rows * (max(abs(x) for x in gt + gs) + g * err)
     live = lite & ~target.terminal[:, None, None]
     slot = np.where(live, e[:, :, None] + g * b[target.next_state], -np.inf)  # e + gamma b, per slot
-    D = np.where(target.terminal[:, None], 0.0, max(slot.max(initial=0.0), 0.0) / (1 - g))
+    D = np.where(target.terminal[:, None], 0.0, max(slot.max(initial=0.0), 0.0) / (1 - c))
     for _ in range(1_000_000):
         Vd = np.where(target.terminal, 0.0, D.max(axis=1))
-        new = np.where(target.terminal[:, None], 0.0, np.where(live, slot + g * Vd[target.next_state], -np.inf).max(axis=2))
+        new = np.where(target.terminal[:, None], 0.0, np.where(live, slot + c * Vd[target.next_state], -np.inf).max(axis=2))
         done = np.abs(new - D).max() <= tol * max(1.0, np.abs(new).max())
         D = new
         if done:
-            return D
+            return D + np.where(source.terminal[:, None] & ~target.terminal[:, None], np.abs(q), 0.0)
     raise AssertionError("the twin's widening did not converge")
 
 

@@ -13,6 +13,10 @@ Each child compiles nothing: a small grid warms the numba cache in it first.
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import json
 import subprocess

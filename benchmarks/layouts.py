@@ -15,6 +15,10 @@ build time and the median time of one sweep of each.
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import resource
 import statistics

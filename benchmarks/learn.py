@@ -11,6 +11,10 @@ policy. Prints a Markdown table.
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import resource
 import random

@@ -16,6 +16,10 @@ Times are the solve alone (median of repeats), not building the inputs.
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import importlib
 import resource

@@ -32,6 +32,10 @@ target needs ``--grid ...,3163``).
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import os
 import resource

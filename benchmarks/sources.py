@@ -12,6 +12,10 @@ kept sets are compared pair by pair.
 
 from __future__ import annotations
 
+from qmanip._defaults import own_process
+
+own_process()  # a process qmanip owns: numba's OpenMP threads wait passively, as under the CLI
+
 import argparse
 import time
 

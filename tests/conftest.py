@@ -1,6 +1,10 @@
 import os
 
-from hypothesis import HealthCheck, settings
+# the test session owns its process: numba's OpenMP threads wait passively, as the CLI sets for
+# itself (two pytest-xdist workers spinning on two cores made one test 3-7x slower)
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 # Property tests run 200 examples each by default; QMANIP_EXAMPLES sets another number (CI: the default),
 # and the fuzz tests read QMANIP_FUZZ (test_fuzz.py).

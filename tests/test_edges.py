@@ -209,8 +209,14 @@ def test_m_q_m_reads_the_given_variants_start_trace_and_allow_unknown(stop):
     loose = replace(var, error_star=var.error_star + 0.1, error_mu=var.error_mu + 0.1)
     assert qm.mqm_bounds(p, variants=loose).margin > qm.mqm_bounds(p, variants=var).margin
     assert qm.mqm_bounds(p, start=(plain.ub + 1.0, plain.lb - 1.0)).sound
-    b, changes = qm.mqm_bounds(p, trace=True)
-    assert len(changes) == b.iterations > 0
+    b = qm.mqm_bounds(p, trace=True)
+    assert len(b.trace) == b.iterations > 0 and qm.mqm_bounds(p).trace is None
+    import qmanip._deprecate as deprecate
+
+    deprecate._WARNED.discard("Bounds.__iter__")   # warned once per process: this test needs the first time
+    with pytest.warns(DeprecationWarning, match=r"returns Bounds; read the changes from its \.trace"):
+        old, changes = b   # the tuple of earlier releases, for one release
+    assert old is b and changes is b.trace
 
 
 def test_auto_settles_exactly_as_decisions_on_a_large_problem():
@@ -309,7 +315,8 @@ def test_interval_drivers_iterate_their_sweeps_with_the_unseen_rewards(method):
     if method == "iqm":
         b = qm.qm_bounds(p, **kw)
     else:
-        b, tr = qm.mqm_bounds(p, trace=True, **kw)
+        b = qm.mqm_bounds(p, trace=True, **kw)
+        tr = b.trace
         assert len(tr) == b.iterations == 3 and tr[-1] == b.residual and (tr > 0).all()
     live = (~p.terminal)[:, None]
     np.testing.assert_allclose(b.ub - b.margin * live, x[0], rtol=1e-12, atol=1e-12)

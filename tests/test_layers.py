@@ -10,7 +10,7 @@ ROOT = Path(qmanip.__file__).resolve().parent
 
 #: Bottom to top. A module may import its own part and the parts of lower layers only.
 LAYERS = [
-    {"errors", "_atomic", "_memory", "_version", "_defaults", "_named", "_jitcache", "_prefetch"},
+    {"errors", "_atomic", "_memory", "_version", "_defaults", "_named", "_jitcache", "_prefetch", "_deprecate"},
     {"combine"},
     {"problem"},
     {"sampling", "_kernels", "stats"},

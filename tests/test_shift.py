@@ -293,14 +293,14 @@ def test_learning_on_shifted_targets():
     shifted bounds prune, and QL meets the same targets."""
     from qmanip.learn.train import shifted_target
 
-    r = qm.learn("race-track", "mqm", [0, 1], sbf=3, shifted=0.02, steps=2000, eval_every=500)
+    r = qm.learn("race-track", "mqm", seeds=[0, 1], sbf=3, shifted=0.02, steps=2000, eval_every=500)
     for i, seed in enumerate([0, 1]):
         src = qm.domains.make("race-track", sbf=3, seed=seed)
         tgt = shifted_target(src, 0.02, seed)
         assert r.pruned_fraction[i] == pytest.approx(qm.prune(tgt, qm.mqm_bounds(tgt, source_problem=src,
                                                                                   stop="tolerance")).pruned_fraction)
     with pytest.raises(ValueError, match="shifted: draws the targets"):
-        qm.learn("race-track", "mqm", [0], sbf=3, shifted=0.02, source_problem=src)
+        qm.learn("race-track", "mqm", seeds=[0], sbf=3, shifted=0.02, source_problem=src)
 
 
 def _pair(seed=0, mix=0.3):
@@ -327,7 +327,8 @@ def test_the_shift_fields_are_what_the_widening_says():
     assert coarse.shift_margin == pytest.approx(float((c * np.maximum(d_star, d_mu)).sum(axis=0)[live].max()),
                                                 rel=1e-9, abs=0)
     # and the sweeps' trace comes back when asked for
-    traced, changes = qm.mqm_bounds(tgt, source_problem=src, trace=True, stop="tolerance")
+    traced = qm.mqm_bounds(tgt, source_problem=src, trace=True, stop="tolerance")
+    changes = traced.trace
     assert len(changes) == traced.iterations > 0 and changes[-1] == traced.residual
 
 

@@ -92,11 +92,11 @@ def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
     assert [c[1] for c in calls] == sorted(c[1] for c in calls)
 
     calls.clear()
-    plain, (shown, trace) = qm.mqm_bounds(p, trace=True), qm.mqm_bounds(p, trace=True, progress=progress)
-    np.testing.assert_array_equal(plain[0].ub, shown.ub)
-    np.testing.assert_array_equal(plain[0].lb, shown.lb)
-    np.testing.assert_array_equal(plain[1], trace)
-    assert plain[0].iterations == shown.iterations and plain[0].margin == shown.margin
+    plain, shown = qm.mqm_bounds(p, trace=True), qm.mqm_bounds(p, trace=True, progress=progress)
+    np.testing.assert_array_equal(plain.ub, shown.ub)
+    np.testing.assert_array_equal(plain.lb, shown.lb)
+    np.testing.assert_array_equal(plain.trace, shown.trace)
+    assert plain.iterations == shown.iterations and plain.margin == shown.margin
     stages = list(dict.fromkeys(c[0] for c in calls))
     assert stages == ["2 sources: Q* and Q^mu", "M-Q-M"]
     assert calls[-1] == ("M-Q-M", shown.iterations, shown.residual)

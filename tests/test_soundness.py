@@ -637,7 +637,7 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     tol_s, read, residuals = settle._first_source_tol(p, tol), 0, []
     for i, (args, _, _) in enumerate(variants):
         assert args[2] == tol_s
-        _, kw, (stage, _) = stages[i]
+        _, kw, stage = stages[i]
         final = tol_s <= tol
         assert kw["max_sweeps"] == (budget if final else min(budget, settle.STAGE_MQM_SWEEPS))
         if final:
@@ -655,7 +655,7 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
             r = 0.0
         tol_s = settle._next_source_tol(tol_s, slack, r, tol)
     assert i == len(variants) - 1 == len(stages) - 1 and read == len(rooms)
-    assert b.margin == stages[-1][2][0].margin
+    assert b.margin == stages[-1][2].margin
     assert residuals, "no coarse stage: the case tests nothing"
     if name == "slow":
         assert residuals[0] > 0.0, "the coarse stage reached its fixed point: the case tests nothing"

@@ -9,19 +9,11 @@ The public names below load on first use (PEP 562), so ``import qmanip`` and ``q
 function: ``qm.learn(problem, "mqm")`` and ``qm.learn.hyperparameters("dollar-euro")`` both work.
 
 The paper's domains are Gymnasium environments: ``gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0")``
-imports :mod:`qmanip.envs`, which registers them (``import qmanip`` does too once Gymnasium is loaded).
+imports :mod:`qmanip.envs`, which registers them. Importing qmanip changes nothing outside qmanip:
+no environment variable, no other package's registry or classes.
 """
 
 import importlib as _importlib
-import os as _os
-import sys as _sys
-
-# numba's OpenMP threads spin while they wait by default. Two qmanip processes on two cores (the
-# tests under pytest-xdist, parallel runs) then spend most of their time spinning: one hypothesis
-# test took over 10 minutes instead of 4 s beside another on this project's 2-core machine.
-# Passive waiting costs a wake-up per parallel sweep, microseconds against sweeps of milliseconds
-# and more. libgomp reads it when numba first starts its threads; a value the user set is kept.
-_os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from ._version import __version__
 
@@ -60,8 +52,3 @@ def __dir__():
     """The public names and the subpackages: nothing of the package's own workings."""
     return sorted(set(__all__) | set(_MODULES))
 
-
-if "gymnasium" in _sys.modules:  # gymnasium.make("qmanip:...") imports us: register the ids
-    from .envs import register_envs as _register_envs
-
-    _register_envs()

@@ -5,3 +5,20 @@ DEFAULT_TOL = 1e-10
 
 #: The bound operators: Q-M, M-Q-M and their interval versions.
 BOUND_METHODS = ("qm", "mqm", "iqm", "imqm")
+
+#: The environment qmanip sets where it owns the process, the command line and its own worker
+#: processes (a value the user set is kept; the library sets nothing when imported): numba's
+#: OpenMP threads wait passively, so that processes sharing a few cores do not spend their time
+#: spinning (one test took over 10 minutes instead of 4 s beside another on a 2-core machine).
+#: libgomp reads it when numba first starts its threads.
+PROCESS_ENV = {"OMP_WAIT_POLICY": "PASSIVE"}
+
+
+def own_process() -> None:
+    """Set :data:`PROCESS_ENV` in this process's environment (values already set are kept): for
+    the processes qmanip owns, the command line, its benchmarks and its workers; call it before
+    numba starts its threads. Importing qmanip never calls it."""
+    import os
+
+    for key, value in PROCESS_ENV.items():
+        os.environ.setdefault(key, value)

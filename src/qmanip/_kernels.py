@@ -52,9 +52,9 @@ from typing import NamedTuple
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+from ._jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
 from ._prefetch import prefetch, prefetch_row
 
 __all__ = ["SlotModel", "LiteModel", "IntervalArrays", "SourceModel", "BoundParams", "Stop", "ValueTables",

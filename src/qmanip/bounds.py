@@ -80,7 +80,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
-               delta: float = 0.0, shift=None, source_problem: Problem | None = None) -> Bounds | tuple[Bounds, np.ndarray]:
+               delta: float = 0.0, shift=None, source_problem: Problem | None = None) -> Bounds:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound (a start with
@@ -90,7 +90,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
     ``noise_horizon="episode"`` uses the paper's ``(1 - gamma^T)/(1 - gamma)`` noise
     factor, which does not bound the infinite-horizon Q* (``sound=False``).
     ``lite_model``/``allow_unknown``/``intervals`` as :func:`qm_bounds` (interval M-Q-M is
-    method ``"imqm"``). With ``trace=True`` also returns the change of every sweep.
+    method ``"imqm"``). With ``trace=True`` the result's ``trace`` holds the change of every
+    sweep (any ``stop``: tracing changes no result).
     ``progress(stage, sweeps, change)``, if given, is called every few sweeps of the source
     value iterations and of M-Q-M; the bounds are the same with or without it.
 
@@ -118,17 +119,15 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
         if start is not None or intervals is not None or allow_unknown:
             raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "
                              "it does not take start=, intervals= or allow_unknown=True")
-        out, tr = _mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
-                               noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
-                               progress=progress, t0=t0)
-        finite(out)
-        return (out, tr) if trace else out
+        return finite(_mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
+                                   noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
+                                   progress=progress, t0=t0))
     base = noise_free(problem)
-    if (settles(problem, stop) and start is None and variants is None and intervals is None and not trace
+    if (settles(problem, stop) and start is None and variants is None and intervals is None
             and isinstance(base, Linear)):
         lite = lite_of(problem, lite_model, allow_unknown)
         out = settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
-                         progress=progress, delta=delta, t0=t0)
+                         progress=progress, delta=delta, t0=t0, trace=trace)
         return finite(out if covers(problem, lite) else replace(out, sound=False))
     if intervals is not None:
         intervals.validate(problem)
@@ -144,10 +143,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
         if not sound:
             warn_unsound(problem, stacklevel=3)
     sound = sound and covers(problem, lite, intervals)
-    out, tr = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                       trace=trace, intervals=intervals, progress=progress, t0=t0)
-    finite(out)
-    return (out, tr) if trace else out
+    return finite(mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                           trace=trace, intervals=intervals, progress=progress, t0=t0))
 
 
 def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: Variants | None, *, tol, max_sweeps,
@@ -179,10 +176,10 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: Vari
     c = np.abs(np.asarray(base.weights, dtype=np.float64))[:, None, None]
     live = ~problem.terminal
     shift_margin = float((c * np.maximum(*widening)).sum(axis=0)[live].max(initial=0.0))
-    out, tr = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                       trace=trace, progress=progress, t0=t0)
+    out = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                   trace=trace, progress=progress, t0=t0)
     live_eps = eps[live]
-    return replace(out, shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin), tr
+    return replace(out, shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin)
 
 
 def finite(b: Bounds) -> Bounds:

@@ -166,31 +166,10 @@ def _load_kernels(run, problem) -> float:
     from .errors import ApproximateBoundsWarning
 
     t = time.perf_counter()
-    with warnings.catch_warnings(), _numba_without_blas():
+    with warnings.catch_warnings():
         warnings.simplefilter("ignore", ApproximateBoundsWarning)
         run(_twin(problem))
     return time.perf_counter() - t
-
-
-class _numba_without_blas:
-    """While numba sets up its typing on the first dispatch of a process, hide SciPy's BLAS
-    bindings: numba probes them once (``numba.np.arraymath._HAVE_BLAS``), importing
-    ``scipy.linalg`` for 0.1-0.15 s, and qmanip's kernels use no BLAS. Only the CLI's solve and
-    bounds commands do this, in a process that runs no other compiled code; the module is
-    importable again afterwards."""
-
-    name = "scipy.linalg.cython_blas"
-
-    def __enter__(self):
-        self.hidden = self.name not in sys.modules and "numba.np.arraymath" not in sys.modules
-        if self.hidden:
-            sys.modules[self.name] = None  # an import of it raises ImportError
-        return self
-
-    def __exit__(self, *exc):
-        if self.hidden and sys.modules.get(self.name, 0) is None:
-            del sys.modules[self.name]
-        return False
 
 
 def _is_domain(target: str) -> bool:
@@ -567,8 +546,8 @@ def cmd_learn(args) -> int:
         if not isinstance(target, str):
             raise UsageError("--shifted: moves a built-in domain's dynamics; for a file give --sources or --shift")
         kw["shifted"] = args.shifted
-    res = learn(target, args.method, seeds, delta=args.delta, **kw, **shift_kw)
-    base = res if args.method == args.baseline else learn(target, args.baseline, seeds, **kw)
+    res = learn(target, args.method, seeds=seeds, delta=args.delta, **kw, **shift_kw)
+    base = res if args.method == args.baseline else learn(target, args.baseline, seeds=seeds, **kw)
     summary = compare(res, base)
     if args.curves:
         _write_curves(args.curves, args.force, res, base)
@@ -616,8 +595,8 @@ def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
         kw = dict(sbf=sbf, variant=variant, protocol=protocol, **hyper)
         if getattr(args, "shifted", None) is not None:
             kw["shifted"] = args.shifted
-        res = learn(domain, args.method, seeds, delta=args.delta, **kw)
-        base = res if args.method == args.baseline else learn(domain, args.baseline, seeds, **kw)
+        res = learn(domain, args.method, seeds=seeds, delta=args.delta, **kw)
+        base = res if args.method == args.baseline else learn(domain, args.baseline, seeds=seeds, **kw)
         rows.append(compare(res, base))
         if args.json:
             print(_json(rows[-1]), flush=True)
@@ -947,6 +926,9 @@ def _os_error(exc: OSError) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from ._defaults import own_process
+
+    own_process()   # the command line owns its process
     argv = sys.argv[1:] if argv is None else list(argv)
     command = _command_of(argv)
     parser = build_parser(command if command in _COMMANDS else None)

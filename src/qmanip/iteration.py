@@ -42,7 +42,9 @@ class Bounds:
     ``seconds``: wall time including the source value iterations. After a change of dynamics
     (``mqm_bounds(..., shift=)``), ``shift`` is the largest L1 shift allowed for and
     ``shift_margin`` the largest widening of the start it caused (per pair, on top of ``margin``);
-    otherwise ``None`` and 0.
+    otherwise ``None`` and 0. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
+    of every M-Q-M sweep run, float64 ``(iterations,)`` (every stage's, in order, when the sources
+    were refined in stages); otherwise ``None``.
     """
 
     ub: np.ndarray
@@ -55,10 +57,20 @@ class Bounds:
     seconds: float
     shift: float | None = None
     shift_margin: float = 0.0
+    trace: np.ndarray | None = None
 
     @property
     def gap(self) -> np.ndarray:
         return self.ub - self.lb
+
+    def __iter__(self):
+        """``b, changes = mqm_bounds(..., trace=True)``, the tuple it returned before 0.2: a
+        deprecation shim (the trace is ``b.trace`` now)."""
+        from ._deprecate import warn_once
+
+        warn_once("Bounds.__iter__", "mqm_bounds(..., trace=True) returns Bounds; read the changes from "
+                  "its .trace instead of unpacking a pair")
+        return iter((self, self.trace))
 
 
 def lite_of(problem: Problem, lite_model, allow_unknown: bool = False) -> np.ndarray:
@@ -418,13 +430,14 @@ def qm_result(problem: Problem, ub, lb, *, sweeps: int, change: float, sound: bo
 
 def mqm_from(problem, lite, ub0, lb0, *, margin0, sound, tol, max_sweeps, trace=False, intervals=None, progress=None,
              t0):
-    """``(Bounds, trace)``: M-Q-M iterated from ``(ub0, lb0)``, whose own error is ``margin0``,
-    widened by the rounding allowance."""
+    """M-Q-M iterated from ``(ub0, lb0)``, whose own error is ``margin0``, widened by the rounding
+    allowance: a :class:`Bounds` (with the change of every sweep in ``trace`` when asked)."""
     ub, lb, sweeps, change, tr = iterate(problem, lite, ub0, lb0, True, tol=tol, max_sweeps=max_sweeps, trace=trace,
                                          intervals=intervals, progress=progress)
     rounding = widen(problem, ub, lb, 0.0, intervals)
     return Bounds(ub=ub, lb=lb, method="mqm" if intervals is None else "imqm", iterations=sweeps, residual=change,
-                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0), tr
+                  margin=float(margin0 + rounding), sound=sound, seconds=time.perf_counter() - t0,
+                  trace=tr.copy() if trace else None)
 
 
 def warn_unsound(problem: Problem, stacklevel: int = 4) -> None:

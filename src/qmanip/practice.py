@@ -16,9 +16,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numba import njit
-
-from . import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+from ._jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
 from .combine import Linear
 from .bounds import Bounds, initial_bounds, mqm_bounds, noise_shifts, range_start, reward_range, reward_range_start
 from .sampling import after_step, cumulative, rng_states, sample_slot, uniform

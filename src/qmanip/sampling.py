@@ -13,7 +13,7 @@
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from ._jitcache import njit
 
 __all__ = ["rng_states", "cumulative", "uniform", "sample_slot", "draw_slot", "after_step"]
 

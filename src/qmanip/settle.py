@@ -149,10 +149,12 @@ def _next_source_tol(tol_s: float, slack: float, r: float, tol: float) -> float:
 
 
 def settle_mqm(problem: Problem, lite, *, tol: float, max_sweeps: int, noise_horizon: str, progress=None,
-               delta: float = 0.0, t0: float) -> Bounds:
+               delta: float = 0.0, t0: float, trace: bool = False) -> Bounds:
     """M-Q-M with the sources refined only while a decision at ``delta`` could change (module
-    docstring); linear combinations, computed start, support lite model."""
+    docstring); linear combinations, computed start, support lite model. ``trace``: every stage's
+    M-Q-M changes, in order, in the result's ``trace``."""
     var = None
+    changes = []
     tol_s = _first_source_tol(problem, tol)
     while True:
         # continues in the previous stage's table (no second copy of the 2n Q tables)
@@ -163,8 +165,11 @@ def settle_mqm(problem: Problem, lite, *, tol: float, max_sweeps: int, noise_hor
         # fixed point: a coarse start can take M-Q-M hundreds of sweeps (10^6-cell grid: 321),
         # so a stage that does not get there within STAGE_MQM_SWEEPS goes to full precision
         final = tol_s <= tol
-        b, _ = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol,
-                        max_sweeps=max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), progress=progress, t0=t0)
+        b = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol,
+                     max_sweeps=max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), progress=progress, t0=t0,
+                     trace=trace)
+        if trace:
+            changes.append(b.trace)
         if final:
             break
         slack = 4 * b.margin
@@ -175,4 +180,4 @@ def settle_mqm(problem: Problem, lite, *, tol: float, max_sweeps: int, noise_hor
         tol_s = _next_source_tol(tol_s, slack, r, tol)
     if not sound:
         warn_unsound(problem, stacklevel=4)   # warn_unsound < settle_mqm < mqm_bounds < its caller
-    return replace(b, seconds=time.perf_counter() - t0)
+    return replace(b, seconds=time.perf_counter() - t0, trace=np.concatenate(changes) if trace else None)

@@ -21,6 +21,7 @@ from dataclasses import fields
 
 import numpy as np
 
+from .._deprecate import keyword_only
 from ..combine import Linear, Power
 from ..problem import Problem
 from . import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
@@ -112,11 +113,13 @@ def _same_draws(rng: np.random.Generator) -> np.random.Generator:
     return twin
 
 
-def task(name: str, sbf: int | None = None, seed: int = 0, variant: Variant | str = "paper",
+@keyword_only(1, ("sbf", "seed", "variant", "sbf_mode"))
+def task(name: str, *, sbf: int | None = None, seed: int = 0, variant: Variant | str = "paper",
          sbf_mode: str | None = None, **overrides) -> Task:
     """Build domain ``name`` in ``variant``: the Problem the bounds read and the one the learner
     meets (:class:`Task`). ``sbf_mode`` overrides the variant's SBF rule ("paper", "top" or
-    "reference"); other keywords as :func:`make`."""
+    "reference"); other keywords as :func:`make`. Every argument after ``name`` is keyword-only
+    (the old positional order still works for one release, with a deprecation warning)."""
     builder, seeded, _, _ = _entry(name)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
@@ -163,10 +166,12 @@ def _variant(spec) -> Variant:
     return variant(spec)
 
 
-def make(name: str, sbf: int | None = None, seed: int = 0, sbf_mode: str | None = None,
+@keyword_only(1, ("sbf", "seed", "sbf_mode", "variant"))
+def make(name: str, *, sbf: int | None = None, seed: int = 0, sbf_mode: str | None = None,
          variant: Variant | str = "paper", **overrides) -> Problem:
     """Build domain ``name`` (see :func:`names`), optionally with the SBF procedure applied:
-    the Problem the bounds read (:func:`task` gives the learner's too)."""
+    the Problem the bounds read (:func:`task` gives the learner's too). Every argument after
+    ``name`` is keyword-only, as in :func:`task`."""
     return task(name, sbf=sbf, seed=seed, variant=variant, sbf_mode=sbf_mode, **overrides).problem
 
 

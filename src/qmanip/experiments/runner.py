@@ -30,6 +30,14 @@ BACKENDS = ("loky", "ray", "serial")
 ORPHAN_POLL = 0.5
 
 
+def worker_env() -> dict[str, str]:
+    """The environment of qmanip's own worker processes: :data:`qmanip._defaults.PROCESS_ENV`, with
+    any value the driver's own environment sets kept."""
+    from .._defaults import PROCESS_ENV
+
+    return {k: os.environ.get(k, v) for k, v in PROCESS_ENV.items()}
+
+
 def _init_worker(driver: int | None = None):
     import numba
 
@@ -97,7 +105,7 @@ class _Loky:
         from loky import get_reusable_executor
 
         self.ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
-                                        timeout=60)
+                                        timeout=60, env=worker_env())
         self.published, self.window, self.pending = published, 2 * workers, set()
 
     def submit(self, task):
@@ -126,7 +134,7 @@ class _Ray:
         if self.started:
             kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
             ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
-        self.remote = ray.remote(num_cpus=1)(_ray_task)
+        self.remote = ray.remote(num_cpus=1, runtime_env={"env_vars": worker_env()})(_ray_task)
         self.published, self.window, self.pending = published, 2 * workers, []
 
     def submit(self, task):

@@ -53,7 +53,7 @@ def _published(u: Unit, published):
 def _learn(units: list[Unit], published=None):
     u0 = units[0]
     v, p = fidelity(u0.fidelity)
-    r = learn(u0.domain, u0.method, [u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
+    r = learn(u0.domain, u0.method, seeds=[u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
               domain_options=unit_options(u0.options, u0.domain), published=_published(u0, published),
               shifted=unit_shift(u0.options), **budget(u0.domain, u0.quick))
     out = []

@@ -34,9 +34,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
-from .. import _jitcache  # noqa: F401  (a cache safe for processes compiling at once, first)
+from .._jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
 from .._kernels import read_only
 from ..sampling import after_step, sample_slot, uniform
 

@@ -13,6 +13,7 @@ from typing import Iterable
 
 import numpy as np
 
+from .._deprecate import keyword_only
 from .._kernels import read_only
 from ..combine import Noisy
 from ..problem import Problem
@@ -247,7 +248,8 @@ def _seeds(seeds) -> np.ndarray:
     return out
 
 
-def learn(problem_or_domain: Problem | str, method: str = "mqm", seeds: Iterable[int] | int = range(30), *,
+@keyword_only(2, ("seeds",))
+def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Iterable[int] | int = range(30),
           sbf: int | None = None, sbf_mode: str | None = None, variant="paper", protocol=None, delta: float = 0.0,
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
           confidence: float = 0.05, domain_options: dict | None = None, published=None,

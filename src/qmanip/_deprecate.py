@@ -1,0 +1,50 @@
+"""Deprecation shims of one release: an old spelling keeps working and warns once per process.
+
+Every shim here names the release that removes it (:data:`REMOVED_IN`) and what to write instead.
+"""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+__all__ = ["REMOVED_IN", "warn_once", "keyword_only"]
+
+#: The release that drops every shim of this module.
+REMOVED_IN = "0.3"
+
+_WARNED: set[str] = set()
+
+
+def warn_once(key: str, message: str, stacklevel: int = 3) -> None:
+    """A :class:`DeprecationWarning` with ``message``, the first time ``key`` is met in this process."""
+    if key in _WARNED:
+        return
+    _WARNED.add(key)
+    warnings.warn(f"{message} (deprecated; removed in qmanip {REMOVED_IN})", DeprecationWarning, stacklevel=stacklevel)
+
+
+def keyword_only(positional: int, old_order: tuple[str, ...]):
+    """Wrap a function whose parameters after the first ``positional`` became keyword-only: a call
+    that still passes more positionally maps them onto ``old_order`` (the parameters' old order),
+    with a deprecation warning once. A parameter given both ways is a ``TypeError``, as Python's."""
+
+    def wrap(func):
+        @functools.wraps(func)
+        def call(*args, **kwargs):
+            if len(args) > positional:
+                extra = args[positional:]
+                if len(extra) > len(old_order):
+                    raise TypeError(f"{func.__name__}() takes at most {positional + len(old_order)} positional "
+                                    f"arguments ({len(args)} given)")
+                names = old_order[:len(extra)]
+                for name, value in zip(names, extra):
+                    if name in kwargs:
+                        raise TypeError(f"{func.__name__}() got multiple values for argument {name!r}")
+                    kwargs[name] = value
+                warn_once(f"{func.__module__}.{func.__qualname__}:positional",
+                          f"{func.__name__}(): pass {', '.join(names)} by keyword ({names[0]}=...)")
+                args = args[:positional]
+            return func(*args, **kwargs)
+        return call
+    return wrap

@@ -77,7 +77,7 @@ def main():
 
     import gymnasium
 
-    from qmanip.gym import from_gymnasium
+    from qmanip.model.gymnasium import from_gymnasium
 
     taxi = gymnasium.make("Taxi-v4")
     from_gymnasium(taxi, gamma=0.99)

@@ -27,7 +27,8 @@ import time
 import numpy as np
 from numba import njit, prange
 
-from qmanip import _kernels, domains
+from qmanip import domains
+from qmanip.kernels import sweeps as _kernels
 
 
 @njit(parallel=True, cache=True)

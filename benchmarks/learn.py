@@ -25,8 +25,9 @@ import numpy as np
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.learn import hyperparameters, loop
-from qmanip.sampling import cumulative
+from qmanip.learning import hyperparameters
+from qmanip.learning import loop
+from qmanip.kernels.sampling import cumulative
 
 
 def python_loop(p, steps, alpha=0.1, eps_decay=0.999, eps_min=0.01, seed=0):

@@ -51,8 +51,9 @@ import numpy as np
 from numba import njit, prange
 
 import qmanip as qm
-from qmanip import _kernels, domains
-from qmanip.solve import DEFAULT_TOL
+from qmanip import domains
+from qmanip.kernels import sweeps as _kernels
+from qmanip.solve.solvers import DEFAULT_TOL
 
 GB = 1e9
 

@@ -6,7 +6,7 @@ Run:  python benchmarks/sources.py [--states 1000000]
 Builds ``domains.make("random", S, A=9, K=9, seed=0)``, warms the kernels on a small problem of the
 same family, then times ``mqm_bounds`` twice: with ``evals=0`` (plain value iteration, the solver
 before #23) and with the default (modified policy iteration). Each source stage (one source
-tolerance of the settling schedule) is timed by wrapping :func:`qmanip.settle._variants`. The two
+tolerance of the settling schedule) is timed by wrapping :func:`qmanip.bounds.settle._variants`. The two
 kept sets are compared pair by pair.
 """
 
@@ -22,8 +22,9 @@ import time
 import numpy as np
 
 import qmanip as qm
-import qmanip.settle as settle
-from qmanip import _kernels, domains
+import qmanip.bounds.settle as settle
+from qmanip import domains
+from qmanip.kernels import sweeps as _kernels
 
 
 def timed_run(p, evals):

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import qmanip as qm
-from qmanip import operators
-from qmanip.solve import DENSE_STATES, LINEAR_MAX_STATES
-from qmanip.intervals import IntervalModel
-from qmanip.iteration import user_start
+from qmanip.bounds import operators
+from qmanip.solve.solvers import DENSE_STATES, LINEAR_MAX_STATES
+from qmanip.bounds.intervals import IntervalModel
+from qmanip.bounds.iteration import user_start
 from brute import dense, expected_reward, linear_solve, make_problem
 import twins
 
@@ -170,7 +170,7 @@ def test_help_and_signature_of_learn_show_the_function():
     import pydoc
 
     import qmanip
-    from qmanip.learn.train import learn
+    from qmanip.learning.train import learn
 
     assert inspect.signature(qmanip.learn) == inspect.signature(learn)
     text = pydoc.render_doc(qmanip.learn, renderer=pydoc.plaintext)
@@ -194,7 +194,7 @@ def test_interval_q_m_widens_by_its_own_rounding_allowance():
     """Q-M's margin is gamma change / (1 - gamma) plus the rounding allowance of its backups (2
     terms for the lite model, 4 K + 10 for the interval backups: their sums and the LP dual) plus
     the rows' own rounding priced at the largest reward a backup reads (docs/TOLERANCES.md)."""
-    from qmanip.solve import rounding_allowance
+    from qmanip.solve.solvers import rounding_allowance
 
     from brute import documented_row_sum_allowance
 
@@ -216,7 +216,7 @@ def test_interval_q_m_widens_by_its_own_rounding_allowance():
 
 def test_q_m_starts_from_the_noisy_reward_range():
     """The reward-range start of a noisy target adds the noise bounds to each end."""
-    from qmanip.iteration import qm_start_tables, reward_range_start
+    from qmanip.bounds.iteration import qm_start_tables, reward_range_start
 
     base = _p(2)
     p = base.replace(combination=qm.Noisy(qm.Linear([1, 1]), -0.3, 0.2))
@@ -257,7 +257,7 @@ def test_user_starts_are_checked_and_broadcast():
 def test_user_start_limits_at_their_edges():
     """The user start's float64 room, exactly: the limit itself passes, either side beyond it is
     refused with both numbers, and one infinite entry among finite ones is refused."""
-    from qmanip.problem import VALUE_LIMIT
+    from qmanip.model.problem import VALUE_LIMIT
 
     p = _p(2)
     limit = VALUE_LIMIT * (1 - p.gamma)

@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 import qmanip as qm
-from qmanip.intervals import IntervalModel
-from qmanip.pruning import value_scale
+from qmanip.bounds.intervals import IntervalModel
+from qmanip.bounds.pruning import value_scale
 
 
 def _hidden_state_problem():
@@ -109,7 +109,7 @@ def test_the_noisy_start_is_shifted_by_each_end_times_its_horizon(low, high):
     (plus the margin): ``infinite`` takes ``1 / (1 - gamma)`` for an end that can only add up
     (``high > 0``, ``low < 0``) and 1 for the other (its first step alone, an episode may end
     there); ``episode`` takes the paper's ``(1 - gamma^T) / (1 - gamma)`` for both."""
-    from qmanip.iteration import initial_bounds
+    from qmanip.bounds.iteration import initial_bounds
 
     p = _random(2)
     noisy = p.replace(combination=qm.Noisy(p.combination, low, high))
@@ -129,7 +129,7 @@ def test_the_widened_start_takes_each_term_at_its_end():
     (twins.py) of ``Q + sign(c) D`` for UB and of ``Q - sign(c) D`` for LB; a nonlinear target or
     misshapen variants are refused by name."""
     import twins
-    from qmanip.iteration import initial_bounds
+    from qmanip.bounds.iteration import initial_bounds
 
     p = _random(3).replace(combination=qm.Linear([1.5, -0.5]))
     var = qm.source_variants(p)
@@ -185,7 +185,7 @@ def test_the_shift_path_refuses_what_it_cannot_widen_and_reads_the_given_variant
 
 
 def test_the_nonlinear_start_carries_only_rounding_and_zero_terminal_rows():
-    from qmanip.iteration import initial_bounds
+    from qmanip.bounds.iteration import initial_bounds
 
     p = _random(5).replace(combination=qm.Power([1.0, 1.0], 3))
     ub, lb, margin, sound = initial_bounds(p, qm.source_variants(p, absolute=True))
@@ -220,7 +220,7 @@ def test_m_q_m_reads_the_given_variants_start_trace_and_allow_unknown(stop):
 
 
 def test_auto_settles_exactly_as_decisions_on_a_large_problem():
-    from qmanip.settle import SETTLE_MIN_SLOTS
+    from qmanip.bounds.settle import SETTLE_MIN_SLOTS
 
     p = _random(6)
     big = qm.domains.make("random", S=SETTLE_MIN_SLOTS // 9 + 1, A=3, K=3, seed=6)
@@ -231,7 +231,7 @@ def test_auto_settles_exactly_as_decisions_on_a_large_problem():
 
 
 def test_an_unknown_stop_is_refused_with_the_choices():
-    from qmanip.settle import STOPS
+    from qmanip.bounds.settle import STOPS
 
     p, _ = _hidden_state_problem()
     with pytest.raises(ValueError, match=rf"^stop: expected one of {', '.join(STOPS)}, got 'early'$"):
@@ -268,8 +268,8 @@ def test_m_q_m_sweeps_over_a_wider_lite_model(stop):
 def test_the_reward_range_and_the_absolute_maximum_at_their_edges():
     """One entry is a range of one value; no entry (or none selected) is the empty range, and an
     absolute maximum of 0; the scale is the larger end by magnitude, over the selected entries."""
-    from qmanip.iteration import reward_range
-    from qmanip.solve import _abs_max
+    from qmanip.bounds.iteration import reward_range
+    from qmanip.solve.solvers import _abs_max
 
     assert reward_range(np.array([3.0])) == (3.0, 3.0)
     assert reward_range(np.zeros(0)) == (np.inf, -np.inf)
@@ -281,7 +281,7 @@ def test_the_reward_range_and_the_absolute_maximum_at_their_edges():
 
 
 def test_the_reward_range_start_has_no_noise_by_default():
-    from qmanip.operators import qm_start
+    from qmanip.bounds.operators import qm_start
 
     assert qm_start(-1.0, 2.0, 0.5) == qm_start(-1.0, 2.0, 0.5, 0.0, 0.0) == (4.0, -2.0)
 
@@ -291,7 +291,7 @@ def _counted(seed=0):
     transitions that are not 0."""
     p = _random(seed)
     c = np.random.default_rng(seed).integers(0, 3, size=p.next_state.shape) * (p.prob > 0)
-    iv = qm.intervals.count_intervals(p, c, 0.1)
+    iv = qm.bounds.intervals.count_intervals(p, c, 0.1)
     assert (iv.miss_hi > 0).any() and 0 != iv.r_lo != iv.r_hi != 0
     return p, iv
 
@@ -328,8 +328,8 @@ def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
     """An interval backup sums K + 1 products and evaluates the LP dual, a Q-M backup takes a
     max of 2: interval M-Q-M's margin is its start's plus the rounding allowance of 4 K + 10
     terms (iteration.rounding_terms)."""
-    from qmanip.iteration import initial_bounds
-    from qmanip.solve import rounding_allowance
+    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.solve.solvers import rounding_allowance
 
     from brute import documented_row_sum_allowance
 
@@ -359,7 +359,7 @@ def _spy_allowance(monkeypatch, module, value):
 
 
 def test_value_iteration_adds_the_rounding_allowance_of_its_value_scale(monkeypatch):
-    import qmanip.solve as solve
+    import qmanip.solve.solvers as solve
     from brute import make_problem
 
     from brute import documented_contraction
@@ -377,7 +377,7 @@ def test_value_iteration_adds_the_rounding_allowance_of_its_value_scale(monkeypa
 
 
 def test_the_dynamics_widening_adds_the_rounding_allowance_of_its_read_slots(monkeypatch):
-    import qmanip.shift as shift
+    import qmanip.bounds.shift as shift
     from brute import make_problem
 
     rng = np.random.default_rng(12)

@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from qmanip.cli import main
+from qmanip.cli.commands import main
 from qmanip.experiments import SPECS, Spec, Store, reproduce, write_report
 from qmanip.experiments.specs import QUICK_SEEDS, units_for
 
@@ -130,7 +130,7 @@ def test_cli_reproduce_errors(tmp_path, capsys):
 
 def test_specs_name_registered_methods_and_domains():
     from qmanip import domains
-    from qmanip.learn.methods import REGISTRY
+    from qmanip.learning.methods import REGISTRY
 
     for spec in SPECS.values():
         for kind, domain, sbfs, methods, variants, *_ in spec.grid:
@@ -140,7 +140,7 @@ def test_specs_name_registered_methods_and_domains():
 
 
 def test_cli_methods_lists_the_registry(capsys):
-    from qmanip.learn.methods import REGISTRY
+    from qmanip.learning.methods import REGISTRY
 
     assert main(["methods"]) == 0
     out = capsys.readouterr().out.splitlines()
@@ -169,7 +169,7 @@ def test_both_fidelities_report_side_by_side_and_quick_full_stores_stay_apart(tm
 
 
 def test_departures_spec_has_each_departure_and_paper_baselines():
-    from qmanip.learn.fidelity import DEPARTURES, KEEPS_QL
+    from qmanip.fidelity.labels import DEPARTURES, KEEPS_QL
 
     units = units_for(["departures"], 2, True, ("paper", "reference"))
     fids = {u.fidelity for u in units}
@@ -188,7 +188,7 @@ def test_importing_the_experiments_loads_no_matplotlib():
 
 
 def test_report_follows_the_force_rule_and_a_failure_midway_keeps_the_old_report(tmp_path, monkeypatch):
-    from qmanip.cli import main
+    from qmanip.cli.commands import main
     from qmanip.experiments import report
 
     root = tmp_path / "r"
@@ -224,7 +224,7 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
     import json
 
     import qmanip as qm
-    from qmanip.cli import main
+    from qmanip.cli.commands import main
     from qmanip.experiments.analysis import area_ratio_ci, settings
     from qmanip.experiments.tasks import budget
 

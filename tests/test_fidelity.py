@@ -8,13 +8,13 @@ import pytest
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.cli import main
-from qmanip.learn import loop
-from qmanip.learn.fidelity import DEPARTURES, fidelity
-from qmanip.learn.methods import _authors_gpi_start
-from qmanip.learn.metrics import area_deficit, deficit_ratio
-from qmanip.learn.protocol import REFERENCE, protocol
-from qmanip.stats import mean_ci, median_ci
+from qmanip.cli.commands import main
+from qmanip.learning import loop
+from qmanip.fidelity.labels import DEPARTURES, fidelity
+from qmanip.learning.methods import _authors_gpi_start
+from qmanip.learning.metrics import area_deficit, deficit_ratio
+from qmanip.fidelity.protocol import REFERENCE, protocol
+from qmanip.learning.stats import mean_ci, median_ci
 from brute import brute_vi, dense, make_problem
 
 
@@ -190,8 +190,8 @@ def test_authors_gpi_start_is_its_fixed_point():
 
 
 def _mdp(p):
-    """``p`` as one seed's :class:`~qmanip.learn.loop.Mdp`."""
-    from qmanip.sampling import cumulative
+    """``p`` as one seed's :class:`~qmanip.learning.loop.Mdp`."""
+    from qmanip.kernels.sampling import cumulative
 
     return loop.Mdp(p.next_state, p.prob, cumulative(p.prob), np.ascontiguousarray(p.target_reward), p.terminal,
                     p.initial, cumulative(p.initial))
@@ -350,8 +350,8 @@ def test_sampled_evaluation_with_random_ties_averages_the_tied_actions():
 
 
 def test_a_method_against_itself_on_the_same_seeds_has_an_interval_of_exactly_one():
-    from qmanip.learn.compare import compare
-    from qmanip.learn.metrics import deficit_ratio_ci
+    from qmanip.learning.compare import compare
+    from qmanip.learning.metrics import deficit_ratio_ci
 
     r = qm.learn("dollar-euro", "ql", seeds=6, sbf=2, steps=1200)
     c = compare(r, r)
@@ -362,7 +362,7 @@ def test_a_method_against_itself_on_the_same_seeds_has_an_interval_of_exactly_on
 
 
 def test_the_bootstrap_resamples_seeds_not_evaluations():
-    from qmanip.stats import mean_ci
+    from qmanip.learning.stats import mean_ci
 
     rng = np.random.default_rng(0)
     curves = rng.normal(size=(30, 200)) + np.linspace(0, 1, 200)   # 30 seeds, 200 evaluations

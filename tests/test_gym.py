@@ -110,7 +110,7 @@ def test_problem_env_transition_frequencies_match_prob():
 
 
 def test_registered_domains():
-    env = gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0", sbf=2)
+    env = gymnasium.make("qmanip.gym.registry:qmanip/DollarEuro-v0", sbf=2)
     assert env.unwrapped.problem.name == "dollar-euro" and env.unwrapped.problem.K == 2
     s, _ = env.reset(seed=0)
     assert s == 4

@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, strategies as st
 
 import qmanip as qm
-from qmanip.cli import main
+from qmanip.cli.commands import main
 from qmanip.errors import ProblemError
-from qmanip.intervals import IntervalModel
-from qmanip.problem import VALUE_LIMIT
+from qmanip.bounds.intervals import IntervalModel
+from qmanip.model.problem import VALUE_LIMIT
 from brute import make_problem
 
 
@@ -219,7 +219,7 @@ def test_paths_that_are_not_regular_files_say_what_they_are(tmp_path):
 ])
 def test_combination_specs_are_limited_and_typed(spec, says):
     with pytest.raises(ProblemError, match=says):
-        qm.combine.combination_from_spec(spec)
+        qm.model.combine.combination_from_spec(spec)
 
 
 def test_a_deep_dict_spec_does_not_recurse():
@@ -227,7 +227,7 @@ def test_a_deep_dict_spec_does_not_recurse():
     for _ in range(100_000):
         spec = {"kind": "noisy", "base": spec, "low": 0, "high": 0}
     with pytest.raises(ProblemError, match="cannot wrap another noisy one"):
-        qm.combine.combination_from_spec(spec)
+        qm.model.combine.combination_from_spec(spec)
 
 
 @pytest.mark.parametrize("argv, says", [
@@ -258,7 +258,7 @@ def test_a_full_disk_names_the_file(tmp_path, capsys, monkeypatch):
 
 def test_out_is_created_exclusively_unless_forced(tmp_path, capsys, monkeypatch):
     """A file that appears at --out while the command runs is left alone (and said so); --force replaces."""
-    from qmanip import solve
+    from qmanip.solve import solvers as solve
 
     f = qm.Problem(**_chain()).save(tmp_path / "p.npz")
     out = tmp_path / "b.npz"
@@ -267,7 +267,7 @@ def test_out_is_created_exclusively_unless_forced(tmp_path, capsys, monkeypatch)
     def meanwhile(*a, **k):  # someone else writes --out while the bounds are computed
         out.write_bytes(b"theirs")
         return real(*a, **k)
-    monkeypatch.setattr(qm.iteration, "source_variants", meanwhile)
+    monkeypatch.setattr(qm.bounds.iteration, "source_variants", meanwhile)
     assert main(["bounds", str(f), "--method", "mqm", "--stop", "tolerance", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"{out}: exists (created while this command ran); pass --force" in err

@@ -4,9 +4,10 @@ from hypothesis import given, strategies as st
 from scipy.optimize import linprog
 
 import qmanip as qm
-from qmanip import _kernels, domains
-from qmanip.cli import main
-from qmanip.intervals import IntervalModel, count_intervals
+from qmanip import domains
+from qmanip.kernels import sweeps as _kernels
+from qmanip.cli.commands import main
+from qmanip.bounds.intervals import IntervalModel, count_intervals
 from brute import brute_vi, optimal_actions, problems
 
 

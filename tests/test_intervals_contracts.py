@@ -9,7 +9,7 @@ from scipy import stats
 
 import qmanip as qm
 from qmanip.errors import ProblemError
-from qmanip.intervals import IntervalModel, count_intervals
+from qmanip.bounds.intervals import IntervalModel, count_intervals
 
 
 def _problem(K=2, terminal_last=True):

@@ -1,4 +1,4 @@
-"""qmanip's own numba cache (:mod:`qmanip._jitcache`): saves under a lock, loads that keep the
+"""qmanip's own numba cache (:mod:`qmanip.kernels.jitcache`): saves under a lock, loads that keep the
 threading layer's start, a stamp over every kernel source, and nothing of numba patched."""
 
 import os
@@ -15,7 +15,7 @@ ROOT = Path(qmanip.__file__).resolve().parent
 
 WRITER = r"""
 import sys, time
-import qmanip._jitcache as jc
+import qmanip.kernels.jitcache as jc
 path, who, n, go = sys.argv[1], sys.argv[2], int(sys.argv[3]), float(sys.argv[4])
 while time.time() < go:  # both start together, whatever their imports took
     pass
@@ -50,8 +50,11 @@ def test_qmanip_kernels_carry_their_own_cache_and_numba_is_untouched():
     from numba.core import caching, compiler
 
     saved, rebuilt = caching.IndexDataCacheFile.save, compiler.CompileResult._rebuild
-    from qmanip import _jitcache, _kernels, practice, sampling  # noqa: F401
-    from qmanip.learn import loop
+    from qmanip.kernels import jitcache as _jitcache
+    from qmanip.kernels import sweeps as _kernels
+    from qmanip.bounds import practice
+    from qmanip.kernels import sampling  # noqa: F401
+    from qmanip.learning import loop
 
     assert caching.IndexDataCacheFile.save is saved and compiler.CompileResult._rebuild == rebuilt
     for kernel in (_kernels._bound_loop, _kernels._pm_loop, _kernels.reachable_states, practice._learn_source,
@@ -63,7 +66,7 @@ def test_qmanip_kernels_carry_their_own_cache_and_numba_is_untouched():
 def test_every_file_with_compiled_code_is_in_the_stamp():
     """A cached kernel's machine code may inline helpers from any of these files: each is in
     KERNEL_SOURCES, so that a change to any of them recompiles every kernel."""
-    from qmanip._jitcache import KERNEL_SOURCES
+    from qmanip.kernels.jitcache import KERNEL_SOURCES
 
     compiled = sorted(str(f.relative_to(ROOT)) for f in ROOT.rglob("*.py")
                       if any(m in f.read_text() for m in ("njit(", "@intrinsic", "prange(")))
@@ -74,7 +77,7 @@ def test_every_file_with_compiled_code_is_in_the_stamp():
 STAMP = r"""
 import sys
 import numpy as np
-import qmanip._kernels as k
+import qmanip.kernels.sweeps as k
 from qmanip import domains
 p = domains.make("dollar-euro", sbf=2)
 m = k.read_only(p.next_state, p.lite_model, p.terminal)
@@ -100,7 +103,7 @@ def test_a_change_to_another_kernel_source_recompiles_every_kernel(tmp_path):
 
     assert run() == [1, 0]          # compiled and saved
     assert run() == [0, 1]          # loaded
-    with open(pkg / "qmanip" / "sampling.py", "a") as fh:
+    with open(pkg / "qmanip" / "kernels" / "sampling.py", "a") as fh:
         fh.write("\n# an edit of a helper file\n")
     assert run() == [1, 0]          # stale: compiled again
 
@@ -110,7 +113,7 @@ import sys
 import numpy as np
 from numba import prange
 if sys.argv[1] == "qmanip":
-    from qmanip._jitcache import njit
+    from qmanip.kernels.jitcache import njit
 else:
     from numba import njit
 

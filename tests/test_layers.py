@@ -8,31 +8,24 @@ import qmanip
 
 ROOT = Path(qmanip.__file__).resolve().parent
 
-#: Bottom to top. A module may import its own part and the parts of lower layers only.
+#: Bottom to top: the packages (and the root's own helper modules), in eight layers. A module may
+#: import its own part and the parts before it only: within a layer too, in the order given
+#: (``bounds`` reads ``solve``; ``domains`` reads ``fidelity``, ``gym`` reads both).
 LAYERS = [
-    {"errors", "_atomic", "_memory", "_version", "_defaults", "_named", "_jitcache", "_prefetch", "_deprecate"},
-    {"combine"},
-    {"problem"},
-    {"sampling", "_kernels", "stats"},
-    {"operators"},
-    {"solve"},
-    {"iteration", "shift"},
-    {"pruning", "intervals"},
-    {"settle"},
-    {"bounds"},
-    {"practice"},
-    {"gym"},
-    {"domains"},
-    {"learn"},
-    {"envs"},
-    {"experiments"},
-    {"cli"},
+    ["errors", "_atomic", "_memory", "_version", "_defaults", "_named", "_deprecate"],
+    ["model"],
+    ["kernels"],
+    ["solve", "bounds"],
+    ["fidelity", "domains", "gym"],
+    ["learning"],
+    ["experiments"],
+    ["cli", "envs"],  # envs: the one-release shim of qmanip.gym.registry
 ]
-RANK = {part: i for i, layer in enumerate(LAYERS) for part in layer}
+RANK = {part: i for i, part in enumerate(p for layer in LAYERS for p in layer)}
 
 
 def _part(module: str) -> str | None:
-    """``qmanip.learn.loop`` -> ``learn``; ``qmanip`` itself -> None."""
+    """``qmanip.learning.loop`` -> ``learn``; ``qmanip`` itself -> None."""
     bits = module.split(".")
     return bits[1] if bits[0] == "qmanip" and len(bits) > 1 else None
 
@@ -81,6 +74,17 @@ def _modules():
 def test_every_part_has_a_layer():
     parts = {_part(name) for name, _, _ in _modules()} - {None}
     assert parts <= set(RANK), f"parts without a layer: {sorted(parts - set(RANK))}"
+    assert len(LAYERS) <= 8
+
+
+def test_the_folders_are_the_layers():
+    """Every part past the root's helpers is a package (a folder a newcomer sees with ``ls``), but
+    for the one-release shim."""
+    for part in RANK:
+        if part.startswith("_") or part in ("errors", "envs"):
+            assert (ROOT / f"{part}.py").is_file(), part
+        else:
+            assert (ROOT / part / "__init__.py").is_file(), part
 
 
 def test_imports_point_down_only():
@@ -93,11 +97,11 @@ def test_imports_point_down_only():
 def test_the_check_catches_upward_imports_in_every_form():
     for text in ("from ..experiments import plots", "from .. import cli", "import qmanip.experiments.report",
                  "def f():\n    from ..envs import make_env"):
-        names = _imports(text, "qmanip.learn.train")
-        assert _upward("qmanip.learn.train", names), text
-    assert not _upward("qmanip.learn.train", _imports("from ..bounds import qm_bounds\nfrom . import loop",
-                                                      "qmanip.learn.train"))
-    assert "qmanip.learn.loop" in _imports("from .loop import run_batch", "qmanip.learn", is_package=True)
+        names = _imports(text, "qmanip.learning.train")
+        assert _upward("qmanip.learning.train", names), text
+    assert not _upward("qmanip.learning.train", _imports("from ..bounds import qm_bounds\nfrom . import loop",
+                                                      "qmanip.learning.train"))
+    assert "qmanip.learning.loop" in _imports("from .loop import run_batch", "qmanip.learning", is_package=True)
 
 
 def test_no_function_takes_more_than_eight_positional_parameters():

@@ -5,10 +5,11 @@ from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.learn import loop, setup, hyperparameters
-from qmanip.learn.methods import successor_features
-from qmanip.learn.metrics import normalised_score, steps_to_threshold
-from qmanip.practice import estimate, practice_bounds
+from qmanip.learning import setup, hyperparameters
+from qmanip.learning import loop
+from qmanip.learning.methods import successor_features
+from qmanip.learning.metrics import normalised_score, steps_to_threshold
+from qmanip.bounds.practice import estimate, practice_bounds
 from brute import brute_vi, linear_solve, make_problem, problems
 
 
@@ -115,7 +116,7 @@ def test_sqb_bounds_from_the_true_model_contain_q_star(p, seed):
     q[p.terminal] = 0
     lo = np.full((p.S, p.A), -np.inf)
     hi = np.full((p.S, p.A), np.inf)
-    from qmanip.sampling import cumulative
+    from qmanip.kernels.sampling import cumulative
 
     mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), np.ascontiguousarray(p.target_reward), p.terminal,
                    p.initial, cumulative(p.initial))

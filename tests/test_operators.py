@@ -10,8 +10,9 @@ import pytest
 from hypothesis import given, strategies as st
 
 import qmanip as qm
-from qmanip import _kernels, operators
-from qmanip.intervals import IntervalModel
+from qmanip.kernels import sweeps as _kernels
+from qmanip.bounds import operators
+from qmanip.bounds.intervals import IntervalModel
 from brute import dense, expected_reward, problems
 import twins
 
@@ -158,7 +159,7 @@ def test_qm_and_mqm_sweeps(monotone, p, seed):
 def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_bit(p, seed):
     """The bound sweeps read a linear target of one or two sources as ``w_1 R_1 + w_2 R_2`` from
     the sources' arrays (no ``(S, A, K)`` target): the same bits as sweeping the materialised
-    target, which :class:`~qmanip.combine.Linear` sums left to right; the drivers and prune never
+    target, which :class:`~qmanip.model.combine.Linear` sums left to right; the drivers and prune never
     materialise it. Three sources or more read the materialised target."""
     w = np.asarray(p.combination.base.weights)
     R = p.source_rewards
@@ -170,7 +171,7 @@ def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_b
     if len(w) > 2:  # three sources or more: the sweeps read the materialised target
         with pytest.raises(ValueError, match=r"^weights: expected float64 \(-1,\), got float64 \(3,\)$"):
             _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
-        assert qm.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
+        assert qm.bounds.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
         return
     ub, lb = _iterates(p, seed)
     through = _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
@@ -181,13 +182,13 @@ def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_b
     qm.compute_bounds(fresh, "mqm", stop="decisions")
     assert qm.prune(fresh, qm.compute_bounds(fresh, "qm", stop="decisions")).keep.shape == (p.S, p.A)
     assert "target_reward" not in fresh.__dict__
-    assert qm.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == len(w)
+    assert qm.bounds.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == len(w)
 
 
 @pytest.mark.parametrize("where", ["read", "none", "one"])
 @given(p=problems(combination=_noisy))
 def test_the_target_range_in_blocks_is_the_whole_arrays(where, p):
-    from qmanip import iteration
+    from qmanip.bounds import iteration
 
     mask = {"read": p.read_slots().copy(), "none": np.zeros(p.next_state.shape, bool),
             "one": np.zeros(p.next_state.shape, bool)}[where]
@@ -201,7 +202,7 @@ def test_the_target_range_in_blocks_is_the_whole_arrays(where, p):
         iteration.TARGET_BLOCK_SLOTS = saved
     assert "target_reward" not in fresh.__dict__
     want = qm.bounds.reward_range(p.target_reward, mask)
-    assert got[0] == want and got[1] == qm.solve._abs_max(p.target_reward, mask)
+    assert got[0] == want and got[1] == qm.solve.solvers._abs_max(p.target_reward, mask)
     assert iteration.target_range(p, mask) == want  # materialised: read from the array
 
 
@@ -212,7 +213,7 @@ def test_interval_sweeps(monotone, p, seed, width, counts):
     ub, lb = _iterates(p, seed)
     if counts:  # unseen mass and reward bounds of unseen transitions
         c = np.random.default_rng(seed).integers(0, 4, size=p.next_state.shape) * (p.prob > 0)
-        iv = qm.intervals.count_intervals(p, c, 0.1)
+        iv = qm.bounds.intervals.count_intervals(p, c, 0.1)
     else:
         iv = IntervalModel.widened(p, width)
     high, low = qm.bounds.noise_shifts(p)
@@ -285,7 +286,7 @@ def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
     assert pr.zero_shot_tol == pytest.approx(tol, rel=1e-12, abs=1e-300)
     claim, policy, widest = twins.zero_shot(p, b.ub, b.lb, pr.keep, tol)
     if abs(widest - tol) > 1e-9 * scale:
-        small = pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        small = pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
         assert pr.bounds_meet == claim and pr.zero_shot == (claim and b.sound and small)
     if claim:
         np.testing.assert_array_equal(pr.policy[~term], policy[~term])
@@ -293,7 +294,7 @@ def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
     meet, zs_policy, zs_tol = qm.zero_shot(p, b, pr.keep)
     assert (meet, zs_tol) == (pr.bounds_meet, pr.zero_shot_tol)
     np.testing.assert_array_equal(zs_policy, pr.policy)
-    assert qm.pruning.claim_epsilon(p, b, pr.keep) == pr.zero_shot_epsilon
+    assert qm.bounds.pruning.claim_epsilon(p, b, pr.keep) == pr.zero_shot_epsilon
 
 
 @given(p=problems(combination=_linear), seed=st.integers(0, 2**31))
@@ -321,7 +322,7 @@ def test_count_intervals_are_the_exact_binomial_intervals(p, seed, delta, mode):
         kw["support"] = twin_kw["support"] = p.lite_model
     if mode == "known":
         kw["known"] = twin_kw["known"] = rng.random(p.next_state.shape) < 0.7
-    iv = qm.intervals.count_intervals(p, counts, delta, **kw)
+    iv = qm.bounds.intervals.count_intervals(p, counts, delta, **kw)
     lo, hi, miss = twins.count_intervals(counts, delta, **twin_kw)
     np.testing.assert_allclose(iv.lo, lo, atol=1e-9)
     np.testing.assert_allclose(iv.hi, hi, atol=1e-9)
@@ -352,7 +353,7 @@ def test_support_and_exact_interval_models(p, seed):
 
 
 def test_the_evaluation_sweeps_sums_are_blocked_in_order_and_the_same_on_any_threads():
-    """Over several :data:`~qmanip._kernels.SUM_BLOCK` blocks: ``total`` is each block's sum in
+    """Over several :data:`~qmanip.kernels.sweeps.SUM_BLOCK` blocks: ``total`` is each block's sum in
     state order, the blocks added in order, and serial and parallel sweeps give the same bits."""
     S = 2 * _kernels.SUM_BLOCK + 1234
     p = qm.domains.make("random", S=S, A=3, K=4, seed=3)

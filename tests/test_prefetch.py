@@ -10,7 +10,7 @@ import pytest
 from numba import njit
 from numba.core.errors import TypingError
 
-from qmanip._prefetch import prefetch, prefetch_row
+from qmanip.kernels.prefetch import prefetch, prefetch_row
 
 
 @njit(cache=False)

@@ -50,7 +50,7 @@ def test_indices_in_range(base):
 def test_large_array_checks_scan_in_blocks_and_name_the_first_bad_entry(base, block, monkeypatch):
     """The checks scan big arrays block by block (no temporary of the array's size); the
     first bad entry named is the same whatever the block size, also when several are bad."""
-    import qmanip.problem as problem_module
+    import qmanip.model.problem as problem_module
     monkeypatch.setattr(problem_module, "CHECK_BLOCK", block)
     live = [int(s) for s in np.flatnonzero(~base.terminal)]
     ns = np.array(base.next_state)
@@ -214,7 +214,7 @@ def test_lite_model_and_target_reward(base):
 def test_load_reads_members_in_chunks_and_keeps_every_byte(tmp_path, base, monkeypatch):
     import zipfile
 
-    from qmanip import problem as problem_module
+    from qmanip.model import problem as problem_module
 
     monkeypatch.setattr(problem_module, "_READ_CHUNK", 7)  # many chunks, none aligned to an item
     big = base.replace(name="chunked")

@@ -63,8 +63,8 @@ def test_the_claim_states_its_numbers_exactly():
     """``zero_shot_epsilon`` is the largest gap along the greedy policy over ``1 - c`` (``c`` the
     rows' contraction: gamma times the largest row mass); ``value_scale`` is Q-M's noisy
     reward-range start's width over the read slots; ``delta`` is kept."""
-    from qmanip.iteration import reward_range_start
-    from qmanip.pruning import greedy_gaps
+    from qmanip.bounds.iteration import reward_range_start
+    from qmanip.bounds.pruning import greedy_gaps
 
     from brute import documented_contraction
 
@@ -82,7 +82,7 @@ def test_the_claim_states_its_numbers_exactly():
 
 
 def test_m_q_m_start_refuses_tables_of_other_shapes():
-    from qmanip.operators import mqm_start
+    from qmanip.bounds.operators import mqm_start
 
     q = np.zeros((2, 4, 3))
     for qs, qmu in ((q, np.zeros((2, 4, 2))), (np.zeros((3, 4, 3)), np.zeros((3, 4, 3)))):

@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
-import qmanip.bounds
-from qmanip.shift import dynamics_shift, variant_widening
+import qmanip.bounds.front
+from qmanip.bounds.shift import dynamics_shift, variant_widening
 from brute import brute_vi, l1_shift, make_problem, problems, shifted_problem
 from test_soundness import _claims, _linear
 
@@ -156,7 +156,7 @@ def test_variants_of_another_shape_are_refused_by_name():
 
 
 def test_perturbed_moves_each_live_pair_by_the_stated_distance_toward_a_random_distribution():
-    from qmanip.shift import SHIFT_MAX, perturbed
+    from qmanip.bounds.shift import SHIFT_MAX, perturbed
 
     p = make_problem(np.random.default_rng(3), S=6, A=3, K=2, n=2, gamma=0.9, n_term=1)
     toward = make_problem(np.random.default_rng(4), S=6, A=3, K=3, n=2, gamma=0.9, n_term=1)
@@ -195,8 +195,8 @@ def test_the_checks_fail_without_the_widening(monkeypatch):
     def none(*args, **kw):
         d_star, d_mu = real(*args, **kw)
         return 0 * d_star, 0 * d_mu
-    real = qmanip.bounds.variant_widening
-    monkeypatch.setattr(qmanip.bounds, "variant_widening", none)
+    real = qmanip.bounds.front.variant_widening
+    monkeypatch.setattr(qmanip.bounds.front, "variant_widening", none)
     failed = 0
     for seed in range(20):
         rng = np.random.default_rng(seed)
@@ -256,8 +256,8 @@ def test_a_mismatched_source_is_refused():
 def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
     import json
 
-    from qmanip.cli import main
-    from qmanip.shift import perturbed
+    from qmanip.cli.commands import main
+    from qmanip.bounds.shift import perturbed
 
     src = qm.domains.make("race-track", sbf=3, seed=0)
     tgt = perturbed(src, 0.01, rng=0)
@@ -291,7 +291,7 @@ def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
 def test_learning_on_shifted_targets():
     """``learn(shifted=)``: each seed's target is its own task moved; the mqm set-up prunes what the
     shifted bounds prune, and QL meets the same targets."""
-    from qmanip.learn.train import shifted_target
+    from qmanip.learning.train import shifted_target
 
     r = qm.learn("race-track", "mqm", seeds=[0, 1], sbf=3, shifted=0.02, steps=2000, eval_every=500)
     for i, seed in enumerate([0, 1]):
@@ -350,7 +350,7 @@ def test_a_wider_lite_model_widens_the_shift_too():
 
 def test_the_start_is_cut_to_q_m_s_after_one_sweep():
     """The widened start is intersected with Q-M's reward-range start: one sweep is already inside it."""
-    from qmanip.iteration import qm_start_tables
+    from qmanip.bounds.iteration import qm_start_tables
 
     src, tgt = _pair(2, mix=1.0)
     b = qm.mqm_bounds(tgt, shift=2.0, max_sweeps=1)

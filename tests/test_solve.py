@@ -74,7 +74,7 @@ def test_bad_arguments():
 
 
 def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
-    from qmanip import _kernels
+    from qmanip.kernels import sweeps as _kernels
 
     monkeypatch.setattr(_kernels, "PROGRESS_SLOTS", 50)  # a report every sweep or two
     p = make_problem(np.random.default_rng(11), 20, 3, 3, 2, 0.9, 2)
@@ -118,7 +118,7 @@ def test_linear_policy_evaluation_refuses_a_dense_system_too_large():
 def test_modified_policy_iteration_meets_value_iteration(p):
     """The sources' solver (modified policy iteration) against plain value iteration (``evals=0``) and
     the dense reference: both within their proven errors of Q*, and M-Q-M keeps the same actions."""
-    from qmanip import _kernels
+    from qmanip.kernels import sweeps as _kernels
 
     m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
     exact = [(brute_vi(p, R), brute_vi(p, -R)) for R in p.source_rewards]
@@ -135,7 +135,7 @@ def test_modified_policy_iteration_meets_value_iteration(p):
 @settings(max_examples=60, deadline=None)
 @given(p=problems())
 def test_mqm_keeps_what_it_kept_with_value_iteration(p):
-    import qmanip._kernels as k
+    import qmanip.kernels.sweeps as k
 
     now = qm.prune(p, qm.mqm_bounds(p, stop="tolerance", tol=1e-12)).keep
     saved = k.mpi_evals
@@ -150,7 +150,8 @@ def test_mqm_keeps_what_it_kept_with_value_iteration(p):
 def test_the_sources_do_not_depend_on_the_thread_count():
     import numba
 
-    from qmanip import _kernels, domains
+    from qmanip import domains
+    from qmanip.kernels import sweeps as _kernels
 
     p = domains.make("random", S=3000, seed=2)
     m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
@@ -171,12 +172,13 @@ def test_the_sources_do_not_depend_on_the_thread_count():
 @pytest.mark.parametrize("gamma", [0.9, 0.98, 0.99, 0.995])
 def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_iteration(gamma):
     """Near a discount of 1 the evaluation's Aitken shift (on up to
-    :data:`qmanip._kernels.EXTRAPOLATE_MAX_GAMMA`, its rate capped at
-    :data:`~qmanip._kernels.EXTRAPOLATE_RATE`) must not stall modified policy iteration: it takes
+    :data:`qmanip.kernels.sweeps.EXTRAPOLATE_MAX_GAMMA`, its rate capped at
+    :data:`~qmanip.kernels.sweeps.EXTRAPOLATE_RATE`) must not stall modified policy iteration: it takes
     at most value iteration's full sweeps, and the two agree within their proven errors. Where
     the shift is on it is what makes the evaluation fast here: at 0.99, 11 full sweeps against
     178-1,857 for value iteration (0.9-0.99), and 103 at 0.995 where it is off."""
-    from qmanip import _kernels, domains
+    from qmanip import domains
+    from qmanip.kernels import sweeps as _kernels
 
     p = domains.make("random", S=1500, gamma=gamma, seed=4)
     m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
@@ -195,9 +197,9 @@ def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_it
 
 def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error():
     """tol = 1e-14 on values near 1-100 is below what float64 sums reach: modified policy
-    iteration stops at the floor (:data:`qmanip._kernels.FLOOR_STALLS`) instead of running to the
+    iteration stops at the floor (:data:`qmanip.kernels.sweeps.FLOOR_STALLS`) instead of running to the
     sweep cap (before, 32 of 300 such problems did), and its residual still proves the error."""
-    from qmanip import _kernels
+    from qmanip.kernels import sweeps as _kernels
 
     for seed in range(60):
         rng = np.random.default_rng(seed)
@@ -215,14 +217,14 @@ def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error()
 
 
 def test_near_one_discounts_are_solved_exactly_by_policy_iteration_within_the_proven_error():
-    """Above :data:`qmanip._kernels.EXTRAPOLATE_MAX_GAMMA`, at most
-    :data:`~qmanip._kernels.DENSE_EVAL_STATES` states, the sources' policies are evaluated by a
+    """Above :data:`qmanip.kernels.sweeps.EXTRAPOLATE_MAX_GAMMA`, at most
+    :data:`~qmanip.kernels.sweeps.DENSE_EVAL_STATES` states, the sources' policies are evaluated by a
     dense solve: a few full sweeps (before, the 10^6-round cap) and, against exact rational
     policy iteration, within the error the last full sweep's residual proves, at any discount."""
     from brute import exact_policy_iteration
 
-    from qmanip import _kernels
-    from qmanip.solve import rounding_allowance
+    from qmanip.kernels import sweeps as _kernels
+    from qmanip.solve.solvers import rounding_allowance
 
     for seed in range(24):
         rng = np.random.default_rng(seed)

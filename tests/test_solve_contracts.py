@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import qmanip as qm
-from qmanip import solve
+from qmanip.solve import solvers as solve
 from brute import brute_vi, linear_solve, make_problem
 
 
@@ -96,7 +96,7 @@ def test_value_iteration_continues_from_a_start(p):
 def test_policy_evaluation_states_its_error_exactly(p):
     """Both paths' proven errors, term by term, read over the slots a backup reads only: a huge reward
     on a terminal row changes nothing (rewards below 1 make the rounding term's floor of 1 show)."""
-    from qmanip import _kernels
+    from qmanip.kernels import sweeps as _kernels
 
     small = p.replace(source_rewards=0.1 * p.source_rewards)
     r = small.target_reward.copy()

@@ -12,8 +12,8 @@ from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.intervals import IntervalModel
-from qmanip.practice import Estimate, practice_bounds
+from qmanip.bounds.intervals import IntervalModel
+from qmanip.bounds.practice import Estimate, practice_bounds
 from brute import brute_vi, exact_policy_iteration, linear_solve, optimal_actions, problems
 
 TOL = 1e-9
@@ -30,10 +30,10 @@ def _claims(p, b, Q, opt_tol=1e-8):
     if pr.zero_shot:
         V = np.where(p.terminal, 0.0, Q.max(axis=1))
         got = linear_solve(p, p.target_reward, pr.policy)
-        reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+        reach = qm.kernels.sweeps.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
         gap = (V - got.max(axis=1, initial=-np.inf, where=np.eye(p.A, dtype=bool)[pr.policy]))[reach & live]
         assert (gap <= pr.zero_shot_epsilon + TOL).all(), "a zero-shot policy is worse than its stated epsilon"
-        assert pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
     return pr
 
 
@@ -190,7 +190,7 @@ def test_no_start_on_a_terminal_state():
 
 
 def test_parallel_sweeps_equal_serial_ones_bit_for_bit(monkeypatch):
-    from qmanip import _kernels
+    from qmanip.kernels import sweeps as _kernels
 
     p = domains.make("random", S=3000, A=4, K=5, seed=3)
     serial = [qm.value_iteration(p).q, qm.mqm_bounds(p).ub, qm.qm_bounds(p).lb,
@@ -206,9 +206,9 @@ def test_parallel_sweeps_equal_serial_ones_bit_for_bit(monkeypatch):
 def test_the_loop_never_takes_nor_reads_a_pruned_action():
     p = domains.make("dollar-euro", sbf=2, seed=1)
     keep = qm.prune(p, qm.mqm_bounds(p)).keep
-    from qmanip.learn import loop
-    from qmanip.learn.train import _batch
-    from qmanip.sampling import rng_states
+    from qmanip.learning import loop
+    from qmanip.learning.train import _batch
+    from qmanip.kernels.sampling import rng_states
 
     def run(pruned_value):
         q0 = np.where(keep, 0.0, pruned_value)
@@ -243,7 +243,7 @@ def test_the_threshold_reaches_the_scheduler():
     track: at delta 1000 every action is kept after a few checks, at 0 it iterates on. M-Q-M, with
     delta between a pair's coarse and fine gap: the coarse bounds of delta 0 keep that pair, full
     precision prunes it, and the run at that delta does what full precision does."""
-    from qmanip.pruning import prune_gaps
+    from qmanip.bounds.pruning import prune_gaps
     from brute import make_problem
 
     p = domains.make("race-track")
@@ -400,10 +400,10 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
     assert np.isfinite(pr.zero_shot_epsilon) and pr.value_scale >= 0
     if pr.zero_shot:
         assert b.sound and pr.bounds_meet
-        assert pr.zero_shot_epsilon <= qm.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
     if not pr.bounds_meet:
         return
-    reach = qm._kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+    reach = qm.kernels.sweeps.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
     live = np.flatnonzero(reach & ~p.terminal)
     if p.gamma <= 0.99:  # float64 references are exact enough here (their error is far below any epsilon)
         Q = brute_vi(p, p.target_reward)
@@ -418,7 +418,7 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
     if b.sound:
         assert loss <= pr.zero_shot_epsilon * (1 + 1e-9) + 1e-300, (loss, pr.zero_shot_epsilon)
     if pr.zero_shot:
-        assert Fraction(loss) <= Fraction(pr.value_scale) * Fraction(qm.pruning.ZERO_SHOT_RELATIVE) * 2
+        assert Fraction(loss) <= Fraction(pr.value_scale) * Fraction(qm.bounds.pruning.ZERO_SHOT_RELATIVE) * 2
 
 
 #: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,
@@ -506,8 +506,8 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     # slack of 4 (m + rnd); the next check comes once the slack may have shrunk below the room, after
     # ceil(log(room / slack) / log(gamma)) sweeps and at least SETTLE_EVERY, and never again when the
     # bounds may meet (room 0) or the room shrank about as fast as the slack
-    from qmanip import settle
-    from qmanip.solve import rounding_allowance
+    from qmanip.bounds import settle
+    from qmanip.solve.solvers import rounding_allowance
 
     from brute import documented_row_sum_allowance
 
@@ -561,7 +561,7 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     (1.0, 1e-9, 1e-3),
 ])
 def test_the_next_source_tolerance_is_aimed_at_half_the_room(slack, r, want):
-    from qmanip.settle import _next_source_tol
+    from qmanip.bounds.settle import _next_source_tol
 
     tol_s, tol = 1e-2, 1e-12
     got = _next_source_tol(tol_s, slack, r, tol)
@@ -569,7 +569,7 @@ def test_the_next_source_tolerance_is_aimed_at_half_the_room(slack, r, want):
 
 
 def test_the_next_source_tolerance_goes_to_tol_once_within_100x_of_it():
-    from qmanip.settle import _next_source_tol
+    from qmanip.bounds.settle import _next_source_tol
 
     tol = 2.0**-20  # powers of two: the products below are exact
     # a room of half the slack aims at a quarter of the last tolerance: exactly 100 tol is full
@@ -591,7 +591,7 @@ def test_the_next_source_tolerance_goes_to_tol_once_within_100x_of_it():
     (0.65, 1.0, 0.6, "never"),
 ])
 def test_the_next_q_m_check_waits_for_the_slack_to_reach_the_room(r, slack, last, want):
-    from qmanip.settle import _next_check
+    from qmanip.bounds.settle import _next_check
 
     step, ratio = _next_check(r, slack, last, 0.99, 1000)
     assert ratio == r / slack
@@ -600,7 +600,7 @@ def test_the_next_q_m_check_waits_for_the_slack_to_reach_the_room(r, slack, last
 
 def test_the_sources_first_tolerance_is_relative_to_the_target_reward():
     from dataclasses import replace
-    from qmanip.settle import FIRST_SOURCE_RELATIVE, _first_source_tol
+    from qmanip.bounds.settle import FIRST_SOURCE_RELATIVE, _first_source_tol
 
     p = domains.make("random", S=50, A=3, K=3, seed=1)
     for scale in (1e-3, 1.0, 1e3):
@@ -621,7 +621,7 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     # the target reward's scale first; a coarse stage's M-Q-M runs at most STAGE_MQM_SWEEPS sweeps
     # and its room is read with a slack of 4 margins only at its fixed point (a room of 0, full
     # precision next, otherwise); the next tolerance is _next_source_tol's (tested above)
-    from qmanip import settle
+    from qmanip.bounds import settle
 
     name, delta, _ = case
     if name == "slow":  # near-1 discount: a coarse stage's M-Q-M stops short of its fixed point
@@ -664,8 +664,8 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
 def test_the_room_is_the_nearest_undecided_pairs_distance_or_the_meeting_slack():
     # settle.room on hand-made bounds: every live state the same, two actions
     from brute import make_problem
-    from qmanip.pruning import bound_scale, zero_shot_tolerance
-    from qmanip.settle import room
+    from qmanip.bounds.pruning import bound_scale, zero_shot_tolerance
+    from qmanip.bounds.settle import room
 
     p = make_problem(np.random.default_rng(9), S=6, A=2, K=2, n=2, gamma=0.9, n_term=1, signed=True)
     live = ~p.terminal
@@ -709,7 +709,7 @@ def test_the_room_is_the_nearest_undecided_pairs_distance_or_the_meeting_slack()
 
 
 def test_auto_checks_the_decisions_from_exactly_settle_min_slots():
-    from qmanip.settle import SETTLE_MIN_SLOTS, settles
+    from qmanip.bounds.settle import SETTLE_MIN_SLOTS, settles
 
     for S, want in ((SETTLE_MIN_SLOTS // 16, True), (SETTLE_MIN_SLOTS // 16 - 1, False)):
         p = domains.make("random", S=S, A=4, K=4, seed=0)
@@ -722,9 +722,9 @@ def test_a_pair_exactly_on_the_threshold_sends_q_m_to_full_precision(monkeypatch
     # the start's action 0 ends the episode with reward 1 (its bounds exact), action 1 moves to a
     # state worth 0.9 there (pruned once the bounds are close); a start near the fixed point puts
     # action 1's positive gap into the first check, which does not depend on delta
-    from qmanip import settle
-    from qmanip.problem import Problem
-    from qmanip.pruning import prune_gaps
+    from qmanip.bounds import settle
+    from qmanip.model.problem import Problem
+    from qmanip.bounds.pruning import prune_gaps
 
     r = np.zeros((2, 3, 2, 1))
     r[0, 0, 0, 0], r[0, 1, :, 0] = 1.0, 0.1

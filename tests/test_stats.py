@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, strategies as st
 from scipy import stats as sps
 
-from qmanip import stats
+from qmanip.learning import stats
 
 
 def _tasks(draw, n_tasks, runs):

@@ -13,8 +13,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
-from qmanip.problem import ROW_SUM_TOL
-from qmanip.solve import Variants
+from qmanip.model.problem import ROW_SUM_TOL
+from qmanip.solve.solvers import Variants
 
 from brute import documented_contraction, documented_row_sum_error, exact_policy_iteration
 
@@ -199,8 +199,8 @@ def test_bounds_pruning_and_claims_hold_exactly_at_the_edges_of_the_tolerances(m
     method, _, kind = method.partition(" ")
     kw = {}
     if kind:
-        kw["intervals"] = qm.intervals.IntervalModel.exact(p) if kind == "exact" else \
-            qm.intervals.IntervalModel.widened(p, 0.05)
+        kw["intervals"] = qm.bounds.intervals.IntervalModel.exact(p) if kind == "exact" else \
+            qm.bounds.intervals.IntervalModel.widened(p, 0.05)
     # 20,000 sweeps converge below gamma 0.999; at 1 - 1e-6 they are a cut, whose proven widening the
     # containment checks too
     b = qm.compute_bounds(p, method, stop="tolerance", max_sweeps=20_000, **kw)
@@ -249,8 +249,8 @@ def test_user_variants_at_the_sources_terminal_rows_are_read_as_zero():
 def test_the_widening_covers_what_user_variants_hold_at_terminal_rows():
     """The lower-level path, without mqm_bounds' check: variant_widening's D is the distance from
     the tables as supplied, so the start built from them still contains Q*."""
-    from qmanip.iteration import initial_bounds
-    from qmanip.shift import dynamics_shift, variant_widening
+    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.shift import dynamics_shift, variant_widening
 
     target, source, var = _terminal_switch()
     wd = variant_widening(target, var, dynamics_shift(source, target), source)
@@ -311,13 +311,13 @@ def test_intervals_that_miss_the_problems_rows_are_not_proven_sound():
     from brute import make_problem
 
     p = make_problem(np.random.default_rng(5), S=6, A=2, K=3, n=1, gamma=0.9, n_term=1)
-    ex = qm.intervals.IntervalModel.exact(p)
+    ex = qm.bounds.intervals.IntervalModel.exact(p)
     assert qm.qm_bounds(p, intervals=ex).sound
     s, a = map(int, np.argwhere((p.prob > 0).sum(axis=2) > 1)[0])
     lo, hi = ex.lo.copy(), ex.hi.copy()
     k = int(np.argmax(p.prob[s, a]))
     lo[s, a, k] = hi[s, a, k] = np.nextafter(p.prob[s, a, k], 0.0)   # one ulp below the row
-    off = qm.intervals.IntervalModel(lo, hi, ex.miss_hi.copy())
+    off = qm.bounds.intervals.IntervalModel(lo, hi, ex.miss_hi.copy())
     assert not qm.qm_bounds(p, intervals=off).sound
     assert not qm.mqm_bounds(p, intervals=off).sound
 
@@ -398,8 +398,8 @@ def _with_row_error(p, d):
 def test_the_row_sum_allowance_is_the_documented_formula():
     """``2 d r / ((1 - c) (1 - gamma))``, ``r`` the largest ``|target reward|`` on the rows' slots plus
     the noise bound; with intervals, their unseen rewards' bounds count in ``r`` too."""
-    from qmanip.intervals import IntervalModel
-    from qmanip.iteration import row_sum_allowance
+    from qmanip.bounds.intervals import IntervalModel
+    from qmanip.bounds.iteration import row_sum_allowance
 
     base = _with_row_error(_stochastic(), 1e-6)
     read = float(np.abs(base.target_reward[base.read_slots()]).max())
@@ -421,9 +421,9 @@ def test_the_row_sum_allowance_is_the_documented_formula():
 def test_interval_margins_price_the_rows_at_the_unseen_rewards_bounds(stop):
     """Q-M over intervals whose unseen rewards reach 80: the margin carries the rows' allowance at
     80, on both stop paths (the settling check too)."""
-    from qmanip.intervals import IntervalModel
-    from qmanip.iteration import row_sum_allowance
-    from qmanip.solve import rounding_allowance
+    from qmanip.bounds.intervals import IntervalModel
+    from qmanip.bounds.iteration import row_sum_allowance
+    from qmanip.solve.solvers import rounding_allowance
 
     p = _with_row_error(_stochastic(), 1e-7)
     iv = IntervalModel.widened(p, 0.05)
@@ -443,8 +443,8 @@ def test_interval_margins_price_the_rows_at_the_unseen_rewards_bounds(stop):
 def test_the_rounding_allowance_reads_the_largest_magnitude_of_either_bound(extreme):
     """widen's scale is ``max(ub.max, -ub.min, lb.max, -lb.min)``: each of the four, made the
     largest in turn, sets the allowance."""
-    from qmanip.iteration import widen
-    from qmanip.solve import rounding_allowance
+    from qmanip.bounds.iteration import widen
+    from qmanip.solve.solvers import rounding_allowance
 
     p = _stochastic()
     ub, lb = np.full((p.S, p.A), 1.0), np.full((p.S, p.A), -1.0)
@@ -483,8 +483,8 @@ def test_covers_counts_unseen_mass_and_reads_live_rows_only():
     """An interval model may leave a successor out of every interval (``hi == 0``) as long as its
     mass is within the unseen mass: covered, and not covered once that mass exceeds it. Intervals
     at terminal rows, never read, may hold anything."""
-    from qmanip.intervals import IntervalModel
-    from qmanip.iteration import covers
+    from qmanip.bounds.intervals import IntervalModel
+    from qmanip.bounds.iteration import covers
 
     p = _stochastic()
     ex = IntervalModel.exact(p)
@@ -503,7 +503,7 @@ def test_covers_counts_unseen_mass_and_reads_live_rows_only():
 
 
 def test_checked_variants_zero_the_terminal_rows_of_every_table():
-    from qmanip.solve import check_variants
+    from qmanip.solve.solvers import check_variants
 
     p = _stochastic(combination=qm.Power([1, 1], 3))
     var = qm.source_variants(p, absolute=True)
@@ -529,7 +529,7 @@ def test_checked_variants_zero_the_terminal_rows_of_every_table():
 def test_q_mu_may_exceed_q_star_by_their_two_errors_together():
     from dataclasses import replace
 
-    from qmanip.solve import check_variants
+    from qmanip.solve.solvers import check_variants
 
     p = _stochastic()
     var = qm.source_variants(p)
@@ -545,7 +545,7 @@ def test_q_mu_may_exceed_q_star_by_their_two_errors_together():
 def test_a_policys_contraction_is_the_problems_times_its_rows_mass():
     """An (S, A) policy of one-hot rows evaluates with the problem's contraction itself; rows that
     sum to 1 within ``e`` (rounding) with ``c (1 + e)`` rounded up; the error states both."""
-    from qmanip.solve import _policy_weights
+    from qmanip.solve.solvers import _policy_weights
 
     p = _stochastic(gamma=0.99)
     onehot = np.eye(p.A)[np.zeros(p.S, int)]
@@ -566,8 +566,8 @@ def test_a_policys_contraction_is_the_problems_times_its_rows_mass():
 def test_a_stochastic_policys_error_counts_its_actions_terms():
     """The linear evaluation's error is ``rho / (1 - c) + (K + A + 2) 4 eps max(scale, 1) / (1 - c)``
     for a stochastic policy, ``K + 2`` for a deterministic one."""
-    from qmanip import _kernels
-    from qmanip.solve import _policy_weights
+    from qmanip.kernels import sweeps as _kernels
+    from qmanip.solve.solvers import _policy_weights
 
     from brute import EPS
 
@@ -595,7 +595,7 @@ def test_the_widening_carries_the_rows_sums_as_its_twin_does(pair):
     import twins
 
     from brute import make_problem, shifted_problem
-    from qmanip.shift import dynamics_shift, variant_widening
+    from qmanip.bounds.shift import dynamics_shift, variant_widening
 
     from dataclasses import replace
 

@@ -3,37 +3,55 @@
 Sound upper and lower bounds of a target Q* from source Q-variants and a lite model,
 action pruning, and learning on what is left.
 
+The packages are the layers, each importing only those above it in this list:
+
+- :mod:`qmanip.model`: the data (Problem, validation, ``.npz`` I/O, combinations, converters);
+- :mod:`qmanip.kernels`: the compiled sweeps and samplers (numba);
+- :mod:`qmanip.solve`: exact solvers with proven errors;
+- :mod:`qmanip.bounds`: Q-M and M-Q-M bounds, pruning, intervals, shift, learned sources;
+- :mod:`qmanip.fidelity`, :mod:`qmanip.domains`, :mod:`qmanip.gym`: the paper's text against the
+  authors' code, the paper's domains, Gymnasium in and out;
+- :mod:`qmanip.learning`: target learners (``qmanip.learn`` is its :func:`learn`);
+- :mod:`qmanip.experiments`: the paper's evaluation as data, runner, store, report;
+- :mod:`qmanip.cli`: the command line.
+
 The public names below load on first use (PEP 562), so ``import qmanip`` and ``qmanip
 --help`` stay fast: numba, pandas and matplotlib load only when something needs them.
-``qmanip.learn`` is both the learners' package and the :func:`~qmanip.learn.train.learn`
-function: ``qm.learn(problem, "mqm")`` and ``qm.learn.hyperparameters("dollar-euro")`` both work.
-
-The paper's domains are Gymnasium environments: ``gymnasium.make("qmanip.envs:qmanip/DollarEuro-v0")``
-imports :mod:`qmanip.envs`, which registers them. Importing qmanip changes nothing outside qmanip:
-no environment variable, no other package's registry or classes.
+Importing qmanip changes nothing outside qmanip: no environment variable, no other package's
+registry or classes.
 """
 
 import importlib as _importlib
 
-from ._version import __version__
+from qmanip._version import __version__
 
 #: public name -> the module that defines it
 _WHERE = {
-    "Bounds": "bounds", "compute_bounds": "bounds", "initial_bounds": "bounds", "mqm_bounds": "bounds",
-    "qm_bounds": "bounds",
-    "Combination": "combine", "Linear": "combine", "Monotone": "combine", "Noisy": "combine", "Power": "combine",
-    "combination_from_spec": "combine",
+    "Bounds": "bounds.iteration", "compute_bounds": "bounds.front", "initial_bounds": "bounds.iteration",
+    "mqm_bounds": "bounds.front", "qm_bounds": "bounds.front",
+    "Combination": "model.combine", "Linear": "model.combine", "Monotone": "model.combine", "Noisy": "model.combine",
+    "Power": "model.combine", "combination_from_spec": "model.combine",
     "ApproximateBoundsWarning": "errors", "ProblemError": "errors", "TerminalValuesWarning": "errors",
-    "Problem": "problem",
-    "LearnResult": "learn", "LEARN_METHODS": "learn",
-    "Pruning": "pruning", "action_mask": "pruning", "prune": "pruning", "zero_shot": "pruning",
-    "Solution": "solve", "Variants": "solve", "evaluate_policy": "solve", "greedy_policy": "solve", "q_mu": "solve",
-    "q_star": "solve", "source_variants": "solve", "value_iteration": "solve",
+    "Problem": "model.problem",
+    "learn": "learning.train", "LearnResult": "learning.train", "LEARN_METHODS": "learning",
+    "Pruning": "bounds.pruning", "action_mask": "bounds.pruning", "prune": "bounds.pruning",
+    "zero_shot": "bounds.pruning",
+    "Solution": "solve.solvers", "Variants": "solve.solvers", "evaluate_policy": "solve.solvers",
+    "greedy_policy": "solve.solvers", "q_mu": "solve.solvers", "q_star": "solve.solvers",
+    "source_variants": "solve.solvers", "value_iteration": "solve.solvers",
 }
-_MODULES = ("domains", "learn", "gym", "envs", "intervals", "practice", "experiments", "bounds", "solve", "pruning",
-            "combine", "problem", "errors", "sampling", "stats", "operators", "iteration", "settle", "shift")
+#: the subpackages, reachable as attributes
+_MODULES = ("model", "kernels", "solve", "bounds", "fidelity", "domains", "gym", "learning", "experiments", "errors")
+#: modules of earlier releases, now inside the packages: ``qm.iteration`` still works, with a
+#: deprecation warning, for one release
+_MOVED = {
+    "combine": "model.combine", "problem": "model.problem", "sampling": "kernels.sampling",
+    "operators": "bounds.operators", "iteration": "bounds.iteration", "settle": "bounds.settle",
+    "pruning": "bounds.pruning", "intervals": "bounds.intervals", "shift": "bounds.shift",
+    "practice": "bounds.practice", "stats": "learning.stats", "envs": "gym.registry",
+}
 
-__all__ = sorted(set(_WHERE) | {"learn", "domains", "__version__"})
+__all__ = sorted(set(_WHERE) | {"domains", "__version__"})
 
 
 def __getattr__(name: str):
@@ -42,6 +60,11 @@ def __getattr__(name: str):
         value = module.METHODS if name == "LEARN_METHODS" else getattr(module, name)
     elif name in _MODULES:
         value = _importlib.import_module(f".{name}", __name__)
+    elif name in _MOVED:
+        from qmanip._deprecate import warn_once
+
+        warn_once(f"qmanip.{name}", f"qmanip.{name} moved to qmanip.{_MOVED[name]}")
+        return _importlib.import_module(f".{_MOVED[name]}", __name__)
     else:
         raise AttributeError(f"module 'qmanip' has no attribute {name!r}")
     globals()[name] = value
@@ -51,4 +74,3 @@ def __getattr__(name: str):
 def __dir__():
     """The public names and the subpackages: nothing of the package's own workings."""
     return sorted(set(__all__) | set(_MODULES))
-

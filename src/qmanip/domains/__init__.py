@@ -21,14 +21,14 @@ from dataclasses import fields
 
 import numpy as np
 
-from .._deprecate import keyword_only
-from ..combine import Linear, Power
-from ..problem import Problem
-from . import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
-from .grid import GridLayout
-from .random_mdp import random_problem
-from .sbf import apply_sbf
-from .variants import PAPER, PUBLISHED, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
+from qmanip._deprecate import keyword_only
+from qmanip.model.combine import Linear, Power
+from qmanip.model.problem import Problem
+from qmanip.domains import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
+from qmanip.domains.grid import GridLayout
+from qmanip.domains.random_mdp import random_problem
+from qmanip.domains.sbf import apply_sbf
+from qmanip.fidelity.variants import PAPER, PUBLISHED, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
 
 __all__ = ["make", "task", "published", "max_sbf", "names", "describe", "layout", "apply_sbf", "random_problem",
            "demo_problem", "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "PUBLISHED", "variant"]

@@ -53,11 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..combine import Linear, Power
-from ..errors import PublishedError
-from ..problem import Problem
-from . import dollar_euro, race_track
-from .variants import PUBLISHED, Task
+from qmanip.model.combine import Linear, Power
+from qmanip.errors import PublishedError
+from qmanip.model.problem import Problem
+from qmanip.domains import dollar_euro, race_track
+from qmanip.fidelity.variants import PUBLISHED, Task
 
 __all__ = ["DOMAINS", "RUNS", "FROZEN_LAKE_RUN", "published", "required_files", "check", "hyper_overrides"]
 
@@ -140,7 +140,7 @@ def check(root, wanted) -> None:
 
 
 def hyper_overrides(domain: str) -> dict:
-    """The stored runs' learning settings that differ from :func:`qmanip.learn.hyperparameters`'."""
+    """The stored runs' learning settings that differ from :func:`qmanip.learning.hyperparameters`'."""
     return dict(HYPER.get(domain, {}))
 
 

@@ -4,7 +4,7 @@
 ``R1 + R2`` (``autogen-linear``) and ``(R1 + R2)^3`` (``autogen-cubic``); gamma 0.9; episode
 cap 50. Source rewards are -0.001 on every transition except the paying ones below.
 
-Two versions of each part (the domain variant's switches, :mod:`qmanip.domains.variants`):
+Two versions of each part (the domain variant's switches, :mod:`qmanip.fidelity.variants`):
 
 ==============  ==============================================  ===============================================
 part            ``paper`` (the text; default)                   ``reference`` (the authors' code)
@@ -23,8 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..combine import Combination, Linear
-from ..problem import Problem
+from qmanip.model.combine import Combination, Linear
+from qmanip.model.problem import Problem
 
 PAYOFFS = np.array([(1.0, -1.0), (-1.0, 1.0), (0.6, 0.6)])
 REFERENCE_PAYOFFS = np.array([(1.0, -1.1), (-1.1, 1.0), (0.6, 0.6)])

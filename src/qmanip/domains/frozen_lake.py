@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..combine import Linear
-from ..problem import Problem
-from .grid import GridLayout, grid_cells
+from qmanip.model.combine import Linear
+from qmanip.model.problem import Problem
+from qmanip.domains.grid import GridLayout, grid_cells
 
 DESC = ["SFFFFH", "FFFFFF", "FFFFFF", "FFFFFH", "FFFFHH", "FGFFFF"]
 H = ((0, 5), (4, 4))
@@ -36,7 +36,7 @@ def build(success_rate: float = 0.79, slippery: bool = True, gamma: float = 0.9,
     """The base Frozen Lake problem (before SBF), converted from Gymnasium's environment."""
     from gymnasium.envs.toy_text.frozen_lake import FrozenLakeEnv
 
-    from ..gym import from_gymnasium
+    from qmanip.model.gymnasium import from_gymnasium
 
     env = FrozenLakeEnv(desc=DESC, is_slippery=slippery, success_rate=success_rate)
     L = LAYOUT

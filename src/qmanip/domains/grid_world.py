@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..combine import Linear
-from ..problem import Problem
+from qmanip.model.combine import Linear
+from qmanip.model.problem import Problem
 
 __all__ = ["build"]
 
@@ -41,7 +41,7 @@ def build(n: int = 100, spacing: int | None = None, intended: float = 0.8, gamma
     if not 0.0 <= intended <= 1.0:
         raise ValueError(f"intended: expected a probability, got {intended!r}")
     S = n * n
-    from .._memory import problem_bytes, require
+    from qmanip._memory import problem_bytes, require
 
     require(2 * problem_bytes(S, 4, 2, 2), f"grid: side {n:,} ({S:,} cells)", error=ValueError)
     r, c = np.divmod(np.arange(S, dtype=np.int64), n)

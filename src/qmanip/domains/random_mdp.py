@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..combine import Combination, Linear
-from ..problem import Problem
+from qmanip.model.combine import Combination, Linear
+from qmanip.model.problem import Problem
 
 __all__ = ["random_problem"]
 
@@ -26,7 +26,7 @@ def random_problem(S: int = 60, A: int = 9, K: int = 9, *, sources: int = 2, ter
         raise ValueError(f"K: {K} successors per state-action need at least {K} states, got S={S}")
     if not 0 <= terminals < S:
         raise ValueError(f"terminals: expected 0..{S - 1}, got {terminals}")
-    from .._memory import problem_bytes, require
+    from qmanip._memory import problem_bytes, require
 
     # the arrays plus the builder's temporaries (about as much again), before any is allocated
     require(2 * problem_bytes(S, A, K, sources), f"random: S={S:,}, A={A}, K={K}, {sources} sources",

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..problem import Problem
+from qmanip.model.problem import Problem
 
 __all__ = ["apply_sbf", "SBF_MODES"]
 

@@ -7,7 +7,7 @@ new metric or threshold is a new function here, not a new run.
   steps to threshold with a bootstrap 95% interval (censored seeds are "not reached", ``inf``,
   never the budget), censored seeds, pruned fraction (mean), zero-shot
   shares (proven, and met without proof), final score, the median's ratio to QL's, and the
-  area-deficit ratio to QL's (:func:`qmanip.learn.metrics.deficit_ratio`).
+  area-deficit ratio to QL's (:func:`qmanip.learning.metrics.deficit_ratio`).
 - :func:`area_ratio_ci`: the bootstrap interval of one setting's area-deficit ratio.
 - :func:`run_scores` and :func:`across_tasks`: every run's sample efficiency (its mean normalised
   score over the whole budget) and the across-task statistics of Agarwal et al. (2021): IQM,
@@ -21,9 +21,9 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
-from ..learn.fidelity import baseline_fidelity
-from ..learn.metrics import deficit_ratio, deficit_ratio_ci
-from ..stats import median_ci
+from qmanip.fidelity.labels import baseline_fidelity
+from qmanip.learning.metrics import deficit_ratio, deficit_ratio_ci
+from qmanip.learning.stats import median_ci
 
 __all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios", "run_scores", "across_tasks", "TAUS"]
 
@@ -122,7 +122,7 @@ def run_scores(df: pd.DataFrame) -> pd.DataFrame:
     """One row per learn unit: its setting, seed and ``score``, the mean normalised score over every
     evaluation of its curve (the area under the learning curve over the budget: 1 is optimal from the
     first step, 0 the random policy throughout)."""
-    from ..learn.metrics import normalised_score
+    from qmanip.learning.metrics import normalised_score
 
     if df.empty:
         return pd.DataFrame(columns=SETTING + ["seed", "score"])
@@ -140,7 +140,7 @@ def across_tasks(scores: pd.DataFrame, main: str = "mqm", taus: np.ndarray | Non
     ``(value, low, high)`` over ``taus`` (default :data:`TAUS` thresholds from the runs' 2nd
     percentile, rounded down to 0.05 and at least 0, to 1), and ``improvement[m]``: P(``main`` > m)
     with its interval."""
-    from .. import stats
+    from qmanip.learning import stats
 
     if taus is None:
         low = np.floor(float(np.quantile(scores.score, 0.02)) * 20) / 20 if len(scores) else 0.0

@@ -22,8 +22,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .specs import Unit
-from .store import Store
+from qmanip.experiments.specs import Unit
+from qmanip.experiments.store import Store
 
 __all__ = ["Claims", "CLAIMS_DIR"]
 

@@ -15,10 +15,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from .. import domains
-from ..learn.methods import REGISTRY
-from ..learn.metrics import THRESHOLD, normalised_score
-from ..stats import mean_ci, median_ci
+from qmanip import domains
+from qmanip.learning.methods import REGISTRY
+from qmanip.learning.metrics import THRESHOLD, normalised_score
+from qmanip.learning.stats import mean_ci, median_ci
 
 __all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lines", "across_tasks", "color", "style",
            "label", "LABELS", "ORDER"]

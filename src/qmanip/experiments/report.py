@@ -17,13 +17,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..learn.fidelity import DEPARTURES
-from ..learn.metrics import PLATEAU_TAIL, THRESHOLD
-from ..stats import fmt_range, fmt_steps
-from . import analysis, plots
-from .paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
-from .specs import PAPER_METHODS, SPECS, units_for
-from .store import Store, StoreError
+from qmanip.fidelity.labels import DEPARTURES
+from qmanip.learning.metrics import PLATEAU_TAIL, THRESHOLD
+from qmanip.learning.stats import fmt_range, fmt_steps
+from qmanip.experiments import analysis, plots
+from qmanip.experiments.paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
+from qmanip.experiments.specs import PAPER_METHODS, SPECS, units_for
+from qmanip.experiments.store import Store, StoreError
 
 __all__ = ["write_report", "summary_table"]
 
@@ -419,7 +419,7 @@ def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
     import shutil
     import tempfile
 
-    from .._atomic import atomic_write
+    from qmanip._atomic import atomic_write
 
     store = Store(root)
     man = store.manifest()

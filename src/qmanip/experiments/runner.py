@@ -16,10 +16,10 @@ from pathlib import Path
 from collections import defaultdict
 from itertools import islice
 
-from .claims import Claims
-from .specs import Unit, units_for
-from .store import Store, StoreError
-from .tasks import run_group
+from qmanip.experiments.claims import Claims
+from qmanip.experiments.specs import Unit, units_for
+from qmanip.experiments.store import Store, StoreError
+from qmanip.experiments.tasks import run_group
 
 __all__ = ["reproduce", "plan", "BACKENDS"]
 
@@ -33,7 +33,7 @@ ORPHAN_POLL = 0.5
 def worker_env() -> dict[str, str]:
     """The environment of qmanip's own worker processes: :data:`qmanip._defaults.PROCESS_ENV`, with
     any value the driver's own environment sets kept."""
-    from .._defaults import PROCESS_ENV
+    from qmanip._defaults import PROCESS_ENV
 
     return {k: os.environ.get(k, v) for k, v in PROCESS_ENV.items()}
 
@@ -225,7 +225,7 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     _check_store_kind(store, quick)
     units = units_for(specs, seeds, quick, tuple(fidelities))
     if published is not None:
-        from ..domains import authors
+        from qmanip.domains import authors
 
         want = sorted({(u.domain, u.seed, u.sbf) for u in units if u.fidelity == "published"})
         if any(s >= authors.RUNS for _, s, _ in want):

@@ -9,7 +9,7 @@ of Q-M and M-Q-M, for heat-maps) and ``runtime`` (wall time of the bound computa
 Units carry options: a noise half-width (``noise=0.05``), signed weights (``signed``) or a
 dynamics shift (``shift=0.05``: the target's dynamics moved by at most that L1 distance from the
 model the sources were solved in).
-Fidelities say which text a unit follows (:mod:`qmanip.learn.fidelity`): ``paper``,
+Fidelities say which text a unit follows (:mod:`qmanip.fidelity.labels`): ``paper``,
 ``reference`` (the authors' code), or ``paper+DEPARTURE``. A spec runs on the fidelity the
 run asks for, except ``departures``, whose units carry their own.
 """
@@ -18,9 +18,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .. import domains
-from ..combine import Linear, Noisy
-from ..domains import PAPER_SBF
+from qmanip import domains
+from qmanip.model.combine import Linear, Noisy
+from qmanip.domains import PAPER_SBF
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
            "unit_options", "unit_shift", "SHIFTS"]
@@ -184,7 +184,7 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
 def _departures_grid() -> tuple:
     """Each departure alone on every domain it touches, at each of the domain's SBF values: M-Q-M
     and QL, and the departed baseline (gpi, sqb) where the departure is a baseline's."""
-    from ..learn.fidelity import DEPARTURES, KEEPS_QL
+    from qmanip.fidelity.labels import DEPARTURES, KEEPS_QL
 
     rows = []
     for name, (_, doms, extra) in DEPARTURES.items():

@@ -25,9 +25,9 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .._atomic import atomic_write
-from ..errors import StoreError
-from .specs import Unit
+from qmanip._atomic import atomic_write
+from qmanip.errors import StoreError
+from qmanip.experiments.specs import Unit
 
 __all__ = ["Store", "StoreError", "META_COLUMNS", "versions", "git_commit"]
 
@@ -52,7 +52,7 @@ def versions() -> dict:
     import numba
     import numpy
 
-    from .._version import __version__
+    from qmanip._version import __version__
 
     return {"qmanip": __version__, "python": platform.python_version(), "numpy": numpy.__version__,
             "numba": numba.__version__, "pandas": pd.__version__, "pyarrow": pa.__version__,

@@ -16,13 +16,13 @@ import warnings
 import numpy as np
 import pandas as pd
 
-from .. import domains
-from ..bounds import compute_bounds
-from ..errors import ApproximateBoundsWarning
-from ..learn import hyperparameters, learn
-from ..learn.fidelity import fidelity
-from ..pruning import prune
-from .specs import QUICK_STEPS_FRACTION, Unit, unit_options, unit_shift
+from qmanip import domains
+from qmanip.bounds.front import compute_bounds
+from qmanip.errors import ApproximateBoundsWarning
+from qmanip.learning import hyperparameters, learn
+from qmanip.fidelity.labels import fidelity
+from qmanip.bounds.pruning import prune
+from qmanip.experiments.specs import QUICK_STEPS_FRACTION, Unit, unit_options, unit_shift
 
 __all__ = ["run_group", "budget", "curves"]
 
@@ -71,7 +71,7 @@ def _learn(units: list[Unit], published=None):
 def curves(df: pd.DataFrame) -> pd.DataFrame:
     """The tidy curve table of learn rows: one row per unit and evaluation, with ``step``,
     ``return`` and ``score`` (``(return - v_rand) / (v_opt - v_rand)``)."""
-    from ..learn.metrics import normalised_score
+    from qmanip.learning.metrics import normalised_score
 
     if df.empty:
         return pd.DataFrame()
@@ -133,13 +133,13 @@ def _runtime(units: list[Unit], published=None, repeats: int = 3):
 
 def _shift(units: list[Unit], published=None):
     """Per unit (``shift=EPS``): the seed's SBF model as the sources' and its shifted target
-    (:func:`qmanip.learn.train.shifted_target`); the measured shift, the kept sets of shifted
+    (:func:`qmanip.learning.train.shifted_target`); the measured shift, the kept sets of shifted
     M-Q-M, Q-M and M-Q-M with the sources solved in the target itself (the oracle), the widening
     against the true change of the sources' Q-variants, and whether the bounds contain Q*."""
-    from ..bounds import mqm_bounds, qm_bounds
-    from ..learn.train import shifted_target
-    from ..shift import dynamics_shift, variant_widening
-    from ..solve import source_variants, value_iteration
+    from qmanip.bounds.front import mqm_bounds, qm_bounds
+    from qmanip.learning.train import shifted_target
+    from qmanip.bounds.shift import dynamics_shift, variant_widening
+    from qmanip.solve.solvers import source_variants, value_iteration
 
     out = []
     for u in units:

@@ -1,0 +1,213 @@
+"""Transfer across a change of dynamics: M-Q-M starts widened by a proven simulation-lemma bound.
+
+Beyond the paper (its future work: "handling different domain dynamics"). The sources' Q-variants
+come from dynamics ``P_s`` (a source :class:`Problem`); the target acts in ``P_t``, of which the
+bounds read only the one-step reachability (the target's lite model) and a *shift*
+``eps(s, a) >= ||P_t(.|s,a) - P_s(.|s,a)||_1``, the L1 distance of the distributions of outcomes
+(next state with its source rewards; the next-state distance when rewards depend on
+``(s, a, s')`` only). The proof is in ``docs/SHIFT.md``; in short, for
+each source variant ``X`` (``Q*`` or ``Q^mu`` of ``R_i``) ``|X under P_t - X under P_s| <= D``,
+``D`` the least fixed point of
+
+    D(s,a) = e(s,a) + gamma max_{s' in supp_t(s,a)} W(s'),
+    W(s')  = max_a' D(s',a') (s' live in the target), |V_s(s')| (terminal in the target only),
+             0 (terminal in both),
+    e(s,a) = min( eps(s,a)/2 span_U g,  max(max_t g - X_s(s,a), X_s(s,a) - min_t g) ),
+
+with ``g = R_i + gamma V_s(s')`` per outcome (``V_s`` the variant's own value, 0 at the source's
+terminals), ``span_U`` over both problems' outcomes of ``(s, a)`` and ``max_t``/``min_t`` over the
+target's (the variants' own errors add small terms). The second term needs no ``eps``: it is what the target's support alone
+proves, so a large shift gives a start no worse than that. With one global ``eps`` and rewards
+that depend on ``(s, a)`` only, ``D <= gamma eps span(V_s) / (2 (1 - gamma))``.
+
+:func:`dynamics_shift` measures ``eps(s, a)`` from two known models; :func:`variant_widening`
+computes ``D`` for every source variant; :func:`qmanip.mqm_bounds` (``shift=``,
+``source_problem=``) widens its start with it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qmanip.kernels import sweeps as _kernels
+from qmanip.errors import ProblemError
+from qmanip.model.problem import Problem
+from qmanip.solve.solvers import DEFAULT_TOL, Variants, rounding_allowance
+
+__all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX"]
+
+#: The L1 distance of two distributions is at most 2; a larger shift says nothing more.
+SHIFT_MAX = 2.0
+
+
+def check_pair(source: Problem, target: Problem) -> None:
+    """Refuse a source problem that does not fit the target: the same states, actions, number
+    of source rewards and discount (the next-state slots ``K`` may differ)."""
+    for name, s, t in (("S (states)", source.S, target.S), ("A (actions)", source.A, target.A),
+                       ("n_sources", source.n_sources, target.n_sources), ("gamma", source.gamma, target.gamma)):
+        if s != t:
+            raise ProblemError(f"source_problem: {name} is {s!r}, the target's is {t!r}; a dynamics shift needs "
+                               f"the same states, actions, source rewards and discount")
+
+
+def shift_array(shift, S: int, A: int) -> np.ndarray:
+    """``shift`` (a number or an ``(S, A)`` array of L1 distances) as float64 ``(S, A)``, clipped to
+    :data:`SHIFT_MAX`; a negative, non-finite or misshapen shift is refused."""
+    eps = np.asarray(shift, dtype=np.float64)
+    if eps.shape not in ((), (S, A)):
+        raise ValueError(f"shift: expected a number or an array of shape (S, A) = {(S, A)}, got shape {eps.shape}")
+    if not np.isfinite(eps).all() or (eps < 0).any():
+        bad = eps if eps.ndim == 0 else eps[~(np.isfinite(eps) & (eps >= 0))][0]
+        raise ValueError(f"shift: expected L1 distances >= 0 (finite), got {float(bad)!r}")
+    return np.minimum(np.broadcast_to(eps, (S, A)), SHIFT_MAX)
+
+
+def _outcomes(p: Problem, live: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``live`` slots of ``p`` as outcome rows ``(pair, next state, R_1, ..., R_n)`` float64
+    ``(m, n + 2)`` (exact: indices below 2^53), and their flat slot indices."""
+    idx = np.flatnonzero(live)
+    rows = np.empty((idx.size, p.n_sources + 2))
+    rows[:, 0] = idx // p.K
+    rows[:, 1] = p.next_state.ravel()[idx]
+    rows[:, 2:] = p.source_rewards.reshape(p.n_sources, -1)[:, idx].T
+    return rows, idx
+
+
+def dynamics_shift(source: Problem, target: Problem) -> np.ndarray:
+    """``eps(s, a)``, float64 ``(S, A)``: the L1 distance of the two models' distributions of
+    outcomes of ``(s, a)``, an outcome being a next state with its source rewards (so the
+    next-state distance ``||P_t(.|s,a) - P_s(.|s,a)||_1`` when the rewards depend on ``(s, a, s')``
+    only; repeated slots and different ``K`` are merged). 0 at the target's terminal states (never
+    read); :data:`SHIFT_MAX` where only the source is terminal."""
+    check_pair(source, target)
+    S, A = target.S, target.A
+    rt, it = _outcomes(target, target.read_slots())
+    rs, is_ = _outcomes(source, source.read_slots())
+    rows = np.concatenate([rt, rs])
+    w = np.concatenate([target.prob.ravel()[it], -source.prob.ravel()[is_]])
+    eps = np.zeros(S * A)
+    if rows.size:
+        order = np.lexsort(rows.T[::-1])
+        rows, w = rows[order], w[order]
+        starts = np.flatnonzero(np.r_[True, (rows[1:] != rows[:-1]).any(axis=1)])
+        diff = np.abs(np.add.reduceat(w, starts))
+        np.add.at(eps, rows[starts, 0].astype(np.int64), diff)
+    eps = eps.reshape(S, A)
+    eps[source.terminal & ~target.terminal] = SHIFT_MAX
+    eps[target.terminal] = 0.0
+    return np.minimum(eps, SHIFT_MAX)
+
+
+def _abs_extreme(*extremes: np.ndarray) -> np.ndarray:
+    """The largest finite ``|x|`` of the given ``(S, A)`` extremes, per pair (``+-inf`` marks a pair
+    with no slot in that model and is skipped; 0 when none is finite)."""
+    out = np.zeros(extremes[0].shape)
+    for x in extremes:
+        np.maximum(out, np.where(np.isfinite(x), np.abs(x), 0.0), out=out)
+    return out
+
+
+def _masked_extremes(g: np.ndarray, live: np.ndarray):
+    return g.max(axis=2, where=live, initial=-np.inf), g.min(axis=2, where=live, initial=np.inf)
+
+
+def _least_fixed_point(target: Problem, live_t: np.ndarray, reward: np.ndarray, tol: float) -> np.ndarray:
+    """An upper bound of the least ``D >= 0`` with ``D(s,a) = max_k [reward(s,a,k) + c max_a' D(s'_k, a')]``
+    over ``live_t`` (0 at the target's terminals; ``c`` the target's :attr:`~qmanip.Problem.contraction`,
+    which bounds gamma times a row's mass): M-Q-M's upper backup iterated from
+    ``max(reward) / (1 - c)``, which every iterate stays above the fixed point from."""
+    g = target.contraction  # the discounted mass of a target row: gamma when the rows sum to 1
+    top = float(reward.max(where=live_t, initial=0.0))
+    ub0 = np.full((target.S, target.A), top / (1 - g))
+    ub0[target.terminal] = 0.0
+    model = _kernels.lite_model(target.next_state, np.ascontiguousarray(live_t), reward, target.terminal)
+    params = _kernels.BoundParams(g, 0.0, 0.0, True)
+    S, A, K = target.next_state.shape
+    d, _, _, _ = _kernels.bound_iterate(model, params, ub0, np.zeros_like(ub0), float(tol), 1_000_000,
+                                        _kernels.chunks_for(S, A, K), np.zeros(0))
+    d = np.maximum(d, 0.0) + rounding_allowance(top / (1 - g), 2, g)
+    d[target.terminal] = 0.0
+    return d
+
+
+def variant_widening(target: Problem, variants: Variants, shift, source: Problem | None = None, *,
+                     lite_model: np.ndarray | None = None, tol: float = DEFAULT_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """``(D_star, D_mu)``, each ``(n, S, A)``: proven bounds of how far each source's ``Q*`` and
+    ``Q^mu`` under any target dynamics with the target's support (``lite_model``, default the
+    target's ``prob > 0``) and within ``shift`` (L1, a number or ``(S, A)``) of ``source``'s
+    dynamics lie from ``variants`` (solved on ``source``; default ``target`` itself, that is, the
+    target's file gives the sources' model and its support), the variants' own errors included.
+    The sources' values are 0 at the sources' terminal states; where ``variants`` hold something
+    else there, ``D`` covers the distance from what they hold.
+    """
+    source = target if source is None else source
+    check_pair(source, target)
+    n, S, A = target.n_sources, target.S, target.A
+    for name in ("q_star", "q_mu"):
+        if getattr(variants, name).shape != (n, S, A):
+            raise ValueError(f"variants.{name}: expected shape {(n, S, A)}, got {getattr(variants, name).shape}")
+    eps = shift_array(shift, S, A)
+    g = target.gamma
+    rows = target.row_sum_error + source.row_sum_error
+    lite = target.lite_model if lite_model is None else lite_model
+    live_t = target.read_slots(lite)
+    live_s = source.read_slots()
+    t_only = target.terminal & ~source.terminal
+    into_t = target.terminal[target.next_state]  # (S, A, K_t): successor terminal in the target
+    out = []
+    for q_all, err_all, pick in ((variants.q_star, variants.error_star, np.max),
+                                 (variants.q_mu, variants.error_mu, np.min)):
+        d_all = np.empty((n, S, A))
+        for i in range(n):
+            q = np.where(source.terminal[:, None], 0.0, q_all[i])
+            v = pick(q, axis=1)
+            eta = float(err_all[i])
+            gt = target.source_rewards[i] + g * v[target.next_state]
+            gs = source.source_rewards[i] + g * v[source.next_state]
+            t_hi, t_lo = _masked_extremes(gt, live_t)
+            s_hi, s_lo = _masked_extremes(gs, live_s)
+            # the variants' error eta moves q and V by at most eta: hence the eta terms
+            support_only = np.maximum(t_hi - q, q - t_lo) + (1 + g) * eta
+            span = np.maximum(t_hi, s_hi) - np.minimum(t_lo, s_lo)
+            with np.errstate(invalid="ignore"):
+                near = eps * (0.5 * span + g * eta)
+            near[source.terminal[:, None] | ~live_s.any(axis=2)] = np.inf  # no source row to compare with
+            e = np.minimum(near, support_only)
+            if rows:  # rows that sum to 1 only within d move E g by up to d max |g| (docs/SHIFT.md)
+                e += rows * (_abs_extreme(t_hi, t_lo, s_hi, s_lo) + g * eta)
+            e[target.terminal] = 0.0
+            boundary = np.where(t_only, np.abs(v) + eta, 0.0)
+            reward = e[:, :, None] + g * np.where(into_t, boundary[target.next_state], 0.0)
+            d_all[i] = _least_fixed_point(target, live_t, np.ascontiguousarray(reward), tol)
+            # D is the distance from the variant read as 0 at the sources' terminal rows; where the
+            # supplied tables hold something else there, that distance grows by what they hold
+            d_all[i] += np.where(source.terminal[:, None] & ~target.terminal[:, None], np.abs(q_all[i]), 0.0)
+        out.append(d_all)
+    return out[0], out[1]
+
+
+def perturbed(problem: Problem, shift: float, rng: np.random.Generator | int, toward: Problem | None = None) -> Problem:
+    """A target for transfer experiments: each live pair's distribution moved by at most ``shift``
+    (L1) towards a random one over ``toward``'s successors of that pair (default ``problem``'s):
+    ``(1 - shift/2) P + shift/2 Q``, ``Q`` Dirichlet(1) on those slots. Both slot sets are kept side
+    by side (``K + K_toward`` slots, each with its own rewards), so the support may grow; terminals,
+    start, discount and combination are ``problem``'s. ``toward`` (the same states, actions, sources
+    and discount; a domain's base dynamics, say) must give a successor to every live pair."""
+    rng = np.random.default_rng(rng)
+    shift = float(shift)
+    if not (np.isfinite(shift) and 0.0 <= shift <= SHIFT_MAX):
+        raise ValueError(f"shift: expected an L1 distance in [0, {SHIFT_MAX}], got {shift!r}")
+    toward = problem if toward is None else toward
+    check_pair(toward, problem)
+    live = ~problem.terminal
+    room = toward.prob > 0
+    if (~room.any(axis=2) & live[:, None]).any():
+        s, a = np.argwhere(~room.any(axis=2) & live[:, None])[0]
+        raise ProblemError(f"toward: pair ({s}, {a}) has no successor to move probability to")
+    q = rng.dirichlet(np.ones(toward.K), size=(problem.S, problem.A)) * room
+    q /= np.where(q.sum(axis=2, keepdims=True) > 0, q.sum(axis=2, keepdims=True), 1.0)
+    m = shift / 2
+    prob = np.concatenate([(1 - m) * problem.prob, m * q * live[:, None, None]], axis=2)
+    return problem.replace(next_state=np.concatenate([problem.next_state, toward.next_state], axis=2), prob=prob,
+                           source_rewards=np.concatenate([problem.source_rewards, toward.source_rewards], axis=3),
+                           name=f"{problem.name} (shift {shift:g})")

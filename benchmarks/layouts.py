@@ -28,7 +28,7 @@ import numpy as np
 from numba import njit, prange
 
 from qmanip import domains
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 
 
 @njit(parallel=True, cache=True)
@@ -98,7 +98,7 @@ def sorted_sweep(tile, start, succ, pair, rew, terminal, gamma, ub_shift, lb_shi
         change = 0.0
         for s in range(lo, hi):  # finish as the shipped sweep does, with its helpers
             if terminal[s]:
-                _kernels._zero_state(s, ub_out, lb_out, v_out)
+                kernels._zero_state(s, ub_out, lb_out, v_out)
                 continue
             vu = -np.inf
             vl = -np.inf
@@ -109,7 +109,7 @@ def sorted_sweep(tile, start, succ, pair, rew, terminal, gamma, ub_shift, lb_shi
                 if u == -np.inf:
                     u = ub_in[s, a]
                     low = lb_in[s, a]
-                change, vu, vl = _kernels._settle(u, low, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change,
+                change, vu, vl = kernels._settle(u, low, s, a, monotone, ub_in, lb_in, ub_out, lb_out, change,
                                                   vu, vl)
             v_out[s, 0] = gamma * vu
             v_out[s, 1] = gamma * vl
@@ -148,17 +148,17 @@ def main():
 
     z = np.zeros((S, A))
     ub, lb, v = z + 50.0, z - 50.0, np.zeros((S, 2))
-    _kernels._bound_start(ub, lb, v, p.terminal, p.gamma)
+    kernels._bound_start(ub, lb, v, p.terminal, p.gamma)
     shipped = [np.empty_like(ub), np.empty_like(lb), np.empty_like(v)]
     alt = [np.empty_like(ub), np.empty_like(lb), np.empty_like(v)]
-    nch = _kernels.chunks_for(S, A, K)
+    nch = kernels.chunks_for(S, A, K)
     args_in = (p.terminal, p.gamma, 0.0, 0.0, True, ub, lb, v)
-    model = _kernels.lite_model(p.next_state, lite, r, p.terminal)
-    params = _kernels.BoundParams(p.gamma, 0.0, 0.0, True)
-    c1 = _kernels._bound_par(nch, model, params, ub, lb, v, *shipped)
+    model = kernels.lite_model(p.next_state, lite, r, p.terminal)
+    params = kernels.BoundParams(p.gamma, 0.0, 0.0, True)
+    c1 = kernels._bound_par(nch, model, params, ub, lb, v, *shipped)
     c2 = sorted_sweep(tile, *layout, *args_in, *alt)
     same = c1 == c2 and all(np.array_equal(x, y) for x, y in zip(shipped, alt))
-    t_shipped = _median_time(lambda: _kernels._bound_par(nch, model, params, ub, lb, v, *shipped), args.repeats)
+    t_shipped = _median_time(lambda: kernels._bound_par(nch, model, params, ub, lb, v, *shipped), args.repeats)
     t_alt = _median_time(lambda: sorted_sweep(tile, *layout, *args_in, *alt), args.repeats)
     print(f"S = {S:,}, A = {A}, K = {K}; tiles of {tile:,} states, buckets of {2 ** args.bucket_bits:,} states")
     print("| M-Q-M sweep | layout build s | one sweep s |\n|---|---|---|")

@@ -52,7 +52,7 @@ from numba import njit, prange
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.solve.solvers import DEFAULT_TOL
 
 GB = 1e9
@@ -141,24 +141,24 @@ def sweep_kernels(p, next_state, nch):
     lite = p.lite_model
     ub0 = 20.0 + rng.random((S, A))
     lb0 = -20.0 - rng.random((S, A))
-    slot = _kernels.slot_model(next_state, p.prob, r, p.terminal)
+    slot = kernels.slot_model(next_state, p.prob, r, p.terminal)
     q0 = rng.random((S, A))
-    out = {"value iteration": (lambda n: _kernels.expect_iterate(slot, p.gamma, q0, 0.0, n, nch),
+    out = {"value iteration": (lambda n: kernels.expect_iterate(slot, p.gamma, q0, 0.0, n, nch),
                                slots * (idx + 8 + 8) + pairs * 16 + S * 16)}
-    model = _kernels.lite_model(next_state, lite, r, p.terminal)
+    model = kernels.lite_model(next_state, lite, r, p.terminal)
     for name, mono in (("Q-M", False), ("M-Q-M", True)):
-        params = _kernels.BoundParams(p.gamma, 0.0, 0.0, mono)
-        out[name] = ((lambda prm: lambda n: _kernels.bound_iterate(model, prm, ub0, lb0, 0.0, n, nch, np.zeros(0)))(params),
+        params = kernels.BoundParams(p.gamma, 0.0, 0.0, mono)
+        out[name] = ((lambda prm: lambda n: kernels.bound_iterate(model, prm, ub0, lb0, 0.0, n, nch, np.zeros(0)))(params),
                      slots * (idx + 1 + 8) + pairs * 32 + S * 32)
     lo = np.where(lite, np.maximum(p.prob - 0.05, 0.0), 0.0)
     hi = np.where(lite, np.minimum(p.prob + 0.05, 1.0), 0.0)
-    iv = _kernels.interval_arrays(next_state, lo, hi, np.zeros((S, A)), r, p.terminal)
-    iparams = _kernels.BoundParams(p.gamma, 0.0, 0.0, True, float(r.min()), float(r.max()))
-    out["interval M-Q-M"] = (lambda n: _kernels.interval_iterate(iv, iparams, ub0, lb0, 0.0, n, nch),
+    iv = kernels.interval_arrays(next_state, lo, hi, np.zeros((S, A)), r, p.terminal)
+    iparams = kernels.BoundParams(p.gamma, 0.0, 0.0, True, float(r.min()), float(r.max()))
+    out["interval M-Q-M"] = (lambda n: kernels.interval_iterate(iv, iparams, ub0, lb0, 0.0, n, nch),
                              slots * (idx + 8 + 8 + 8) + pairs * 40 + S * 32)
-    one = _kernels.source_model(next_state, p.prob, p.source_rewards[:1], p.terminal)
+    one = kernels.source_model(next_state, p.prob, p.source_rewards[:1], p.terminal)
     qs = rng.random((2, S, A))
-    out["source VI (one source, +R and -R)"] = (lambda n: _kernels.pm_iterate(one, p.gamma, 0.0, n, nch, q0=qs, evals=0),
+    out["source VI (one source, +R and -R)"] = (lambda n: kernels.pm_iterate(one, p.gamma, 0.0, n, nch, q0=qs, evals=0),
                                                  slots * (idx + 8 + 8) + pairs * 32 + S * 32)
     return out
 
@@ -251,7 +251,7 @@ def main():
     qm.value_iteration(warm, max_sweeps=2)  # compile or load the kernels before any timing
     qm.mqm_bounds(warm)
     qm.qm_bounds(warm)
-    nch = _kernels.chunks_for(S, A, K)
+    nch = kernels.chunks_for(S, A, K)
     slots = S * A * K
 
     # the floor: the random loads of V(s') alone

@@ -24,7 +24,7 @@ import numpy as np
 import qmanip as qm
 import qmanip.bounds.settle as settle
 from qmanip import domains
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 
 
 def timed_run(p, evals):
@@ -56,7 +56,7 @@ def main():
     for evals in (0, None):
         timed_run(warm, evals)
     rows = {}
-    for name, evals in (("value iteration (evals=0)", 0), (f"modified PI (evals <= {_kernels.mpi_evals(p.A)})", None)):
+    for name, evals in (("value iteration (evals=0)", 0), (f"modified PI (evals <= {kernels.mpi_evals(p.A)})", None)):
         secs, b, stages = timed_run(p, evals)
         rows[name] = (secs, b, qm.prune(p, b))
         print(f"\n{name}: mqm_bounds {secs:.1f} s, margin {b.margin:.2g}, kept {rows[name][2].kept:,}")

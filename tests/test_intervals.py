@@ -5,7 +5,7 @@ from scipy.optimize import linprog
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.cli.commands import main
 from qmanip.bounds.intervals import IntervalModel, count_intervals
 from brute import brute_vi, optimal_actions, problems
@@ -18,11 +18,11 @@ def test_support_intervals_equal_the_papers_operators_exactly(p, seed, monotone)
     lb0 = ub0 - 20
     iv = IntervalModel.support(p)
     S, A, K = p.next_state.shape
-    params = _kernels.BoundParams(gamma=p.gamma, ub_shift=0.0, lb_shift=0.0, monotone=monotone)
-    lite = _kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
-    arrays = _kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
-    a = _kernels.bound_iterate(lite, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1, trace=np.zeros(0))
-    b = _kernels.interval_iterate(arrays, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1)
+    params = kernels.BoundParams(gamma=p.gamma, ub_shift=0.0, lb_shift=0.0, monotone=monotone)
+    lite = kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
+    arrays = kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
+    a = kernels.bound_iterate(lite, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1, trace=np.zeros(0))
+    b = kernels.interval_iterate(arrays, params, ub0, lb0, tol=1e-10, max_sweeps=500, nchunks=1)
     np.testing.assert_array_equal(a[0], b[0])
     np.testing.assert_array_equal(a[1], b[1])
     assert a[2] == b[2]
@@ -67,7 +67,7 @@ def test_greedy_inner_problem_equals_linear_programming(n, seed):
     hi = np.minimum(p + rng.random(n) * 0.3, 1)
     order = np.empty(n, dtype=np.int64)
     for best_first, sign in ((True, -1.0), (False, 1.0)):
-        greedy = (lo * vals).sum() + _kernels.greedy_mass(vals, hi - lo, order, n, 1 - lo.sum(), best_first)
+        greedy = (lo * vals).sum() + kernels.greedy_mass(vals, hi - lo, order, n, 1 - lo.sum(), best_first)
         lp = linprog(sign * vals, A_eq=np.ones((1, n)), b_eq=[1.0], bounds=list(zip(lo, hi)), method="highs")
         assert lp.success
         assert abs(greedy - sign * lp.fun) < 1e-9
@@ -119,11 +119,11 @@ def test_the_dual_inner_problem_is_the_exact_lp_within_its_rounding(case):
     extreme value, so the upper bound stays above and the lower below."""
     vals, width, rest = case
     n = len(vals)
-    size = _kernels.mass_width(n)
+    size = kernels.mass_width(n)
     bu, bl, w = np.zeros(size), np.zeros(size), np.zeros(size)
     bu[:n], bl[:n], w[:n] = vals, vals, width
     work = (np.zeros(size), np.zeros(size), np.empty(n, dtype=np.int64))
-    up, down = _kernels.interval_mass((bu, bl, w), n, rest, float(width.sum()), (float(vals.max()), float(vals.min())), work)
+    up, down = kernels.interval_mass((bu, bl, w), n, rest, float(width.sum()), (float(vals.max()), float(vals.min())), work)
     scale = max(float(np.abs(vals).max()), 1e-300)
     tol = 3 * (n + 2) * np.finfo(float).eps * scale
     for got, best_first in ((up, True), (down, False)):

@@ -51,13 +51,13 @@ def test_qmanip_kernels_carry_their_own_cache_and_numba_is_untouched():
 
     saved, rebuilt = caching.IndexDataCacheFile.save, compiler.CompileResult._rebuild
     from qmanip.kernels import jitcache as _jitcache
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
     from qmanip.bounds import practice
     from qmanip.kernels import sampling  # noqa: F401
     from qmanip.learning import loop
 
     assert caching.IndexDataCacheFile.save is saved and compiler.CompileResult._rebuild == rebuilt
-    for kernel in (_kernels._bound_loop, _kernels._pm_loop, _kernels.reachable_states, practice._learn_source,
+    for kernel in (kernels._bound_loop, kernels._pm_loop, kernels.reachable_states, practice._learn_source,
                    loop._run_seed, loop.exact_return):
         assert isinstance(kernel._cache, _jitcache._Cache), kernel
         assert kernel._cache._cache_file._source_stamp == ("qmanip", _jitcache.sources_stamp())
@@ -77,7 +77,7 @@ def test_every_file_with_compiled_code_is_in_the_stamp():
 STAMP = r"""
 import sys
 import numpy as np
-import qmanip.kernels.sweeps as k
+import qmanip.kernels as k
 from qmanip import domains
 p = domains.make("dollar-euro", sbf=2)
 m = k.read_only(p.next_state, p.lite_model, p.terminal)

@@ -10,7 +10,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 import qmanip as qm
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.bounds import operators
 from qmanip.bounds.intervals import IntervalModel
 from brute import dense, expected_reward, problems
@@ -41,12 +41,12 @@ def _iterates(p, seed, scale=5.0):
 
 
 def _lite(p):
-    return _kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
+    return kernels.lite_model(p.next_state, p.lite_model, p.target_reward, p.terminal)
 
 
 def _params(p, monotone=False):
     high, low = qm.bounds.noise_shifts(p)
-    return _kernels.BoundParams(p.gamma, float(high), float(low), monotone)
+    return kernels.BoundParams(p.gamma, float(high), float(low), monotone)
 
 
 @given(p=problems(), seed=st.integers(0, 2**31), weighted=st.booleans())
@@ -55,7 +55,7 @@ def test_expectation_sweep_is_the_bellman_backup(p, seed, weighted):
     pol = None
     if weighted:
         pol = np.random.default_rng(seed + 1).dirichlet(np.ones(p.A), size=p.S)
-    m = _kernels.slot_model(p.next_state, p.prob, p.target_reward, p.terminal)
+    m = kernels.slot_model(p.next_state, p.prob, p.target_reward, p.terminal)
     want = twins.bellman(dense(p), expected_reward(p, p.target_reward), p.gamma, p.terminal, q, pol)
     _close(operators.expectation_sweep(m, p.gamma, q, pol), want, "expectation sweep")
 
@@ -64,7 +64,7 @@ def test_expectation_sweep_is_the_bellman_backup(p, seed, weighted):
 def test_source_sweep_backs_up_the_reward_and_its_negation(p, seed):
     a, b = _iterates(p, seed)
     R = p.source_rewards[0]
-    m = _kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(R), p.terminal)
+    m = kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(R), p.terminal)
     want = twins.source_pair(dense(p), expected_reward(p, R), p.gamma, p.terminal, np.stack([a, b]))
     _close(operators.source_sweep(m, p.gamma, np.stack([a, b])), want, "source sweep")
 
@@ -86,22 +86,22 @@ def test_the_sources_full_sweep_adopts_the_greedy_actions_and_their_slots(nchunk
     for x in (ns, pr, R):
         x[::2, 1:2] = x[::2, :1]
     p = replace(p, next_state=ns, prob=pr, source_rewards=np.stack([R] * p.n_sources))
-    m = _kernels.slot_model(p.next_state, p.prob, R, p.terminal)
+    m = kernels.slot_model(p.next_state, p.prob, R, p.terminal)
     q = _tied(rng, (2, p.S, p.A))
-    cur = _kernels.ValueTables(q.copy(), np.zeros((p.S, 2)))
-    _kernels._pm_values(m, p.gamma, cur)
+    cur = kernels.ValueTables(q.copy(), np.zeros((p.S, 2)))
+    kernels._pm_values(m, p.gamma, cur)
     want_v = np.where(p.terminal[:, None], 0.0, p.gamma * q.max(axis=2).T)
     assert np.array_equal(cur.v, want_v)
-    split = _kernels.ValueTables(q.copy(), np.full((p.S, 2), np.nan))
-    _kernels._pm_values(m, p.gamma, split, 3)
+    split = kernels.ValueTables(q.copy(), np.full((p.S, 2), np.nan))
+    kernels._pm_values(m, p.gamma, split, 3)
     assert np.array_equal(split.v, want_v)
-    nxt = _kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2)))
-    work = _kernels.eval_work(p.S, p.K, p.next_state.dtype)
+    nxt = kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2)))
+    work = kernels.eval_work(p.S, p.K, p.next_state.dtype)
     old = rng.integers(0, p.A, (2, p.S))
     work.policy[:] = old
     for c in range(2):
         work.next_state[c], work.prob[c], work.reward[c] = (x[np.arange(p.S), old[c]] for x in (p.next_state, p.prob, R))
-    out = _kernels._pm_sweep(m, p.gamma, nchunks, cur, nxt, work, True)
+    out = kernels._pm_sweep(m, p.gamma, nchunks, cur, nxt, work, True)
     want = twins.source_pair(dense(p), expected_reward(p, R), p.gamma, p.terminal, q)
     _close(nxt.q, want, "source sweep")
     best = nxt.q.argmax(axis=2)  # the first of the largest
@@ -111,8 +111,8 @@ def test_the_sources_full_sweep_adopts_the_greedy_actions_and_their_slots(nchunk
         for x, full in ((work.next_state, p.next_state), (work.prob, p.prob), (work.reward, R)):
             assert np.array_equal(x[c], full[np.arange(p.S), best[c]])
     assert np.array_equal(out[2:4], np.abs(nxt.v - cur.v).max(axis=0))
-    plain = _kernels._pm_sweep(m, p.gamma, nchunks, cur, _kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2))),
-                               _kernels.eval_work(0, p.K, p.next_state.dtype), False)
+    plain = kernels._pm_sweep(m, p.gamma, nchunks, cur, kernels.ValueTables(np.empty_like(q), np.empty((p.S, 2))),
+                               kernels.eval_work(0, p.K, p.next_state.dtype), False)
     assert plain[4] == 0 and np.array_equal(plain[:4], out[:4])
 
 
@@ -121,15 +121,15 @@ def test_the_sources_full_sweep_adopts_the_greedy_actions_and_their_slots(nchunk
 def test_the_sources_evaluation_sweep_backs_up_the_greedy_policies(nchunks, p, seed):
     rng = np.random.default_rng(seed)
     R = np.ascontiguousarray(p.source_rewards[-1])
-    m = _kernels.slot_model(p.next_state, p.prob, R, p.terminal)
-    work = _kernels.eval_work(p.S, p.K, p.next_state.dtype)
+    m = kernels.slot_model(p.next_state, p.prob, R, p.terminal)
+    work = kernels.eval_work(p.S, p.K, p.next_state.dtype)
     q = _tied(rng, (2, p.S, p.A))
-    assert _kernels._pm_greedy(nchunks, m, q, work) == 2 * p.S  # every entry was -1
+    assert kernels._pm_greedy(nchunks, m, q, work) == 2 * p.S  # every entry was -1
     assert np.array_equal(work.policy, q.argmax(axis=2))
     v_in = rng.normal(size=(2, p.S))
     v_out = np.full((2, p.S), np.nan)
     moved, total = np.empty(2), np.empty(2)
-    _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
+    kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
     T, r = dense(p), expected_reward(p, R)
     for c, sign in ((0, 1.0), (1, -1.0)):
         want = twins.policy_values(T, sign * r, p.gamma, p.terminal, work.policy[c], v_in[c])
@@ -140,7 +140,7 @@ def test_the_sources_evaluation_sweep_backs_up_the_greedy_policies(nchunks, p, s
         for d in (v_out[c] - v_in[c])[live]:  # in state order (one block: these problems are small)
             want_total += d
         assert total[c] == want_total
-    assert _kernels._pm_greedy(nchunks, m, q, work) == 0  # already greedy: nothing changes
+    assert kernels._pm_greedy(nchunks, m, q, work) == 0  # already greedy: nothing changes
 
 
 @pytest.mark.parametrize("monotone", [False, True])
@@ -170,11 +170,11 @@ def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_b
     np.testing.assert_array_equal(p.target_reward, want)
     if len(w) > 2:  # three sources or more: the sweeps read the materialised target
         with pytest.raises(ValueError, match=r"^weights: expected float64 \(-1,\), got float64 \(3,\)$"):
-            _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
+            kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
         assert qm.bounds.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
         return
     ub, lb = _iterates(p, seed)
-    through = _kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
+    through = kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
     for sweep in (operators.qm_sweep, operators.mqm_sweep):
         got, ref = sweep(through, _params(p), ub, lb), sweep(_lite(p), _params(p), ub, lb)
         np.testing.assert_array_equal(got[0], ref[0])
@@ -217,8 +217,8 @@ def test_interval_sweeps(monotone, p, seed, width, counts):
     else:
         iv = IntervalModel.widened(p, width)
     high, low = qm.bounds.noise_shifts(p)
-    arrays = _kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
-    params = _kernels.BoundParams(p.gamma, float(high), float(low), monotone, float(iv.r_lo), float(iv.r_hi))
+    arrays = kernels.interval_arrays(p.next_state, iv.lo, iv.hi, iv.miss_hi, p.target_reward, p.terminal)
+    params = kernels.BoundParams(p.gamma, float(high), float(low), monotone, float(iv.r_lo), float(iv.r_hi))
     sweep = operators.interval_mqm_sweep if monotone else operators.interval_qm_sweep
     got = sweep(arrays, params, ub, lb)
     want = twins.interval(p, iv, p.gamma, ub, lb, high, low, monotone)
@@ -353,28 +353,28 @@ def test_support_and_exact_interval_models(p, seed):
 
 
 def test_the_evaluation_sweeps_sums_are_blocked_in_order_and_the_same_on_any_threads():
-    """Over several :data:`~qmanip.kernels.sweeps.SUM_BLOCK` blocks: ``total`` is each block's sum in
+    """Over several :data:`~qmanip.kernels.SUM_BLOCK` blocks: ``total`` is each block's sum in
     state order, the blocks added in order, and serial and parallel sweeps give the same bits."""
-    S = 2 * _kernels.SUM_BLOCK + 1234
+    S = 2 * kernels.SUM_BLOCK + 1234
     p = qm.domains.make("random", S=S, A=3, K=4, seed=3)
-    m = _kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(p.source_rewards[0]), p.terminal)
-    work = _kernels.eval_work(S, p.K, p.next_state.dtype)
+    m = kernels.slot_model(p.next_state, p.prob, np.ascontiguousarray(p.source_rewards[0]), p.terminal)
+    work = kernels.eval_work(S, p.K, p.next_state.dtype)
     rng = np.random.default_rng(0)
-    _kernels._pm_greedy(1, m, rng.normal(size=(2, S, p.A)), work)
+    kernels._pm_greedy(1, m, rng.normal(size=(2, S, p.A)), work)
     v_in = rng.normal(size=(2, S))
     got = []
     for nchunks in (1, 4):
         v_out, moved, total = np.full((2, S), np.nan), np.empty(2), np.empty(2)
-        _kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
+        kernels._pm_eval_sweep(nchunks, p.terminal, work, p.gamma, v_in, v_out, moved, total)
         got.append((v_out, moved, total))
     for a, b in zip(*got):
         assert np.array_equal(a, b)
     v_out, moved, total = got[0]
     for c in range(2):
         want = 0.0
-        for b in range(0, S, _kernels.SUM_BLOCK):
+        for b in range(0, S, kernels.SUM_BLOCK):
             part = 0.0
-            for d in (v_out[c] - v_in[c])[b:b + _kernels.SUM_BLOCK][~p.terminal[b:b + _kernels.SUM_BLOCK]]:
+            for d in (v_out[c] - v_in[c])[b:b + kernels.SUM_BLOCK][~p.terminal[b:b + kernels.SUM_BLOCK]]:
                 part += d
             want += part
         assert total[c] == want
@@ -390,7 +390,7 @@ def test_reachable_states_are_the_closure_of_the_start(all_actions, p, seed):
     rng = np.random.default_rng(seed)
     policy = np.full(p.S, -1, np.int64) if all_actions else rng.integers(0, p.A, p.S).astype(np.int64)
     start = rng.random(p.S) < 0.3 if seed % 2 else p.initial > 0
-    got = _kernels.reachable_states(*_kernels.read_only(p.next_state, p.lite_model, p.terminal), start, policy)
+    got = kernels.reachable_states(*kernels.read_only(p.next_state, p.lite_model, p.terminal), start, policy)
     want = start.copy()
     frontier = list(np.flatnonzero(start))
     while frontier:
@@ -408,7 +408,7 @@ def test_reachable_states_are_the_closure_of_the_start(all_actions, p, seed):
 
 def test_reachable_states_over_many_queue_hints():
     """A chain longer than the hints' lead (``REACH_AHEAD``): every state, in both orders."""
-    S = 10 * _kernels.REACH_AHEAD
+    S = 10 * kernels.REACH_AHEAD
     nxt = np.zeros((S, 2, 1), np.int32)
     nxt[:, 0, 0] = np.minimum(np.arange(S) + 1, S - 1)
     nxt[:, 1, 0] = np.maximum(np.arange(S) - 1, 0)
@@ -417,5 +417,5 @@ def test_reachable_states_over_many_queue_hints():
     for start_at, action, want in ((0, 0, S), (S - 1, 1, S), (S // 2, 0, S - S // 2)):
         start = np.zeros(S, bool)
         start[start_at] = True
-        got = _kernels.reachable_states(nxt, reach, term, start, np.full(S, action, np.int64))
+        got = kernels.reachable_states(nxt, reach, term, start, np.full(S, action, np.int64))
         assert got.sum() == want

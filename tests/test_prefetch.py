@@ -1,4 +1,4 @@
-"""The sweeps' cache hint (:mod:`qmanip._prefetch`): it compiles for every table the kernels
+"""The sweeps' cache hint (:mod:`qmanip.kernels.prefetch`): it compiles for every table the kernels
 pass it and changes no value (the kernels' own tests compare their results with dense twins
 bit for bit; these pin the hint itself)."""
 
@@ -98,7 +98,7 @@ def test_the_hint_refuses_what_is_not_an_array_and_an_integer():
 def test_a_kernel_with_the_hint_loads_from_numbas_cache():
     """The hinted sweeps are cached like the rest: a second process compiles nothing."""
     code = ("import numpy as np, qmanip as qm\n"
-            "from qmanip import _kernels as K\n"
+            "from qmanip import kernels as K\n"
             "p = qm.domains.make('random', S=40, A=3, K=2, seed=0)\n"
             "m = K.slot_model(p.next_state, p.prob, p.source_rewards[0], p.terminal)\n"
             "K.expect_sweep(m, p.gamma, np.zeros((40, 3)))\n"

@@ -1,4 +1,6 @@
 import numpy as np
+
+import qmanip.kernels.loops
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -74,9 +76,7 @@ def test_bad_arguments():
 
 
 def test_progress_callbacks_change_nothing_and_report_every_stage(monkeypatch):
-    from qmanip.kernels import sweeps as _kernels
-
-    monkeypatch.setattr(_kernels, "PROGRESS_SLOTS", 50)  # a report every sweep or two
+    monkeypatch.setattr(qmanip.kernels.loops, "PROGRESS_SLOTS", 50)  # a report every sweep or two
     p = make_problem(np.random.default_rng(11), 20, 3, 3, 2, 0.9, 2)
     calls = []
 
@@ -118,13 +118,13 @@ def test_linear_policy_evaluation_refuses_a_dense_system_too_large():
 def test_modified_policy_iteration_meets_value_iteration(p):
     """The sources' solver (modified policy iteration) against plain value iteration (``evals=0``) and
     the dense reference: both within their proven errors of Q*, and M-Q-M keeps the same actions."""
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
-    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    m = kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
     exact = [(brute_vi(p, R), brute_vi(p, -R)) for R in p.source_rewards]
     live = ~p.terminal
     for evals in (0, None, 1):
-        q, _, changes = _kernels.pm_iterate(m, p.gamma, 1e-11, 10**6, 1, evals=evals)
+        q, _, changes = kernels.pm_iterate(m, p.gamma, 1e-11, 10**6, 1, evals=evals)
         g = p.gamma
         err = g * changes / (1 - g) + 1e-9 * (1 + np.abs(q).max())
         for i, (star, mu) in enumerate(exact):
@@ -135,7 +135,7 @@ def test_modified_policy_iteration_meets_value_iteration(p):
 @settings(max_examples=60, deadline=None)
 @given(p=problems())
 def test_mqm_keeps_what_it_kept_with_value_iteration(p):
-    import qmanip.kernels.sweeps as k
+    import qmanip.kernels as k
 
     now = qm.prune(p, qm.mqm_bounds(p, stop="tolerance", tol=1e-12)).keep
     saved = k.mpi_evals
@@ -151,18 +151,18 @@ def test_the_sources_do_not_depend_on_the_thread_count():
     import numba
 
     from qmanip import domains
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
     p = domains.make("random", S=3000, seed=2)
-    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
-    nch = _kernels.chunks_for(p.S, p.A, p.K)
+    m = kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    nch = kernels.chunks_for(p.S, p.A, p.K)
     assert nch > 1
     before = numba.get_num_threads()
     try:
         numba.set_num_threads(1)
-        one = _kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
+        one = kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
         numba.set_num_threads(min(2, numba.config.NUMBA_NUM_THREADS))
-        two = _kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
+        two = kernels.pm_iterate(m, p.gamma, 1e-10, 10**6, nch)
     finally:
         numba.set_num_threads(before)
     np.testing.assert_array_equal(one[0], two[0])
@@ -172,21 +172,21 @@ def test_the_sources_do_not_depend_on_the_thread_count():
 @pytest.mark.parametrize("gamma", [0.9, 0.98, 0.99, 0.995])
 def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_iteration(gamma):
     """Near a discount of 1 the evaluation's Aitken shift (on up to
-    :data:`qmanip.kernels.sweeps.EXTRAPOLATE_MAX_GAMMA`, its rate capped at
-    :data:`~qmanip.kernels.sweeps.EXTRAPOLATE_RATE`) must not stall modified policy iteration: it takes
+    :data:`qmanip.kernels.EXTRAPOLATE_MAX_GAMMA`, its rate capped at
+    :data:`~qmanip.kernels.EXTRAPOLATE_RATE`) must not stall modified policy iteration: it takes
     at most value iteration's full sweeps, and the two agree within their proven errors. Where
     the shift is on it is what makes the evaluation fast here: at 0.99, 11 full sweeps against
     178-1,857 for value iteration (0.9-0.99), and 103 at 0.995 where it is off."""
     from qmanip import domains
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
     p = domains.make("random", S=1500, gamma=gamma, seed=4)
-    m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+    m = kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
     tol = 1e-8
-    q_mpi, n_mpi, r_mpi = _kernels.pm_iterate(m, gamma, tol, 10**6, 1)
-    q_vi, n_vi, r_vi = _kernels.pm_iterate(m, gamma, tol, 10**6, 1, evals=0)
+    q_mpi, n_mpi, r_mpi = kernels.pm_iterate(m, gamma, tol, 10**6, 1)
+    q_vi, n_vi, r_vi = kernels.pm_iterate(m, gamma, tol, 10**6, 1, evals=0)
     assert n_mpi <= n_vi
-    if gamma <= _kernels.EXTRAPOLATE_MAX_GAMMA:
+    if gamma <= kernels.EXTRAPOLATE_MAX_GAMMA:
         assert n_mpi <= 20, n_mpi
     assert max(r_mpi.max(), r_vi.max()) <= tol
     err = gamma * (r_mpi + r_vi) / (1 - gamma) + 1e-9 * (1 + np.abs(q_vi).max())
@@ -197,17 +197,17 @@ def test_the_extrapolating_evaluation_never_costs_more_full_sweeps_than_value_it
 
 def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error():
     """tol = 1e-14 on values near 1-100 is below what float64 sums reach: modified policy
-    iteration stops at the floor (:data:`qmanip.kernels.sweeps.FLOOR_STALLS`) instead of running to the
+    iteration stops at the floor (:data:`qmanip.kernels.FLOOR_STALLS`) instead of running to the
     sweep cap (before, 32 of 300 such problems did), and its residual still proves the error."""
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
     for seed in range(60):
         rng = np.random.default_rng(seed)
         S, A, K = (int(rng.integers(1, n)) for n in (8, 5, 4))
         g = float(rng.choice([0.5, 0.9, 0.95, 0.99]))
         p = make_problem(rng, S, A, K, 2, g, int(rng.integers(0, S)), deterministic=bool(rng.integers(0, 2)))
-        m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
-        q, sweeps, res = _kernels.pm_iterate(m, g, 1e-14, 10**5, 1)
+        m = kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+        q, sweeps, res = kernels.pm_iterate(m, g, 1e-14, 10**5, 1)
         assert sweeps < 5000, (seed, sweeps)
         live = ~p.terminal
         for i, R in enumerate(p.source_rewards):
@@ -217,13 +217,13 @@ def test_a_tolerance_below_the_rounding_floor_stops_there_with_an_honest_error()
 
 
 def test_near_one_discounts_are_solved_exactly_by_policy_iteration_within_the_proven_error():
-    """Above :data:`qmanip.kernels.sweeps.EXTRAPOLATE_MAX_GAMMA`, at most
-    :data:`~qmanip.kernels.sweeps.DENSE_EVAL_STATES` states, the sources' policies are evaluated by a
+    """Above :data:`qmanip.kernels.EXTRAPOLATE_MAX_GAMMA`, at most
+    :data:`~qmanip.kernels.DENSE_EVAL_STATES` states, the sources' policies are evaluated by a
     dense solve: a few full sweeps (before, the 10^6-round cap) and, against exact rational
     policy iteration, within the error the last full sweep's residual proves, at any discount."""
     from brute import exact_policy_iteration
 
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
     from qmanip.solve.solvers import rounding_allowance
 
     for seed in range(24):
@@ -232,8 +232,8 @@ def test_near_one_discounts_are_solved_exactly_by_policy_iteration_within_the_pr
         g = [0.995, 0.999, 1 - 1e-6, 1 - 1e-9, 1 - 1e-12][seed % 5]
         p = make_problem(rng, S, A, K, 1, g, int(rng.integers(0, S)), deterministic=bool(rng.integers(0, 2)),
                          signed=["signed", "positive", "negative"][seed % 3])
-        m = _kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
-        q, sweeps, res = _kernels.pm_iterate(m, g, 1e-10, 10**6, 1)
+        m = kernels.source_model(p.next_state, p.prob, p.source_rewards, p.terminal)
+        q, sweeps, res = kernels.pm_iterate(m, g, 1e-10, 10**6, 1)
         assert sweeps <= 2 * S * A + 2, (seed, sweeps)
         live = np.flatnonzero(~p.terminal)
         R = p.source_rewards[0]

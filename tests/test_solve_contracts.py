@@ -96,7 +96,7 @@ def test_value_iteration_continues_from_a_start(p):
 def test_policy_evaluation_states_its_error_exactly(p):
     """Both paths' proven errors, term by term, read over the slots a backup reads only: a huge reward
     on a terminal row changes nothing (rewards below 1 make the rounding term's floor of 1 show)."""
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
     small = p.replace(source_rewards=0.1 * p.source_rewards)
     r = small.target_reward.copy()
@@ -110,15 +110,15 @@ def test_policy_evaluation_states_its_error_exactly(p):
     S, A, K = p.next_state.shape
     g = p.gamma
     c = documented_contraction(p)  # T_pi's Lipschitz constant: gamma times the largest row mass
-    model = _kernels.slot_model(p.next_state, p.prob, r, p.terminal)
+    model = kernels.slot_model(p.next_state, p.prob, r, p.terminal)
     lin = qm.evaluate_policy(small, pol, r, method="linear")
-    _, _, _, rho = _kernels.expect_iterate(model, g, lin.q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
+    _, _, _, rho = kernels.expect_iterate(model, g, lin.q, 0.0, 1, kernels.chunks_for(S, A, K), policy=w)
     read = np.abs(r[small.read_slots()]).max()
     scale = max(np.abs(lin.q).max(), read)
     assert scale < 1
     assert lin.error == rho / (1 - c) + (K + 2) * 4 * np.finfo(float).eps * 1.0 / (1 - c)
     it = qm.evaluate_policy(small, pol, r, method="iterative")
-    _, _, sweeps, change = _kernels.expect_iterate(model, g, np.zeros((S, A)), solve.DEFAULT_TOL, 1_000_000,
-                                                   _kernels.chunks_for(S, A, K), policy=w)
+    _, _, sweeps, change = kernels.expect_iterate(model, g, np.zeros((S, A)), solve.DEFAULT_TOL, 1_000_000,
+                                                   kernels.chunks_for(S, A, K), policy=w)
     assert it.sweeps == sweeps
     assert it.error == c * change / (1 - c) + solve.rounding_allowance(read / (1 - c), K, c)

@@ -7,6 +7,8 @@ with the input that exposed it."""
 import warnings
 
 import numpy as np
+
+import qmanip.kernels.loops
 import pytest
 from hypothesis import given, settings, strategies as st
 
@@ -30,7 +32,7 @@ def _claims(p, b, Q, opt_tol=1e-8):
     if pr.zero_shot:
         V = np.where(p.terminal, 0.0, Q.max(axis=1))
         got = linear_solve(p, p.target_reward, pr.policy)
-        reach = qm.kernels.sweeps.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+        reach = qm.kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
         gap = (V - got.max(axis=1, initial=-np.inf, where=np.eye(p.A, dtype=bool)[pr.policy]))[reach & live]
         assert (gap <= pr.zero_shot_epsilon + TOL).all(), "a zero-shot policy is worse than its stated epsilon"
         assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
@@ -190,13 +192,13 @@ def test_no_start_on_a_terminal_state():
 
 
 def test_parallel_sweeps_equal_serial_ones_bit_for_bit(monkeypatch):
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
 
     p = domains.make("random", S=3000, A=4, K=5, seed=3)
     serial = [qm.value_iteration(p).q, qm.mqm_bounds(p).ub, qm.qm_bounds(p).lb,
               qm.mqm_bounds(p, intervals=IntervalModel.widened(p, 0.05)).ub]
-    monkeypatch.setattr(_kernels, "PARALLEL_SLOTS", 1)   # every sweep in 8 x threads chunks
-    assert _kernels.chunks_for(p.S, p.A, p.K) > 1
+    monkeypatch.setattr(qmanip.kernels.loops, "PARALLEL_SLOTS", 1)   # every sweep in 8 x threads chunks
+    assert kernels.chunks_for(p.S, p.A, p.K) > 1
     parallel = [qm.value_iteration(p).q, qm.mqm_bounds(p).ub, qm.qm_bounds(p).lb,
                 qm.mqm_bounds(p, intervals=IntervalModel.widened(p, 0.05)).ub]
     for a, b in zip(serial, parallel):
@@ -403,7 +405,7 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
         assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
     if not pr.bounds_meet:
         return
-    reach = qm.kernels.sweeps.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
+    reach = qm.kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
     live = np.flatnonzero(reach & ~p.terminal)
     if p.gamma <= 0.99:  # float64 references are exact enough here (their error is far below any epsilon)
         Q = brute_vi(p, p.target_reward)

@@ -566,7 +566,7 @@ def test_a_policys_contraction_is_the_problems_times_its_rows_mass():
 def test_a_stochastic_policys_error_counts_its_actions_terms():
     """The linear evaluation's error is ``rho / (1 - c) + (K + A + 2) 4 eps max(scale, 1) / (1 - c)``
     for a stochastic policy, ``K + 2`` for a deterministic one."""
-    from qmanip.kernels import sweeps as _kernels
+    from qmanip import kernels
     from qmanip.solve.solvers import _policy_weights
 
     from brute import EPS
@@ -579,8 +579,8 @@ def test_a_stochastic_policys_error_counts_its_actions_terms():
     sol = qm.evaluate_policy(small, w, method="linear")
     r = small.target_reward
     S, A, K = p.next_state.shape
-    model = _kernels.slot_model(small.next_state, small.prob, r, small.terminal)
-    _, _, _, rho = _kernels.expect_iterate(model, small.gamma, sol.q, 0.0, 1, _kernels.chunks_for(S, A, K),
+    model = kernels.slot_model(small.next_state, small.prob, r, small.terminal)
+    _, _, _, rho = kernels.expect_iterate(model, small.gamma, sol.q, 0.0, 1, kernels.chunks_for(S, A, K),
                                            policy=_policy_weights(small, w)[0])
     scale = max(float(np.abs(sol.q).max()), float(np.abs(r[small.read_slots()]).max()))
     assert sol.error == rho / (1 - c) + (K + A + 2) * 4 * EPS * max(scale, 1.0) / (1 - c)

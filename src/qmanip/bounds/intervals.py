@@ -8,7 +8,7 @@ largest expected backed-up value over all distributions inside the intervals, th
 backup the smallest. That is the small LP of interval value iteration: start from ``p_lo``,
 then give the remaining mass to the successors in order of their value, best first for the
 upper bound, worst first for the lower (the classic greedy solution). The kernels solve it by
-its dual at every candidate threshold, which needs no sort (``_kernels.interval_mass``).
+its dual at every candidate threshold, which needs no sort (``qmanip.kernels.intervals.interval_mass``).
 
 An interval model may also give each state-action an *unseen* mass ``[0, miss_hi]``: the
 probability of successors never observed (count-based intervals). Its backed-up value is

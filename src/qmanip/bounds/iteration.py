@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.model.combine import Linear, Noisy
 from qmanip.errors import ApproximateBoundsWarning
 from qmanip.bounds.operators import mqm_start, nonlinear_start, qm_start
@@ -271,8 +271,8 @@ def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: f
     return ub0, lb0, margin, sound
 
 
-def lite_reward_model(problem: Problem, lite: np.ndarray) -> _kernels.LiteModel:
-    """The :class:`~qmanip.kernels.sweeps.LiteModel` of ``problem``'s target over ``lite``. A linear
+def lite_reward_model(problem: Problem, lite: np.ndarray) -> kernels.LiteModel:
+    """The :class:`~qmanip.kernels.LiteModel` of ``problem``'s target over ``lite``. A linear
     target (noisy or not) of one or two sources is read from the source rewards and the weights,
     never materialised as an ``(S, A, K)`` array (at 10^6 states that array is 0.28x the
     problem's; the sweep streams one more array and took 6% longer at 10^6 random states, the
@@ -280,9 +280,9 @@ def lite_reward_model(problem: Problem, lite: np.ndarray) -> _kernels.LiteModel:
     bit. Any other target, or one already materialised, reads that array."""
     base = noise_free(problem)
     if isinstance(base, Linear) and len(base.weights) <= 2 and "target_reward" not in problem.__dict__:
-        return _kernels.lite_model(problem.next_state, lite, problem.source_rewards, problem.terminal,
+        return kernels.lite_model(problem.next_state, lite, problem.source_rewards, problem.terminal,
                                    weights=np.asarray(base.weights, dtype=np.float64))
-    return _kernels.lite_model(problem.next_state, lite, problem.target_reward, problem.terminal)
+    return kernels.lite_model(problem.next_state, lite, problem.target_reward, problem.terminal)
 
 
 def target_range(problem: Problem, where: np.ndarray) -> tuple[float, float]:
@@ -325,19 +325,19 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
     stage = ("interval " if intervals is not None else "") + ("M-Q-M" if monotone else "Q-M")
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
-    nchunks = _kernels.chunks_for(S, A, K)
+    nchunks = kernels.chunks_for(S, A, K)
     tr = np.zeros(max_sweeps if trace else 0)
     if intervals is not None:
-        arrays = _kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
+        arrays = kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
                                           problem.target_reward, problem.terminal)
-        params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
+        params = kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
                                       float(intervals.r_hi))
-        ub, lb, sweeps, change = _kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
+        ub, lb, sweeps, change = kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
                                                            nchunks, progress=_stage(progress, stage), trace=tr)
         return ub, lb, int(sweeps), float(change), tr[:sweeps]
     model = lite_reward_model(problem, lite)
-    params = _kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
-    ub, lb, sweeps, change = _kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,
+    params = kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
+    ub, lb, sweeps, change = kernels.bound_iterate(model, params, ub0, lb0, float(tol), int(max_sweeps), nchunks,
                                                     tr, progress=_stage(progress, stage))
     return ub, lb, int(sweeps), float(change), tr[:sweeps]
 
@@ -345,7 +345,7 @@ def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, 
 def rounding_terms(problem: Problem, intervals) -> int:
     """The terms of one backup for :func:`~qmanip.solve.rounding_allowance`: 2 for a Q-M or
     M-Q-M backup (a max or min of two), ``4 K + 10`` for an interval backup: the lower ends'
-    sum of ``K + 1`` products, the LP dual's chosen candidate (``_kernels.interval_mass``:
+    sum of ``K + 1`` products, the LP dual's chosen candidate (``kernels.interval_mass``:
     ``K + 3`` roundings of a value at most 3 times the scale) and the final addition, which
     with the allowance's own 2 make ``4 (K + 3)``."""
     return 2 if intervals is None else 4 * problem.K + 10

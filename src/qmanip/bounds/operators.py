@@ -3,7 +3,7 @@ rule, progress, timing or error margin inside.
 
 The drivers iterate them (:mod:`qmanip.solve` to a tolerance with proven errors,
 :mod:`qmanip.bounds` with the soundness margins, :mod:`qmanip.bounds.settle` until no pruning
-decision can change). Every sweep here is the compiled sweep those loops run (:mod:`._kernels`),
+decision can change). Every sweep here is the compiled sweep those loops run (:mod:`qmanip.kernels`),
 and every one has a dense NumPy twin in ``tests/twins.py``, written from the paper's equations,
 that the property tests compare it with. With ``B(s, a, k) = R(s, a, k) + gamma V(s'_k)`` and
 ``V(s) = max_a Q(s, a)`` (0 at terminal states):
@@ -34,10 +34,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
-from qmanip.kernels.sweeps import (
-    BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
-)
+from qmanip import kernels
+from qmanip.kernels.records import BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
 
 __all__ = ["expectation_sweep", "source_sweep", "qm_sweep", "mqm_sweep", "interval_qm_sweep", "interval_mqm_sweep",
            "qm_start", "mqm_start", "nonlinear_start", "SlotModel", "LiteModel", "IntervalArrays", "BoundParams",
@@ -57,7 +55,7 @@ def expectation_sweep(model: SlotModel, gamma: float, q: np.ndarray, policy: np.
     q = np.asarray(q, dtype=np.float64)
     if q.shape != model.next_state.shape[:2]:
         raise ValueError(f"q: expected shape {model.next_state.shape[:2]}, got {q.shape}")
-    return _kernels.expect_sweep(model, float(gamma), q, policy)
+    return kernels.expect_sweep(model, float(gamma), q, policy)
 
 
 def source_sweep(model: SlotModel, gamma: float, q: np.ndarray) -> np.ndarray:
@@ -65,29 +63,29 @@ def source_sweep(model: SlotModel, gamma: float, q: np.ndarray) -> np.ndarray:
     q = np.asarray(q, dtype=np.float64)
     if q.shape != (2,) + model.next_state.shape[:2]:
         raise ValueError(f"q: expected shape {(2,) + model.next_state.shape[:2]}, got {q.shape}")
-    return _kernels.pm_sweep(model, float(gamma), q)
+    return kernels.pm_sweep(model, float(gamma), q)
 
 
 def qm_sweep(model: LiteModel, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
     """One Q-M sweep of ``(ub, lb)`` ``(S, A)``; a pair with no reachable slot keeps its value."""
-    return _kernels.bound_sweep(model, params._replace(monotone=False), *_tables(model, ub, lb))
+    return kernels.bound_sweep(model, params._replace(monotone=False), *_tables(model, ub, lb))
 
 
 def mqm_sweep(model: LiteModel, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
     """One M-Q-M sweep of ``(ub, lb)`` ``(S, A)``: Q-M's backup, clamped by ``ub`` and ``lb``."""
-    return _kernels.bound_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
+    return kernels.bound_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
 
 
 def interval_qm_sweep(model: IntervalArrays, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
     """One interval Q-M sweep: the largest (smallest) expected backup over the distributions inside
     the intervals, an unseen successor worth ``r_hi + ub_shift + gamma max V_UB``
     (``r_lo + lb_shift + gamma min V_LB``)."""
-    return _kernels.interval_sweep(model, params._replace(monotone=False), *_tables(model, ub, lb))
+    return kernels.interval_sweep(model, params._replace(monotone=False), *_tables(model, ub, lb))
 
 
 def interval_mqm_sweep(model: IntervalArrays, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
     """One interval M-Q-M sweep: :func:`interval_qm_sweep` clamped by ``ub`` and ``lb``."""
-    return _kernels.interval_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
+    return kernels.interval_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
 
 
 def qm_start(r_lo: float, r_hi: float, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.bounds.iteration import Bounds, target_range_start
 from qmanip.model.problem import Problem
 
@@ -86,7 +86,7 @@ def greedy_gaps(problem: Problem, ub: np.ndarray, lb: np.ndarray, keep: np.ndarr
     lbk = lb if keep is None else np.where(keep, lb, -np.inf)
     policy = np.argmax(lbk, axis=1).astype(np.int64)
     lite = problem.lite_model if lite_model is None else lite_model
-    seen = _kernels.reachable_states(*_kernels.read_only(problem.next_state, lite, problem.terminal),
+    seen = kernels.reachable_states(*kernels.read_only(problem.next_state, lite, problem.terminal),
                                      problem.initial > 0, policy)
     live = seen & ~problem.terminal
     gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.errors import ProblemError
 from qmanip.model.problem import Problem
 from qmanip.solve.solvers import DEFAULT_TOL, Variants, rounding_allowance
@@ -120,11 +120,11 @@ def _least_fixed_point(target: Problem, live_t: np.ndarray, reward: np.ndarray, 
     top = float(reward.max(where=live_t, initial=0.0))
     ub0 = np.full((target.S, target.A), top / (1 - g))
     ub0[target.terminal] = 0.0
-    model = _kernels.lite_model(target.next_state, np.ascontiguousarray(live_t), reward, target.terminal)
-    params = _kernels.BoundParams(g, 0.0, 0.0, True)
+    model = kernels.lite_model(target.next_state, np.ascontiguousarray(live_t), reward, target.terminal)
+    params = kernels.BoundParams(g, 0.0, 0.0, True)
     S, A, K = target.next_state.shape
-    d, _, _, _ = _kernels.bound_iterate(model, params, ub0, np.zeros_like(ub0), float(tol), 1_000_000,
-                                        _kernels.chunks_for(S, A, K), np.zeros(0))
+    d, _, _, _ = kernels.bound_iterate(model, params, ub0, np.zeros_like(ub0), float(tol), 1_000_000,
+                                        kernels.chunks_for(S, A, K), np.zeros(0))
     d = np.maximum(d, 0.0) + rounding_allowance(top / (1 - g), 2, g)
     d[target.terminal] = 0.0
     return d

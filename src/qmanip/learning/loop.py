@@ -37,7 +37,7 @@ import numpy as np
 from numba import prange
 
 from qmanip.kernels.jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
-from qmanip.kernels.sweeps import read_only
+from qmanip.kernels.records import read_only
 from qmanip.kernels.sampling import after_step, sample_slot, uniform
 
 __all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "Greedy", "Sqb",

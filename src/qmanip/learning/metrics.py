@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.learning.stats import RESAMPLES, bootstrap_ci
 
 __all__ = ["normalised_score", "steps_to_threshold", "uniform_return", "THRESHOLD", "PLATEAU_TAIL", "plateau",
@@ -45,8 +45,8 @@ def uniform_return(next_state, prob, reward, terminal, initial, horizon: int) ->
     """
     S, A, K = next_state.shape
     uniform = np.full((S, A), 1.0 / A)
-    model = _kernels.slot_model(next_state, prob, reward, terminal)
-    _, v, _, _ = _kernels.expect_iterate(model, 1.0, np.zeros((S, A)), 0.0, int(horizon), _kernels.chunks_for(S, A, K),
+    model = kernels.slot_model(next_state, prob, reward, terminal)
+    _, v, _, _ = kernels.expect_iterate(model, 1.0, np.zeros((S, A)), 0.0, int(horizon), kernels.chunks_for(S, A, K),
                                          policy=uniform)
     return float(initial @ v)
 

@@ -14,7 +14,7 @@ from typing import Iterable
 import numpy as np
 
 from qmanip._deprecate import keyword_only
-from qmanip.kernels.sweeps import read_only
+from qmanip.kernels.records import read_only
 from qmanip.model.combine import Noisy
 from qmanip.model.problem import Problem
 from qmanip.kernels.sampling import cumulative, rng_states

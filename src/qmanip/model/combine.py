@@ -111,7 +111,7 @@ class Linear(Combination):
     def __call__(self, rewards):
         """``w_1 R_1 + w_2 R_2 + ...`` summed left to right, each product rounded: the order the
         bound kernels use when they read the sources' rewards instead of this array
-        (:func:`qmanip.kernels.sweeps.lite_model` with ``weights``), so both give the same bits (a BLAS
+        (:func:`qmanip.kernels.lite_model` with ``weights``), so both give the same bits (a BLAS
         ``tensordot`` fuses products and sums, differing in the last bit in a quarter of entries)."""
         r = self._stack(rewards)
         out = np.multiply(self.weights[0], r[0], dtype=np.float64)

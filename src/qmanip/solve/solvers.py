@@ -14,7 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from qmanip.kernels import sweeps as _kernels
+from qmanip import kernels
 from qmanip.model.problem import Problem
 
 __all__ = [
@@ -80,9 +80,9 @@ def _reward(problem: Problem, reward) -> np.ndarray:
     return r
 
 
-def _slots(problem: Problem, reward: np.ndarray) -> _kernels.SlotModel:
+def _slots(problem: Problem, reward: np.ndarray) -> kernels.SlotModel:
     """The expectation model of ``problem`` with slot reward ``reward``."""
-    return _kernels.slot_model(problem.next_state, problem.prob, reward, problem.terminal)
+    return kernels.slot_model(problem.next_state, problem.prob, reward, problem.terminal)
 
 
 def _abs_max(r: np.ndarray, where: np.ndarray | None = None) -> float:
@@ -121,8 +121,8 @@ def value_iteration(problem: Problem, reward: np.ndarray | None = None, *, tol: 
     tol = _check_tol(tol)
     S, A, K = problem.next_state.shape
     q0 = np.zeros((S, A)) if q0 is None else np.array(q0, dtype=np.float64)
-    q, gv, sweeps, change = _kernels.expect_iterate(
-        _slots(problem, r), problem.gamma, q0, tol, int(max_sweeps), _kernels.chunks_for(S, A, K),
+    q, gv, sweeps, change = kernels.expect_iterate(
+        _slots(problem, r), problem.gamma, q0, tol, int(max_sweeps), kernels.chunks_for(S, A, K),
         progress=_stage(progress, "value iteration"))
     v = np.where(problem.terminal, 0.0, q.max(axis=1))
     err = stop_error(problem, change) + rounding_allowance(_value_scale(problem, r), K, problem.contraction)
@@ -221,7 +221,7 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
     ``start``'s tables when given), with proven errors. ``consume=True``
     continues in ``start``'s own table when it has one (``start`` is then overwritten)."""
     S, A, K = problem.next_state.shape
-    m = _kernels.source_model(problem.next_state, problem.prob, rewards, problem.terminal)
+    m = kernels.source_model(problem.next_state, problem.prob, rewards, problem.terminal)
     q0 = None
     if start is not None:
         block = start.q_star.base
@@ -232,7 +232,7 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
             q0 = np.empty((2 * len(rewards), S, A))
             q0[0::2] = start.q_star
             np.negative(start.q_mu, out=q0[1::2])
-    q, sweeps, changes = _kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, _kernels.chunks_for(S, A, K), progress,
+    q, sweeps, changes = kernels.pm_iterate(m, problem.gamma, tol, max_sweeps, kernels.chunks_for(S, A, K), progress,
                                              q0=q0, evals=evals)
     rnd = np.array([rounding_allowance(_value_scale(problem, r), K, problem.contraction) for r in rewards])
     np.negative(q[1::2], out=q[1::2])  # Q^mu = -Q*_{-R}, in place: both are views of one table
@@ -244,10 +244,10 @@ def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: boo
                     progress=None, start: "Variants | None" = None, evals: int | None = None) -> Variants:
     """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward: one
     source after the other, Q*_i and Q^mu_i in one pass (the slot arrays are read once a sweep
-    for both; see :func:`qmanip.kernels.sweeps.pm_iterate`). ``start``: an earlier result to continue
+    for both; see :func:`qmanip.kernels.pm_iterate`). ``start``: an earlier result to continue
     from (to a finer ``tol``). ``progress(stage, sweeps, change)`` as :func:`value_iteration`.
     ``evals``: evaluation sweeps per full sweep of the modified policy iteration (default
-    :func:`qmanip.kernels.sweeps.mpi_evals`; 0 is plain value iteration, whose float order the
+    :func:`qmanip.kernels.mpi_evals`; 0 is plain value iteration, whose float order the
     baselines' greedy source policies keep)."""
     tol = _check_tol(tol)
     var = _variants(problem, problem.source_rewards, tol, 1_000_000,
@@ -333,14 +333,14 @@ def evaluate_policy(problem: Problem, policy, reward: np.ndarray | None = None, 
         q = (problem.prob * (r + g * V[problem.next_state])).sum(axis=2)
         q[problem.terminal] = 0.0
         # one backup of q gives its residual (compiled, no temporaries), hence a proven error
-        _, _, _, rho = _kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, _kernels.chunks_for(S, A, K), policy=w)
+        _, _, _, rho = kernels.expect_iterate(_slots(problem, r), g, q, 0.0, 1, kernels.chunks_for(S, A, K), policy=w)
         scale = max(_abs_max(q), _abs_max(r, problem.read_slots()))
         error = rho / (1 - c) + (terms + 2) * 4 * _EPS * max(scale, 1.0) / (1 - c)
         return Solution(q=q, v=V, sweeps=0, error=float(error))
     if method == "iterative":
         tol = _check_tol(tol)
-        q, _, sweeps, change = _kernels.expect_iterate(
-            _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, _kernels.chunks_for(S, A, K), policy=w)
+        q, _, sweeps, change = kernels.expect_iterate(
+            _slots(problem, r), g, np.zeros((S, A)), tol, 1_000_000, kernels.chunks_for(S, A, K), policy=w)
         v = np.where(problem.terminal, 0.0, (w * q).sum(axis=1))
         scale = _abs_max(r, problem.read_slots()) / (1 - c)
         return Solution(q=q, v=v, sweeps=int(sweeps),

@@ -9,7 +9,7 @@ import pytest
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.domains import authors, dollar_euro
 from qmanip.errors import PublishedError
 from brute import dense
@@ -223,7 +223,7 @@ def test_a_hostile_text_file_is_refused_in_little_memory(tmp_path, body, says):
 
 
 def test_a_text_file_that_is_not_utf8_is_named(tmp_path, capsys):
-    from qmanip.cli.commands import main
+    from qmanip.cli import main
 
     root = authors_clone.write(tmp_path, runs=(0,), which=("dollar-euro",))
     text = root / "Exp Gridworlds/Dollar-Euro" / authors.DOLLAR_EURO_SOURCES

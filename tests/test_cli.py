@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 import qmanip as qm
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from brute import brute_vi, make_problem
 
 
@@ -77,7 +77,7 @@ def test_demo_runs(capsys):
 
 @pytest.mark.parametrize("cmd", [["solve"], ["bounds", "--method", "mqm"], ["bounds", "--method", "imqm"]])
 def test_progress_display_leaves_stdout_and_results_alone(pfile, tmp_path, capsys, monkeypatch, cmd):
-    import qmanip.cli.commands as cli
+    import qmanip.cli.common as cli
 
     p, f = pfile
     results = []

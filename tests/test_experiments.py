@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.experiments import SPECS, Spec, Store, reproduce, write_report
 from qmanip.experiments.specs import QUICK_SEEDS, units_for
 
@@ -188,7 +188,7 @@ def test_importing_the_experiments_loads_no_matplotlib():
 
 
 def test_report_follows_the_force_rule_and_a_failure_midway_keeps_the_old_report(tmp_path, monkeypatch):
-    from qmanip.cli.commands import main
+    from qmanip.cli import main
     from qmanip.experiments import report
 
     root = tmp_path / "r"
@@ -224,7 +224,7 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
     import json
 
     import qmanip as qm
-    from qmanip.cli.commands import main
+    from qmanip.cli import main
     from qmanip.experiments.analysis import area_ratio_ci, settings
     from qmanip.experiments.tasks import budget
 

@@ -8,7 +8,7 @@ import pytest
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.learning import loop
 from qmanip.fidelity.labels import DEPARTURES, fidelity
 from qmanip.learning.methods import _authors_gpi_start

@@ -13,7 +13,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings, strategies as st
 
 import qmanip as qm
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.gym import from_gymnasium
 from brute import ToyText, make_problem, toy_text_model
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, strategies as st
 
 import qmanip as qm
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.errors import ProblemError
 from qmanip.bounds.intervals import IntervalModel
 from qmanip.model.problem import VALUE_LIMIT

@@ -6,7 +6,7 @@ from scipy.optimize import linprog
 import qmanip as qm
 from qmanip import domains
 from qmanip import kernels
-from qmanip.cli.commands import main
+from qmanip.cli import main
 from qmanip.bounds.intervals import IntervalModel, count_intervals
 from brute import brute_vi, optimal_actions, problems
 

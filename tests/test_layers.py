@@ -87,6 +87,12 @@ def test_the_folders_are_the_layers():
             assert (ROOT / part / "__init__.py").is_file(), part
 
 
+def test_no_source_file_is_over_about_600_lines():
+    long = {str(f.relative_to(ROOT)): n for f in ROOT.rglob("*.py")
+            if (n := len(f.read_text().splitlines())) > 650}
+    assert not long, long
+
+
 def test_imports_point_down_only():
     wrong = []
     for name, path, package in _modules():

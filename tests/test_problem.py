@@ -50,8 +50,8 @@ def test_indices_in_range(base):
 def test_large_array_checks_scan_in_blocks_and_name_the_first_bad_entry(base, block, monkeypatch):
     """The checks scan big arrays block by block (no temporary of the array's size); the
     first bad entry named is the same whatever the block size, also when several are bad."""
-    import qmanip.model.problem as problem_module
-    monkeypatch.setattr(problem_module, "CHECK_BLOCK", block)
+    import qmanip.model.validation as validation
+    monkeypatch.setattr(validation, "CHECK_BLOCK", block)
     live = [int(s) for s in np.flatnonzero(~base.terminal)]
     ns = np.array(base.next_state)
     ns[live[-1], 2, 1], ns[live[0], 1, 0] = 9, -3
@@ -61,7 +61,7 @@ def test_large_array_checks_scan_in_blocks_and_name_the_first_bad_entry(base, bl
     _bad(base, "source_rewards", rew, rf"source_rewards\[0, {live[-1]}, 2, 0\]: nan is not finite")
     pr = np.array(base.prob)
     pr[live[-1], 0] = [1.5, -0.5]
-    _bad(base, "prob", pr, rf"prob\[{live[-1]}, 0, 1\]: negative")
+    _bad(base, "prob", pr, rf"prob\[{live[-1]}, 0, 1\]: -0.5 is not a finite probability >= 0")
     qm.Problem(**_fields(base))  # a valid problem passes at every block size
 
 
@@ -69,10 +69,10 @@ def test_probabilities(base):
     live = int(np.flatnonzero(~base.terminal)[0])
     pr = np.array(base.prob)
     pr[live, 2, 0] = np.nan
-    _bad(base, "prob", pr, rf"prob\[{live}, 2, 0\]: nan is not finite")
+    _bad(base, "prob", pr, rf"prob\[{live}, 2, 0\]: nan is not a finite probability >= 0")
     pr = np.array(base.prob)
     pr[live, 1] = [1.5, -0.5]
-    _bad(base, "prob", pr, rf"prob\[{live}, 1, 1\]: negative")
+    _bad(base, "prob", pr, rf"prob\[{live}, 1, 1\]: -0.5 is not a finite probability >= 0")
     pr = np.array(base.prob)
     pr[live, 0] = [0.5, 0.4]
     _bad(base, "prob", pr, rf"prob\[{live}, 0\]: row sums to 0.9")
@@ -214,9 +214,9 @@ def test_lite_model_and_target_reward(base):
 def test_load_reads_members_in_chunks_and_keeps_every_byte(tmp_path, base, monkeypatch):
     import zipfile
 
-    from qmanip.model import problem as problem_module
+    from qmanip.model import npz
 
-    monkeypatch.setattr(problem_module, "_READ_CHUNK", 7)  # many chunks, none aligned to an item
+    monkeypatch.setattr(npz, "_READ_CHUNK", 7)  # many chunks, none aligned to an item
     big = base.replace(name="chunked")
     f = big.save(tmp_path / "c.npz")
     for loaded in (qm.Problem.load(f), qm.Problem.from_npz_bytes(f.read_bytes())):
@@ -234,3 +234,26 @@ def test_load_reads_members_in_chunks_and_keeps_every_byte(tmp_path, base, monke
             zf.writestr(name, data)
     with pytest.raises(qm.ProblemError, match="prob: header says"):
         qm.Problem.load(bad)
+
+
+@pytest.mark.parametrize("field, change", [
+    ("next_state", lambda a: a.__setitem__((1, 0, 0), 99)),
+    ("prob", lambda a: a.__setitem__((1, 0, 0), -0.25)),
+    ("prob", lambda a: a.__setitem__((1, 0), a[1, 0] * 0.5)),
+    ("source_rewards", lambda a: a.__setitem__((0, 1, 0, 0), np.nan)),
+    ("initial", lambda a: a.__setitem__(0, 0.5)),
+])
+def test_construction_and_a_streamed_file_refuse_with_one_rule(tmp_path, base, field, change):
+    """Each validation rule is written once (qmanip.model.validation): the same bad entry gives the
+    same message on construction and when a file streams in, which names the file as well."""
+    arrays = base.to_arrays()
+    bad = np.array(arrays[field])
+    change(bad)
+    arrays[field] = bad
+    with pytest.raises(qm.ProblemError) as built:
+        qm.Problem(**{k: (str(v) if k in ("combination", "name") else v) for k, v in arrays.items()})
+    f = tmp_path / "bad.npz"
+    np.savez(f, **arrays)
+    with pytest.raises(qm.ProblemError) as loaded:
+        qm.Problem.load(f)
+    assert str(loaded.value) == f"{built.value} in {f}", (str(built.value), str(loaded.value))

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from qmanip.cli.commands import build_parser, main
+from qmanip.cli import main
+from qmanip.cli.parser import build_parser
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 BLOCKS = re.findall(r"```(python|bash)\n(.*?)```", README.read_text(), re.S)

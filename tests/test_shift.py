@@ -256,7 +256,7 @@ def test_a_mismatched_source_is_refused():
 def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
     import json
 
-    from qmanip.cli.commands import main
+    from qmanip.cli import main
     from qmanip.bounds.shift import perturbed
 
     src = qm.domains.make("race-track", sbf=3, seed=0)

@@ -1,5 +1,7 @@
-"""The command line, ``qmanip ...`` (:func:`main`)."""
+"""The command line, ``qmanip ...``: the parser (:mod:`.parser`), the commands
+(:mod:`.commands`), what they share (:mod:`.common`) and print (:mod:`.format`), and
+:func:`main` (:mod:`.app`)."""
 
-from qmanip.cli.commands import main
+from qmanip.cli.app import main
 
 __all__ = ["main"]

@@ -2,6 +2,6 @@
 
 import sys
 
-from qmanip.cli.commands import main
+from qmanip.cli.app import main
 
 sys.exit(main())

@@ -264,9 +264,9 @@ def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: boo
 def _policy_weights(problem: Problem, policy) -> tuple[np.ndarray, float]:
     """``(w, c)``: the policy as ``(S, A)`` weights and the Lipschitz constant of its evaluation
     operator, ``problem.contraction`` times the largest weight row's mass (exact arithmetic). Rows
-    of an ``(S, A)`` policy may sum to 1 within :data:`~qmanip.model.problem.ROW_SUM_TOL`; they are
-    normalised as the problem's rows are (:func:`~qmanip.model.problem.normalised_rows`)."""
-    from qmanip.model.problem import ROW_SUM_TOL, normalised_rows
+    of an ``(S, A)`` policy may sum to 1 within :data:`~qmanip.model.validation.ROW_SUM_TOL`; they are
+    normalised as the problem's rows are (:func:`~qmanip.model.validation.normalised_rows`)."""
+    from qmanip.model.validation import ROW_SUM_TOL, normalised_rows
 
     pol = np.asarray(policy)
     S, A = problem.S, problem.A

@@ -86,7 +86,7 @@ class Claims:
                 mine.append(u)
         self.refresh()   # a unit another run stored between the first look and the lock
         stored = [u for u in mine if u.key in self.done]
-        self.release(stored, stored=False)
+        self.release(stored)   # its claim file (made again by our open) goes too
         return [u for u in mine if u.key not in self.done], busy
 
     def wait_for(self, units: list[Unit]) -> list[Unit]:
@@ -98,10 +98,12 @@ class Claims:
             self.refresh()
             if u.key in self.done:
                 continue
-            fd = self._lock(u.key, wait=True)
-            os.close(fd)
+            self.held[u.key] = self._lock(u.key, wait=True)
             self.refresh()
-            if u.key not in self.done:
+            if u.key in self.done:
+                self.release([u])           # stored by the other run: its claim file goes
+            else:
+                self.release([u], stored=False)
                 left.append(u)
         return left
 

@@ -56,7 +56,7 @@ def write(root: Path, runs=(0, 1), which=tuple(authors.DOMAINS)) -> Path:
             for sbf in sbfs:
                 # Frozen Lake's folder 0 holds deterministic dynamics at every SBF: the loader must not read it
                 k = 1 if name == "frozen-lake" and run != authors.FROZEN_LAKE_RUN else sbf
-                t = domains.task(name, sbf=k, seed=run, variant="reference")
+                t = domains.task(name, sbf=k, seed=run, fidelity="reference")
                 np.save(base / str(run) / f"T_{sbf}.npy", _dense_T(t.problem))
                 if name == "frozen-lake":
                     lake = np.zeros((6, 6), np.int8)
@@ -64,12 +64,12 @@ def write(root: Path, runs=(0, 1), which=tuple(authors.DOMAINS)) -> Path:
                         lake[r, c] = -1
                     np.save(base / str(run) / f"env_{sbf}.npy", lake)
             if name.startswith("autogen"):
-                p = domains.make(name, seed=run, variant="reference")
+                p = domains.make(name, seed=run, fidelity="reference")
                 R1, R2 = _dense_rewards(p, 0), _dense_rewards(p, 1)
                 _mdp_text(base / str(run) / "mdp_exp_01.txt", R1, R2, _dense_T(p), "0.99",
                           str([int(s) for s in np.flatnonzero(p.terminal)]))
         if name == "dollar-euro":
-            p = domains.make(name, variant="reference")
+            p = domains.make(name, fidelity="reference")
             R1, R2 = _dense_rewards(p, 0), _dense_rewards(p, 1)
             for (s, a, s2) in authors.DOLLAR_EURO_OVERRIDES:
                 R1[s, a, s2] = R2[s, a, s2] = OVERWRITTEN

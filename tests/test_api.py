@@ -26,7 +26,7 @@ def test_everything_after_the_first_arguments_is_keyword_only(func, first):
 
 
 def test_make_and_task_take_their_old_positional_order_with_one_warning(fresh_warnings):
-    want = domains.make("race-track", sbf=3, seed=2, variant="reference")
+    want = domains.make("race-track", sbf=3, seed=2, fidelity="reference")
     with pytest.warns(DeprecationWarning, match=r"make\(\): pass sbf, seed, sbf_mode, variant by keyword"):
         old = domains.make("race-track", 3, 2, None, "reference")
     assert np.array_equal(old.prob, want.prob) and np.array_equal(old.next_state, want.next_state)

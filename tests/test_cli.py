@@ -226,7 +226,7 @@ def test_practice_mode_runs_on_the_cubic_target(capsys):
     (["bounds", "dollar-euro", "--sbf", "2", "--method", "imqm", "--width", "2"], "--width: 2 widens every probability"),
     (["learn", "{sbf2}", "--sbf", "3"], "--sbf: {sbf2} has at most 2 successor(s) per pair already"),
     (["bounds", "{sbf2}", "--seed", "0"], "--seed: only for a built-in domain"),
-    (["bounds", "{sbf2}", "--variant", "paper"], "--variant: only for a built-in domain"),
+    (["bounds", "{sbf2}", "--fidelity", "paper"], "--fidelity: only for a built-in domain"),
     (["learn", "dollar-euro", "--sbf", "2", "--curves", "{curves}"], "--curves: {curves} exists"),
 ])
 def test_the_missing_checks_name_the_flag_the_user_typed(tmp_path, capsys, argv, says):
@@ -276,3 +276,23 @@ def test_learn_on_a_domain_without_sbf_runs_the_papers_sbf_grid(capsys):
     assert main(["learn", "dollar-euro", "--sbf", "base", "--seeds", "2", "--steps", "600", "--json"]) == 0
     js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert js["sbf"] is None and js["pruned_fraction"] == 0.0
+
+
+def test_an_old_spelling_says_so_and_the_error_names_what_was_typed(tmp_path, capsys):
+    """The options of 0.1 (--variant, --sources, --shifted, make's --sources) work for one release,
+    hidden from --help, with a note; a refusal names the spelling the user typed."""
+    from qmanip.cli.parser import build_parser
+
+    sbf2 = tmp_path / "de2.npz"
+    assert main(["make", "dollar-euro", "--sbf", "2", "--out", str(sbf2)]) == 0
+    capsys.readouterr()
+    assert main(["bounds", str(sbf2), "--variant", "paper"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[0] == "qmanip: note: --variant is now --fidelity (the old spelling goes in 0.3)"
+    assert err[1].startswith("qmanip: error: --variant: only for a built-in domain")
+    assert main(["make", "random", "--states", "12", "--sources", "3", "--out", str(tmp_path / "r.npz")]) == 0
+    assert "--sources is now --n-sources" in capsys.readouterr().err
+    assert qm.Problem.load(tmp_path / "r.npz").n_sources == 3
+    for command, old in (("bounds", "--variant"), ("bounds", "--sources"), ("learn", "--shifted"),
+                         ("learn", "--variant"), ("reproduce", "--variant"), ("make", "--sources")):
+        assert old not in build_parser(command).format_help().split(command, 1)[1].replace("--sources/", ""), (command, old)

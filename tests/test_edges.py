@@ -85,7 +85,7 @@ def test_source_variants_continue_from_a_start_and_count_its_sweeps():
                     (more.q_mu, fresh.q_mu, more.error_mu + fresh.error_mu)):
         assert (np.abs(a - b).max(axis=(1, 2)) <= e).all()
     # a start whose tables are not one block (the copy path) gives the same values
-    apart = qm.solve.Variants(q_star=coarse.q_star.copy(), q_mu=coarse.q_mu.copy(), error_star=coarse.error_star,
+    apart = qm.solve.QVariants(q_star=coarse.q_star.copy(), q_mu=coarse.q_mu.copy(), error_star=coarse.error_star,
                               error_mu=coarse.error_mu, sweeps=coarse.sweeps)
     again = qm.source_variants(p, tol=1e-11, start=apart)
     np.testing.assert_array_equal(again.q_star, more.q_star)
@@ -148,7 +148,7 @@ def test_the_widened_start_takes_each_term_at_its_end():
                                          r"start is not a proven bound to widen\)$"):
         initial_bounds(cubic, qm.source_variants(cubic, absolute=True), widening=(d_star, d_mu))
     n, S, A = var.q_star.shape
-    bad = qm.solve.Variants(var.q_star[:, :, :1], var.q_mu[:, :, :1], var.error_star, var.error_mu)
+    bad = qm.solve.QVariants(var.q_star[:, :, :1], var.q_mu[:, :, :1], var.error_star, var.error_mu)
     with pytest.raises(ValueError, match=rf"^variants: expected Q arrays of shape \({n}, {S}, {A}\), got "
                                          rf"\({n}, {S}, 1\)$"):
         initial_bounds(p, bad)

@@ -25,7 +25,7 @@ def _slot(p, s, a, s2):
 
 
 def test_dollar_euro_reference_has_two_problems():
-    t = domains.task("dollar-euro", variant="reference")
+    t = domains.task("dollar-euro", fidelity="reference")
     assert not t.consistent and t.problem.gamma == 0.99 and t.learner.gamma == 0.939
     L = domains.layout("dollar-euro")
     left, down, right = 2, 1, 3
@@ -43,7 +43,7 @@ def test_dollar_euro_reference_has_two_problems():
     np.testing.assert_array_equal(p.next_state, lr.next_state)
     np.testing.assert_array_equal(p.prob, lr.prob)
     # an SBF draw keeps the two problems on the same dynamics
-    t2 = domains.task("dollar-euro", sbf=3, seed=4, variant="reference")
+    t2 = domains.task("dollar-euro", sbf=3, seed=4, fidelity="reference")
     np.testing.assert_array_equal(t2.problem.prob, t2.learner.prob)
     np.testing.assert_array_equal(t2.problem.next_state, t2.learner.next_state)
 
@@ -51,7 +51,7 @@ def test_dollar_euro_reference_has_two_problems():
 def test_bound_gamma_alone_prunes_every_optimal_action_in_ten_states():
     # reference-code.md: "At 0.939 that pruning removes every optimal action in about 10 states per run at SBF 1"
     for seed in range(3):
-        t = domains.task("dollar-euro", sbf=1, seed=seed, variant="paper+gamma")
+        t = domains.task("dollar-euro", sbf=1, seed=seed, fidelity="paper+gamma")
         keep = qm.prune(t.problem, qm.mqm_bounds(t.problem)).keep
         Q = brute_vi(t.learner, t.learner.target_reward)
         opt = Q >= Q.max(axis=1, keepdims=True) - 1e-9
@@ -61,7 +61,7 @@ def test_bound_gamma_alone_prunes_every_optimal_action_in_ten_states():
 
 def test_race_track_reference_jumps_and_wraps():
     L = domains.layout("race-track")
-    paper, ref = domains.make("race-track"), domains.make("race-track", variant="reference")
+    paper, ref = domains.make("race-track"), domains.make("race-track", fidelity="reference")
     up2, right1, right2 = 2, 3, 4
     s = L.state(4, 2)  # up 2 passes the wall (3, 2)
     assert paper.prob[s, up2, _slot(paper, s, up2, L.state(3, 2))] == pytest.approx(0.88)
@@ -79,21 +79,21 @@ def test_race_track_reference_jumps_and_wraps():
 def test_autogen_reference_terminals_and_single_paying_pairs():
     for name, payoffs in (("autogen-linear", {(1, -1.1), (-1.1, 1), (0.6, 0.6)}),):
         for seed in range(3):
-            p = domains.make(name, seed=seed, variant="reference")
+            p = domains.make(name, seed=seed, fidelity="reference")
             assert set(np.flatnonzero(p.terminal)) == {20, 35, 42}
             paying = np.argwhere((p.source_rewards != -0.001).any(axis=0))
             assert len(paying) == 3
             assert {tuple(np.round(p.source_rewards[:, s, a, k], 6)) for s, a, k in paying} == payoffs
             into = [p.next_state[s, a, k] for s, a, k in paying]
             assert sorted(into) == [20, 35, 42]
-    assert domains.make("autogen-cubic", variant="reference").gamma == 0.99
+    assert domains.make("autogen-cubic", fidelity="reference").gamma == 0.99
 
 
 def test_frozen_lake_reference_goal_and_single_mdp():
-    p = domains.make("frozen-lake", variant="reference")
+    p = domains.make("frozen-lake", fidelity="reference")
     assert p.target_reward[30, 2, _slot(p, 30, 2, 31)] == pytest.approx(1.2)
-    a = domains.task("frozen-lake", sbf=2, seed=1, variant="reference")
-    b = domains.task("frozen-lake", sbf=2, seed=7, variant="reference")
+    a = domains.task("frozen-lake", sbf=2, seed=1, fidelity="reference")
+    b = domains.task("frozen-lake", sbf=2, seed=7, fidelity="reference")
     np.testing.assert_array_equal(a.problem.prob, b.problem.prob)
     c = domains.task("frozen-lake", sbf=2, seed=7)
     assert not np.array_equal(c.problem.prob, domains.task("frozen-lake", sbf=2, seed=1).problem.prob)
@@ -112,9 +112,11 @@ def test_reference_sbf_is_per_state_top_k_in_argsort_order():
 
 
 def test_fidelity_labels_and_errors():
-    v, p = fidelity("reference")
+    f = fidelity("reference")
+    v, p = f.domain, f.protocol
+    assert f.label == "reference" and fidelity(f) is f
     assert v.sbf == "reference" and p.evaluation == "sampled" and not p.train_cap
-    v, p = fidelity("paper+gamma+evaluation")
+    _, v, p = fidelity("paper+gamma+evaluation")
     assert v.gamma == "reference" and v.rewards == "paper" and p.evaluation == "sampled" and p.td_max == "kept"
     assert set(DEPARTURES) >= {"sbf", "rewards", "gamma", "single-mdp", "evaluation", "epsilon", "td-max", "gpi", "sqb"}
     with pytest.raises(ValueError, match="unknown departure 'colour'"):
@@ -129,7 +131,7 @@ def test_fidelity_labels_and_errors():
     assert protocol("paper").random_ties("dollar-euro", masked=True) == (False, False)
     assert protocol("paper+ties").ties == "reference" and protocol("paper+terminal").terminal == "initial"
     with pytest.raises(ValueError, match="combination"):
-        domains.task("dollar-euro", variant="reference", combination={"kind": "linear", "weights": [1, -1]})
+        domains.task("dollar-euro", fidelity="reference", combination={"kind": "linear", "weights": [1, -1]})
 
 
 def _loop_problem():
@@ -161,12 +163,12 @@ def test_td_max_over_all_actions_reads_pruned_actions():
 
 
 def test_sampled_evaluation_and_random_ties_are_reproducible_in_any_batch():
-    kw = dict(sbf=2, steps=2400, variant="reference")
+    kw = dict(sbf=2, steps=2400, fidelity="reference")
     one = qm.learn("dollar-euro", "mqm", seeds=[4], **kw)
     many = qm.learn("dollar-euro", "mqm", seeds=[2, 3, 4], **kw)
     np.testing.assert_array_equal(one.returns[0], many.returns[2])
     first = qm.learn("dollar-euro", "mqm", seeds=[4], protocol="reference", sbf=2, steps=2400,
-                     variant="paper")
+                     fidelity="paper")
     assert not np.array_equal(first.returns[0], one.returns[0])
 
 
@@ -270,7 +272,7 @@ def test_cli_learn_reference_json_and_curves(tmp_path, capsys):
     js = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for k in ("area_ratio", "area_ratio_ci", "steps_to_threshold_ci", "bounds_match_learner", "zero_shot_unproven"):
         assert k in js
-    assert js["variant"] == "reference" and js["bounds_match_learner"] is False
+    assert js["fidelity"] == "reference" and js["bounds_match_learner"] is False
     df = pd.read_parquet(out)
     assert set(df.method) == {"mqm", "ql"} and len(df) == 2 * 4 * (1200 // 12 + 1)
     assert {"seed", "step", "return", "score"} <= set(df.columns)
@@ -288,7 +290,7 @@ def _stored_run_dynamics_rows():
 
 
 def test_dollar_euro_reference_dynamics_are_the_stored_runs_base():
-    base = domains.make("dollar-euro", variant="paper+dynamics")
+    base = domains.make("dollar-euro", fidelity="paper+dynamics")
     T = dense(base)
     L = domains.layout("dollar-euro")
     for (r, c, a), row in _stored_run_dynamics_rows().items():

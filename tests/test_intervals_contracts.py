@@ -34,7 +34,7 @@ def test_the_constructors_name_their_models():
     assert IntervalModel.exact(p).name == "exact"
     assert IntervalModel.support(p).name == "support"
     assert IntervalModel.widened(p, 0.05).name == "width 0.05"
-    assert count_intervals(p, np.ones(p.next_state.shape, int)).name == "counts, delta 0.05"
+    assert count_intervals(p, np.ones(p.next_state.shape, int)).name == "counts, failure_prob 0.05"
     s = IntervalModel.support(p, lite_model=np.ones(p.next_state.shape, bool))
     assert s.hi.dtype == np.float64 and (s.hi == 1.0).all()      # the given lite model, not the problem's
     np.testing.assert_array_equal(IntervalModel.support(p).hi, p.lite_model.astype(float))
@@ -79,7 +79,7 @@ def test_count_intervals_checks_delta(delta, ok):
     if ok:
         count_intervals(p, c, delta)
     else:
-        with pytest.raises(ValueError, match=rf"delta: expected a number in \(0, 1\), got {delta!r}"):
+        with pytest.raises(ValueError, match=rf"failure_prob: expected a number in \(0, 1\), got {delta!r}"):
             count_intervals(p, c, delta)
 
 

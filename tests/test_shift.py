@@ -289,18 +289,18 @@ def test_the_command_line_transfers_across_dynamics(tmp_path, capsys):
 
 
 def test_learning_on_shifted_targets():
-    """``learn(shifted=)``: each seed's target is its own task moved; the mqm set-up prunes what the
+    """``learn(target_shift=)``: each seed's target is its own task moved; the mqm set-up prunes what the
     shifted bounds prune, and QL meets the same targets."""
     from qmanip.learning.train import shifted_target
 
-    r = qm.learn("race-track", "mqm", seeds=[0, 1], sbf=3, shifted=0.02, steps=2000, eval_every=500)
+    r = qm.learn("race-track", "mqm", seeds=[0, 1], sbf=3, target_shift=0.02, steps=2000, eval_every=500)
     for i, seed in enumerate([0, 1]):
         src = qm.domains.make("race-track", sbf=3, seed=seed)
         tgt = shifted_target(src, 0.02, seed)
         assert r.pruned_fraction[i] == pytest.approx(qm.prune(tgt, qm.mqm_bounds(tgt, source_problem=src,
                                                                                   stop="tolerance")).pruned_fraction)
-    with pytest.raises(ValueError, match="shifted: draws the targets"):
-        qm.learn("race-track", "mqm", seeds=[0], sbf=3, shifted=0.02, source_problem=src)
+    with pytest.raises(ValueError, match="target_shift: draws the targets"):
+        qm.learn("race-track", "mqm", seeds=[0], sbf=3, target_shift=0.02, source_problem=src)
 
 
 def _pair(seed=0, mix=0.3):

@@ -14,7 +14,7 @@ from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip.model.problem import ROW_SUM_TOL
-from qmanip.solve.solvers import Variants
+from qmanip.solve.solvers import QVariants
 
 from brute import documented_contraction, documented_row_sum_error, exact_policy_iteration
 
@@ -234,7 +234,7 @@ def _terminal_switch():
     target = qm.Problem(terminal=np.array([False, True]), initial=np.array([1.0, 0.0]), **kw)
     source = qm.Problem(terminal=np.array([True, False]), initial=np.array([0.0, 1.0]), **kw)
     q = np.array([[[100.0, 100.0], [0.0, 0.0]]])
-    return target, source, Variants(q_star=q, q_mu=q.copy(), error_star=np.zeros(1), error_mu=np.zeros(1))
+    return target, source, QVariants(q_star=q, q_mu=q.copy(), error_star=np.zeros(1), error_mu=np.zeros(1))
 
 
 def test_user_variants_at_the_sources_terminal_rows_are_read_as_zero():
@@ -277,8 +277,8 @@ def test_user_variants_are_checked_before_any_work():
     ]
     for change, says in cases:
         with pytest.raises(ValueError, match=says):
-            qm.mqm_bounds(p, variants=Variants(**{**good, **change}))
-    with pytest.raises(ValueError, match=r"^variants: expected a qmanip.solve.Variants, got tuple"):
+            qm.mqm_bounds(p, variants=QVariants(**{**good, **change}))
+    with pytest.raises(ValueError, match=r"^variants: expected a qmanip.solve.QVariants, got tuple"):
         qm.mqm_bounds(p, variants=(var.q_star, var.q_mu))
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -36,7 +36,7 @@ _WHERE = {
     "learn": "learning.train", "LearnResult": "learning.train", "LEARN_METHODS": "learning",
     "Pruning": "bounds.pruning", "action_mask": "bounds.pruning", "prune": "bounds.pruning",
     "zero_shot": "bounds.pruning",
-    "Solution": "solve.solvers", "Variants": "solve.solvers", "evaluate_policy": "solve.solvers",
+    "Solution": "solve.solvers", "QVariants": "solve.solvers", "evaluate_policy": "solve.solvers",
     "greedy_policy": "solve.solvers", "q_mu": "solve.solvers", "q_star": "solve.solvers",
     "source_variants": "solve.solvers", "value_iteration": "solve.solvers",
 }
@@ -51,15 +51,24 @@ _MOVED = {
     "practice": "bounds.practice", "stats": "learning.stats", "envs": "gym.registry",
 }
 
+#: public names of earlier releases, renamed: ``qm.Variants`` still works, with a deprecation
+#: warning, for one release
+_RENAMED = {"Variants": "QVariants"}
+
 __all__ = sorted(set(_WHERE) | {"domains", "__version__"})
 
 
 def __getattr__(name: str):
     if name in _WHERE:
         module = _importlib.import_module(f".{_WHERE[name]}", __name__)
-        value = module.METHODS if name == "LEARN_METHODS" else getattr(module, name)
+        value = getattr(module, name)
     elif name in _MODULES:
         value = _importlib.import_module(f".{name}", __name__)
+    elif name in _RENAMED:
+        from qmanip._deprecate import warn_once
+
+        warn_once(f"qmanip.{name}", f"qmanip.{name} is now qmanip.{_RENAMED[name]}")
+        return __getattr__(_RENAMED[name])
     elif name in _MOVED:
         from qmanip._deprecate import warn_once
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import functools
 import warnings
 
-__all__ = ["REMOVED_IN", "warn_once", "keyword_only"]
+__all__ = ["REMOVED_IN", "warn_once", "keyword_only", "renamed"]
 
 #: The release that drops every shim of this module.
 REMOVED_IN = "0.3"
@@ -17,11 +17,18 @@ _WARNED: set[str] = set()
 
 
 def warn_once(key: str, message: str, stacklevel: int = 3) -> None:
-    """A :class:`DeprecationWarning` with ``message``, the first time ``key`` is met in this process."""
+    """A :class:`DeprecationWarning` with ``message``, the first time ``key`` is met in this process.
+    It points at the caller of the deprecated name (``stacklevel`` frames up), past the wrappers
+    of this module."""
+    import sys
+
     if key in _WARNED:
         return
     _WARNED.add(key)
-    warnings.warn(f"{message} (deprecated; removed in qmanip {REMOVED_IN})", DeprecationWarning, stacklevel=stacklevel)
+    frame, level = sys._getframe(stacklevel - 1), stacklevel
+    while frame is not None and frame.f_code.co_filename == __file__:
+        frame, level = frame.f_back, level + 1
+    warnings.warn(f"{message} (deprecated; removed in qmanip {REMOVED_IN})", DeprecationWarning, stacklevel=level)
 
 
 def keyword_only(positional: int, old_order: tuple[str, ...]):
@@ -45,6 +52,25 @@ def keyword_only(positional: int, old_order: tuple[str, ...]):
                 warn_once(f"{func.__module__}.{func.__qualname__}:positional",
                           f"{func.__name__}(): pass {', '.join(names)} by keyword ({names[0]}=...)")
                 args = args[:positional]
+            return func(*args, **kwargs)
+        return call
+    return wrap
+
+
+def renamed(**old_to_new: str):
+    """Wrap a function whose keyword arguments were renamed (``old="new"``): a call that still uses
+    an old name passes its value on under the new one, with a deprecation warning once."""
+
+    def wrap(func):
+        @functools.wraps(func)
+        def call(*args, **kwargs):
+            for old, new in old_to_new.items():
+                if old in kwargs:
+                    if new in kwargs:
+                        raise TypeError(f"{func.__name__}() got both {old!r} and its new name {new!r}")
+                    kwargs[new] = kwargs.pop(old)
+                    warn_once(f"{func.__module__}.{func.__qualname__}:{old}",
+                              f"{func.__name__}(): the keyword {old}= is now {new}=")
             return func(*args, **kwargs)
         return call
     return wrap

@@ -25,22 +25,22 @@ from dataclasses import replace
 import numpy as np
 
 from qmanip._defaults import BOUND_METHODS
-from qmanip.model.combine import Linear
 from qmanip.bounds.iteration import (
     Bounds, check_stop, covers, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts, qm_start_tables,
-    qm_to_tolerance, range_start, reward_range, reward_range_start, user_start, warn_unsound
+    qm_to_tolerance, reward_range, reward_range_start, user_start, warn_unsound
 )
-from qmanip.errors import ProblemError
-from qmanip.model.problem import Problem
 from qmanip.bounds.settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
 from qmanip.bounds.shift import check_pair, dynamics_shift, shift_array, variant_widening
-from qmanip.solve.solvers import DEFAULT_TOL, Variants, check_variants, source_variants
+from qmanip.errors import ProblemError
+from qmanip.model.combine import Linear
+from qmanip.model.problem import Problem
+from qmanip.solve.solvers import DEFAULT_TOL, QVariants, check_variants, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "finite", "initial_bounds", "noise_shifts",
-           "reward_range", "range_start", "reward_range_start", "METHODS", "SETTLE_MIN_SLOTS"]
+           "reward_range", "reward_range_start", "BOUND_METHODS", "SETTLE_MIN_SLOTS"]
 
 #: ``iqm`` and ``imqm`` are the interval versions (need ``intervals=``; see :mod:`qmanip.bounds.intervals`).
-METHODS = BOUND_METHODS
+
 
 
 def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_sweeps: int = 1_000_000,
@@ -77,7 +77,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
                       progress=progress, t0=t0, **kw))
 
 
-def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None, tol: float = DEFAULT_TOL,
+def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = None, tol: float = DEFAULT_TOL,
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
@@ -148,7 +148,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: Variants | None = None
                            trace=trace, intervals=intervals, progress=progress, t0=t0))
 
 
-def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: Variants | None, *, tol, max_sweeps,
+def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, tol, max_sweeps,
                  noise_horizon, lite, trace, progress, t0):
     """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
     base = noise_free(problem)
@@ -202,4 +202,4 @@ def compute_bounds(problem: Problem, method: str = "mqm", **kw) -> Bounds:
         return qm_bounds(problem, **kw)
     if method in ("mqm", "imqm"):
         return mqm_bounds(problem, **kw)
-    raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+    raise ValueError(f"method: expected one of {BOUND_METHODS}, got {method!r}")

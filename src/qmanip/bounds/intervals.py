@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qmanip._deprecate import renamed
 from qmanip.errors import ProblemError
 from qmanip.model.problem import Problem
 
@@ -111,18 +112,19 @@ class IntervalModel:
         return cls(lo, hi, np.zeros(p.shape[:2]), name=f"width {width:g}").validate(problem)
 
 
-def count_intervals(problem: Problem, counts: np.ndarray, delta: float = 0.05, rewards: np.ndarray | None = None,
+@renamed(delta="failure_prob")
+def count_intervals(problem: Problem, counts: np.ndarray, failure_prob: float = 0.05, rewards: np.ndarray | None = None,
                     reward_bounds: tuple[float, float] | None = None, known: np.ndarray | None = None,
                     support: np.ndarray | None = None) -> IntervalModel:
     """Intervals from transition counts ``n(s, a, k)`` ``(S, A, K)`` that hold simultaneously
-    with probability at least ``1 - delta``.
+    with probability at least ``1 - failure_prob``.
 
     For a pair tried ``n`` times, each observed slot with ``n_k`` hits gets the exact
-    (Clopper-Pearson) binomial interval at level ``1 - delta / M``, and the successors never
-    observed share an *unseen* mass bounded by ``1 - (delta / M)^(1/n)`` (the largest mass
-    that is missed ``n`` times in a row with probability ``>= delta / M``); ``M`` counts
+    (Clopper-Pearson) binomial interval at level ``1 - failure_prob / M``, and the successors never
+    observed share an *unseen* mass bounded by ``1 - (failure_prob / M)^(1/n)`` (the largest mass
+    that is missed ``n`` times in a row with probability ``>= failure_prob / M``); ``M`` counts
     every interval over all pairs (observed slots plus one unseen mass per tried pair), so by
-    the union bound all hold together with probability ``>= 1 - delta``. A pair never tried
+    the union bound all hold together with probability ``>= 1 - failure_prob``. A pair never tried
     gets unseen mass ``[0, 1]``. ``known`` (bool ``(S, A, K)``, default: observed) marks the
     slots whose reward is known; observed slots outside it join the unseen mass (their
     Clopper-Pearson upper ends are added to it). Unseen transitions' rewards are bounded by
@@ -131,13 +133,13 @@ def count_intervals(problem: Problem, counts: np.ndarray, delta: float = 0.05, r
 
     With ``support`` (bool ``(S, A, K)``: a lite model known to contain every successor, as
     in the paper's setting) there is no unseen mass: every support slot, hit or not, gets its
-    Clopper-Pearson interval (``[0, 1 - (delta / 2M)^(1/n)]`` for a slot never hit).
+    Clopper-Pearson interval (``[0, 1 - (failure_prob / 2M)^(1/n)]`` for a slot never hit).
     """
     from scipy import stats
 
-    delta = float(delta)
-    if not 0 < delta < 1:
-        raise ValueError(f"delta: expected a number in (0, 1), got {delta!r}")
+    failure_prob = float(failure_prob)
+    if not 0 < failure_prob < 1:
+        raise ValueError(f"failure_prob: expected a number in (0, 1), got {failure_prob!r}")
     counts = np.asarray(counts)
     if counts.shape != problem.next_state.shape:
         raise ValueError(f"counts: expected shape {problem.next_state.shape}, got {counts.shape}")
@@ -157,7 +159,7 @@ def count_intervals(problem: Problem, counts: np.ndarray, delta: float = 0.05, r
         observed = counts > 0
         seen = observed if known is None else observed & known
         M = max(int(observed.sum() + tried.sum()), 1)
-    alpha = delta / M
+    alpha = failure_prob / M
     N = np.broadcast_to(n[..., None], c.shape)
     with np.errstate(invalid="ignore", divide="ignore"):
         cp_lo = np.where(observed & (c > 0), stats.beta.ppf(alpha / 2, c, N - c + 1), 0.0)
@@ -180,7 +182,7 @@ def count_intervals(problem: Problem, counts: np.ndarray, delta: float = 0.05, r
         r = (problem.target_reward if rewards is None else rewards)[seen]
         reward_bounds = (float(r.min()), float(r.max())) if r.size else (0.0, 0.0)
     return IntervalModel(lo, hi, miss, float(reward_bounds[0]), float(reward_bounds[1]),
-                         name=f"counts, delta {delta:g}").validate(problem)
+                         name=f"counts, failure_prob {failure_prob:g}").validate(problem)
 
 
 def _live_rows(problem: Problem) -> np.ndarray:

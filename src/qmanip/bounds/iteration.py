@@ -19,13 +19,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from qmanip import kernels
-from qmanip.model.combine import Linear, Noisy
-from qmanip.errors import ApproximateBoundsWarning
 from qmanip.bounds.operators import mqm_start, nonlinear_start, qm_start
+from qmanip.errors import ApproximateBoundsWarning
+from qmanip.model.combine import Linear, Noisy
 from qmanip.model.problem import VALUE_LIMIT, Problem
-from qmanip.solve.solvers import DEFAULT_TOL, Variants, _stage, rounding_allowance, source_variants
+from qmanip.solve.solvers import DEFAULT_TOL, QVariants, _stage, rounding_allowance, source_variants
 
-__all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "range_start", "reward_range_start",
+__all__ = ["Bounds", "initial_bounds", "noise_shifts", "reward_range", "reward_range_start",
            "qm_start_tables", "qm_to_tolerance", "mqm_from", "warn_unsound", "user_start", "row_sum_allowance",
            "covers"]
 
@@ -161,22 +161,18 @@ def reward_range(rewards: np.ndarray, where: np.ndarray | None = None) -> tuple[
     return float(r.min(where=w, initial=np.inf)), float(r.max(where=w, initial=-np.inf))
 
 
-#: Q-M's reward-range start (:func:`qmanip.bounds.operators.qm_start`).
-range_start = qm_start
-
-
 def reward_range_start(rewards: np.ndarray, gamma: float, high: float = 0.0, low: float = 0.0,
                        where: np.ndarray | None = None) -> tuple[float, float]:
-    """:func:`range_start` over the range of ``rewards`` (:func:`reward_range`, ``where`` as
+    """:func:`~qmanip.bounds.operators.qm_start` over the range of ``rewards`` (:func:`reward_range`, ``where`` as
     there); no rewards count as ``[0, 0]``."""
     return _start_over(*reward_range(rewards, where), gamma, high, low)
 
 
 def _start_over(lo: float, hi: float, gamma: float, high: float, low: float) -> tuple[float, float]:
-    """:func:`range_start` of the reward range ``[lo, hi]``; an empty one (``lo > hi``) counts as ``[0, 0]``."""
+    """:func:`~qmanip.bounds.operators.qm_start` of the reward range ``[lo, hi]``; an empty one (``lo > hi``) counts as ``[0, 0]``."""
     if lo > hi:
         lo = hi = 0.0
-    return range_start(lo, hi, gamma, high, low)
+    return qm_start(lo, hi, gamma, high, low)
 
 
 def noise_free(problem: Problem):
@@ -207,7 +203,7 @@ def _noise_horizons(problem: Problem, noise_horizon: str) -> tuple[float, float,
     raise ValueError(f"noise_horizon: expected 'infinite' or 'episode', got {noise_horizon!r}")
 
 
-def initial_bounds(problem: Problem, variants: Variants | None = None, *, tol: float = DEFAULT_TOL,
+def initial_bounds(problem: Problem, variants: QVariants | None = None, *, tol: float = DEFAULT_TOL,
                    noise_horizon: str = "infinite", progress=None,
                    widening: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, float, bool]:
     """M-Q-M start from the sources' Q-variants (paper, "Initializing the Bounds").

@@ -35,7 +35,9 @@ from __future__ import annotations
 import numpy as np
 
 from qmanip import kernels
-from qmanip.kernels.records import BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
+from qmanip.kernels.records import (
+    BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
+)
 
 __all__ = ["expectation_sweep", "source_sweep", "qm_sweep", "mqm_sweep", "interval_qm_sweep", "interval_mqm_sweep",
            "qm_start", "mqm_start", "nonlinear_start", "SlotModel", "LiteModel", "IntervalArrays", "BoundParams",

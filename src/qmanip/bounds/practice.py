@@ -16,15 +16,16 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from qmanip.kernels.jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
-from qmanip.model.combine import Linear
-from qmanip.bounds.front import (
-    Bounds, initial_bounds, mqm_bounds, noise_shifts, range_start, reward_range, reward_range_start
-)
-from qmanip.kernels.sampling import after_step, cumulative, rng_states, sample_slot, uniform
-from qmanip.model.problem import Problem
+
+from qmanip._deprecate import renamed
+from qmanip.bounds.front import Bounds, initial_bounds, mqm_bounds, noise_shifts, reward_range, reward_range_start
+from qmanip.bounds.operators import qm_start
 from qmanip.bounds.pruning import Pruning, prune
-from qmanip.solve.solvers import Variants
+from qmanip.kernels.jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
+from qmanip.kernels.sampling import after_step, cumulative, rng_states, sample_slot, uniform
+from qmanip.model.combine import Linear
+from qmanip.model.problem import Problem
+from qmanip.solve.solvers import QVariants
 
 __all__ = ["Estimate", "estimate", "practice_bounds"]
 
@@ -89,7 +90,7 @@ class Estimate:
     ``> 0``, ``lite_model`` bool ``(S, A, K)`` (seen by some source), ``rewards``
     ``(n, S, A, K)`` on those slots (0 elsewhere), ``steps`` environment steps of all sources."""
 
-    variants: Variants
+    variants: QVariants
     counts: np.ndarray
     observed: np.ndarray
     lite_model: np.ndarray
@@ -126,14 +127,15 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
     lite = observed.any(axis=0)
     rewards = np.where(lite, problem.source_rewards, 0.0)  # the reward functions, read where observed
     n = problem.n_sources
-    var = Variants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n),
+    var = QVariants(q_star=np.stack(stars), q_mu=np.stack(mus), error_star=np.zeros(n), error_mu=np.zeros(n),
                    q_abs=np.stack(abss) if absolute else None)
     return Estimate(variants=var, counts=counts, observed=observed, lite_model=lite, rewards=rewards,
                     steps=int(steps) * n)
 
 
+@renamed(confidence="failure_prob")
 def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_visits: int = 20,
-                    tol: float = 1e-10, intervals: bool = False, confidence: float = 0.05) -> tuple[Bounds, Pruning]:
+                    tol: float = 1e-10, intervals: bool = False, failure_prob: float = 0.05) -> tuple[Bounds, Pruning]:
     """M-Q-M on the estimates and pruning with ``delta``: ``(bounds, pruning)``.
 
     The bounds use only the memorised rewards, the estimated lite model and the estimated
@@ -143,18 +145,18 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
 
     With ``intervals=True`` the sources' pooled transition counts become probability
     intervals on the problem's lite model (the support, taken as given as in the paper's
-    evaluation) that hold together with probability ``>= 1 - confidence``
+    evaluation) that hold together with probability ``>= 1 - failure_prob``
     (:func:`~qmanip.bounds.intervals.count_intervals`: Clopper-Pearson with a union bound), and
     interval M-Q-M runs from the reward-range start (:func:`~qmanip.bounds.operators.qm_start`, over the
     rewards the intervals can reach, unseen transitions' included) without the estimated Q-variants: the bounds then hold with probability
-    ``>= 1 - confidence``, and pruning uses ``delta = 0``.
+    ``>= 1 - failure_prob``, and pruning uses ``delta = 0``.
     """
     guess = problem.replace(source_rewards=est.rewards)
     if intervals:
         from qmanip.bounds.intervals import count_intervals
 
         # the support (lite model) and the reward functions are given; the probabilities are not
-        iv = count_intervals(problem, est.counts.sum(axis=0), confidence, support=problem.lite_model)
+        iv = count_intervals(problem, est.counts.sum(axis=0), failure_prob, support=problem.lite_model)
         b = mqm_bounds(problem, start=_wide_start(problem, iv), intervals=iv, tol=tol)
         b = replace(b, method="imqm-practice", sound=False)
         return b, prune(problem, b, 0.0)
@@ -175,6 +177,6 @@ def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:
     intervals can reach, unseen transitions' ``[r_lo, r_hi]`` included."""
     lo, hi = reward_range(problem.target_reward, where=problem.read_slots(iv.hi > 0))
     high, low = noise_shifts(problem)
-    u, l = range_start(min(lo, iv.r_lo), max(hi, iv.r_hi), problem.contraction, high, low)
+    u, l = qm_start(min(lo, iv.r_lo), max(hi, iv.r_hi), problem.contraction, high, low)
     shape = (problem.S, problem.A)
     return np.full(shape, u), np.full(shape, l)

@@ -31,8 +31,8 @@ from qmanip.bounds.iteration import (
     Bounds, initial_bounds, iterate, mqm_from, qm_result, rounding_terms, row_sum_allowance, target_abs_max,
     warn_unsound
 )
-from qmanip.model.problem import Problem
 from qmanip.bounds.pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
+from qmanip.model.problem import Problem
 from qmanip.solve.solvers import _stage, _variants, rounding_allowance
 
 __all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles",

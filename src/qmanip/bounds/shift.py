@@ -32,7 +32,7 @@ import numpy as np
 from qmanip import kernels
 from qmanip.errors import ProblemError
 from qmanip.model.problem import Problem
-from qmanip.solve.solvers import DEFAULT_TOL, Variants, rounding_allowance
+from qmanip.solve.solvers import DEFAULT_TOL, QVariants, rounding_allowance
 
 __all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX"]
 
@@ -130,7 +130,7 @@ def _least_fixed_point(target: Problem, live_t: np.ndarray, reward: np.ndarray, 
     return d
 
 
-def variant_widening(target: Problem, variants: Variants, shift, source: Problem | None = None, *,
+def variant_widening(target: Problem, variants: QVariants, shift, source: Problem | None = None, *,
                      lite_model: np.ndarray | None = None, tol: float = DEFAULT_TOL) -> tuple[np.ndarray, np.ndarray]:
     """``(D_star, D_mu)``, each ``(n, S, A)``: proven bounds of how far each source's ``Q*`` and
     ``Q^mu`` under any target dynamics with the target's support (``lite_model``, default the

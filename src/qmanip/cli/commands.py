@@ -52,25 +52,25 @@ def cmd_solve(args) -> int:
 
 
 def _source_problem(args):
-    """The ``--sources`` Problem file, read (like every input) before the kernels are imported."""
-    if getattr(args, "sources", None) is None:
+    """The ``--source-problem`` file, read (like every input) before the kernels are imported."""
+    if getattr(args, "source_problem", None) is None:
         return None
     from qmanip.model.problem import Problem
 
-    return Problem.load(args.sources)
+    return Problem.load(args.source_problem)
 
 
 def _shift_kw(args, problem, source=None) -> dict:
-    """``--sources``/``--shift`` as keywords of :func:`qmanip.mqm_bounds` (checked against ``problem``)."""
-    if getattr(args, "sources", None) is None and getattr(args, "shift", None) is None:
+    """``--source-problem``/``--shift`` as keywords of :func:`qmanip.mqm_bounds` (checked against ``problem``)."""
+    if getattr(args, "source_problem", None) is None and getattr(args, "shift", None) is None:
         return {}
     if args.method != "mqm":
-        raise UsageError(f"--sources/--shift: a change of dynamics widens M-Q-M's start; --method {args.method} "
-                         f"has no sources to widen (use --method mqm)")
+        raise UsageError(f"--source-problem/--shift: a change of dynamics widens M-Q-M's start; --method "
+                         f"{args.method} has no sources to widen (use --method mqm)")
     from qmanip.bounds.shift import check_pair
 
     kw = {"shift": args.shift}
-    if args.sources is not None:
+    if args.source_problem is not None:
         src = _source_problem(args) if source is None else source
         check_pair(src, problem)
         kw["source_problem"] = src
@@ -85,8 +85,8 @@ def cmd_bounds(args) -> int:
     task = _task(args)   # before the kernels are imported: a hostile file fails in a small process
     source = _source_problem(args)
     from qmanip.bounds.front import compute_bounds
-    from qmanip.errors import ApproximateBoundsWarning
     from qmanip.bounds.pruning import prune
+    from qmanip.errors import ApproximateBoundsWarning
 
     _print_task_note(task)
     problem = task.problem
@@ -140,8 +140,8 @@ def cmd_bounds(args) -> int:
 
 def cmd_demo(args) -> int:
     from qmanip.bounds.front import compute_bounds
-    from qmanip.domains import demo_problem
     from qmanip.bounds.pruning import prune
+    from qmanip.domains import demo_problem
     from qmanip.solve.solvers import value_iteration
 
     problem = demo_problem(seed=args.seed)
@@ -183,11 +183,11 @@ def cmd_make(args) -> int:
 
     if args.domain not in domains.names():
         raise UsageError(f"DOMAIN: unknown domain {args.domain!r}; run 'qmanip domains' for the list")
-    sizes = {k: getattr(args, k) for k in ("states", "actions", "successors", "terminals", "sources")
+    sizes = {k: getattr(args, k) for k in ("states", "actions", "successors", "terminals", "n_sources")
              if getattr(args, k) is not None}
     if sizes and args.domain != "random":
-        raise UsageError(f"--{next(iter(sizes))}: only for the 'random' domain")
-    names = {"states": "S", "actions": "A", "successors": "K", "terminals": "terminals", "sources": "sources"}
+        raise UsageError(f"--{next(iter(sizes)).replace('_', '-')}: only for the 'random' domain")
+    names = {"states": "S", "actions": "A", "successors": "K", "terminals": "terminals", "n_sources": "sources"}
     kw = {names[k]: v for k, v in sizes.items()}
     grid = {k: getattr(args, k) for k in ("side", "spacing") if getattr(args, k) is not None}
     if grid and args.domain != "grid":
@@ -202,18 +202,18 @@ def cmd_make(args) -> int:
         kw["gamma"] = args.gamma
     sbf = f"-sbf{args.sbf}" if args.sbf is not None else "-base" if args.domain in domains.PAPER_SBF else ""
     out = _check_out(args.out or f"{args.domain}{sbf}-seed{args.seed}.npz", args.force, ".npz")
-    t = domains.task(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, variant=args.variant, **kw)
+    t = domains.task(args.domain, sbf=args.sbf, seed=args.seed, sbf_mode=args.sbf_mode, fidelity=args.fidelity, **kw)
     t.problem.save(out, replace=args.force)
     print(f"wrote {t.problem!r} to {out}")
     if not t.consistent:
-        print(f"note: in this variant the learner meets another problem ({t.describe()}); the file holds the one "
+        print(f"note: in this fidelity the learner meets another problem ({t.describe()}); the file holds the one "
               f"the bounds read (qmanip.domains.task gives both)")
     return 0
 
 
 def _fidelity_args(args):
-    """``(variant, protocol)`` labels from --variant and --departure."""
-    label = "+".join([args.variant] + list(args.departure or []))
+    """The :class:`~qmanip.fidelity.Fidelity` of --fidelity and --departure."""
+    label = "+".join([args.fidelity] + list(args.departure or []))
     from qmanip.fidelity.labels import fidelity
 
     return fidelity(label)
@@ -229,9 +229,9 @@ def _default_steps(target):
 def cmd_learn(args) -> int:
     from qmanip import domains
     from qmanip.learning import learn
-    from qmanip.model.problem import Problem
     from qmanip.learning.compare import compare
     from qmanip.learning.stats import fmt_range, fmt_steps
+    from qmanip.model.problem import Problem
 
     if args.target.endswith(".npz"):
         target = Problem.load(args.target)
@@ -239,7 +239,7 @@ def cmd_learn(args) -> int:
         target = args.target
     else:
         raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains') nor a .npz Problem file")
-    variant, protocol = _fidelity_args(args)
+    fidelity = _fidelity_args(args)
     if args.published is not None:
         from qmanip.fidelity.variants import SWITCHES
 
@@ -272,23 +272,25 @@ def cmd_learn(args) -> int:
                              f"({', '.join(map(str, domains.authors.DOMAINS[target][1]))}); give one")
         if args.curves:
             raise UsageError("--curves: for one setting; give --sbf N (or --sbf base)")
-        if args.sources is not None or args.shift is not None:
-            raise UsageError("--sources/--shift: the target is a PROBLEM.npz file here (for a built-in domain use "
-                             "--shifted EPS)")
-        return _learn_sbf_grid(args, target, seeds, variant, protocol, hyper)
+        if args.source_problem is not None or args.shift is not None:
+            raise UsageError("--source-problem/--shift: the target is a PROBLEM.npz file here (for a built-in "
+                             "domain use --target-shift EPS)")
+        return _learn_sbf_grid(args, target, seeds, fidelity, hyper)
     if args.sbf == "base":
         args.sbf = None
-    kw = dict(sbf=args.sbf, variant=variant, protocol=protocol, published=args.published, **hyper)
+    kw = dict(sbf=args.sbf, fidelity=fidelity, published=args.published, **hyper)
     shift_kw = {}
-    if args.sources is not None or args.shift is not None:
+    if args.source_problem is not None or args.shift is not None:
         if isinstance(target, str):
-            raise UsageError("--sources/--shift: the target is a PROBLEM.npz file here (for a built-in domain use "
-                             "--shifted EPS)")
-        shift_kw = _shift_kw(argparse.Namespace(method="mqm", sources=args.sources, shift=args.shift), target)
-    if args.shifted is not None:
+            raise UsageError("--source-problem/--shift: the target is a PROBLEM.npz file here (for a built-in "
+                             "domain use --target-shift EPS)")
+        shift_kw = _shift_kw(argparse.Namespace(method="mqm", source_problem=args.source_problem, shift=args.shift),
+                             target)
+    if args.target_shift is not None:
         if not isinstance(target, str):
-            raise UsageError("--shifted: moves a built-in domain's dynamics; for a file give --sources or --shift")
-        kw["shifted"] = args.shifted
+            raise UsageError("--target-shift: moves a built-in domain's dynamics; for a file give --source-problem "
+                             "or --shift")
+        kw["target_shift"] = args.target_shift
     res = learn(target, args.method, seeds=seeds, delta=args.delta, **kw, **shift_kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds=seeds, **kw)
     summary = compare(res, base)
@@ -301,7 +303,7 @@ def cmd_learn(args) -> int:
     ours_ci, base_ci = summary["steps_to_threshold_ci"], summary["baseline_steps_to_threshold_ci"]
     nan = lambda x: float("inf") if x is None else x  # noqa: E731
     print(f"{args.method} on {res.domain} (SBF {args.sbf or 'base'}, {args.seeds} seeds, {res.hyper.steps} steps each; "
-          f"variant {res.variant}, protocol {res.protocol})")
+          f"fidelity {res.fidelity}, protocol {res.protocol})")
     print(f"  steps to threshold, median: {fmt_steps(nan(summary['steps_to_threshold']))} "
           f"(95% CI {fmt_range(nan(ours_ci[0]), nan(ours_ci[1]))}), "
           f"{summary['censored']} of {args.seeds} seeds never reached it")
@@ -317,7 +319,7 @@ def cmd_learn(args) -> int:
     if summary["zero_shot_unproven"] > 0:
         print(f"  the bounds met without a proof of optimality in {100 * summary['zero_shot_unproven']:.0f}% of seeds")
     if not summary["bounds_match_learner"]:
-        print("  note: the bounds were computed on another problem than the learner meets (the variant's rewards "
+        print("  note: the bounds were computed on another problem than the learner meets (the fidelity's rewards "
               "or gamma differ); its pruning is not proven sound for the learner")
     if res.note:
         print(f"  note: {res.note}")
@@ -325,7 +327,7 @@ def cmd_learn(args) -> int:
     return 0
 
 
-def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
+def _learn_sbf_grid(args, domain, seeds, fidelity, hyper) -> int:
     """``qmanip learn DOMAIN`` without --sbf: the method against the baseline at each SBF of the
     paper's evaluation (the base dynamics prune nothing there), as one table."""
     from qmanip import domains
@@ -335,9 +337,9 @@ def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
 
     rows = []
     for sbf in domains.PAPER_SBF[domain]:
-        kw = dict(sbf=sbf, variant=variant, protocol=protocol, **hyper)
-        if getattr(args, "shifted", None) is not None:
-            kw["shifted"] = args.shifted
+        kw = dict(sbf=sbf, fidelity=fidelity, **hyper)
+        if getattr(args, "target_shift", None) is not None:
+            kw["target_shift"] = args.target_shift
         res = learn(domain, args.method, seeds=seeds, delta=args.delta, **kw)
         base = res if args.method == args.baseline else learn(domain, args.baseline, seeds=seeds, **kw)
         rows.append(compare(res, base))
@@ -348,7 +350,7 @@ def _learn_sbf_grid(args, domain, seeds, variant, protocol, hyper) -> int:
     inf = lambda x: float("inf") if x is None else x  # noqa: E731
     first = rows[0]
     print(f"{args.method} against {args.baseline} on {domain} at the paper's SBFs ({len(seeds)} seeds each, "
-          f"{first['budget']:,} steps; variant {first['variant']}, protocol {first['protocol']})")
+          f"{first['budget']:,} steps; fidelity {first['fidelity']}, protocol {first['protocol']})")
     head = f"  {'SBF':>3}  {'pruned':>6}  {args.method + ' steps (95% CI)':<30}  {args.baseline + ' steps (95% CI)':<30}  " \
            f"area ratio (95% CI)"
     print(head)
@@ -374,7 +376,7 @@ def _write_curves(path: str, force: bool, *results) -> None:
     tables = [r.curve_table() for r in dict.fromkeys(results)]
     df = pd.concat(tables, ignore_index=True)
     df.insert(0, "domain", results[0].domain)
-    df.insert(1, "variant", results[0].variant)
+    df.insert(1, "fidelity", results[0].fidelity)
     df.insert(2, "protocol", results[0].protocol)
     from qmanip._atomic import atomic_write
 

@@ -11,7 +11,6 @@ import sys
 import warnings
 from pathlib import Path
 
-
 EXIT_USAGE = 2
 
 #: ``solve`` and ``bounds`` show a sweep progress bar from this many slots up (a few seconds of work).
@@ -171,14 +170,15 @@ def _is_domain(target: str) -> bool:
 
 def _domain_flags(args) -> list[str]:
     """The domain options given on the command line (they need a built-in domain, not a file)."""
-    given = [("--sbf", args.sbf is not None), ("--seed", args.seed is not None), ("--variant", args.variant is not None),
+    fidelity = getattr(args, "typed_options", {}).get("fidelity", "--fidelity")
+    given = [("--sbf", args.sbf is not None), ("--seed", args.seed is not None), (fidelity, args.fidelity is not None),
              ("--published", args.published is not None)]
     return [flag for flag, on in given if on]
 
 
 def _task(args):
     """The :class:`~qmanip.domains.Task` a solve or bounds command works on: a Problem file as it is,
-    or a built-in domain built from --sbf, --seed and --variant (or read with --published)."""
+    or a built-in domain built from --sbf, --seed and --fidelity (or read with --published)."""
     from qmanip import domains
     from qmanip.model.problem import Problem
 
@@ -189,7 +189,7 @@ def _task(args):
                                  f"({', '.join(map(str, domains.authors.DOMAINS.get(args.problem, ('?',))[1]))}); "
                                  f"give one")
             return domains.published(args.published, args.problem, args.seed or 0, args.sbf)
-        return domains.task(args.problem, sbf=args.sbf, seed=args.seed or 0, variant=args.variant or "paper")
+        return domains.task(args.problem, sbf=args.sbf, seed=args.seed or 0, fidelity=args.fidelity or "paper")
     flags = _domain_flags(args)
     if flags:
         raise UsageError(f"{flags[0]}: only for a built-in domain ('qmanip domains'); {args.problem} is used as it is")
@@ -204,5 +204,5 @@ def _print_task_note(task) -> None:
     if task.note:
         print(f"qmanip: note: {task.note}", file=sys.stderr)
     if not task.consistent:
-        print(f"qmanip: note: the learner of this variant meets another problem ({task.describe()}); these are the "
+        print(f"qmanip: note: the learner of this fidelity meets another problem ({task.describe()}); these are the "
               f"bounds' problem's numbers", file=sys.stderr)

@@ -14,19 +14,47 @@ from qmanip.cli.commands import (
 from qmanip.cli.common import PROGRESS_SLOTS, _int_at_least, _nonnegative, _positive, _sbf_or_base
 
 
+class _OldSpelling(argparse.Action):
+    """An option's spelling of 0.1, hidden from --help: stores its value under the new option's
+    name and says so once on stderr (the old spelling goes in 0.3)."""
+
+    def __init__(self, option_strings, dest, new: str, **kw):
+        self.new = new
+        super().__init__(option_strings, dest, help=argparse.SUPPRESS, **kw)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        import sys
+
+        print(f"qmanip: note: {option_string} is now {self.new} (the old spelling goes in 0.3)", file=sys.stderr)
+        if self.nargs == 0:
+            values = self.const
+        if isinstance(getattr(namespace, self.dest, None), list) and not isinstance(values, list):
+            values = [values]
+        setattr(namespace, self.dest, values)
+        typed = getattr(namespace, "typed_options", {})   # errors name the spelling the user typed
+        typed[self.dest] = option_string
+        namespace.typed_options = typed
+
+
+def _old(group, old: str, new: str, dest: str, **kw) -> None:
+    """``old``, a hidden alias of option ``new`` (dest ``dest``)."""
+    group.add_argument(old, dest=dest, action=_OldSpelling, new=new, **kw)
+
+
 def _progress_flag(p) -> None:
     p.add_argument("--no-progress", action="store_true",
                    help=f"no progress display (shown on stderr from {PROGRESS_SLOTS:,} slots up)")
 
 
 def _domain_args(p, seed_help: str) -> None:
-    """How a built-in domain is built: --sbf, --seed, --variant, --published."""
+    """How a built-in domain is built: --sbf, --seed, --fidelity, --published."""
     p.add_argument("--sbf", type=_int_at_least(1), help="a built-in domain's stochastic branching factor "
                                                         "(default: its base dynamics)")
-    # None, not the defaults: an explicit --seed 0 or --variant paper on a file is still refused
+    # None, not the defaults: an explicit --seed 0 or --fidelity paper on a file is still refused
     p.add_argument("--seed", type=_int_at_least(0), default=None, help=seed_help)
-    p.add_argument("--variant", choices=("paper", "reference"), default=None,
+    p.add_argument("--fidelity", choices=("paper", "reference"), default=None,
                    help="a built-in domain as the paper's text gives it (default) or as the authors' code builds it")
+    _old(p, "--variant", "--fidelity", "fidelity", choices=("paper", "reference"))
     p.add_argument("--published", metavar="ROOT",
                    help="read the authors' stored MDP of run --seed (0..29) from ROOT, a clone of "
                         "kevin-jatin-vora/Reward-Adaptation-Via-QM (Frozen Lake: their folder 10 for every run)")
@@ -75,12 +103,15 @@ def _add_bounds(sub) -> None:
 
 def _shift_args(p) -> None:
     group = p.add_argument_group("a change of dynamics (mqm only; docs/SHIFT.md)")
-    group.add_argument("--sources", metavar="SOURCE.npz",
-                   help="the Problem the sources were solved in (same states, actions, source rewards and discount); "
-                        "PROBLEM is the target, and the shift is measured between the two unless --shift is given")
+    group.add_argument("--source-problem", metavar="SOURCE.npz",
+                       help="the Problem the sources were solved in (same states, actions, source rewards and "
+                            "discount); PROBLEM is the target, and the shift is measured between the two unless "
+                            "--shift is given")
+    _old(group, "--sources", "--source-problem", "source_problem", metavar="SOURCE.npz")
     group.add_argument("--shift", type=_nonnegative, metavar="EPS",
-                   help="an L1 distance the target's dynamics may lie from the sources' (without --sources: PROBLEM's "
-                        "dynamics are the sources', and the bounds hold for every target within EPS on its support)")
+                       help="an L1 distance the target's dynamics may lie from the sources' (without --source-problem: "
+                            "PROBLEM's dynamics are the sources', and the bounds hold for every target within EPS on "
+                            "its support)")
 
 
 def _add_domains(sub) -> None:
@@ -104,9 +135,10 @@ def _add_make(sub) -> None:
     p.add_argument("--sbf", type=_int_at_least(1), help="stochastic branching factor (default: base dynamics)")
     p.add_argument("--sbf-mode", choices=("paper", "top", "reference"), default=None,
                    help="SBF rule: per state-action (the paper), top-k per state, or top-k per state in the "
-                        "authors' tie order (default: the variant's)")
-    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+                        "authors' tie order (default: the fidelity's)")
+    p.add_argument("--fidelity", choices=("paper", "reference"), default="paper",
                    help="the paper's text (default) or the authors' code")
+    _old(p, "--variant", "--fidelity", "fidelity", choices=("paper", "reference"))
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="seed (default %(default)s)")
     p.add_argument("--gamma", type=_positive, help="override the domain's discount")
@@ -116,24 +148,26 @@ def _add_make(sub) -> None:
     group.add_argument("--actions", type=_int_at_least(1), help="A")
     group.add_argument("--successors", type=_int_at_least(1), help="K, successors per state-action")
     group.add_argument("--terminals", type=_int_at_least(0), help="number of terminal states")
-    group.add_argument("--sources", type=_int_at_least(1), help="number of source rewards")
+    group.add_argument("--n-sources", type=_int_at_least(1), help="number of source rewards")
+    _old(group, "--sources", "--n-sources", "n_sources", type=_int_at_least(1))
     group = p.add_argument_group("grid domain only")
     group.add_argument("--side", type=_int_at_least(2), help="n: an n x n grid (n * n states)")
     group.add_argument("--spacing", type=_int_at_least(2), help="reward cells every SPACING cells (default 16)")
     p.set_defaults(func=cmd_make)
 
 
-def _variant_args(p) -> None:
+def _fidelity_args(p) -> None:
     from qmanip.fidelity.labels import DEPARTURES
 
-    p.add_argument("--variant", choices=("paper", "reference"), default="paper",
+    p.add_argument("--fidelity", choices=("paper", "reference"), default="paper",
                    help="the paper's text (default) or the authors' code: domain, protocol and baselines")
+    _old(p, "--variant", "--fidelity", "fidelity", choices=("paper", "reference"))
     p.add_argument("--departure", action="append", choices=list(DEPARTURES), metavar="NAME",
                    help="switch one of the authors' departures on (repeatable): " + ", ".join(DEPARTURES))
 
 
 def _add_learn(sub) -> None:
-    from qmanip.learning import METHODS as LEARN
+    from qmanip.learning import LEARN_METHODS as LEARN
 
     p = sub.add_parser("learn", help=_SUMMARIES["learn"],
                        description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
@@ -150,7 +184,7 @@ def _add_learn(sub) -> None:
     p.add_argument("--steps", type=_int_at_least(1), help="training steps per seed (default: the domain's)")
     p.add_argument("--eval-every", type=_int_at_least(1), help="steps between evaluations (default: the domain's)")
     p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default 0)")
-    _variant_args(p)
+    _fidelity_args(p)
     p.add_argument("--published", metavar="ROOT",
                    help="learn on the authors' stored MDPs read from ROOT, a clone of "
                         "kevin-jatin-vora/Reward-Adaptation-Via-QM: seed s is their run folder s (0..29; Frozen Lake: "
@@ -161,9 +195,10 @@ def _add_learn(sub) -> None:
     p.add_argument("--json", action="store_true",
                    help="print one JSON object instead of text (one line per SBF for the paper's SBF grid)")
     _shift_args(p)
-    p.add_argument("--shifted", type=_nonnegative, metavar="EPS",
+    p.add_argument("--target-shift", type=_nonnegative, metavar="EPS",
                    help="a built-in domain's dynamics-shift experiment: each seed's target is its SBF dynamics moved by "
                         "at most EPS (L1), the sources solved in the unmoved ones (mqm uses them)")
+    _old(p, "--shifted", "--target-shift", "target_shift", type=_nonnegative, metavar="EPS")
     p.set_defaults(func=cmd_learn)
 
 
@@ -181,9 +216,9 @@ def _add_reproduce(sub) -> None:
     p.add_argument("--workers", type=_int_at_least(1), help="parallel workers (default: one per core)")
     p.add_argument("--backend", choices=BACKENDS, default="loky", help="where units run (default %(default)s)")
     p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")
-    p.add_argument("--fidelity", "--variant", dest="fidelity", choices=("paper", "reference", "both"),
-                   default="paper", help="run the specs on the paper's text (default), the authors' code, or both "
-                                         "(--variant is the older spelling)")
+    p.add_argument("--fidelity", choices=("paper", "reference", "both"), default="paper",
+                   help="run the specs on the paper's text (default), the authors' code, or both")
+    _old(p, "--variant", "--fidelity", "fidelity", choices=("paper", "reference", "both"))
     p.add_argument("--published", metavar="ROOT",
                    help="with --fidelity reference or both: also run every spec under the authors' protocol on their "
                         "stored MDPs, read from ROOT, a clone of kevin-jatin-vora/Reward-Adaptation-Via-QM (the "

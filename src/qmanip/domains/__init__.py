@@ -1,14 +1,16 @@
 """Built-in reward-adaptation domains: the paper's four (five targets), two scalable families (``random``,
 ``grid``), and the authors' stored MDPs read from a clone of their repository (:func:`published`).
 
-``make(name, sbf=None, seed=0, variant="paper", **overrides) -> Problem``. ``sbf=None`` keeps
+``make(name, sbf=None, seed=0, fidelity="paper", **overrides) -> Problem``. ``sbf=None`` keeps
 the base dynamics; an integer applies the SBF procedure (:func:`apply_sbf`). The same name,
-sbf, seed and variant give the identical Problem. ``variant`` is ``"paper"`` (the paper's
-text), ``"reference"`` (the authors' code) or a :class:`Variant` (:mod:`.variants`).
+sbf, seed and fidelity give the identical Problem. ``fidelity`` is ``"paper"`` (the paper's
+text), ``"reference"`` (the authors' code), ``"paper+SWITCH..."``, or a
+:class:`~qmanip.fidelity.DomainFidelity` or :class:`~qmanip.fidelity.Fidelity`
+(:mod:`qmanip.fidelity`; the domain half is read).
 ``overrides`` may set any Problem field (``gamma``, ``max_steps``, ``combination``, ``name``)
 or a builder option (``intended``, ``success_rate``, ``S``, ``A``, ``K``, ...; see each module).
 
-:func:`task` returns both Problems of a variant whose bounds and learner read different
+:func:`task` returns both Problems of a fidelity whose bounds and learner read different
 rewards or discounts (the authors' Dollar-Euro); :func:`make` returns the one the bounds read.
 :func:`published` reads the authors' own stored MDPs from a clone of their repository
 (:mod:`.authors`).
@@ -21,17 +23,20 @@ from dataclasses import fields
 
 import numpy as np
 
-from qmanip._deprecate import keyword_only
-from qmanip.model.combine import Linear, Power
-from qmanip.model.problem import Problem
+from qmanip._deprecate import keyword_only, renamed
 from qmanip.domains import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
 from qmanip.domains.grid import GridLayout
 from qmanip.domains.random_mdp import random_problem
 from qmanip.domains.sbf import apply_sbf
-from qmanip.fidelity.variants import PAPER, PUBLISHED, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, Task, Variant, variant
+from qmanip.fidelity.variants import (
+    PAPER, PUBLISHED, REFERENCE, REFERENCE_GAMMA, SINGLE_MDP, DomainFidelity, Task, domain_fidelity
+)
+from qmanip.model.combine import Linear, Power
+from qmanip.model.problem import Problem
 
 __all__ = ["make", "task", "published", "max_sbf", "names", "describe", "layout", "apply_sbf", "random_problem",
-           "demo_problem", "GridLayout", "PAPER_SBF", "Task", "Variant", "PAPER", "REFERENCE", "PUBLISHED", "variant"]
+           "demo_problem", "GridLayout", "PAPER_SBF", "Task", "DomainFidelity", "PAPER", "REFERENCE", "PUBLISHED",
+           "domain_fidelity"]
 
 
 def _autogen_linear(rng, dynamics="paper", rewards="paper"):
@@ -114,16 +119,17 @@ def _same_draws(rng: np.random.Generator) -> np.random.Generator:
 
 
 @keyword_only(1, ("sbf", "seed", "variant", "sbf_mode"))
-def task(name: str, *, sbf: int | None = None, seed: int = 0, variant: Variant | str = "paper",
+@renamed(variant="fidelity")
+def task(name: str, *, sbf: int | None = None, seed: int = 0, fidelity: DomainFidelity | str = "paper",
          sbf_mode: str | None = None, **overrides) -> Task:
-    """Build domain ``name`` in ``variant``: the Problem the bounds read and the one the learner
-    meets (:class:`Task`). ``sbf_mode`` overrides the variant's SBF rule ("paper", "top" or
+    """Build domain ``name`` at ``fidelity``: the Problem the bounds read and the one the learner
+    meets (:class:`Task`). ``sbf_mode`` overrides the fidelity's SBF rule ("paper", "top" or
     "reference"); other keywords as :func:`make`. Every argument after ``name`` is keyword-only
     (the old positional order still works for one release, with a deprecation warning)."""
     builder, seeded, _, _ = _entry(name)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
-    v = _variant(variant)
+    v = domain_fidelity(fidelity)
     params = set(inspect.signature(builder).parameters) - {"rng"}
     build_kw, field_kw = _split(overrides, params - {"dynamics", "rewards"}, name)
     build_kw.update({k: getattr(v, k) for k in ("dynamics", "rewards") if k in params})
@@ -162,20 +168,28 @@ def max_sbf(name: str, problem: Problem | None = None) -> int:
     return max(int(base.K), max(PAPER_SBF.get(name, (1,))))
 
 
-def _variant(spec) -> Variant:
-    return variant(spec)
-
-
 @keyword_only(1, ("sbf", "seed", "sbf_mode", "variant"))
+@renamed(variant="fidelity")
 def make(name: str, *, sbf: int | None = None, seed: int = 0, sbf_mode: str | None = None,
-         variant: Variant | str = "paper", **overrides) -> Problem:
+         fidelity: DomainFidelity | str = "paper", **overrides) -> Problem:
     """Build domain ``name`` (see :func:`names`), optionally with the SBF procedure applied:
     the Problem the bounds read (:func:`task` gives the learner's too). Every argument after
     ``name`` is keyword-only, as in :func:`task`."""
-    return task(name, sbf=sbf, seed=seed, variant=variant, sbf_mode=sbf_mode, **overrides).problem
+    return task(name, sbf=sbf, seed=seed, fidelity=fidelity, sbf_mode=sbf_mode, **overrides).problem
 
 
 def demo_problem(seed: int = 0) -> Problem:
     """The built-in problem of ``qmanip demo``: Dollar-Euro with SBF 2."""
     return make("dollar-euro", sbf=2, seed=seed)
 
+
+
+def __getattr__(name: str):
+    """``Variant`` and ``variant``: the names of 0.1, for one release."""
+    old = {"Variant": DomainFidelity, "variant": domain_fidelity}
+    if name in old:
+        from qmanip._deprecate import warn_once
+
+        warn_once(f"qmanip.domains.{name}", f"qmanip.domains.{name} is now {old[name].__name__}")
+        return old[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -53,11 +53,11 @@ from pathlib import Path
 
 import numpy as np
 
-from qmanip.model.combine import Linear, Power
-from qmanip.errors import PublishedError
-from qmanip.model.problem import Problem
 from qmanip.domains import dollar_euro, race_track
+from qmanip.errors import PublishedError
 from qmanip.fidelity.variants import PUBLISHED, Task
+from qmanip.model.combine import Linear, Power
+from qmanip.model.problem import Problem
 
 __all__ = ["DOMAINS", "RUNS", "FROZEN_LAKE_RUN", "published", "required_files", "check", "hyper_overrides"]
 

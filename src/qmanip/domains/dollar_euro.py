@@ -29,9 +29,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from qmanip.domains.grid import GridLayout, grid_cells
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
-from qmanip.domains.grid import GridLayout, grid_cells
 
 ROWS = ["$...S...E", ".........", ".........", ".........", "....B...."]
 MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])

@@ -16,9 +16,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from qmanip.domains.grid import GridLayout, grid_cells
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
-from qmanip.domains.grid import GridLayout, grid_cells
 
 DESC = ["SFFFFH", "FFFFFF", "FFFFFF", "FFFFFH", "FFFFHH", "FGFFFF"]
 H = ((0, 5), (4, 4))

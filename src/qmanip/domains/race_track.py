@@ -36,9 +36,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from qmanip.domains.grid import GridLayout, grid_cells
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
-from qmanip.domains.grid import GridLayout, grid_cells
 
 ROWS = ["G____XX", "G______", "XX_____", "XXXXX__", "XX_____", "_______", "S___XXX"]
 ACTIONS = ("stay", "up 1", "up 2", "right 1", "right 2", "left 1", "left 2")

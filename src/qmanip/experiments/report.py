@@ -9,7 +9,6 @@ quick store is reported as such: fewer seeds and settings, with every interval s
 from __future__ import annotations
 
 import os
-
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -17,13 +16,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from qmanip.fidelity.labels import DEPARTURES
-from qmanip.learning.metrics import PLATEAU_TAIL, THRESHOLD
-from qmanip.learning.stats import fmt_range, fmt_steps
 from qmanip.experiments import analysis, plots
 from qmanip.experiments.paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
 from qmanip.experiments.specs import PAPER_METHODS, SPECS, units_for
 from qmanip.experiments.store import Store, StoreError
+from qmanip.fidelity.labels import DEPARTURES
+from qmanip.learning.metrics import PLATEAU_TAIL, THRESHOLD
+from qmanip.learning.stats import fmt_range, fmt_steps
 
 __all__ = ["write_report", "summary_table"]
 

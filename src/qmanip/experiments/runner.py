@@ -12,9 +12,9 @@ from __future__ import annotations
 import os
 import sys
 import time
-from pathlib import Path
 from collections import defaultdict
 from itertools import islice
+from pathlib import Path
 
 from qmanip.experiments.claims import Claims
 from qmanip.experiments.specs import Unit, units_for
@@ -279,8 +279,9 @@ class _Bar:
 
     def __init__(self, total, done):
         from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
+        from rich.progress import (
+            BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+        )
 
         self.p = Progress(TextColumn("units"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                           TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True))

@@ -19,8 +19,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from qmanip import domains
-from qmanip.model.combine import Linear, Noisy
 from qmanip.domains import PAPER_SBF
+from qmanip.model.combine import Linear, Noisy
 
 __all__ = ["Unit", "Spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS", "QUICK_STEPS_FRACTION",
            "unit_options", "unit_shift", "SHIFTS"]

@@ -18,11 +18,11 @@ import pandas as pd
 
 from qmanip import domains
 from qmanip.bounds.front import compute_bounds
-from qmanip.errors import ApproximateBoundsWarning
-from qmanip.learning import hyperparameters, learn
-from qmanip.fidelity.labels import fidelity
 from qmanip.bounds.pruning import prune
+from qmanip.errors import ApproximateBoundsWarning
 from qmanip.experiments.specs import QUICK_STEPS_FRACTION, Unit, unit_options, unit_shift
+from qmanip.fidelity.labels import fidelity
+from qmanip.learning import hyperparameters, learn
 
 __all__ = ["run_group", "budget", "curves"]
 
@@ -52,10 +52,9 @@ def _published(u: Unit, published):
 
 def _learn(units: list[Unit], published=None):
     u0 = units[0]
-    v, p = fidelity(u0.fidelity)
-    r = learn(u0.domain, u0.method, seeds=[u.seed for u in units], sbf=u0.sbf, variant=v, protocol=p,
+    r = learn(u0.domain, u0.method, seeds=[u.seed for u in units], sbf=u0.sbf, fidelity=fidelity(u0.fidelity),
               domain_options=unit_options(u0.options, u0.domain), published=_published(u0, published),
-              shifted=unit_shift(u0.options), **budget(u0.domain, u0.quick))
+              target_shift=unit_shift(u0.options), **budget(u0.domain, u0.quick))
     out = []
     for i, u in enumerate(units):
         row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),
@@ -86,12 +85,11 @@ def curves(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _problem(u: Unit, published=None):
-    v, _ = fidelity(u.fidelity)
     options = unit_options(u.options, u.domain)
     root = _published(u, published)
     if root is not None:
         return domains.published(root, u.domain, u.seed, u.sbf, **options).problem
-    return domains.make(u.domain, sbf=u.sbf, seed=u.seed, variant=v, **options)
+    return domains.make(u.domain, sbf=u.sbf, seed=u.seed, fidelity=fidelity(u.fidelity).domain, **options)
 
 
 def _bounds(units: list[Unit], published=None):
@@ -137,8 +135,8 @@ def _shift(units: list[Unit], published=None):
     M-Q-M, Q-M and M-Q-M with the sources solved in the target itself (the oracle), the widening
     against the true change of the sources' Q-variants, and whether the bounds contain Q*."""
     from qmanip.bounds.front import mqm_bounds, qm_bounds
-    from qmanip.learning.train import shifted_target
     from qmanip.bounds.shift import dynamics_shift, variant_widening
+    from qmanip.learning.train import shifted_target
     from qmanip.solve.solvers import source_variants, value_iteration
 
     out = []

@@ -3,17 +3,28 @@
 ``"paper"`` is the paper's text (domains and protocol), ``"reference"`` the authors' code,
 ``"paper+NAME"`` the text with one of the code's departures switched on (:data:`DEPARTURES`), and
 ``"published"`` the authors' protocol on their own stored MDPs (read from a clone of their
-repository: :func:`qmanip.domains.published`).
-:func:`fidelity` splits a label into its domain :class:`~qmanip.domains.Variant` and its
-:class:`~qmanip.fidelity.protocol.Protocol`.
+repository: :func:`qmanip.domains.published`). :func:`fidelity` parses a label, once, into the
+typed record everything carries, a :class:`Fidelity`: the label, how the domain is built
+(:class:`~qmanip.fidelity.variants.DomainFidelity`) and how the learner runs and is evaluated
+(:class:`~qmanip.fidelity.protocol.Protocol`).
 """
 
 from __future__ import annotations
 
-from qmanip.fidelity import variants as dv
-from qmanip.fidelity import protocol as pr
+from typing import NamedTuple
 
-__all__ = ["DEPARTURES", "KEEPS_QL", "fidelity", "baseline_fidelity"]
+from qmanip.fidelity import protocol as pr, variants as dv
+
+__all__ = ["Fidelity", "DEPARTURES", "KEEPS_QL", "fidelity", "baseline_fidelity"]
+
+
+class Fidelity(NamedTuple):
+    """Which text a run follows: ``label`` (what the store and the report say), ``domain`` (how
+    the domain is built) and ``protocol`` (how the learner runs and is evaluated)."""
+
+    label: str
+    domain: dv.DomainFidelity
+    protocol: pr.Protocol
 
 #: Every departure of the authors' code from the text: name -> (what it changes, the domains it
 #: touches, the baselines it is about (empty: M-Q-M's departure)). :data:`KEEPS_QL` lists those
@@ -53,12 +64,15 @@ assert set(DEPARTURES) == set(dv.SWITCHES) | set(pr.SWITCHES)
 KEEPS_QL = ("td-max", "gpi", "sqb")
 
 
-def fidelity(label: str) -> tuple[dv.Variant, pr.Protocol]:
-    """The domain variant and protocol of a fidelity label (module docstring)."""
+def fidelity(spec) -> Fidelity:
+    """The :class:`Fidelity` of a label (module docstring), or ``spec`` itself when it is one."""
+    if isinstance(spec, Fidelity):
+        return spec
+    label = spec
     if not isinstance(label, str) or not label:
         raise ValueError(f"fidelity: expected 'paper', 'reference', 'published' or 'paper+DEPARTURE', got {label!r}")
     if label == "published":
-        return dv.PUBLISHED, pr.REFERENCE
+        return Fidelity(label, dv.PUBLISHED, pr.REFERENCE)
     head, *switches = label.split("+")
     if head not in ("paper", "reference"):
         raise ValueError(f"fidelity: expected 'paper' or 'reference' before any '+', got {head!r}")
@@ -70,7 +84,7 @@ def fidelity(label: str) -> tuple[dv.Variant, pr.Protocol]:
             p = p.with_switch(s)
         else:
             raise ValueError(f"fidelity: unknown departure {s!r}; expected one of {', '.join(DEPARTURES)}")
-    return v, p
+    return Fidelity(label, v, p)
 
 
 def baseline_fidelity(label: str) -> str:

@@ -1,7 +1,7 @@
 """The learning and evaluation protocol as data: the paper's text, or the authors' code.
 
 A :class:`Protocol` says how the learners are trained and scored, independently of the
-domain (:class:`qmanip.domains.Variant`) and of the method. :data:`PAPER` (the default) is
+domain (:class:`qmanip.fidelity.DomainFidelity`) and of the method. :data:`PAPER` (the default) is
 the text as DESIGN section 5 reads it; :data:`REFERENCE` is what the authors' code does
 (``kevin-jatin-vora/Reward-Adaptation-Via-QM``, read for facts; ``DEVELOPERS.md``):
 
@@ -38,6 +38,7 @@ field           ``paper``                               ``reference``
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+
 from qmanip._named import from_spec
 
 __all__ = ["Protocol", "PAPER", "REFERENCE", "SWITCHES", "protocol", "SQB_SCHEDULE", "BASELINE_RANDOM_TIES"]

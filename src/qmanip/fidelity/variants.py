@@ -2,10 +2,10 @@
 departures switched on (each read from the authors' repository, ``kevin-jatin-vora/Reward-Adaptation-Via-QM``;
 ``DEVELOPERS.md`` says what was checked against it).
 
-A :class:`Variant` is data: one switch per departure. :data:`PAPER` (every switch off) is the
-default everywhere; :data:`REFERENCE` is every switch on. A built domain is a :class:`Task`:
+A :class:`DomainFidelity` is data: one switch per departure. :data:`PAPER` (every switch off) is
+the default everywhere; :data:`REFERENCE` is every switch on. A built domain is a :class:`Task`:
 the Problem the bounds read and the Problem the learner meets. They are one and the same
-object unless the variant makes them differ, as the authors' Dollar-Euro does (the bounds
+object unless the fidelity makes them differ, as the authors' Dollar-Euro does (the bounds
 read sparse source rewards at gamma 0.99, the learner is paid on entering a cell at gamma
 0.939): pruning that is sound for one problem and applied to another is then a result of its
 own, and :attr:`Task.consistent` says so.
@@ -35,16 +35,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
-from qmanip.model.problem import Problem
 from qmanip._named import from_spec
+from qmanip.model.problem import Problem
 
-__all__ = ["Variant", "Task", "PAPER", "REFERENCE", "PUBLISHED", "SWITCHES", "variant", "REFERENCE_GAMMA",
-           "SINGLE_MDP"]
+__all__ = ["DomainFidelity", "Task", "PAPER", "REFERENCE", "PUBLISHED", "SWITCHES", "domain_fidelity",
+           "REFERENCE_GAMMA", "SINGLE_MDP"]
 
 
 @dataclass(frozen=True)
-class Variant:
-    """One switch per departure of the authors' code (module docstring); ``name`` labels it."""
+class DomainFidelity:
+    """How a domain is built: one switch per departure of the authors' code (module docstring);
+    ``name`` labels it (``"paper"``, ``"reference"``, ``"paper+rewards"``, ...)."""
 
     name: str = "paper"
     sbf: str = "paper"
@@ -56,10 +57,10 @@ class Variant:
     def __post_init__(self):
         for f in ("sbf", "rewards", "dynamics", "gamma"):
             if getattr(self, f) not in ("paper", "reference"):
-                raise ValueError(f"variant.{f}: expected 'paper' or 'reference', got {getattr(self, f)!r}")
+                raise ValueError(f"fidelity.{f}: expected 'paper' or 'reference', got {getattr(self, f)!r}")
 
-    def with_switch(self, switch: str) -> "Variant":
-        """This variant with one more departure (``sbf``, ``rewards``, ``dynamics``, ``gamma``,
+    def with_switch(self, switch: str) -> "DomainFidelity":
+        """This fidelity with one more departure (``sbf``, ``rewards``, ``dynamics``, ``gamma``,
         ``single-mdp``) switched on."""
         if switch not in SWITCHES:
             raise ValueError(f"departure: {switch!r} is not a domain switch; expected one of {', '.join(SWITCHES)}")
@@ -71,8 +72,8 @@ class Variant:
 #: The domain switches, by their departure names.
 SWITCHES = ("sbf", "rewards", "dynamics", "gamma", "single-mdp")
 
-PAPER = Variant()
-REFERENCE = Variant("reference", sbf="reference", rewards="reference", dynamics="reference", gamma="reference",
+PAPER = DomainFidelity()
+REFERENCE = DomainFidelity("reference", sbf="reference", rewards="reference", dynamics="reference", gamma="reference",
                     single_mdp=True)
 #: The authors' stored MDPs (:func:`qmanip.domains.published`): every switch as theirs, the arrays read.
 PUBLISHED = replace(REFERENCE, name="published")
@@ -84,9 +85,26 @@ REFERENCE_GAMMA = {"dollar-euro": (0.99, 0.939), "autogen-cubic": (0.99, None)}
 SINGLE_MDP = ("frozen-lake",)
 
 
-def variant(spec) -> Variant:
-    """A :class:`Variant` from itself, ``"paper"``, ``"reference"`` or ``"paper+rewards+gamma"``."""
-    return from_spec(spec, Variant, PAPER, REFERENCE, "variant")
+def domain_fidelity(spec) -> DomainFidelity:
+    """A :class:`DomainFidelity` from itself, the domain half of a
+    :class:`~qmanip.fidelity.labels.Fidelity`, ``"paper"``, ``"reference"``, ``"published"`` or
+    ``"paper+rewards+gamma"``."""
+    if hasattr(spec, "domain") and isinstance(spec.domain, DomainFidelity):
+        return spec.domain
+    if spec == "published":
+        return PUBLISHED
+    return from_spec(spec, DomainFidelity, PAPER, REFERENCE, "fidelity")
+
+
+def __getattr__(name: str):
+    """``Variant`` and ``variant``: the names of 0.1, for one release."""
+    old = {"Variant": DomainFidelity, "variant": domain_fidelity}
+    if name in old:
+        from qmanip._deprecate import warn_once
+
+        warn_once(f"qmanip.fidelity.variants.{name}", f"{name} is now {old[name].__name__}")
+        return old[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -97,9 +115,17 @@ class Task:
 
     problem: Problem
     learner: Problem
-    variant: Variant
+    fidelity: DomainFidelity
     #: Where the MDP comes from, when the user should know (the stored run folder it was read from).
     note: str = ""
+
+    @property
+    def variant(self) -> DomainFidelity:
+        """The name of 0.1 of :attr:`fidelity`, for one release."""
+        from qmanip._deprecate import warn_once
+
+        warn_once("Task.variant", "Task.variant is now Task.fidelity")
+        return self.fidelity
 
     @property
     def consistent(self) -> bool:
@@ -113,8 +139,8 @@ class Task:
         if not changes:
             return self
         if not self.consistent and "combination" in changes:
-            raise ValueError(f"combination: the {self.variant.name} variant of {self.problem.name!r} pays the learner "
-                             f"its own reward; a combination override needs a variant whose bounds and learner agree")
+            raise ValueError(f"combination: the {self.fidelity.name} fidelity of {self.problem.name!r} pays the learner "
+                             f"its own reward; a combination override needs a fidelity whose bounds and learner agree")
         problem = self.problem.replace(**changes)
         learner = problem if self.consistent else self.learner.replace(**changes)
         return replace(self, problem=problem, learner=learner)

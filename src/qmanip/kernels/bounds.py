@@ -11,7 +11,6 @@ from qmanip.kernels.loops import _ahead, _chunked, _small
 from qmanip.kernels.prefetch import prefetch
 from qmanip.kernels.records import BoundParams, BoundTables, LiteModel, stop
 
-
 __all__ = ["bound_iterate", "bound_sweep"]
 
 

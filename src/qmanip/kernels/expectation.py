@@ -9,8 +9,7 @@ from numba import prange
 from qmanip.kernels.jitcache import njit
 from qmanip.kernels.loops import _ahead, _chunked, _small
 from qmanip.kernels.prefetch import prefetch
-from qmanip.kernels.records import SlotModel, stop, ValueTables
-
+from qmanip.kernels.records import SlotModel, ValueTables, stop
 
 __all__ = ["expect_iterate", "expect_sweep"]
 

@@ -14,7 +14,6 @@ from qmanip.kernels.loops import _ahead, _chunked, _small
 from qmanip.kernels.prefetch import prefetch
 from qmanip.kernels.records import BoundParams, BoundTables, IntervalArrays, stop
 
-
 __all__ = ["interval_iterate", "interval_sweep"]
 
 

@@ -9,7 +9,6 @@ import numpy as np
 
 from qmanip.kernels.jitcache import njit
 
-
 __all__ = ["chunks_for"]
 
 

@@ -8,7 +8,6 @@ import numpy as np
 from qmanip.kernels.jitcache import njit
 from qmanip.kernels.prefetch import prefetch, prefetch_row
 
-
 __all__ = ["reachable_states"]
 
 

@@ -9,7 +9,6 @@ from typing import NamedTuple
 
 import numpy as np
 
-
 __all__ = ["BoundParams", "BoundTables", "IntervalArrays", "LiteModel", "SlotModel", "Stop", "ValueTables", "interval_arrays", "lite_model", "read_only", "slot_model", "stop"]
 
 

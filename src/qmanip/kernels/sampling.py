@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import numpy as np
+
 from qmanip.kernels.jitcache import njit
 
 __all__ = ["rng_states", "cumulative", "uniform", "sample_slot", "draw_slot", "after_step"]

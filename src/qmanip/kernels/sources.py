@@ -10,14 +10,13 @@ import numpy as np
 from numba import prange
 
 from qmanip.kernels.evaluation import (
-    DENSE_EVAL_STATES, eval_work, EvalWork, _pm_adopt, _pm_eval_sweep, _pm_policy, _pm_shift_par, _pm_shift_rows,
-    _pm_solve_policy, _pm_transpose
+    DENSE_EVAL_STATES, EvalWork, _pm_adopt, _pm_eval_sweep, _pm_policy, _pm_shift_par, _pm_shift_rows,
+    _pm_solve_policy, _pm_transpose, eval_work
 )
 from qmanip.kernels.jitcache import njit
-from qmanip.kernels.loops import _ahead, _chunked, HUGE_PAGE_BYTES
+from qmanip.kernels.loops import HUGE_PAGE_BYTES, _ahead, _chunked
 from qmanip.kernels.prefetch import prefetch
-from qmanip.kernels.records import _check, _check_slots, _F64, read_only, SlotModel, stop, ValueTables
-
+from qmanip.kernels.records import _F64, SlotModel, ValueTables, _check, _check_slots, read_only, stop
 
 __all__ = ["SourceModel", "pm_iterate", "pm_sweep", "source_model"]
 

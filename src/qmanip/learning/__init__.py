@@ -8,7 +8,7 @@ from qmanip.learning.metrics import THRESHOLD, normalised_score, steps_to_thresh
 from qmanip.learning.train import LearnResult, learn, true_reward
 
 #: The registered method names, in registry order.
-METHODS = tuple(REGISTRY)
+LEARN_METHODS = tuple(REGISTRY)
 
-__all__ = ["Hyper", "hyperparameters", "THRESHOLD", "normalised_score", "steps_to_threshold", "METHODS", "REGISTRY",
+__all__ = ["Hyper", "hyperparameters", "THRESHOLD", "normalised_score", "steps_to_threshold", "LEARN_METHODS", "REGISTRY",
            "Method", "LearnResult", "Setup", "learn", "setup", "successor_features", "true_reward"]

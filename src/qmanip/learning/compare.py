@@ -28,7 +28,7 @@ def compare(res: LearnResult, base: LearnResult) -> dict:
     rlo, rhi = deficit_ratio_ci(res.returns, base.returns, floor, every, paired=_same_seeds(res, base))
     return {
         "domain": res.domain, "sbf": res.sbf, "seeds": int(len(res.seeds)), "method": res.method,
-        "baseline": base.method, "variant": res.variant, "protocol": res.protocol,
+        "baseline": base.method, "fidelity": res.fidelity, "protocol": res.protocol,
         "steps_to_threshold": fin(med), "steps_to_threshold_ci": [fin(lo), fin(hi)],
         "baseline_steps_to_threshold": fin(bmed), "baseline_steps_to_threshold_ci": [fin(blo), fin(bhi)],
         "ratio": fin(med / bmed) if np.isfinite(med) and np.isfinite(bmed) and bmed > 0 else None,

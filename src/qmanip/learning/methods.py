@@ -21,15 +21,15 @@ from typing import Callable
 import numpy as np
 
 from qmanip.bounds.front import compute_bounds
-from qmanip.model.combine import Linear, Noisy
-from qmanip.errors import ApproximateBoundsWarning
 from qmanip.bounds.practice import estimate, practice_bounds
-from qmanip.model.problem import Problem
 from qmanip.bounds.pruning import prune
-from qmanip.solve.solvers import evaluate_policy, greedy_policy, source_variants
+from qmanip.errors import ApproximateBoundsWarning
+from qmanip.fidelity.protocol import PAPER, SQB_SCHEDULE, Protocol
 from qmanip.learning import loop
 from qmanip.learning.hyper import Hyper
-from qmanip.fidelity.protocol import PAPER, SQB_SCHEDULE, Protocol
+from qmanip.model.combine import Linear, Noisy
+from qmanip.model.problem import Problem
+from qmanip.solve.solvers import evaluate_policy, greedy_policy, source_variants
 
 __all__ = ["Setup", "Options", "Context", "Method", "REGISTRY", "register", "get", "names", "setup",
            "successor_features"]
@@ -60,7 +60,7 @@ class Setup:
 class Options:
     """Method options: ``delta`` (pruning threshold), ``source_steps`` (practice mode's budget
     per source; default the target's), ``practice_delta``, ``width`` (``imqm``'s interval
-    half-width), ``confidence`` (``imqm-practice``'s failure probability), ``shift`` (``mqm``: an
+    half-width), ``failure_prob`` (``imqm-practice``'s failure probability), ``shift`` (``mqm``: an
     L1 distance, a number or ``(S, A)``, that the target's dynamics may lie from the model the
     sources were solved in; :func:`qmanip.mqm_bounds`)."""
 
@@ -68,7 +68,7 @@ class Options:
     source_steps: int | None = None
     practice_delta: float = 0.01
     width: float = 0.05
-    confidence: float = 0.05
+    failure_prob: float = 0.05
     shift: object = None
 
 
@@ -271,7 +271,7 @@ def _practice(intervals: bool):
         p, h, o = ctx.problem, ctx.hyper, ctx.options
         steps = h.steps if o.source_steps is None else int(o.source_steps)
         est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
-        b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, confidence=o.confidence)
+        b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, failure_prob=o.failure_prob)
         return Setup(pr.keep, ctx.constant_q(), pruned_fraction=pr.pruned_fraction, sound=False,
                      source_steps=est.steps, zero_shot_unproven=pr.bounds_meet)
     return build

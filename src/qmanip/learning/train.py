@@ -13,17 +13,16 @@ from typing import Iterable
 
 import numpy as np
 
-from qmanip._deprecate import keyword_only
+from qmanip._deprecate import keyword_only, renamed
+from qmanip.fidelity.protocol import protocol as as_protocol
 from qmanip.kernels.records import read_only
-from qmanip.model.combine import Noisy
-from qmanip.model.problem import Problem
 from qmanip.kernels.sampling import cumulative, rng_states
-from qmanip.solve.solvers import greedy_policy, value_iteration
-from qmanip.learning import loop
-from qmanip.learning import methods
+from qmanip.learning import loop, methods
 from qmanip.learning.hyper import Hyper, hyperparameters
 from qmanip.learning.metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_return
-from qmanip.fidelity.protocol import protocol as as_protocol
+from qmanip.model.combine import Noisy
+from qmanip.model.problem import Problem
+from qmanip.solve.solvers import greedy_policy, value_iteration
 
 __all__ = ["LearnResult", "learn", "true_reward"]
 
@@ -46,7 +45,8 @@ class LearnResult:
     ``returns`` ``(B, E)`` at ``eval_steps`` ``(E,)``; ``score`` normalised by ``v_opt`` and
     ``v_rand`` ``(B,)``; ``steps_to_threshold`` and ``censored`` ``(B,)`` (a censored seed holds the
     budget there: summarise with :meth:`steps_summary`, which counts it as not reached, not with a
-    plain mean or median); ``q`` final tables.
+    plain mean or median); ``q`` final tables; ``fidelity`` and ``protocol`` name the text the
+    run followed (:mod:`qmanip.fidelity`).
     """
 
     method: str
@@ -72,10 +72,18 @@ class LearnResult:
     seconds: float
     setup_seconds: float
     loop_seconds: float
-    variant: str = "paper"
+    fidelity: str = "paper"
     protocol: str = "paper"
     consistent: bool = True
     note: str = ""
+
+    @property
+    def variant(self) -> str:
+        """The name of 0.1 of :attr:`fidelity`, for one release."""
+        from qmanip._deprecate import warn_once
+
+        warn_once("LearnResult.variant", "LearnResult.variant is now LearnResult.fidelity")
+        return self.fidelity
 
     def curve_arrays(self) -> dict[str, np.ndarray]:
         """The tidy columns of :meth:`curve_table` as NumPy arrays (no pandas)."""
@@ -142,7 +150,7 @@ def _published_tasks(root, domain, seeds, sbf, overrides) -> list:
     return [domains.published(root, domain, int(s), sbf, **overrides) for s in seeds]
 
 
-def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides, published=None) -> list:
+def _tasks(problem_or_domain, seeds, sbf, sbf_mode, fidelity, overrides, published=None) -> list:
     """One :class:`~qmanip.domains.Task` per seed: the given Problem (the same object, or per-seed
     SBF draws), the domain's, built per seed (a new MDP every run, as in the paper), or with
     ``published`` (a clone of the authors' repository) their stored run folder ``seed``."""
@@ -160,8 +168,8 @@ def _tasks(problem_or_domain, seeds, sbf, sbf_mode, variant, overrides, publishe
         raise TypeError(f"problem_or_domain: expected a Problem or a domain name, got {type(problem_or_domain).__name__}")
     tasks = []
     for s in seeds:
-        t = domains.task(problem_or_domain, sbf=sbf, seed=int(s), variant=variant, sbf_mode=sbf_mode, **overrides)
-        if tasks and t.variant.single_mdp and problem_or_domain in domains.SINGLE_MDP:
+        t = domains.task(problem_or_domain, sbf=sbf, seed=int(s), fidelity=fidelity, sbf_mode=sbf_mode, **overrides)
+        if tasks and t.fidelity.single_mdp and problem_or_domain in domains.SINGLE_MDP:
             t = tasks[0]  # one MDP for every seed: the same objects
         tasks.append(t)
     return tasks
@@ -250,61 +258,67 @@ def _seeds(seeds) -> np.ndarray:
 
 
 @keyword_only(2, ("seeds",))
+@renamed(variant="fidelity", confidence="failure_prob", shifted="target_shift")
 def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Iterable[int] | int = range(30),
-          sbf: int | None = None, sbf_mode: str | None = None, variant="paper", protocol=None, delta: float = 0.0,
+          sbf: int | None = None, sbf_mode: str | None = None, fidelity="paper", protocol=None, delta: float = 0.0,
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
-          confidence: float = 0.05, domain_options: dict | None = None, published=None,
-          source_problem: Problem | None = None, shift=None, shifted: float | None = None,
+          failure_prob: float = 0.05, domain_options: dict | None = None, published=None,
+          source_problem: Problem | None = None, shift=None, target_shift: float | None = None,
           **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
     ``problem_or_domain``: a Problem (same dynamics for every seed; with ``sbf`` the SBF
-    procedure is drawn per seed) or a domain name (``domains.task(name, sbf, seed, variant)``
+    procedure is drawn per seed) or a domain name (``domains.task(name, sbf=, seed=, fidelity=)``
     per seed, a new MDP every run as in the paper). ``seeds``: an iterable of integers, or a
-    count ``n`` for ``range(n)``. ``variant``: the domain variant (``"paper"``, ``"reference"``
-    or a :class:`~qmanip.domains.Variant`); ``protocol``: the learning and evaluation protocol
-    (:mod:`qmanip.fidelity.protocol`; default the variant's name when that is ``"paper"`` or
-    ``"reference"``, else the paper's). Hyperparameters default to the domain's
+    count ``n`` for ``range(n)``. ``fidelity``: which text the run follows, a label
+    (``"paper"``, ``"reference"``, ``"paper+td-max"``, ...) or a :class:`~qmanip.fidelity.Fidelity`
+    (how the domain is built and the protocol), or a :class:`~qmanip.fidelity.DomainFidelity`
+    (the domain only; the protocol then defaults to the reference's for ``"reference"`` and the
+    paper's otherwise); ``protocol``: the learning and evaluation protocol, overriding the
+    fidelity's (:mod:`qmanip.fidelity.protocol`). ``failure_prob``: the probability that
+    ``imqm-practice``'s count intervals fail. Hyperparameters default to the domain's
     (:func:`hyperparameters`); keywords override them (``steps``, ``eval_every``, ...).
 
     ``published``: the root of a clone of the authors' repository. Seed ``s`` then runs on their
     stored MDP of run folder ``s`` (0..29) at ``sbf`` (:func:`qmanip.domains.published`; Frozen Lake
-    reads folder 10 for every seed, as their code does), ``variant`` is ignored, the protocol
+    reads folder 10 for every seed, as their code does), ``fidelity`` is ignored, the protocol
     defaults to the authors' and the hyperparameters to those of their stored runs.
 
     A change of dynamics (:mod:`qmanip.bounds.shift`; ``mqm`` uses it, the other methods learn as usual):
     ``source_problem`` is the model the sources were solved in (the target is ``problem_or_domain``),
     ``shift`` a stated L1 distance instead of, or beside, it (:func:`qmanip.mqm_bounds`). With
-    ``shifted`` each seed's target is its task moved by at most that L1 distance within each pair's
+    ``target_shift`` each seed's target is its task moved by at most that L1 distance within each pair's
     successors (:func:`shifted_target`) and the sources are solved in the unmoved task.
     """
-    from qmanip.domains import variant as as_variant
+    from qmanip.fidelity import Fidelity, domain_fidelity, fidelity as parse_fidelity
 
     t0 = time.perf_counter()
     seeds = _seeds(seeds)
     m = methods.get(method)
     from qmanip.domains import PUBLISHED, authors
 
-    v = PUBLISHED if published is not None else as_variant(variant)
-    proto = as_protocol(protocol if protocol is not None else
+    full = parse_fidelity(fidelity) if isinstance(fidelity, (str, Fidelity)) and published is None else None
+    v = PUBLISHED if published is not None else full.domain if full is not None else domain_fidelity(fidelity)
+    proto = as_protocol(protocol if protocol is not None else full.protocol if full is not None else
                         "reference" if v.name in ("reference", "published") else "paper")
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
-                              confidence=confidence, shift=shift)
+                              failure_prob=failure_prob, shift=shift)
     tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
     sources = None
     if source_problem is not None:
         sources = [source_problem] * len(tasks)
-    if shifted is not None:
+    if target_shift is not None:
         if source_problem is not None:
-            raise ValueError("shifted: draws the targets from the tasks themselves; give it or source_problem, not both")
+            raise ValueError("target_shift: draws the targets from the tasks themselves; give it or source_problem, "
+                             "not both")
         if any(t.learner is not t.problem for t in tasks):
-            raise ValueError("shifted: needs tasks whose learner meets the problem the bounds read (the paper's "
-                             "variant)")
+            raise ValueError("target_shift: needs tasks whose learner meets the problem the bounds read (the paper's "
+                             "fidelity)")
         from qmanip import domains
 
         sources = [t.problem for t in tasks]
-        targets = [shifted_target(t.problem, shifted, s) for t, s in zip(tasks, seeds)]
-        tasks = [domains.Task(p, p, t.variant) for p, t in zip(targets, tasks)]
+        targets = [shifted_target(t.problem, target_shift, s) for t, s in zip(tasks, seeds)]
+        tasks = [domains.Task(p, p, t.fidelity) for p, t in zip(targets, tasks)]
     learners = [t.learner for t in tasks]
     domain = learners[0].name
     stored = authors.hyper_overrides(domain) if published is not None else {}
@@ -343,7 +357,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
         sound=np.array([st.sound for st in setups]),
         source_steps=np.array([st.source_steps for st in setups], dtype=np.int64), episodes=episodes,
         evaluations=evaluations, q=q, seconds=time.perf_counter() - t0, setup_seconds=t_setup, loop_seconds=t_loop,
-        variant=v.name, protocol=proto.name, consistent=bool(all(t.consistent for t in tasks)),
+        fidelity=v.name, protocol=proto.name, consistent=bool(all(t.consistent for t in tasks)),
         note=_note(tasks, seeds, published))
 
 

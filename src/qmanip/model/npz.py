@@ -13,9 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from qmanip.errors import ProblemError
-from qmanip.model.validation import (
-    ELEMENT_RULES, FIELDS, ROW_SUM_TOL, element_error, off_rows, row_error, start_error
-)
+from qmanip.model.validation import ELEMENT_RULES, FIELDS, ROW_SUM_TOL, element_error, off_rows, row_error, start_error
 
 __all__ = ["read_npz", "not_regular", "MAX_TEXT"]
 

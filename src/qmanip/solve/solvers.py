@@ -19,7 +19,7 @@ from qmanip.model.problem import Problem
 
 __all__ = [
     "Solution",
-    "Variants",
+    "QVariants",
     "value_iteration",
     "q_star",
     "q_mu",
@@ -32,6 +32,7 @@ __all__ = [
 ]
 
 from qmanip._defaults import DEFAULT_TOL  # noqa: E402
+
 _EPS = np.finfo(np.float64).eps
 
 
@@ -47,14 +48,14 @@ def _value_scale(problem: Problem, reward: np.ndarray) -> float:
     return _abs_max(reward, problem.read_slots()) / (1 - problem.contraction)
 
 
-def rounding_allowance(scale: float, K: int, gamma: float) -> float:
+def rounding_allowance(scale: float, terms: int, gamma: float) -> float:
     """A bound on accumulated float64 rounding in iterated backups of magnitude ``<= scale``.
 
-    One backup sums ``K`` terms of size ``<= scale`` (error ``<= (K + 2) eps scale``); the
-    error is contracted by ``gamma`` each sweep, so it stays below ``(K + 2) eps scale / (1 - gamma)``.
-    Doubled for safety.
+    One backup sums ``terms`` terms of size ``<= scale`` (error ``<= (terms + 2) eps scale``); the
+    error is contracted by ``gamma`` each sweep, so it stays below
+    ``(terms + 2) eps scale / (1 - gamma)``. Doubled for safety.
     """
-    return 2.0 * (K + 2) * _EPS * max(float(scale), 1.0) / (1.0 - gamma)
+    return 2.0 * (terms + 2) * _EPS * max(float(scale), 1.0) / (1.0 - gamma)
 
 
 @dataclass(frozen=True, eq=False)
@@ -142,7 +143,7 @@ def q_mu(problem: Problem, reward: np.ndarray | None = None, **kw) -> Solution:
 
 
 @dataclass(frozen=True, eq=False)
-class Variants:
+class QVariants:
     """Per-source Q-variants, each ``(n, S, A)``, with their proven errors ``(n,)``.
 
     ``q_abs`` (``Q*_{|R_i|}``) is filled only when requested, for the nonlinear initialisation;
@@ -157,8 +158,8 @@ class Variants:
     sweeps: int = 0
 
 
-def check_variants(problem: Problem, variants: "Variants", field: str = "variants",
-                   stacklevel: int = 3) -> "Variants":
+def check_variants(problem: Problem, variants: "QVariants", field: str = "variants",
+                   stacklevel: int = 3) -> "QVariants":
     """User-supplied ``variants`` checked against the ``problem`` they were solved in, before any
     work: ``q_star`` and ``q_mu`` of shape ``(n, S, A)`` and finite, ``error_star`` and ``error_mu``
     of shape ``(n,)``, finite and ``>= 0``, ``q_abs`` (when given) ``(n, S, A)`` and finite, and
@@ -171,8 +172,8 @@ def check_variants(problem: Problem, variants: "Variants", field: str = "variant
     from qmanip.errors import TerminalValuesWarning
 
     n, S, A = problem.n_sources, problem.S, problem.A
-    if not isinstance(variants, Variants):
-        raise ValueError(f"{field}: expected a qmanip.solve.Variants, got {type(variants).__name__}")
+    if not isinstance(variants, QVariants):
+        raise ValueError(f"{field}: expected a qmanip.solve.QVariants, got {type(variants).__name__}")
     tables = {"q_star": variants.q_star, "q_mu": variants.q_mu}
     if variants.q_abs is not None:
         tables["q_abs"] = variants.q_abs
@@ -215,7 +216,7 @@ def check_variants(problem: Problem, variants: "Variants", field: str = "variant
 
 
 def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int, progress,
-              start: "Variants | None" = None, consume: bool = False, evals: int | None = None) -> "Variants":
+              start: "QVariants | None" = None, consume: bool = False, evals: int | None = None) -> "QVariants":
     """Q* and Q^mu of every reward in ``rewards`` ``(n, S, A, K)`` by value iteration, one
     reward after the other, each pass computing Q*_R and Q*_{-R} together (continued from
     ``start``'s tables when given), with proven errors. ``consume=True``
@@ -236,12 +237,12 @@ def _variants(problem: Problem, rewards: np.ndarray, tol: float, max_sweeps: int
                                              q0=q0, evals=evals)
     rnd = np.array([rounding_allowance(_value_scale(problem, r), K, problem.contraction) for r in rewards])
     np.negative(q[1::2], out=q[1::2])  # Q^mu = -Q*_{-R}, in place: both are views of one table
-    return Variants(q_star=q[0::2], q_mu=q[1::2], error_star=stop_error(problem, changes[0::2]) + rnd,
+    return QVariants(q_star=q[0::2], q_mu=q[1::2], error_star=stop_error(problem, changes[0::2]) + rnd,
                     error_mu=stop_error(problem, changes[1::2]) + rnd, sweeps=int(sweeps) + (start.sweeps if start else 0))
 
 
 def source_variants(problem: Problem, *, tol: float = DEFAULT_TOL, absolute: bool = False,
-                    progress=None, start: "Variants | None" = None, evals: int | None = None) -> Variants:
+                    progress=None, start: "QVariants | None" = None, evals: int | None = None) -> QVariants:
     """Q*_i and Q^mu_i (and with ``absolute=True`` Q*_{|R_i|}) for every source reward: one
     source after the other, Q*_i and Q^mu_i in one pass (the slot arrays are read once a sweep
     for both; see :func:`qmanip.kernels.pm_iterate`). ``start``: an earlier result to continue
@@ -354,3 +355,13 @@ def greedy_policy(q: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
     if keep is not None:
         q = np.where(keep, q, -np.inf)
     return np.argmax(q, axis=1).astype(np.int64)
+
+
+def __getattr__(name: str):
+    """``Variants``: the name of 0.1 of :class:`QVariants`, for one release."""
+    if name == "Variants":
+        from qmanip._deprecate import warn_once
+
+        warn_once("qmanip.solve.Variants", "Variants is now QVariants")
+        return QVariants
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

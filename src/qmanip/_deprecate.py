@@ -8,7 +8,7 @@ from __future__ import annotations
 import functools
 import warnings
 
-__all__ = ["REMOVED_IN", "warn_once", "keyword_only", "renamed"]
+__all__ = ["REMOVED_IN", "warn_once", "keyword_only", "renamed", "old_names"]
 
 #: The release that drops every shim of this module.
 REMOVED_IN = "0.3"
@@ -74,3 +74,16 @@ def renamed(**old_to_new: str):
             return func(*args, **kwargs)
         return call
     return wrap
+
+
+def old_names(module: str, names: dict):
+    """A module's ``__getattr__`` that serves the names of 0.1 in ``names`` (old name -> the object
+    now called otherwise), each with a deprecation warning once."""
+
+    def __getattr__(name: str):
+        if name in names:
+            new = names[name]
+            warn_once(f"{module}.{name}", f"{module}.{name} is now {getattr(new, '__name__', new)}")
+            return new
+        raise AttributeError(f"module {module!r} has no attribute {name!r}")
+    return __getattr__

@@ -23,7 +23,7 @@ from dataclasses import fields
 
 import numpy as np
 
-from qmanip._deprecate import keyword_only, renamed
+from qmanip._deprecate import keyword_only, old_names, renamed
 from qmanip.domains import authors, autogen, dollar_euro, frozen_lake, grid_world, race_track
 from qmanip.domains.grid import GridLayout
 from qmanip.domains.random_mdp import random_problem
@@ -184,12 +184,5 @@ def demo_problem(seed: int = 0) -> Problem:
 
 
 
-def __getattr__(name: str):
-    """``Variant`` and ``variant``: the names of 0.1, for one release."""
-    old = {"Variant": DomainFidelity, "variant": domain_fidelity}
-    if name in old:
-        from qmanip._deprecate import warn_once
-
-        warn_once(f"qmanip.domains.{name}", f"qmanip.domains.{name} is now {old[name].__name__}")
-        return old[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+#: ``Variant`` and ``variant``: the names of 0.1, for one release
+__getattr__ = old_names(__name__, {"Variant": DomainFidelity, "variant": domain_fidelity})

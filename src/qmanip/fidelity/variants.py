@@ -35,6 +35,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+from qmanip._deprecate import old_names
 from qmanip._named import from_spec
 from qmanip.model.problem import Problem
 
@@ -96,15 +97,8 @@ def domain_fidelity(spec) -> DomainFidelity:
     return from_spec(spec, DomainFidelity, PAPER, REFERENCE, "fidelity")
 
 
-def __getattr__(name: str):
-    """``Variant`` and ``variant``: the names of 0.1, for one release."""
-    old = {"Variant": DomainFidelity, "variant": domain_fidelity}
-    if name in old:
-        from qmanip._deprecate import warn_once
-
-        warn_once(f"qmanip.fidelity.variants.{name}", f"{name} is now {old[name].__name__}")
-        return old[name]
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+#: ``Variant`` and ``variant``: the names of 0.1, for one release
+__getattr__ = old_names(__name__, {"Variant": DomainFidelity, "variant": domain_fidelity})
 
 
 @dataclass(frozen=True, eq=False)

@@ -32,6 +32,7 @@ __all__ = [
 ]
 
 from qmanip._defaults import DEFAULT_TOL  # noqa: E402
+from qmanip._deprecate import old_names
 
 _EPS = np.finfo(np.float64).eps
 
@@ -357,11 +358,5 @@ def greedy_policy(q: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
     return np.argmax(q, axis=1).astype(np.int64)
 
 
-def __getattr__(name: str):
-    """``Variants``: the name of 0.1 of :class:`QVariants`, for one release."""
-    if name == "Variants":
-        from qmanip._deprecate import warn_once
-
-        warn_once("qmanip.solve.Variants", "Variants is now QVariants")
-        return QVariants
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+#: ``Variants``: the name of 0.1 of :class:`QVariants`, for one release
+__getattr__ = old_names(__name__, {"Variants": QVariants})

@@ -286,7 +286,7 @@ def test_fixed_points_kept_sets_and_zero_shot_equal_the_twins(method, p):
     assert pr.zero_shot_tol == pytest.approx(tol, rel=1e-12, abs=1e-300)
     claim, policy, widest = twins.zero_shot(p, b.ub, b.lb, pr.keep, tol)
     if abs(widest - tol) > 1e-9 * scale:
-        small = pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        small = pr.zero_shot_epsilon <= 1e-6 * pr.value_scale or pr.value_scale == 0
         assert pr.bounds_meet == claim and pr.zero_shot == (claim and b.sound and small)
     if claim:
         np.testing.assert_array_equal(pr.policy[~term], policy[~term])

@@ -35,7 +35,7 @@ def _claims(p, b, Q, opt_tol=1e-8):
         reach = qm.kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
         gap = (V - got.max(axis=1, initial=-np.inf, where=np.eye(p.A, dtype=bool)[pr.policy]))[reach & live]
         assert (gap <= pr.zero_shot_epsilon + TOL).all(), "a zero-shot policy is worse than its stated epsilon"
-        assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        assert pr.zero_shot_epsilon <= 1e-6 * pr.value_scale or pr.value_scale == 0
     return pr
 
 
@@ -402,7 +402,7 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
     assert np.isfinite(pr.zero_shot_epsilon) and pr.value_scale >= 0
     if pr.zero_shot:
         assert b.sound and pr.bounds_meet
-        assert pr.zero_shot_epsilon <= qm.bounds.pruning.ZERO_SHOT_RELATIVE * pr.value_scale or pr.value_scale == 0
+        assert pr.zero_shot_epsilon <= 1e-6 * pr.value_scale or pr.value_scale == 0
     if not pr.bounds_meet:
         return
     reach = qm.kernels.reachable_states(p.next_state, p.lite_model, p.terminal, p.initial > 0, pr.policy)
@@ -420,31 +420,27 @@ def test_every_zero_shot_claim_holds_its_epsilon_against_the_exact_values(method
     if b.sound:
         assert loss <= pr.zero_shot_epsilon * (1 + 1e-9) + 1e-300, (loss, pr.zero_shot_epsilon)
     if pr.zero_shot:
-        assert Fraction(loss) <= Fraction(pr.value_scale) * Fraction(qm.bounds.pruning.ZERO_SHOT_RELATIVE) * 2
+        assert Fraction(loss) <= Fraction(pr.value_scale) * Fraction(1e-6) * 2
 
 
-#: The settling schedule on fixed problems: (domain, options, seed, method, delta) -> (sweeps, margin,
-#: kept). The kept sets are full precision's (checked above on random problems); the sweeps and
-#: margins are the schedule's own. A change to the scheduler changes them: update them only for a
-#: change meant to reschedule, and say why in its commit. (The M-Q-M rows changed three times, with
-#: the kept sets unchanged, in #23: when the sources' solver became modified policy iteration, when
-#: its evaluation began to extrapolate the constant error mode, and when the first source tolerance
-#: fell from 1e-2 to 1e-6 of the reward scale. The interval rows' margins grew by 2e-13 to 2e-12,
-#: with sweeps and kept sets unchanged, when the interval backup became the LP dual and its
-#: rounding allowance 4 K + 10 terms instead of K + 1. Every margin grew, sweeps and kept sets
-#: unchanged, in #35, when the bounds began to carry the rows' own rounding, ``|sum p - 1|`` within a
-#: few ulps: docs/TOLERANCES.md.)
-SCHEDULE = {
-    ("grid", 0.0, "qm"): (69, 2.557953848736371e-13, 2240), ("grid", 0.01, "qm"): (69, 2.557953848736371e-13, 2240),
-    ("grid", 0.0, "mqm"): (17, 1.2497367421137778e-05, 1994), ("grid", 0.01, "mqm"): (17, 1.2497367421137778e-05, 2037),
-    ("grid", 0.0, "iqm"): (89, 1.6776424044670842e-09, 969), ("grid", 0.01, "iqm"): (89, 1.6776424044670842e-09, 1175),
-    ("random", 0.0, "qm"): (24, 2.157811512867147, 1596), ("random", 0.0, "mqm"): (8, 2.946107300067008e-05, 1593),
-    ("random", 0.0, "iqm"): (232, 8.30451232153382e-10, 1504),
-    ("dollar-euro", 0.0, "qm"): (51, 3.213768944596228e-13, 164),
-    ("dollar-euro", 0.0, "mqm"): (10, 6.296974162636291e-10, 145),
-    ("dollar-euro", 0.01, "mqm"): (10, 7.939958744066526e-06, 148),
-    ("dollar-euro", 0.01, "iqm"): (68, 9.01832554079157e-10, 66),
-}
+#: The settling schedule on fixed problems, ``(domain, delta, method) -> (sweeps, margin, kept)``,
+#: from tests/golden/settle_schedule.json, which ``python tools/settle_golden.py`` regenerates (its
+#: docstring says when). The kept sets are full precision's (checked above on random problems); the
+#: sweeps and margins are the schedule's own. History: the M-Q-M rows changed three times, kept sets
+#: unchanged, in #23 (the sources' solver became modified policy iteration, its evaluation began to
+#: extrapolate the constant error mode, the first source tolerance fell from 1e-2 to 1e-6 of the
+#: reward scale); the interval rows' margins grew by 2e-13 to 2e-12 when the interval backup became
+#: the LP dual (4 K + 10 rounding terms); every margin grew in #35, when the bounds began to carry the
+#: rows' own rounding (docs/TOLERANCES.md).
+def _golden():
+    import json
+    from pathlib import Path
+
+    rows = json.loads((Path(__file__).parent / "golden" / "settle_schedule.json").read_text())["cases"]
+    return {(r["domain"], r["delta"], r["method"]): (r["sweeps"], r["margin"], r["kept"]) for r in rows}
+
+
+SCHEDULE = _golden()
 _SCHEDULE_PROBLEMS = {"grid": (dict(n=24, spacing=6), 3), "random": (dict(S=400, A=4, K=3), 3),
                       "dollar-euro": (dict(sbf=3), 5)}
 
@@ -459,6 +455,16 @@ def test_the_settling_schedule_on_fixed_problems(case):
     sweeps, margin, kept = SCHEDULE[case]
     assert (b.iterations, qm.prune(p, b, delta).kept) == (sweeps, kept)
     assert b.margin == pytest.approx(margin, rel=1e-9, abs=0)
+
+
+def test_the_golden_schedules_problems_are_the_scripts():
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).parent.parent / "tools"))
+    import settle_golden
+
+    assert settle_golden.PROBLEMS == _SCHEDULE_PROBLEMS and sorted(settle_golden.CASES) == sorted(SCHEDULE)
 
 
 def _spy(monkeypatch, module, name):

@@ -43,8 +43,10 @@ class EvalWork(NamedTuple):
       one channel contiguous (a sweep evaluates one channel after the other, and one channel's
       values stay in the caches better than both interleaved);
     - ``last`` ``(2,)``: the last full sweep's residuals;
-    - ``extrapolate`` ``(3,)``: whether the evaluation still shifts the values by its estimate of
-      the slowest (constant) error mode (1 or 0), the lowest residual so far and the rounds since;
+    - ``extrapolating`` ``(1,)`` bool: whether the evaluation still shifts the values by its
+      estimate of the slowest (constant) error mode;
+    - ``best_residual`` ``(1,)``: the lowest full-sweep residual so far;
+    - ``stalls`` ``(1,)`` int64: the full sweeps since that lowest residual;
     - ``adopted`` ``(1,)``: how many entries of ``policy`` the last full sweep changed when it
       adopted the greedy actions of the Q it wrote, or -1 when ``policy`` is not yet greedy for
       the current Q (a fresh start)."""
@@ -56,7 +58,9 @@ class EvalWork(NamedTuple):
     values: np.ndarray
     spare: np.ndarray
     last: np.ndarray
-    extrapolate: np.ndarray
+    extrapolating: np.ndarray
+    best_residual: np.ndarray
+    stalls: np.ndarray
     adopted: np.ndarray
 
 
@@ -64,7 +68,7 @@ def eval_work(S: int, K: int, index_dtype) -> EvalWork:
     """Fresh :class:`EvalWork` for ``S`` states of ``K`` slots, successors of ``index_dtype``."""
     return EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), index_dtype), np.empty((2, S, K)),
                     np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
-                    np.array([1.0, np.inf, 0.0]), np.full(1, -1, np.int64))
+                    np.ones(1, np.bool_), np.full(1, np.inf), np.zeros(1, np.int64), np.full(1, -1, np.int64))
 
 
 @njit(cache=True, nogil=True)

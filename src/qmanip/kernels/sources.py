@@ -188,7 +188,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     Above :data:`EXTRAPOLATE_MAX_GAMMA`, on at most :data:`DENSE_EVAL_STATES` states, each policy
     is evaluated exactly instead (:func:`_pm_solve_policy`: policy iteration), and the loop stops
     once a full sweep keeps the policy. With :data:`FLOOR_STALLS`, it stops at the rounding floor."""
-    policy, last, ext = work.policy, work.last, work.extrapolate
+    policy, last = work.policy, work.last
     if work.adopted[0] < 0:  # a fresh start; a continued loop's values are its last full sweep's
         _pm_values(m, gamma, cur, stp.nchunks)
     changes = last.copy()
@@ -204,7 +204,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
         if dense:
             # policy iteration: a policy the last full sweep kept is optimal up to rounding, and
             # its exact values are what that sweep read, so no round can lower the residual
-            if _pm_policy(stp.nchunks, m, cur.q, work) == 0 or ext[2] >= FLOOR_STALLS:
+            if _pm_policy(stp.nchunks, m, cur.q, work) == 0 or work.stalls[0] >= FLOOR_STALLS:
                 break
             _pm_solve_policy(m, gamma, policy, cur.v)
         elif evals > 0:
@@ -215,7 +215,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             # a policy the last full sweep kept is evaluated to the tolerance (policy iteration)
             enough = gamma * 0.5 * stp.tol if changed == 0 else \
                 gamma * max(EVAL_FRACTION * changes.max(), 0.5 * stp.tol)
-            on = ext[0] != 0.0 and gamma <= EXTRAPOLATE_MAX_GAMMA
+            on = work.extrapolating[0] and gamma <= EXTRAPOLATE_MAX_GAMMA
             worst_before = np.inf
             for it in range(evals):
                 _pm_eval_sweep(stp.nchunks, m.terminal, work, gamma, v_in, v_out, moved, total)
@@ -247,18 +247,18 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
             work.adopted[0] = np.int64(swept[4])
             for c in range(2):  # the residual of the values the sweep read (v holds gamma V)
                 changes[c] = swept[2 + c] / gamma
-            if changes.max() < ext[1]:
-                ext[1] = changes.max()
-                ext[2] = 0.0
+            if changes.max() < work.best_residual[0]:
+                work.best_residual[0] = changes.max()
+                work.stalls[0] = 0
             else:
-                ext[2] += 1.0
-                if ext[2] >= EXTRAPOLATE_STALLS:
-                    ext[0] = 0.0
+                work.stalls[0] += 1
+                if work.stalls[0] >= EXTRAPOLATE_STALLS:
+                    work.extrapolating[0] = False
         cur, nxt = nxt, cur
         last[:] = changes
         if changes.max() <= stp.tol:
             break
-        if evals > 0 and ext[2] >= FLOOR_STALLS and ext[1] <= FLOOR_ULPS * EPS * _abs_max_v(cur.v) / gamma:
+        if evals > 0 and work.stalls[0] >= FLOOR_STALLS and work.best_residual[0] <= FLOOR_ULPS * EPS * _abs_max_v(cur.v) / gamma:
             break  # at the rounding floor, which no further sweep lowers; the residual still proves the error
     return cur, nxt, sweeps, changes
 
@@ -270,7 +270,7 @@ def _pm_alloc_loop(m, gamma, stp, evals, q0):
     cur = ValueTables(q0.copy(), np.zeros((S, 2)))
     work = EvalWork(np.full((2, S), -1, np.int64), np.empty((2, S, K), m.next_state.dtype), np.empty((2, S, K)),
                     np.empty((2, S, K)), np.empty((2, S)), np.empty((2, S)), np.full(2, np.inf),
-                    np.array([1.0, np.inf, 0.0]), np.full(1, -1, np.int64))  # as eval_work, which numba cannot call
+                    np.ones(1, np.bool_), np.full(1, np.inf), np.zeros(1, np.int64), np.full(1, -1, np.int64))  # as eval_work, which numba cannot call
     return _pm_loop(m, gamma, stp, evals, cur, ValueTables(cur.q, np.empty((S, 2))), work)
 
 

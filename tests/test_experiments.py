@@ -10,14 +10,14 @@ import pandas as pd
 import pytest
 
 from qmanip.cli import main
-from qmanip.experiments import SPECS, Spec, Store, reproduce, write_report
+from qmanip.experiments import SPECS, Row, Spec, Store, reproduce, write_report
 from qmanip.experiments.specs import QUICK_SEEDS, units_for
 
 TINY = Spec("tiny", "A tiny spec", grid=(
-    ("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),
-    ("learn", "autogen-linear", (1,), ("mqm", "sqb"), ("noise=0.01",)),
-    ("bounds", "dollar-euro", (2,), ("qm", "mqm"), ("",)),
-    ("runtime", "frozen-lake", (1,), ("mqm",), ("",)),
+    Row("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),
+    Row("learn", "autogen-linear", (1,), ("mqm", "sqb"), ("noise=0.01",)),
+    Row("bounds", "dollar-euro", (2,), ("qm", "mqm"), ("",)),
+    Row("runtime", "frozen-lake", (1,), ("mqm",), ("",)),
 ))
 
 
@@ -133,10 +133,10 @@ def test_specs_name_registered_methods_and_domains():
     from qmanip.learning.methods import REGISTRY
 
     for spec in SPECS.values():
-        for kind, domain, sbfs, methods, variants, *_ in spec.grid:
-            assert domain in domains.names(), (spec.name, domain)
-            if kind == "learn":
-                assert set(methods) <= set(REGISTRY), (spec.name, set(methods) - set(REGISTRY))
+        for row in spec.grid:
+            assert row.domain in domains.names(), (spec.name, row.domain)
+            if row.kind == "learn":
+                assert set(row.methods) <= set(REGISTRY), (spec.name, set(row.methods) - set(REGISTRY))
 
 
 def test_cli_methods_lists_the_registry(capsys):
@@ -149,7 +149,7 @@ def test_cli_methods_lists_the_registry(capsys):
 
 @pytest.mark.slow
 def test_both_fidelities_report_side_by_side_and_quick_full_stores_stay_apart(tmp_path):
-    spec = Spec("tinyboth", "Both variants", grid=(("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
+    spec = Spec("tinyboth", "Both variants", grid=(Row("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
     SPECS["tinyboth"] = spec
     try:
         root = tmp_path / "s"
@@ -192,7 +192,7 @@ def test_report_follows_the_force_rule_and_a_failure_midway_keeps_the_old_report
     from qmanip.experiments import report
 
     root = tmp_path / "r"
-    spec = Spec("tinyforce", "Force", grid=(("learn", "dollar-euro", (2,), ("ql",), ("",)),))
+    spec = Spec("tinyforce", "Force", grid=(Row("learn", "dollar-euro", (2,), ("ql",), ("",)),))
     SPECS["tinyforce"] = spec
     try:
         reproduce(["tinyforce"], seeds=1, quick=True, workers=1, out=root, progress=False)
@@ -228,7 +228,7 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
     from qmanip.experiments.analysis import area_ratio_ci, settings
     from qmanip.experiments.tasks import budget
 
-    spec = Spec("tinyagree", "Agree", grid=(("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
+    spec = Spec("tinyagree", "Agree", grid=(Row("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
     SPECS["tinyagree"] = spec
     try:
         root = tmp_path / "s"
@@ -295,7 +295,7 @@ def test_the_quick_headline_points_the_way_the_full_run_does(tmp_path):
 def test_the_across_domain_section_has_its_statistics_and_figure(tmp_path):
     from qmanip.experiments.analysis import across_tasks, run_scores
 
-    spec = Spec("tinyacross", "Across", grid=(("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),),
+    spec = Spec("tinyacross", "Across", grid=(Row("learn", "dollar-euro", (1, 2), ("ql", "mqm"), ("",)),),
                 report=("summary_table", "across"))
     SPECS["tinyacross"] = spec
     try:

@@ -19,12 +19,38 @@ def _os_error(exc: OSError) -> str:
     return f"{name}: {what}" if name else what
 
 
+#: The commands that load plugins (their methods and specs must be known before parsing).
+PLUGIN_COMMANDS = ("learn", "methods", "reproduce", "report")
+
+
+def plugin_names(argv) -> list[str]:
+    """The modules named by every ``--plugins`` of ``argv`` (comma-separated lists flattened;
+    nothing after ``--``)."""
+    out = []
+    for i, a in enumerate(argv):
+        if a == "--":
+            break
+        value = argv[i + 1] if a == "--plugins" and i + 1 < len(argv) else \
+            a.split("=", 1)[1] if a.startswith("--plugins=") else None
+        if value is not None:
+            out += [v for v in value.split(",") if v.strip()]
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     from qmanip._defaults import own_process
 
     own_process()   # the command line owns its process
     argv = sys.argv[1:] if argv is None else list(argv)
     command = _command_of(argv)
+    if command in PLUGIN_COMMANDS:
+        from qmanip.experiments.plugins import load
+
+        try:
+            load(plugin_names(argv))
+        except ValueError as exc:
+            print(f"qmanip: error: {exc}", file=sys.stderr)
+            return EXIT_USAGE
     parser = build_parser(command if command in _COMMANDS else None)
     args = parser.parse_args(argv)
     try:

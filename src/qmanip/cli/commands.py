@@ -383,6 +383,11 @@ def _write_curves(path: str, force: bool, *results) -> None:
     atomic_write(Path(path), lambda tmp: df.to_parquet(tmp, index=False), replace=force)
 
 
+def _plugins(args) -> list[str]:
+    """The ``--plugins`` modules (loaded already by ``main``; the workers load them again)."""
+    return [v for value in getattr(args, "plugins", []) for v in value.split(",") if v.strip()]
+
+
 def cmd_reproduce(args) -> int:
     from qmanip.experiments.runner import reproduce
     from qmanip.experiments.specs import FIDELITIES, QUICK_SEEDS, spec_names
@@ -400,7 +405,7 @@ def cmd_reproduce(args) -> int:
         fidelities = fidelities + ("published",)
     res = reproduce(specs, seeds=seeds, quick=args.quick, workers=args.workers, backend=args.backend,
                     ray_address=args.ray_address, out=args.out, progress=not args.no_progress,
-                    fidelities=fidelities, published=args.published)
+                    fidelities=fidelities, published=args.published, plugins=_plugins(args))
     other = f", {res['by_another_run']} by another run into this store" if res["by_another_run"] else ""
     print(f"{res['units']} units ({res['computed']} computed, {res['skipped']} already stored{other}) in "
           f"{res['seconds']:.1f} s on {res['workers']} {res['backend']} workers; results in {args.out}/")
@@ -415,7 +420,7 @@ def cmd_report(args) -> int:
         if not args.no_progress:
             print(f"report: {done}/{total} {what}", file=sys.stderr, flush=True)
     try:
-        path = write_report(args.dir, progress=progress, force=args.force)
+        path = write_report(args.dir, progress=progress, force=args.force, plugins=_plugins(args))
     except FileExistsError as exc:
         raise UsageError(str(exc)) from None
     print(f"wrote {path} and its figures in {Path(args.dir) / 'figures'}/")

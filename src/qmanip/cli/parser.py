@@ -124,6 +124,7 @@ def _add_methods(sub) -> None:
     p = sub.add_parser("methods", help=_SUMMARIES["methods"],
                        description="List the learners of 'qmanip learn' and 'qmanip reproduce' (the method "
                                    "registry): name, where it comes from, what it does.")
+    _plugins_arg(p)
     p.set_defaults(func=cmd_methods)
 
 
@@ -166,8 +167,16 @@ def _fidelity_args(p) -> None:
                    help="switch one of the authors' departures on (repeatable): " + ", ".join(DEPARTURES))
 
 
+def _plugins_arg(p) -> None:
+    p.add_argument("--plugins", metavar="MODULE[,MODULE]", action="append", default=[],
+                   help="modules (names or .py files) that register your own methods and specs "
+                        "(docs/PLUGINS.md); installed 'qmanip.plugins' entry points load by themselves")
+
+
 def _add_learn(sub) -> None:
-    from qmanip.learning import LEARN_METHODS as LEARN
+    from qmanip.learning.methods import names
+
+    LEARN = names()
 
     p = sub.add_parser("learn", help=_SUMMARIES["learn"],
                        description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
@@ -199,6 +208,7 @@ def _add_learn(sub) -> None:
                    help="a built-in domain's dynamics-shift experiment: each seed's target is its SBF dynamics moved by "
                         "at most EPS (L1), the sources solved in the unmoved ones (mqm uses them)")
     _old(p, "--shifted", "--target-shift", "target_shift", type=_nonnegative, metavar="EPS")
+    _plugins_arg(p)
     p.set_defaults(func=cmd_learn)
 
 
@@ -225,6 +235,7 @@ def _add_reproduce(sub) -> None:
                         "report's 'published' column)")
     p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    _plugins_arg(p)
     p.set_defaults(func=cmd_reproduce)
 
 
@@ -235,6 +246,7 @@ def _add_report(sub) -> None:
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing REPORT.md and figures/")
     p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
+    _plugins_arg(p)
     p.set_defaults(func=cmd_report)
 
 

@@ -9,6 +9,9 @@ new metric or threshold is a new function here, not a new run.
   shares (proven, and met without proof), final score, the median's ratio to QL's, and the
   area-deficit ratio to QL's (:func:`qmanip.learning.metrics.deficit_ratio`).
 - :func:`area_ratio_ci`: the bootstrap interval of one setting's area-deficit ratio.
+- :func:`kept_summary`, :func:`pruned_by_option`, :func:`interval_table`, :func:`runtime_table`,
+  :func:`shift_table`, :func:`pays_up_to` and :func:`learn_overview`: the numbers of the report's
+  other parts (:mod:`qmanip.experiments.report` only formats them).
 - :func:`run_scores` and :func:`across_tasks`: every run's sample efficiency (its mean normalised
   score over the whole budget) and the across-task statistics of Agarwal et al. (2021): IQM,
   performance profile and probability of improvement, each with a stratified bootstrap interval.
@@ -21,11 +24,14 @@ from functools import lru_cache
 import numpy as np
 import pandas as pd
 
+from qmanip.experiments.grid import UnitOptions
 from qmanip.fidelity.labels import baseline_fidelity
 from qmanip.learning.metrics import deficit_ratio, deficit_ratio_ci
 from qmanip.learning.stats import median_ci
 
-__all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios", "run_scores", "across_tasks", "TAUS"]
+__all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios", "run_scores", "across_tasks", "TAUS",
+           "kept_summary", "pruned_by_option", "interval_table", "runtime_table", "shift_table", "pays_up_to",
+           "learn_overview"]
 
 #: Thresholds of the performance profile: this many, from the runs' informative low end to 1.
 TAUS = 41
@@ -164,4 +170,91 @@ def across_tasks(scores: pd.DataFrame, main: str = "mqm", taus: np.ndarray | Non
         for m in methods:
             if m != main:
                 out["improvement"][m] = tuple(float(x) for x in stats.improvement_ci(by[main], by[m]))
+    return out
+
+
+def _option_value(label: str, name: str) -> float:
+    return getattr(UnitOptions.parse(label), name)
+
+
+def kept_summary(bounds_rows: pd.DataFrame) -> pd.DataFrame:
+    """Per ``(method, sbf)`` of ``bounds`` unit rows: ``pruned`` (mean pruned fraction) and
+    ``zero_shot`` (share of seeds whose bounds meet)."""
+    return bounds_rows.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zero_shot=("zero_shot", "mean"))
+
+
+def pruned_by_option(t: pd.DataFrame, methods, option: str = "noise") -> pd.DataFrame:
+    """The ``pruned_pct`` of a :func:`settings` table's ``methods``, one row per options label
+    (ordered by its ``option`` value), one column per method."""
+    pr = t[t.method.isin(list(methods))].pivot_table(index="options", columns="method", values="pruned_pct")
+    return pr.loc[sorted(pr.index, key=lambda v: _option_value(v, option))]
+
+
+def interval_table(t: pd.DataFrame, methods=("mqm", "imqm", "imqm-practice", "ql")) -> pd.DataFrame:
+    """At each domain's largest SBF, the :func:`settings` rows of ``methods`` with
+    ``pruned_vs_mqm``, the pruned share over M-Q-M's (``nan`` where M-Q-M prunes nothing);
+    domains without M-Q-M are left out."""
+    out = []
+    for d, g in t.groupby("domain", sort=False):
+        top = g[g.sbf == g.sbf.max()].set_index("method")
+        if "mqm" not in top.index:
+            continue
+        base = top.loc["mqm"].pruned_pct
+        for m in methods:
+            if m in top.index:
+                r = top.loc[m]
+                out.append({**r.to_dict(), "method": m, "pruned_vs_mqm": r.pruned_pct / base if base > 0 else np.nan})
+    return pd.DataFrame(out)
+
+
+def runtime_table(runtime_rows: pd.DataFrame) -> pd.DataFrame:
+    """Per ``(domain, options, sbf)`` of ``runtime`` unit rows: the median ``seconds`` and sweeps
+    (``iterations``) over seeds."""
+    return (runtime_rows.groupby(["domain", "options", "sbf"], sort=True)
+            .agg(seconds=("seconds", "median"), iterations=("iterations", "median")).reset_index())
+
+
+def shift_table(shift_rows: pd.DataFrame) -> pd.DataFrame:
+    """Per ``(domain, sbf, shift)`` of ``shift`` unit rows (means over seeds): the allowed and
+    measured shift, pruned fractions of shifted M-Q-M, the oracle and Q-M, ``tightness`` (the
+    proven widening over the true change of the variants), ``gap_ratio`` (mean gap over the
+    oracle's), and how many seeds' bounds contained Q* (``contains``, of ``seeds``)."""
+    out = []
+    for (d, sbf), g in shift_rows.groupby(["domain", "sbf"], sort=False):
+        for e, h in sorted(g.groupby("options"), key=lambda kv: _option_value(kv[0], "shift")):
+            true = h.variant_change_max.mean()
+            oracle_gap = h.oracle_gap_mean.mean()
+            out.append({"domain": d, "sbf": sbf, "options": e, "shift": _option_value(e, "shift"),
+                        "shift_max": h.shift_max.mean(), "pruned": h.pruned_fraction.mean(),
+                        "oracle_pruned": h.oracle_pruned_fraction.mean(), "qm_pruned": h.qm_pruned_fraction.mean(),
+                        "tightness": h.widening_max.mean() / true if true > 0 else np.nan,
+                        "gap_ratio": h.gap_mean.mean() / oracle_gap if oracle_gap > 0 else np.nan,
+                        "contains": int(h.contains_q_star.sum()), "seeds": len(h)})
+    return pd.DataFrame(out)
+
+
+def pays_up_to(rows: pd.DataFrame, better) -> float | None:
+    """The largest shift up to which ``better(rows of one shift)`` holds at that shift and every
+    smaller one (rows with ``shift=EPS`` options), or None when it fails at the smallest."""
+    last = None
+    for e, g in sorted(rows.groupby("options"), key=lambda kv: _option_value(kv[0], "shift")):
+        if not better(g):
+            break
+        last = _option_value(e, "shift")
+    return last
+
+
+def learn_overview(t: pd.DataFrame, main: str = "mqm") -> list[dict]:
+    """Per ``(domain, options)`` of a :func:`settings` table where ``main`` ran: its rows by SBF
+    (``rows``), QL's by SBF (``ql``), ``better`` (how many of its settings have an area ratio
+    below 1) and ``consistent`` (whether the bounds read the problem the learner met)."""
+    out = []
+    for (d, v), g in t.groupby(["domain", "options"], sort=False):
+        m = g[g.method == main].sort_values("sbf")
+        if m.empty:
+            continue
+        q = g[g.method == "ql"].set_index("sbf")
+        better = sum(1 for r in m.itertuples() if r.sbf in q.index and np.isfinite(r.area_ratio) and r.area_ratio < 1)
+        out.append({"domain": d, "options": v, "rows": m, "ql": q, "better": better,
+                    "consistent": bool(m.consistent.all())})
     return out

@@ -1,7 +1,8 @@
 """Figures drawn from stored tables only (matplotlib, Agg): never by rerunning anything.
 
-Legends use the paper's names (:data:`LABELS`: M-Q-M, Q-M, QL, SFQL, SQB, ...) in one stable order
-(:data:`ORDER`), the threshold last; each method keeps one colour and one line style (so that two
+Legends use each method's label from its registry record (the paper's names: M-Q-M, Q-M, QL,
+SFQL, SQB, ...) in one stable order (:data:`ORDER`, then any other registered method in the
+registry's order), the threshold last; each method keeps one colour and one line style (so that two
 methods with identical curves stay visible). Curves are always the mean over seeds with a
 percentile-bootstrap 95% band, which stays inside the values' range, never seed by seed. The
 y-axis shows the informative range: where an early point (the untrained start) falls below it,
@@ -16,30 +17,31 @@ import numpy as np
 import pandas as pd
 
 from qmanip import domains
+from qmanip.experiments.grid import UnitOptions
 from qmanip.learning.methods import REGISTRY
 from qmanip.learning.metrics import THRESHOLD, normalised_score
 from qmanip.learning.stats import mean_ci, median_ci
 
 __all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lines", "across_tasks", "color", "style",
-           "label", "LABELS", "ORDER"]
+           "label", "ORDER"]
 
-#: The names figures use for the registry's methods (the paper's, where it has one).
-LABELS = {"mqm": "M-Q-M", "qm": "Q-M", "ql": "QL", "gpi": "SFQL", "sqb": "SQB", "sfql": "SFQL (tabular)",
-          "mqm-clip": "M-Q-M + clip", "mqm-practice": "M-Q-M, practice", "imqm": "interval M-Q-M",
-          "imqm-practice": "interval M-Q-M, practice"}
-#: The order of methods in every legend.
+#: The order of the built-in methods in every legend (other registered methods follow).
 ORDER = ("mqm", "qm", "ql", "gpi", "sqb", "sfql", "mqm-clip", "mqm-practice", "imqm", "imqm-practice")
 
 
 def label(method: str) -> str:
-    """The method's name in figures (:data:`LABELS`; the registry name otherwise)."""
-    return LABELS.get(method, method)
+    """The method's name in figures (its registry record's :attr:`~qmanip.learning.methods.Method.legend`;
+    the name itself for a method not registered)."""
+    m = REGISTRY.get(method)
+    return m.legend if m is not None else method
 
 
 def _ordered(methods) -> list:
-    """``methods`` in :data:`ORDER` (unknown ones last, by name)."""
-    rank = {m: i for i, m in enumerate(ORDER)}
-    return sorted(dict.fromkeys(methods), key=lambda m: (rank.get(m, len(ORDER)), m))
+    """``methods`` in :data:`ORDER`, then the other registered ones in the registry's order, then
+    unknown ones by name."""
+    registry = [m for m in REGISTRY if m not in ORDER]
+    rank = {m: i for i, m in enumerate(ORDER + tuple(registry))}
+    return sorted(dict.fromkeys(methods), key=lambda m: (rank.get(m, len(rank)), m))
 
 
 def _pyplot():
@@ -224,13 +226,13 @@ def heatmaps(df: pd.DataFrame, path: Path, domain: str = "dollar-euro", seed: in
 
 def noise_bars(df: pd.DataFrame, path: Path) -> Path:
     """Percentage of actions pruned against the noise half-width (learn unit rows)."""
-    widths = sorted({float(v.split("=")[1]) for v in df.options})
+    widths = sorted({UnitOptions.parse(v).noise for v in df.options})
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(5.5, 3.2))
     x = np.arange(len(widths))
     present = [m for m in ("mqm", "qm") if m in set(df.method)]
     for i, method in enumerate(present):
-        vals = [100 * df[(df.method == method) & (df.options == f"noise={w}")].pruned_fraction.mean() for w in widths]
+        vals = [100 * df[(df.method == method) & (df.options == UnitOptions(noise=w).label)].pruned_fraction.mean() for w in widths]
         ax.bar(x + (i - (len(present) - 1) / 2) * 0.38, vals, 0.38, color=color(method), label=label(method),
                hatch=["", "//"][i % 2], edgecolor="white")
     ax.set_xticks(x, [f"{w:g}" for w in widths])
@@ -372,9 +374,9 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
     fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 5.4), squeeze=False)
     for c, (d, sbf) in enumerate(panels):
         sub = shift_rows[(shift_rows.domain == d) & (shift_rows.sbf == sbf)]
-        x = sorted({float(o.split("=")[1]) for o in sub.options})
+        x = sorted({UnitOptions.parse(o).shift for o in sub.options})
         for col, name, like in SHIFT_SERIES:
-            p = [mean_ci(100 * sub[sub.options == f"shift={e}"][col].to_numpy()) for e in x]
+            p = [mean_ci(100 * sub[sub.options == UnitOptions(shift=e).label][col].to_numpy()) for e in x]
             m = np.array([v[0] for v in p])
             st = style(like)
             axes[0, c].errorbar(x, m, yerr=_err(m, [v[1] for v in p], [v[2] for v in p]), color=st["color"],
@@ -383,7 +385,7 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
         axes[0, c].set_ylim(0, 100)
         r = ratios[(ratios.domain == d) & (ratios.sbf == sbf) & (ratios.method == "mqm")]
         if not r.empty:
-            xs = np.array([float(o.split("=")[1]) for o in r.options])
+            xs = np.array([UnitOptions.parse(o).shift for o in r.options])
             order = np.argsort(xs)
             axes[1, c].plot(xs[order], r.area_ratio.to_numpy()[order], color=color("mqm"), marker="o", ms=4, lw=1.2)
         axes[1, c].axhline(1.0, ls=":", color="k", lw=0.6)

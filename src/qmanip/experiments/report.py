@@ -17,6 +17,7 @@ import numpy as np
 import pandas as pd
 
 from qmanip.experiments import analysis, plots
+from qmanip.experiments.grid import UnitOptions
 from qmanip.experiments.paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
 from qmanip.experiments.specs import PAPER_METHODS, SPECS, units_for
 from qmanip.experiments.store import Store, StoreError
@@ -58,11 +59,8 @@ def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
 def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
     """Per domain: zero-shot at SBF 1, M-Q-M against QL, pruning against SBF."""
     out = []
-    for (d, v), g in t.groupby(["domain", "options"], sort=False):
-        m = g[g.method == main].sort_values("sbf")
-        q = g[g.method == "ql"].set_index("sbf")
-        if m.empty:
-            continue
+    for o in analysis.learn_overview(t, main):
+        m, q = o["rows"], o["ql"]
         parts = []
         one = m[m.sbf == 1]
         if not one.empty:
@@ -76,29 +74,26 @@ def _learn_paragraph(t: pd.DataFrame, quick: bool, main: str = "mqm") -> str:
             parts.append("median steps to threshold of M-Q-M vs QL " + ", ".join(cmp_))
         parts.append(f"actions pruned by SBF ({', '.join(str(s) for s in m.sbf)}): "
                      + ", ".join(f"{r.pruned_pct:.0f}%" for r in m.itertuples()))
-        better = [r for r in m.itertuples() if r.sbf in q.index and np.isfinite(r.area_ratio) and r.area_ratio < 1]
-        parts.append(f"M-Q-M loses fewer steps than QL (area ratio < 1) in {len(better)} of {len(m)} settings")
-        if not m.consistent.all():
+        parts.append(f"M-Q-M loses fewer steps than QL (area ratio < 1) in {o['better']} of {len(m)} settings")
+        if not o["consistent"]:
             parts.append("the bounds read another problem than the learner meets (rewards or gamma differ), so its "
                          "pruning is not proven sound for the learner")
+        d, v = o["domain"], o["options"]
         out.append(f"- **{d + (f' ({v})' if v else '')}**: " + "; ".join(parts) + ".")
     return "\n".join(out)
 
 
 def _runtime_section(df: pd.DataFrame) -> str:
-    rows, worst = [], []
-    for (d, v), g in df.groupby(["domain", "options"], sort=True):
-        sbfs = sorted(g.sbf.unique())
-        med = [g[g.sbf == s].seconds.median() for s in sbfs]
-        its = [g[g.sbf == s].iterations.median() for s in sbfs]
+    rows = []
+    rt = analysis.runtime_table(df)
+    for (d, v), g in rt.groupby(["domain", "options"], sort=True):
         paper = RUNTIME_SECONDS.get((d, v))
-        rows.append(f"| {d}{' ' + v if v else ''} | " + " | ".join(f"{m * 1e3:.2f} ms ({i:.0f} sweeps, SBF {s})"
-                                                                     for m, i, s in zip(med, its, sbfs))
+        rows.append(f"| {d}{' ' + v if v else ''} | " + " | ".join(f"{r.seconds * 1e3:.2f} ms ({r.iterations:.0f} sweeps, "
+                                                                     f"SBF {r.sbf})" for r in g.itertuples())
                     + f" | {', '.join(f'{x:.2f}' for x in paper) if paper else '-'} |")
-        worst.append(max(med))
     return ("| domain | SBF min | SBF mid | SBF max | paper (s; min, mid, max) |\n|---|---|---|---|---|\n"
             + "\n".join(rows) + f"\n\nEvery bound computation (source value iterations, M-Q-M initialisation and "
-            f"sweeps) takes at most {1e3 * max(worst):.1f} ms here; the paper reports 0.03 to 1.2 s for the same "
+            f"sweeps) takes at most {1e3 * rt.seconds.max():.1f} ms here; the paper reports 0.03 to 1.2 s for the same "
             "domains. Times are wall-clock medians of three runs after loading the compiled kernels, so they vary "
             "between runs; every other number in this report is exact and reproducible from the seeds.\n")
 
@@ -126,9 +121,9 @@ class _Part:
 
 def _heatmaps(x: _Part) -> str:
     f = plots.heatmaps(x.df, x.figure(x.name))
-    s = x.df.groupby(["method", "sbf"]).agg(pruned=("pruned_fraction", "mean"), zs=("zero_shot", "mean"))
+    s = analysis.kept_summary(x.df)
     lines = [f"- {m}, SBF {sbf}: {100 * r.pruned:.0f}% of actions pruned, bounds meet (zero-shot) in "
-             f"{100 * r.zs:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
+             f"{100 * r.zero_shot:.0f}% of seeds" for (m, sbf), r in s.iterrows()]
     return (f"![{x.name}](figures/{f.name})\n\nArrows show the kept actions of seed 0; colour the mean number kept "
             "per cell.\n\n" + "\n".join(lines) + "\n")
 
@@ -136,12 +131,12 @@ def _heatmaps(x: _Part) -> str:
 def _noise(x: _Part) -> str:
     sub, t = x.df, x.table
     f = plots.noise_bars(sub, x.figure("noise_pruned"))
-    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.options)}, key=lambda v: float(v[1].split("=")[1]))
+    panels = sorted({(d, v) for d, v in zip(sub.domain, sub.options)}, key=lambda v: UnitOptions.parse(v[1]).noise)
     g = plots.convergence_grid(sub, x.figure("noise_curves"), x.spec.title, panels=panels)
-    pr = t[t.method.isin(["mqm", "qm"])].pivot_table(index="options", columns="method", values="pruned_pct")
-    widths = sorted(pr.index, key=lambda v: float(v.split("=")[1]))
+    pr = analysis.pruned_by_option(t, ["mqm", "qm"], "noise")
     text = "Actions pruned by noise half-width: " + "; ".join(
-        f"{v.split('=')[1]}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns) for v in widths) + ".\n"
+        f"{UnitOptions.parse(v).noise}: " + ", ".join(f"{m} {pr.loc[v, m]:.0f}%" for m in pr.columns)
+        for v in pr.index) + ".\n"
     return f"![noise pruned](figures/{f.name})\n\n![noise curves](figures/{g.name})\n\n{text}"
 
 
@@ -163,36 +158,18 @@ def _intervals(x: _Part) -> str:
     """At each domain's largest SBF: pruned fraction and steps of the interval methods vs M-Q-M."""
     head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold, median (95% CI) | censored "
             "| area ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
-    lines = []
-    for d, g in x.table.groupby("domain", sort=False):
-        top = g[g.sbf == g.sbf.max()].set_index("method")
-        if "mqm" not in top.index:
-            continue
-        base = top.loc["mqm"].pruned_pct
-        for m in ("mqm", "imqm", "imqm-practice", "ql"):
-            if m in top.index:
-                r = top.loc[m]
-                ratio = r.pruned_pct / base if base > 0 else np.nan
-                lines.append(f"| {d} | {int(g.sbf.max())} | {m} | {r.pruned_pct:.1f} | {_ratio(ratio)} | "
-                             f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {int(r.censored)} "
-                             f"| {_ratio(r.area_ratio)} |")
+    lines = [f"| {r.domain} | {int(r.sbf)} | {r.method} | {r.pruned_pct:.1f} | {_ratio(r.pruned_vs_mqm)} | "
+             f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {int(r.censored)} "
+             f"| {_ratio(r.area_ratio)} |" for r in analysis.interval_table(x.table).itertuples()]
     return (head + "\n".join(lines) + "\n\nInterval M-Q-M with probabilities known to within 0.05 is proven sound "
             "(its bounds contain Q* whenever the true probabilities lie in the intervals, which they do by "
             "construction here). The count-based variant (Clopper-Pearson intervals from the sources' transition "
             "counts, holding jointly with probability >= 0.95) is sound with that probability.\n")
 
 
-def _shift_value(options: str) -> float:
-    return float(options.split("=", 1)[1])
-
-
 def _pays_up_to(rows: pd.DataFrame, better) -> str:
     """The largest shift up to which ``better(group)`` holds at every smaller shift (text)."""
-    last = None
-    for e, g in sorted(rows.groupby("options"), key=lambda kv: _shift_value(kv[0])):
-        if not better(g):
-            break
-        last = _shift_value(e)
+    last = analysis.pays_up_to(rows, better)
     return "at no shift" if last is None else f"up to {last:g}"
 
 
@@ -202,17 +179,11 @@ def _shift_bounds(x: _Part) -> str:
     df = x.df
     head = ("| domain | SBF | shift (max L1, measured) | pruned %: M-Q-M shifted | oracle | Q-M | widening / true "
             "change of the variants | mean gap / oracle's | bounds contain Q* |\n|---|---|---|---|---|---|---|---|---|\n")
-    lines, pays = [], []
-    for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False):
-        for e, h in sorted(g.groupby("options"), key=lambda kv: _shift_value(kv[0])):
-            true = h.variant_change_max.mean()
-            tight = h.widening_max.mean() / true if true > 0 else np.nan
-            gap = h.gap_mean.mean() / h.oracle_gap_mean.mean() if h.oracle_gap_mean.mean() > 0 else np.nan
-            lines.append(f"| {d} | {sbf} | {_shift_value(e):g} ({h.shift_max.mean():.3g}) | "
-                         f"{100 * h.pruned_fraction.mean():.1f} | {100 * h.oracle_pruned_fraction.mean():.1f} | "
-                         f"{100 * h.qm_pruned_fraction.mean():.1f} | {_ratio(tight)} | {_ratio(gap)} | "
-                         f"{int(h.contains_q_star.sum())}/{len(h)} |")
-        pays.append(f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}")
+    lines = [f"| {r.domain} | {r.sbf} | {r.shift:g} ({r.shift_max:.3g}) | {100 * r.pruned:.1f} | "
+             f"{100 * r.oracle_pruned:.1f} | {100 * r.qm_pruned:.1f} | {_ratio(r.tightness)} | {_ratio(r.gap_ratio)} | "
+             f"{r.contains}/{r.seeds} |" for r in analysis.shift_table(df).itertuples()]
+    pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}"
+            for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False)]
     f = plots.shift_lines(df, x.ratios, x.figure(x.name), x.spec.title) if x.ratios is not None else None
     fig = f"![{x.name}](figures/{f.name})\n\n" if f is not None else ""
     return (fig + head + "\n".join(lines) + "\n\nThe sources still pay (shifted M-Q-M prunes more than Q-M, mean "
@@ -353,9 +324,9 @@ def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
 def _departures_section(t: pd.DataFrame) -> str:
     """Each departure alone: pruned % and the area ratio to QL, paper -> departed, per SBF."""
     rows = []
-    for name, (what, doms, extra) in DEPARTURES.items():
-        method = extra[0] if extra else "mqm"
-        for d in doms:
+    for name, dep in DEPARTURES.items():
+        method = dep.methods[0] if dep.methods else "mqm"
+        for d in dep.domains:
             base = t[(t.fidelity == "paper") & (t.domain == d) & (t.method == method) & (t.options == "")]
             dep = t[(t.fidelity == f"paper+{name}") & (t.domain == d) & (t.method == method) & (t.options == "")]
             if dep.empty:
@@ -370,18 +341,23 @@ def _departures_section(t: pd.DataFrame) -> str:
             rows.append(f"| {name} | {d} | {method} | " + "; ".join(cells) + " |")
     return ("## departures: each departure of the authors' code, switched on alone\n\nStarting from the paper's "
             "text, one departure at a time (`paper+NAME`); for the baselines' departures the departed baseline's "
-            "own area ratio to QL. What each changes:\n\n" + "\n".join(f"- `{n}`: {w}" for n, (w, _, _) in
-                                                                        DEPARTURES.items())
+            "own area ratio to QL. What each changes:\n\n" + "\n".join(f"- `{n}`: {d.summary}" for n, d in DEPARTURES.items())
             + "\n\n| departure | domain | method | paper -> departed |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def _stored_runs(man: dict, seeds: int, quick: bool) -> tuple[list[str], list[str]]:
-    """The specs and fidelities of every recorded run with this store's seeds and quick setting."""
-    specs, fids = [], []
+    """The specs and fidelities of every recorded run with this store's seeds and quick setting
+    (``StoreError`` naming the plugins to load when a spec is unknown here)."""
+    specs, fids, unknown, plugins = [], [], [], []
     for run in man.get("runs", []):
         if bool(run.get("quick")) == quick and int(run.get("seeds", 0)) == seeds:
             specs += [s for s in run.get("specs", []) if s in SPECS and s not in specs]
+            unknown += [s for s in run.get("specs", []) if s not in SPECS and s not in unknown]
+            plugins += [p for p in run.get("plugins", []) if p not in plugins]
             fids += [f for f in run.get("fidelities", ["paper"]) if f not in fids]
+    if unknown:
+        hint = f"pass --plugins {','.join(plugins)}" if plugins else "load the plugins that registered them"
+        raise StoreError(f"the store's runs include specs unknown here ({', '.join(unknown)}): {hint}")
     return specs, fids
 
 
@@ -407,9 +383,10 @@ def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> s
             "curve loses to the better plateau of it and QL's; its ratio to QL's is the authors' summary.\n")
 
 
-def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
+def write_report(root: str | Path, progress=None, force: bool = False, plugins=()) -> Path:
     """Write ``root/REPORT.md`` and ``root/figures/*.png`` from the store at ``root``.
-    ``progress(done, total, what)``, if given, is called after each section.
+    ``progress(done, total, what)``, if given, is called after each section. ``plugins``: the
+    modules that registered the run's own methods and specs (:mod:`qmanip.experiments.plugins`).
 
     An existing report is replaced only with ``force`` (else :class:`FileExistsError`). The new
     figures are drawn in a folder of their own and swapped in with the report only once all of it
@@ -419,7 +396,9 @@ def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
     import tempfile
 
     from qmanip._atomic import atomic_write
+    from qmanip.experiments.plugins import load
 
+    load(plugins)
     store = Store(root)
     man = store.manifest()
     if not man:
@@ -437,8 +416,8 @@ def write_report(root: str | Path, progress=None, force: bool = False) -> Path:
         tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime", "shift")}
         plain = [s for s in specs if s != "departures"]
         # a spec whose units carry their own fidelity is drawn once, at that fidelity
-        jobs = [(n, f) for f in fids for n in plain if not SPECS[n].own_fidelity]
-        jobs += [(n, SPECS[n].grid[0][5][0]) for n in plain if SPECS[n].own_fidelity]
+        jobs = [(n, f) for f in fids for n in plain if SPECS[n].own_fidelities is None]
+        jobs += [(n, f) for n in plain if SPECS[n].own_fidelities is not None for f in SPECS[n].own_fidelities]
         md = [_header(man, cfg, seeds, quick, fids)]
         for i, (name, fid) in enumerate(jobs):
             md.append(_section(name, fid, tables, new, seeds, quick))
@@ -477,6 +456,6 @@ def _select(df: pd.DataFrame, units) -> pd.DataFrame:
     """Rows of ``df`` that belong to ``units``."""
     if df.empty:
         return df
-    want = pd.DataFrame([(u.kind, u.domain, u.sbf, u.method, u.options, u.seed, u.quick, u.fidelity) for u in units],
+    want = pd.DataFrame([tuple(u.columns()[c] for c in _GROUP) for u in units],
                         columns=_GROUP).astype(df[_GROUP].dtypes.to_dict())
     return df.merge(want, on=_GROUP, how="inner")

@@ -16,12 +16,14 @@ from collections import defaultdict
 from itertools import islice
 from pathlib import Path
 
+from qmanip.experiments import plugins as plugin_loader
 from qmanip.experiments.claims import Claims
-from qmanip.experiments.specs import Unit, units_for
+from qmanip.experiments.grid import Unit
+from qmanip.experiments.specs import units_for
 from qmanip.experiments.store import Store, StoreError
 from qmanip.experiments.tasks import run_group
 
-__all__ = ["reproduce", "plan", "BACKENDS"]
+__all__ = ["reproduce", "plan", "run_task", "BACKENDS"]
 
 BACKENDS = ("loky", "ray", "serial")
 
@@ -79,16 +81,23 @@ def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
     return sorted(tasks, key=lambda t: (-weight[t[0].kind] * sampled(t[0]) * len(t), t[0].key))
 
 
+def run_task(task: list[Unit], published=None, plugins=()):
+    """A worker's task: load the driver's ``plugins`` (:mod:`.plugins`; once per process), then
+    compute the group of units."""
+    plugin_loader.load(plugins, with_entry_points=False)
+    return run_group(task, published=published)
+
+
 class _Serial:
-    """Runs each task as it is submitted (one at a time)."""
+    """Runs each task as it is submitted (one at a time), in this process."""
 
     window = 1
 
-    def __init__(self, published):
-        self.published, self.ready = published, []
+    def __init__(self, published, plugins):
+        self.published, self.plugins, self.ready = published, plugins, []
 
     def submit(self, task):
-        self.ready.append(run_group(task, published=self.published))
+        self.ready.append(run_task(task, self.published, self.plugins))
 
     def next(self):
         return self.ready.pop(0)
@@ -101,15 +110,15 @@ class _Loky:
     """A loky pool of ``workers`` processes; at most two tasks per worker are in flight, so that
     a task is claimed only shortly before it runs (:mod:`.claims`)."""
 
-    def __init__(self, workers, published):
+    def __init__(self, workers, published, plugins):
         from loky import get_reusable_executor
 
         self.ex = get_reusable_executor(max_workers=workers, initializer=_init_worker, initargs=(os.getpid(),),
                                         timeout=60, env=worker_env())
-        self.published, self.window, self.pending = published, 2 * workers, set()
+        self.published, self.plugins, self.window, self.pending = published, plugins, 2 * workers, set()
 
     def submit(self, task):
-        self.pending.add(self.ex.submit(run_group, task, self.published))
+        self.pending.add(self.ex.submit(run_task, task, self.published, self.plugins))
 
     def next(self):
         from concurrent.futures import FIRST_COMPLETED, wait
@@ -127,7 +136,7 @@ class _Loky:
 class _Ray:
     """Ray tasks of one CPU each, on a local Ray started here or the cluster at ``address``."""
 
-    def __init__(self, workers, address, published):
+    def __init__(self, workers, address, published, plugins):
         import ray
 
         self.started = not ray.is_initialized()
@@ -135,10 +144,10 @@ class _Ray:
             kw = {"address": address} if address else {"num_cpus": workers, "include_dashboard": False}
             ray.init(ignore_reinit_error=True, log_to_driver=False, configure_logging=False, **kw)
         self.remote = ray.remote(num_cpus=1, runtime_env={"env_vars": worker_env()})(_ray_task)
-        self.published, self.window, self.pending = published, 2 * workers, []
+        self.published, self.plugins, self.window, self.pending = published, plugins, 2 * workers, []
 
     def submit(self, task):
-        self.pending.append(self.remote.remote(task, self.published))
+        self.pending.append(self.remote.remote(task, self.published, self.plugins))
 
     def next(self):
         import ray
@@ -153,9 +162,9 @@ class _Ray:
             ray.shutdown()
 
 
-def _ray_task(task, published):
+def _ray_task(task, published, plugins):
     _init_worker()
-    return run_group(task, published)
+    return run_task(task, published, plugins)
 
 
 def _run(tasks: list[list[Unit]], claims: Claims, pool, chunk: int, store: Store, bar) -> int:
@@ -201,10 +210,13 @@ def _check_store_kind(store: Store, quick: bool) -> None:
 
 def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | None = None, backend: str = "loky",
               ray_address: str | None = None, out: str | os.PathLike = "runs", chunk: int = 10,
-              progress: bool = True, fidelities=("paper",), published=None) -> dict:
+              progress: bool = True, fidelities=("paper",), published=None, plugins=()) -> dict:
     """Compute every missing unit of ``specs`` at each of ``fidelities`` into the store at ``out``;
     returns counts and time. The fidelity ``"published"`` reads the authors' stored MDPs from
-    ``published``, a clone of their repository (every file is checked before any unit runs)."""
+    ``published``, a clone of their repository (every file is checked before any unit runs).
+    ``plugins``: modules that register methods and specs (:mod:`.plugins`; installed entry points
+    load by themselves), loaded here and in every worker."""
+    loaded = plugin_loader.load(plugins)
     if backend not in BACKENDS:
         raise ValueError(f"--backend: expected one of {BACKENDS}, got {backend!r}")
     if seeds < 1:
@@ -245,11 +257,11 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     try:
         if tasks:
             if backend == "serial" or (backend == "loky" and workers == 1):
-                pool = _Serial(published)
+                pool = _Serial(published, loaded)
             elif backend == "loky":
-                pool = _Loky(workers, published)
+                pool = _Loky(workers, published, loaded)
             else:
-                pool = _Ray(workers, ray_address, published)
+                pool = _Ray(workers, ray_address, published, loaded)
             computed = _run(tasks, claims, pool, chunk, store, bar)
         failed = False
     finally:
@@ -260,10 +272,17 @@ def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | Non
     seconds = time.perf_counter() - t0
     config = {"specs": list(specs), "seeds": seeds, "quick": quick, "workers": workers, "backend": backend,
               "fidelities": list(fidelities), "published": None if published is None else str(published),
+              "plugins": [_spelling(p) for p in plugins],
               "units": len(units), "computed": computed,
               "skipped": len(units) - len(todo), "by_another_run": len(todo) - computed, "seconds": seconds}
     store.record_run(config)
     return config
+
+
+def _spelling(p) -> str:
+    """How a report names a ``--plugins`` entry again: a file's absolute path, else the module."""
+    r = plugin_loader.resolve(p) if isinstance(p, str) else p
+    return r.path if r.path is not None else r.module + (f":{r.call}" if r.call else "")
 
 
 class _NoBar:

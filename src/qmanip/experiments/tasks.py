@@ -20,7 +20,8 @@ from qmanip import domains
 from qmanip.bounds.front import compute_bounds
 from qmanip.bounds.pruning import prune
 from qmanip.errors import ApproximateBoundsWarning
-from qmanip.experiments.specs import QUICK_STEPS_FRACTION, Unit, unit_options, unit_shift
+from qmanip.experiments.grid import Unit
+from qmanip.experiments.specs import QUICK_STEPS_FRACTION
 from qmanip.fidelity.labels import fidelity
 from qmanip.learning import hyperparameters, learn
 
@@ -37,8 +38,7 @@ def budget(domain: str, quick: bool) -> dict:
 
 
 def _meta(u: Unit) -> dict:
-    return {"kind": u.kind, "domain": u.domain, "sbf": u.sbf, "method": u.method, "options": u.options,
-            "seed": u.seed, "quick": u.quick, "fidelity": u.fidelity}
+    return u.columns()
 
 
 def _published(u: Unit, published):
@@ -53,8 +53,8 @@ def _published(u: Unit, published):
 def _learn(units: list[Unit], published=None):
     u0 = units[0]
     r = learn(u0.domain, u0.method, seeds=[u.seed for u in units], sbf=u0.sbf, fidelity=fidelity(u0.fidelity),
-              domain_options=unit_options(u0.options, u0.domain), published=_published(u0, published),
-              target_shift=unit_shift(u0.options), **budget(u0.domain, u0.quick))
+              domain_options=u0.options.domain_overrides(u0.domain), published=_published(u0, published),
+              target_shift=u0.options.target_shift, **budget(u0.domain, u0.quick))
     out = []
     for i, u in enumerate(units):
         row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),
@@ -85,7 +85,7 @@ def curves(df: pd.DataFrame) -> pd.DataFrame:
 
 
 def _problem(u: Unit, published=None):
-    options = unit_options(u.options, u.domain)
+    options = u.options.domain_overrides(u.domain)
     root = _published(u, published)
     if root is not None:
         return domains.published(root, u.domain, u.seed, u.sbf, **options).problem
@@ -142,7 +142,7 @@ def _shift(units: list[Unit], published=None):
     out = []
     for u in units:
         src = _problem(u, published)
-        tgt = shifted_target(src, unit_shift(u.options), u.seed)
+        tgt = shifted_target(src, u.options.target_shift, u.seed)
         eps = dynamics_shift(src, tgt)
         live = ~tgt.terminal
         b = mqm_bounds(tgt, source_problem=src, stop="tolerance")

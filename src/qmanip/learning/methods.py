@@ -105,7 +105,8 @@ class Method:
     combination; ``per_seed``: the set-up depends on the seed (else one set-up serves every seed
     of a shared MDP); ``masked``: it learns on the actions some bounds keep (the authors' code
     runs these with their ``QM.py`` learner, whose greedy ties differ from the baselines');
-    ``color``: its line in figures."""
+    ``color`` and ``label``: its line and its name in figures and tables' legends (default: the
+    registry name)."""
 
     name: str
     title: str
@@ -115,6 +116,12 @@ class Method:
     per_seed: bool = False
     masked: bool = False
     color: str = "#000000"
+    label: str = ""
+
+    @property
+    def legend(self) -> str:
+        """The method's name in figures: :attr:`label`, or the registry name."""
+        return self.label or self.name
 
     def check(self, problem: Problem) -> None:
         """Raise ``ValueError`` when this method cannot run on ``problem``."""
@@ -279,30 +286,30 @@ def _practice(intervals: bool):
 
 # ---- the registry ----------------------------------------------------------------------
 for _m in (
-    Method("ql", "Q-learning, no transfer, all actions", "Evaluation", _no_transfer, color="#7f7f7f"),
+    Method("ql", "Q-learning, no transfer, all actions", "Evaluation", _no_transfer, color="#7f7f7f", label="QL"),
     Method("qm", "Q-M pruning, then Q-learning on the kept actions", "Q-M Bellman operators",
-           _pruned("qm"), masked=True, color="#1f77b4"),
+           _pruned("qm"), masked=True, color="#1f77b4", label="Q-M"),
     Method("mqm", "M-Q-M pruning, then Q-learning on the kept actions", "Monotonic Q-M",
-           _pruned("mqm"), masked=True, color="#d62728"),
+           _pruned("mqm"), masked=True, color="#d62728", label="M-Q-M"),
     Method("gpi", "the paper's SFQL baseline: Q starts at max_i Q^{pi_i}, the source optimal policies "
            "evaluated exactly on the target reward (reference protocol: the authors' re-evaluation), then "
-           "Q-learning", "Evaluation (SFQL)", _gpi_start, color="#9467bd"),
+           "Q-learning", "Evaluation (SFQL)", _gpi_start, color="#9467bd", label="SFQL"),
     Method("sfql", "tabular SFQL (Barreto et al. 2017): the sources' successor features psi^{pi_i} (exact), "
            "GPI action selection argmax_a max(Q, max_i psi_i.w), the new task's psi.w learned by TD",
-           "ours (beyond the paper)", _sfql, linear_only=True, color="#8c564b"),
+           "ours (beyond the paper)", _sfql, linear_only=True, color="#8c564b", label="SFQL (tabular)"),
     Method("sqb", "Q starts at a random source's Q*; updates clipped into SQB's bounds from the Bellman "
            "residual of the current Q on the empirical model, recomputed every `refresh` steps (reference "
            "protocol: the authors' soft-backup bounds on their schedule)", "Evaluation (SQB)", _sqb,
-           per_seed=True, color="#e377c2"),
+           per_seed=True, color="#e377c2", label="SQB"),
     Method("mqm-clip", "M-Q-M pruning and every update clipped into the M-Q-M bounds", "ours (beyond the paper)",
-           _pruned("mqm", clip=True), masked=True, color="#ff7f0e"),
+           _pruned("mqm", clip=True), masked=True, color="#ff7f0e", label="M-Q-M + clip"),
     Method("mqm-practice", "practice mode: sources learned by interaction, M-Q-M on the estimates",
-           "Learning with Q-variant in practice", _practice(False), per_seed=True, masked=True, color="#2ca02c"),
+           "Learning with Q-variant in practice", _practice(False), per_seed=True, masked=True, color="#2ca02c", label="M-Q-M, practice"),
     Method("imqm", "interval M-Q-M on the true probabilities rounded outward by `width` ([p - width, p + width], "
            "default 0.05), then Q-learning", "ours (beyond the paper)", _pruned("imqm", intervals=True),
-           masked=True, color="#17becf"),
+           masked=True, color="#17becf", label="interval M-Q-M"),
     Method("imqm-practice", "practice mode with count-based probability intervals", "ours (beyond the paper)",
-           _practice(True), per_seed=True, masked=True, color="#bcbd22"),
+           _practice(True), per_seed=True, masked=True, color="#bcbd22", label="interval M-Q-M, practice"),
 ):
     register(_m)
 del _m

@@ -26,7 +26,7 @@ import numpy as np
 import qmanip as qm
 from qmanip import domains
 from qmanip.learning import hyperparameters
-from qmanip.learning import loop
+from qmanip.learning import evaluation, loop
 from qmanip.kernels.sampling import cumulative
 
 
@@ -88,11 +88,11 @@ def main():
         v0, v1 = np.empty(p.S), np.empty(p.S)
         mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), p.target_reward, p.terminal, p.initial,
                        cumulative(p.initial))
-        loop.exact_return(mdp, pol, h.horizon, v0, v1)
+        evaluation.exact_return(mdp, pol, h.horizon, v0, v1)
         n = 2000
         t = time.perf_counter()
         for _ in range(n):
-            loop.exact_return(mdp, pol, h.horizon, v0, v1)
+            evaluation.exact_return(mdp, pol, h.horizon, v0, v1)
         t_eval = (time.perf_counter() - t) / n
         total_steps = args.seeds * h.steps
         lt, nt = statistics.median(loops), statistics.median(noeval)

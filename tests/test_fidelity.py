@@ -5,17 +5,17 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
+from brute import brute_vi, dense, make_problem
 
 import qmanip as qm
 from qmanip import domains
 from qmanip.cli import main
-from qmanip.learning import loop
 from qmanip.fidelity.labels import DEPARTURES, fidelity
+from qmanip.fidelity.protocol import REFERENCE, protocol
+from qmanip.learning import loop, sqb
 from qmanip.learning.methods import _authors_gpi_start
 from qmanip.learning.metrics import area_deficit, deficit_ratio
-from qmanip.fidelity.protocol import REFERENCE, protocol
 from qmanip.learning.stats import mean_ci, median_ci
-from brute import brute_vi, dense, make_problem
 
 
 def _slot(p, s, a, s2):
@@ -206,7 +206,7 @@ def test_authors_sqb_bounds_follow_their_formula():
     rtab = rng.normal(size=(p.S, p.A))
     q = rng.normal(size=(p.S, p.A))
     lo, hi = np.empty((p.S, p.A)), np.empty((p.S, p.A))
-    loop.sqb_reference_bounds(_mdp(p), loop.Sqb(counts, rtab, lo, hi), q, p.gamma, 5.0)
+    sqb.sqb_reference_bounds(_mdp(p), sqb.Sqb(counts, rtab, lo, hi), q, p.gamma, 5.0)
     # their formula, written over the dense model
     S, A, beta, g = p.S, p.A, 5.0, p.gamma
     D = np.zeros((S, A, S))
@@ -231,18 +231,18 @@ def test_paper_sqb_bounds_are_replaced_and_valid_for_the_completed_model():
     p = make_problem(np.random.default_rng(2), 6, 2, 2, 1, 0.9, 1)
     Q = brute_vi(p, p.target_reward)
     lo, hi = np.full((p.S, p.A), -np.inf), np.full((p.S, p.A), np.inf)
-    loop.sqb_refresh(_mdp(p), loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
+    sqb.sqb_refresh(_mdp(p), sqb.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
     first = lo.copy()
     live = ~p.terminal
     np.testing.assert_allclose(lo[live], Q[live], atol=1e-9)  # from Q* itself the bounds are tight
     rough = Q + np.random.default_rng(0).normal(scale=3, size=Q.shape)
-    loop.sqb_refresh(_mdp(p), loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), rough, p.gamma)
+    sqb.sqb_refresh(_mdp(p), sqb.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), rough, p.gamma)
     assert (lo[live] <= Q[live] + 1e-9).all() and (hi[live] >= Q[live] - 1e-9).all()
     assert (lo[live] < first[live] - 1).any(), "a refresh replaces the bounds, it does not keep the tighter"
     # untried pairs get no bounds
     counts = np.array(p.prob)
     counts[0] = 0
-    loop.sqb_refresh(_mdp(p), loop.Sqb(counts, np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
+    sqb.sqb_refresh(_mdp(p), sqb.Sqb(counts, np.zeros((p.S, p.A)), lo, hi), Q, p.gamma)
     assert np.isinf(lo[0]).all() and np.isinf(hi[0]).all()
 
 

@@ -54,11 +54,11 @@ def test_qmanip_kernels_carry_their_own_cache_and_numba_is_untouched():
     from qmanip import kernels
     from qmanip.bounds import practice
     from qmanip.kernels import sampling  # noqa: F401
-    from qmanip.learning import loop
+    from qmanip.learning import evaluation, loop
 
     assert caching.IndexDataCacheFile.save is saved and compiler.CompileResult._rebuild == rebuilt
     for kernel in (kernels._bound_loop, kernels._pm_loop, kernels.reachable_states, practice._learn_source,
-                   loop._run_seed, loop.exact_return):
+                   loop._run_seed, evaluation.exact_return):
         assert isinstance(kernel._cache, _jitcache._Cache), kernel
         assert kernel._cache._cache_file._source_stamp == ("qmanip", _jitcache.sources_stamp())
 

@@ -1,16 +1,15 @@
 import numba
 import numpy as np
 import pytest
+from brute import brute_vi, linear_solve, make_problem, problems
 from hypothesis import given, settings, strategies as st
 
 import qmanip as qm
 from qmanip import domains
-from qmanip.learning import setup, hyperparameters
-from qmanip.learning import loop
+from qmanip.bounds.practice import estimate, practice_bounds
+from qmanip.learning import hyperparameters, loop, setup, sqb
 from qmanip.learning.methods import successor_features
 from qmanip.learning.metrics import normalised_score, steps_to_threshold
-from qmanip.bounds.practice import estimate, practice_bounds
-from brute import brute_vi, linear_solve, make_problem, problems
 
 
 def _covering(seed, S=5, A=2, K=2, det=False):
@@ -120,7 +119,7 @@ def test_sqb_bounds_from_the_true_model_contain_q_star(p, seed):
 
     mdp = loop.Mdp(p.next_state, p.prob, cumulative(p.prob), np.ascontiguousarray(p.target_reward), p.terminal,
                    p.initial, cumulative(p.initial))
-    loop.sqb_refresh(mdp, loop.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), q, p.gamma)
+    sqb.sqb_refresh(mdp, sqb.Sqb(np.array(p.prob), np.zeros((p.S, p.A)), lo, hi), q, p.gamma)
     live = ~p.terminal
     assert (lo[live] <= Q[live] + 1e-9).all() and (hi[live] >= Q[live] - 1e-9).all()
 

@@ -27,6 +27,11 @@ The loop reads three records, built and checked by :func:`batch`, :func:`starts`
 - :class:`Starts`: what each method hands the loop (kept actions, initial Q, GPI values,
   clipping bounds), leading axis ``B`` or 1 likewise;
 - :class:`Schedule`: the scalars (discount, learning rate, exploration, budget, evaluation).
+
+Its parts live beside it: greedy selection in :mod:`.greedy`, the evaluation in
+:mod:`.evaluation`, clipping and the SQB baseline in :mod:`.sqb`; the TD target is
+:func:`td_target`. ``tests/learner_twin.py`` is the loop again in plain Python, compared with it
+bit for bit.
 """
 
 from __future__ import annotations
@@ -39,13 +44,14 @@ from numba import prange
 from qmanip.kernels.jitcache import njit  # numba.njit with qmanip's own cache (safe for processes compiling at once)
 from qmanip.kernels.records import read_only
 from qmanip.kernels.sampling import after_step, sample_slot, uniform
+from qmanip.learning.evaluation import exact_return, mc_return, tied_return
+from qmanip.learning.greedy import Greedy, act_greedy, greedy
+from qmanip.learning.sqb import CLIP_NONE, CLIP_SQB, CLIP_SQB_REFERENCE, CLIP_STATIC, Sqb, refresh_and_clip
 
-__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "Greedy", "Sqb",
-           "batch", "starts", "schedule", "run_batch", "exact_return", "sqb_refresh", "sqb_reference_bounds"]
+# the clipping modes are part of the loop's interface (Schedule.clip_mode); they live with the clipping
+__all__ = ["CLIP_NONE", "CLIP_STATIC", "CLIP_SQB", "CLIP_SQB_REFERENCE", "Mdp", "Starts", "Schedule", "batch", "starts",
+           "schedule", "td_target", "run_batch"]
 
-#: Clipping of the updated Q value: none; into fixed bounds (``mqm-clip``); into SQB's bounds
-#: from the current estimate, recomputed at every refresh; the authors' SQB.
-CLIP_NONE, CLIP_STATIC, CLIP_SQB, CLIP_SQB_REFERENCE = 0, 1, 2, 3
 
 
 class Mdp(NamedTuple):
@@ -151,300 +157,21 @@ def schedule(*, gamma, alpha, eps_decay, eps_min, steps, eval_every, horizon, mc
                     bool(td_all), bool(ties_train), bool(ties_eval), bool(terminal_init))
 
 
-# ---- helpers ---------------------------------------------------------------------------
-class Greedy(NamedTuple):
-    """How one seed reads its greedy actions: ``kept`` ``(S, A)`` kept action indices first,
-    ``n_kept`` ``(S,)``, and ``gpi`` ``(S, A)`` values acted on beside Q when ``use_gpi``."""
-
-    kept: np.ndarray
-    n_kept: np.ndarray
-    gpi: np.ndarray
-    use_gpi: bool
-
-
-class Sqb(NamedTuple):
-    """One seed's clipping state: the bounds ``lo``, ``hi`` ``(S, A)`` updates are clipped into, and
-    SQB's empirical model, transition ``counts`` ``(S, A, K)`` and the last reward of each pair
-    ``rewards`` ``(S, A)`` (``(1, 1, 1)`` and ``(1, 1)`` when unused)."""
-
-    counts: np.ndarray
-    rewards: np.ndarray
-    lo: np.ndarray
-    hi: np.ndarray
-
-
-@njit(inline="always")
-def _value(q, gr, s, a, use_gpi):
-    return max(q[s, a], gr.gpi[s, a]) if use_gpi else q[s, a]
-
-
-@njit(inline="always")
-def _greedy(q, gr, s, use_gpi):
-    """The kept action of largest ``q`` (or ``max(q, gpi)``) at ``s``, the first on ties."""
-    kept = gr.kept[s]
-    best = kept[0]
-    bv = _value(q, gr, s, best, use_gpi)
-    for i in range(1, gr.n_kept[s]):
-        a = kept[i]
-        v = _value(q, gr, s, a, use_gpi)
-        if v > bv:
-            bv = v
-            best = a
-    return best
-
-
-@njit(inline="always")
-def _greedy_random(q, gr, s, rng):
-    """:func:`_greedy` with ties broken uniformly at random (draws only on a tie)."""
-    use = gr.use_gpi
-    best = _greedy(q, gr, s, use)
-    bv = _value(q, gr, s, best, use)
-    kept = gr.kept[s]
-    ties = 0
-    for i in range(gr.n_kept[s]):
-        if _value(q, gr, s, kept[i], use) == bv:
-            ties += 1
-    if ties == 1:
-        return best
-    pick = int(uniform(rng) * ties)
-    for i in range(gr.n_kept[s]):
-        a = kept[i]
-        if _value(q, gr, s, a, use) == bv:
-            if pick == 0:
-                return a
-            pick -= 1
-    return best
-
-
-@njit(inline="always")
-def _act_greedy(q, gr, s, policy_s, random_ties, rng):
-    """The greedy action: the cached ``policy_s``, or a fresh draw among ties."""
-    if random_ties:
-        return _greedy_random(q, gr, s, rng)
-    return policy_s
-
-
-@njit(cache=True)
-def exact_return(mdp, policy, horizon, v0, v1):
-    """Undiscounted expected return of ``policy`` ``(S,)`` over ``horizon`` steps from ``mdp.init``
-    (finite-horizon DP); ``v0``, ``v1`` ``(S,)`` are work tables."""
-    S = mdp.next_state.shape[0]
-    acts = np.empty((S, 1), dtype=np.int64)
-    n = np.ones(S, dtype=np.int64)
-    for s in range(S):
-        acts[s, 0] = policy[s]
-    return _mixed_return(mdp, acts, n, horizon, v0, v1)
-
-
-@njit(cache=True)
-def _tied_return(mdp, q, gr, horizon, v0, v1):
-    """Undiscounted expected return over ``horizon`` steps of the greedy policy that draws
-    uniformly among the kept actions tied at the greedy value (DP)."""
-    S, A = q.shape
-    acts = np.empty((S, A), dtype=np.int64)
-    n = np.zeros(S, dtype=np.int64)
-    for s in range(S):
-        bv = _value(q, gr, s, _greedy(q, gr, s, gr.use_gpi), gr.use_gpi)
-        for i in range(gr.n_kept[s]):
-            a = gr.kept[s, i]
-            if _value(q, gr, s, a, gr.use_gpi) == bv:
-                acts[s, n[s]] = a
-                n[s] += 1
-    return _mixed_return(mdp, acts, n, horizon, v0, v1)
-
-
-@njit(cache=True)
-def _mixed_return(mdp, acts, n, horizon, v0, v1):
-    """Undiscounted expected return over ``horizon`` steps of the policy that takes each of the
-    ``n[s]`` actions ``acts[s, :n[s]]`` with probability ``1 / n[s]`` (DP)."""
-    S = mdp.next_state.shape[0]
-    K = mdp.next_state.shape[2]
-    m = acts.shape[1]
-    # the policy's rows, gathered once: (S, m K) successor, weighted probability and reward
-    js = np.zeros((S, m * K), dtype=np.int64)
-    ps = np.zeros((S, m * K))
-    rs = np.zeros((S, m * K))
-    for s in range(S):
-        v0[s] = 0.0
-        if mdp.terminal[s]:
-            continue
-        w = 1.0 / n[s]
-        for i in range(n[s]):
-            a = acts[s, i]
-            for k in range(K):
-                p = w * mdp.prob[s, a, k]
-                js[s, i * K + k] = mdp.next_state[s, a, k]
-                ps[s, i * K + k] = p
-                rs[s, i * K + k] = p * mdp.reward[s, a, k]
-    for _ in range(horizon):
-        for s in range(S):
-            if mdp.terminal[s]:
-                v1[s] = 0.0
-                continue
-            acc = 0.0
-            for c in range(n[s] * K):
-                p = ps[s, c]
-                if p != 0.0:
-                    acc += rs[s, c] + p * v0[js[s, c]]
-            v1[s] = acc
-        for s in range(S):
-            v0[s] = v1[s]
-    total = 0.0
-    for s in range(S):
-        total += mdp.init[s] * v0[s]
-    return total
-
-
-@njit(cache=True)
-def _mc_return(mdp, policy, q, gr, sc, rng):
-    """Mean undiscounted return of ``sc.mc_rollouts`` greedy episodes of at most ``sc.horizon`` steps
-    (ties at random with ``sc.ties_eval``), drawn from the evaluation stream ``rng``."""
-    total = 0.0
-    rollouts = sc.mc_rollouts
-    for _ in range(rollouts):
-        s = sample_slot(mdp.init_cum, uniform(rng))
-        ret = 0.0
-        for _t in range(sc.horizon):
-            a = _act_greedy(q, gr, s, policy[s], sc.ties_eval, rng)
-            k = sample_slot(mdp.cum[s, a], uniform(rng))
-            ret += mdp.reward[s, a, k]
-            s = mdp.next_state[s, a, k]
-            if mdp.terminal[s]:
-                break
-        total += ret
-    return total / rollouts
-
-
-@njit(cache=True)
-def sqb_refresh(mdp, sqb, q, gamma):
-    """SQB's bounds (Adamczyk et al. 2024, hard-max case) from the Bellman residual of ``q``
-    on the empirical model ``counts`` ``(S, A, K)`` (transition counts, or true probabilities),
-    in place: the previous bounds are replaced, never intersected.
-
-    The empirical model is completed so that it is an MDP: a pair never tried keeps residual
-    0 (any model whose reward makes its backup equal ``q`` there), as does a terminal state.
-    With ``T q`` the backup and ``delta = T q - q`` over all pairs, every ``Q*`` of that model
-    satisfies ``T q + gamma min(delta) / (1 - gamma) <= Q* <= T q + gamma max(delta) / (1 - gamma)``;
-    tried pairs get these bounds, the others ``(-inf, inf)`` (in ``sqb.lo``, ``sqb.hi``).
-    """
-    next_state, reward, terminal, counts, lo, hi = mdp.next_state, mdp.reward, mdp.terminal, sqb.counts, sqb.lo, sqb.hi
-    S, A, K = next_state.shape
-    dmin = 0.0
-    dmax = 0.0
-    backup = np.full((S, A), np.nan)
-    for s in range(S):
-        if terminal[s]:
-            continue
-        for a in range(A):
-            n = 0.0
-            for k in range(K):
-                n += counts[s, a, k]
-            if n == 0:
-                continue
-            acc = 0.0
-            for k in range(K):
-                c = counts[s, a, k]
-                if c != 0.0:
-                    j = next_state[s, a, k]
-                    v = 0.0
-                    if not terminal[j]:
-                        v = q[j, 0]
-                        for b in range(1, A):
-                            if q[j, b] > v:
-                                v = q[j, b]
-                    acc += c * (reward[s, a, k] + gamma * v)
-            t = acc / n
-            backup[s, a] = t
-            d = t - q[s, a]
-            if d < dmin:
-                dmin = d
-            if d > dmax:
-                dmax = d
-    for s in range(S):
-        for a in range(A):
-            t = backup[s, a]
-            if t == t:  # tried
-                lo[s, a] = t + gamma * dmin / (1.0 - gamma)
-                hi[s, a] = t + gamma * dmax / (1.0 - gamma)
-            else:
-                lo[s, a] = -np.inf
-                hi[s, a] = np.inf
-
-
-@njit(cache=True)
-def sqb_reference_bounds(mdp, sqb, q, gamma, beta):
-    """The authors' SQB bounds, in place (replaced at every call), as their code computes them.
-
-    ``rtab`` ``(S, A)``: the last reward seen on each pair (0 if never tried); ``counts``
-    ``(S, A, K)``. With ``pi`` the softmax of ``beta q`` and ``qc = q - (max q + min q) / 2``, their
-    soft backup reads ``Qj(s', a') = log(pi(a'|s') sum_{s,a} P(s'|s,a) exp(beta qc(s,a)) + 1e-12) / beta``
-    (the successor's index where the textbook backup has the predecessor's); then
-    ``delta = rtab + gamma Qj - q`` (0 at terminal states), ``L = q + delta + gamma min(delta) / (1 - gamma)``
-    and ``U = q + delta + gamma max(delta) / (1 - gamma)``, clipped to ``[min rtab, max rtab] / (1 - gamma)``
-    (``rtab`` is ``sqb.rewards``, ``counts`` ``sqb.counts``; the bounds go into ``sqb.lo``, ``sqb.hi``).
-    """
-    next_state, terminal, counts, rtab, lo, hi = mdp.next_state, mdp.terminal, sqb.counts, sqb.rewards, sqb.lo, sqb.hi
-    S, A, K = next_state.shape
-    qmax = q.max()
-    qmin = q.min()
-    base = 0.5 * (qmax + qmin)
-    into = np.zeros(S)
-    for s in range(S):
-        for a in range(A):
-            n = 0.0
-            for k in range(K):
-                n += counts[s, a, k]
-            if n == 0.0:
-                continue
-            w = np.exp(beta * (q[s, a] - base)) / n
-            for k in range(K):
-                c = counts[s, a, k]
-                if c != 0.0:
-                    into[next_state[s, a, k]] += c * w
-    delta = np.zeros((S, A))
-    for s in range(S):
-        if terminal[s]:
-            continue
-        m = q[s].max()
-        z = 0.0
-        for a in range(A):
-            z += np.exp(beta * (q[s, a] - m))
-        for a in range(A):
-            pi = np.exp(beta * (q[s, a] - m)) / z
-            qj = np.log(pi * into[s] + 1e-12) / beta
-            delta[s, a] = rtab[s, a] + gamma * qj - q[s, a]
-    dmin = delta.min()
-    dmax = delta.max()
-    rlo = rtab.min() / (1.0 - gamma)
-    rhi = rtab.max() / (1.0 - gamma)
-    for s in range(S):
-        for a in range(A):
-            lo[s, a] = max(q[s, a] + delta[s, a] + gamma * dmin / (1.0 - gamma), rlo)
-            hi[s, a] = min(q[s, a] + delta[s, a] + gamma * dmax / (1.0 - gamma), rhi)
-
-
 # ---- the loop --------------------------------------------------------------------------
-@njit(cache=True)
-def _refresh_and_clip(step, r, td, new, mdp, q, sqb, sc):
-    """SQB's bookkeeping for one update ``step = (t, s, a, k)`` (model counts, refreshes) and the
-    clipped value."""
-    t, s, a, k = step
-    lo, hi = sqb.lo, sqb.hi
-    if sc.clip_mode == CLIP_SQB or sc.clip_mode == CLIP_SQB_REFERENCE:
-        sqb.counts[s, a, k] += 1.0
-        sqb.rewards[s, a] = r
-        if (t + 1) % sc.refresh == 0 and t + 1 > sc.refresh_after:
-            if sc.clip_mode == CLIP_SQB:
-                sqb_refresh(mdp, sqb, q, sc.gamma)
-            else:
-                sqb_reference_bounds(mdp, sqb, q, sc.gamma, sc.sqb_beta)
-    if sc.clip_mode == CLIP_SQB_REFERENCE and not (lo[s, a] > -np.inf and hi[s, a] < np.inf and td > sc.clip_gate):
-        return new
-    if new < lo[s, a]:
-        new = lo[s, a]
-    if new > hi[s, a]:
-        new = hi[s, a]
-    return new
+@njit(inline="always")
+def td_target(q, gr, r, s2, terminal, gamma, td_all, terminal_init):
+    """Q-learning's TD target of a step that paid ``r`` and reached ``s2``: ``r + gamma max_a' Q(s2, a')``
+    over the kept actions ``a'`` of ``gr`` (every action with ``td_all``: the authors' code), ``Q``
+    acted on alone (GPI values never enter the target). Into a ``terminal`` ``s2`` it is ``r``, or
+    with ``terminal_init`` ``r + gamma max Q(s2)``, the terminal's row keeping its start value (it is
+    never updated: the authors' code)."""
+    if not terminal:
+        if td_all:
+            return r + gamma * q[s2].max()
+        return r + gamma * q[s2, greedy(q, gr, s2, False)]
+    if terminal_init:
+        return r + gamma * q[s2].max()
+    return r
 
 
 @njit(cache=True)
@@ -464,7 +191,7 @@ def _run_seed(mdp, gr, q, sqb, sc, rng, eval_rng, curve):
                     q[s, a] = 0.0
     policy = np.empty(S, dtype=np.int64)
     for s in range(S):
-        policy[s] = _greedy(q, gr, s, gr.use_gpi)
+        policy[s] = greedy(q, gr, s, gr.use_gpi)
     v0 = np.empty(S)
     v1 = np.empty(S)
     last = 0.0
@@ -479,11 +206,11 @@ def _run_seed(mdp, gr, q, sqb, sc, rng, eval_rng, curve):
     for t in range(sc.steps + 1):
         if t % sc.eval_every == 0:
             if sc.mc_rollouts > 0:
-                last = _mc_return(mdp, policy, q, gr, sc, eval_rng)
+                last = mc_return(mdp, policy, q, gr, sc, eval_rng)
                 computed += 1
             elif dirty:
                 if sc.ties_eval:
-                    last = _tied_return(mdp, q, gr, sc.horizon, v0, v1)
+                    last = tied_return(mdp, q, gr, sc.horizon, v0, v1)
                 else:
                     last = exact_return(mdp, policy, sc.horizon, v0, v1)
                 computed += 1
@@ -496,26 +223,19 @@ def _run_seed(mdp, gr, q, sqb, sc, rng, eval_rng, curve):
         if uniform(rng) < eps:
             a = gr.kept[s, int(uniform(rng) * gr.n_kept[s])]
         else:
-            a = _act_greedy(q, gr, s, policy[s], sc.ties_train, rng)
+            a = act_greedy(q, gr, s, policy[s], sc.ties_train, rng)
         k = sample_slot(cm[s, a], uniform(rng))
         s2 = ns[s, a, k]
         r = rw[s, a, k]
         # learn
-        target = r
-        if not term[s2]:
-            if sc.td_all:
-                target += gamma * q[s2].max()
-            else:
-                target += gamma * q[s2, _greedy(q, gr, s2, False)]
-        elif sc.terminal_init:  # the terminal's row keeps its start value (never updated)
-            target += gamma * q[s2].max()
+        target = td_target(q, gr, r, s2, term[s2], gamma, sc.td_all, sc.terminal_init)
         new = q[s, a] + sc.alpha * (target - q[s, a])
         if sc.clip_mode != CLIP_NONE:
-            new = _refresh_and_clip((t, s, a, k), r, target - q[s, a], new, mdp, q, sqb, sc)
+            new = refresh_and_clip((t, s, a, k), r, target - q[s, a], new, mdp, q, sqb, sc)
         if sc.ties_eval and new != q[s, a]:
             dirty = True  # the tied set may have changed
         q[s, a] = new
-        ga = _greedy(q, gr, s, gr.use_gpi)
+        ga = greedy(q, gr, s, gr.use_gpi)
         if ga != policy[s]:
             policy[s] = ga
             dirty = True

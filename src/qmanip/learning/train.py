@@ -17,7 +17,7 @@ from qmanip._deprecate import keyword_only, renamed
 from qmanip.fidelity.protocol import protocol as as_protocol
 from qmanip.kernels.records import read_only
 from qmanip.kernels.sampling import cumulative, rng_states
-from qmanip.learning import loop, methods
+from qmanip.learning import evaluation, loop, methods
 from qmanip.learning.hyper import Hyper, hyperparameters
 from qmanip.learning.metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_return
 from qmanip.model.combine import Noisy
@@ -237,7 +237,7 @@ def _reference_returns(probs, rewards, H):
         pol = greedy_policy(value_iteration(p, r).q)
         mdp = loop.Mdp(*read_only(p.next_state, p.prob, cumulative(p.prob), r, p.terminal, p.initial,
                                    cumulative(p.initial)))  # read-only: one signature with the batches
-        v_opt.append(loop.exact_return(mdp, pol, H, np.empty(p.S), np.empty(p.S)))
+        v_opt.append(evaluation.exact_return(mdp, pol, H, np.empty(p.S), np.empty(p.S)))
         v_rand.append(uniform_return(p.next_state, p.prob, r, p.terminal, p.initial, H))
     return np.array(v_opt), np.array(v_rand)
 

@@ -57,7 +57,7 @@ def test_qmanip_kernels_carry_their_own_cache_and_numba_is_untouched():
     from qmanip.learning import evaluation, loop
 
     assert caching.IndexDataCacheFile.save is saved and compiler.CompileResult._rebuild == rebuilt
-    for kernel in (kernels._bound_loop, kernels._pm_loop, kernels.reachable_states, practice._learn_source,
+    for kernel in (kernels.sweep_loop, kernels._pm_loop, kernels.reachable_states, practice._learn_source,
                    loop._run_seed, evaluation.exact_return):
         assert isinstance(kernel._cache, _jitcache._Cache), kernel
         assert kernel._cache._cache_file._source_stamp == ("qmanip", _jitcache.sources_stamp())

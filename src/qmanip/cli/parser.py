@@ -173,6 +173,13 @@ def _plugins_arg(p) -> None:
                         "(docs/PLUGINS.md); installed 'qmanip.plugins' entry points load by themselves")
 
 
+def _harness_args(p, progress_help: str, func) -> None:
+    """The experiment commands' last options (progress, plugins) and their function."""
+    p.add_argument("--no-progress", action="store_true", help=progress_help)
+    _plugins_arg(p)
+    p.set_defaults(func=func)
+
+
 def _add_learn(sub) -> None:
     from qmanip.learning.methods import names
 
@@ -234,9 +241,7 @@ def _add_reproduce(sub) -> None:
                         "stored MDPs, read from ROOT, a clone of kevin-jatin-vora/Reward-Adaptation-Via-QM (the "
                         "report's 'published' column)")
     p.add_argument("--out", metavar="DIR", default="runs", help="result store (default %(default)s)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    _plugins_arg(p)
-    p.set_defaults(func=cmd_reproduce)
+    _harness_args(p, "no progress bar", cmd_reproduce)
 
 
 def _add_report(sub) -> None:
@@ -245,9 +250,7 @@ def _add_report(sub) -> None:
                                    "rerun) and write DIR/REPORT.md.")
     p.add_argument("dir", metavar="DIR", nargs="?", default="runs", help="result store (default %(default)s)")
     p.add_argument("--force", action="store_true", help="replace an existing REPORT.md and figures/")
-    p.add_argument("--no-progress", action="store_true", help="no progress lines on stderr")
-    _plugins_arg(p)
-    p.set_defaults(func=cmd_report)
+    _harness_args(p, "no progress lines on stderr", cmd_report)
 
 
 def _add_demo(sub) -> None:

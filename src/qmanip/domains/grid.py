@@ -25,13 +25,8 @@ class GridLayout:
     terminals: tuple[tuple[int, int], ...]
     actions: tuple[str, ...]
 
-    @property
-    def rows(self) -> int:
-        return self.cells.shape[0]
-
-    @property
-    def cols(self) -> int:
-        return self.cells.shape[1]
+    rows = property(lambda self: self.cells.shape[0], doc="The grid's number of rows.")
+    cols = property(lambda self: self.cells.shape[1], doc="The grid's number of columns.")
 
     def state(self, row: int, col: int) -> int:
         return row * self.cols + col

@@ -17,19 +17,19 @@ An iterate is a record too: :class:`ValueTables` ``(q, v)`` or :class:`BoundTabl
 ``(ub, lb, v)``, ``v`` holding gamma times the state values. Every sweep is synchronous (Jacobi):
 it reads one record and writes its spare, so states are independent and the result does not
 depend on the number of threads. Each backup comes as a serial row function (``_*_rows``), a
-parallel wrapper that splits the states into chunks (``_*_par``), one sweep (``_*_sweep``) and a
-loop of sweeps (``_*_loop``) that calls that sweep. The Python entry points are the loops
-(``*_iterate``) and the single sweeps (``expect_sweep``, ``bound_sweep``, ``interval_sweep``,
-``pm_sweep``: what :mod:`qmanip.bounds.operators` exposes and the tests compare with dense twins), so a
-sweep under test is the sweep the loops run.
+parallel wrapper that splits the states into chunks (``_*_par``) and one sweep (``_*_sweep``).
+The Python entry points are the loops (``*_iterate``) and the single sweeps (``expect_sweep``,
+``bound_sweep``, ``interval_sweep``, ``pm_sweep``: what :mod:`qmanip.bounds.operators` exposes and
+the tests compare with dense twins), so a sweep under test is the sweep the loops run.
 
-Why four loops and not one skeleton parameterised by the backup: numba can take a compiled
-function as an argument, but it then compiles the taking function anew in every process (its
-cache key holds the dispatcher's identity: a two-line skeleton called with two backups missed
-the cache on every run, four fresh compilations each time), which would add about half a
-second to every first call. The loops therefore stay one per backup; they share the start
-(:func:`_bound_values`), the row helpers (:func:`_zero_state`, :func:`_store`) and the
-Python driver (:func:`_chunked`).
+One loop runs the synchronous sweeps of every family: :func:`~qmanip.kernels.sweeps.sweep_loop`,
+which numba specialises by the records' types (Q-M / M-Q-M on a :class:`LiteModel`, the interval
+versions on :class:`IntervalArrays`, value iteration and policy evaluation with
+:class:`ExpectParams`). A sweep passed to the loop as an argument would be simpler to read, but
+numba caches no function that takes another compiled function (its cache key holds the
+dispatcher's identity: a cache miss in every process, half a second on every first call), so the
+family is chosen by type instead. The sources' modified policy iteration (:mod:`.sources`) keeps
+its own loop: it interleaves evaluation sweeps and an extrapolation no other family has.
 
 Every sweep's slot loop also hints the value-table rows of the successors
 :data:`PREFETCH_SLOTS` slots ahead into the caches (:mod:`qmanip.kernels.prefetch`): a hint, so the
@@ -74,6 +74,10 @@ _WHERE = {
     "SourceModel": "sources",
     "Stop": "records",
     "ValueTables": "records",
+    "ExpectParams": "records",
+    "sweep_loop": "sweeps",
+    "family_sweep": "sweeps",
+    "family_values": "sweeps",
     "_BOOL": "records",
     "_F64": "records",
     "_INDEX": "records",
@@ -81,7 +85,6 @@ _WHERE = {
     "_abs_max_v": "sources",
     "_ahead": "loops",
     "_bound_alloc_loop": "bounds",
-    "_bound_loop": "bounds",
     "_bound_par": "bounds",
     "_bound_rows": "bounds",
     "_bound_sweep": "bounds",
@@ -91,14 +94,11 @@ _WHERE = {
     "_check_slots": "records",
     "_chunked": "loops",
     "_expect_alloc_loop": "expectation",
-    "_expect_loop": "expectation",
     "_expect_par": "expectation",
     "_expect_rows": "expectation",
     "_expect_sweep": "expectation",
     "_expect_values": "expectation",
     "_hinge3": "intervals",
-    "_interval_alloc_loop": "intervals",
-    "_interval_loop": "intervals",
     "_interval_par": "intervals",
     "_interval_rows": "intervals",
     "_interval_sweep": "intervals",

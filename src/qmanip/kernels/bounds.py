@@ -1,4 +1,5 @@
-"""Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep).
+"""Q-M / M-Q-M bound backups (UB and LB fused: the slot arrays are read once per sweep); their
+loop is :func:`qmanip.kernels.sweeps.sweep_loop`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from numba import prange
 from qmanip.kernels.jitcache import njit
 from qmanip.kernels.loops import _ahead, _chunked, _small
 from qmanip.kernels.prefetch import prefetch
-from qmanip.kernels.records import BoundParams, BoundTables, LiteModel, stop
+from qmanip.kernels.records import BoundParams, BoundTables, IntervalArrays, LiteModel, stop
+from qmanip.kernels.sweeps import sweep_loop
 
 __all__ = ["bound_iterate", "bound_sweep"]
 
@@ -50,19 +52,26 @@ def _zero_state(s, nxt):
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
-def _store(s, a, u, l, monotone, cur, nxt):
-    """Store one pair's backed-up bounds (M-Q-M clamps them by the previous iterate); returns
-    ``(change, ub, lb)`` of the pair as stored."""
+def _store(s, a, backed_up, monotone, cur, nxt, folded):
+    """Store one pair's backed-up bounds ``(u, l)`` (M-Q-M clamps them by the previous iterate)
+    and fold them into ``folded``: the sweep's change and the state's values (maxima over its
+    actions), ``(change, vu, vl)``; returns the three folded."""
+    u, l = backed_up
+    change, vu, vl = folded
     if monotone:
         u = min(u, cur.ub[s, a])
         l = max(l, cur.lb[s, a])
     nxt.ub[s, a] = u
     nxt.lb[s, a] = l
-    return max(abs(u - cur.ub[s, a]), abs(l - cur.lb[s, a])), u, l
+    return max(change, max(abs(u - cur.ub[s, a]), abs(l - cur.lb[s, a]))), max(vu, u), max(vl, l)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
 def _bound_rows(lo, hi, m, bp, cur, nxt):
+    # The state loop's frame (terminal rows, the prefetch target, the state's running maxima) is
+    # written again in intervals._interval_rows on purpose: it wraps each family's slot loop, the
+    # hot code of a sweep, and a shared helper taking the slot loop would be a compiled function
+    # as an argument, which numba does not cache (kernels/__init__.py).
     A = m.next_state.shape[1]
     K = m.next_state.shape[2]
     n = m.rewards.shape[0]
@@ -97,10 +106,7 @@ def _bound_rows(lo, hi, m, bp, cur, nxt):
             if u == -np.inf:  # no known successor (estimated lite models): keep the start
                 u = cur.ub[s, a]
                 l = cur.lb[s, a]
-            d, u, l = _store(s, a, u, l, bp.monotone, cur, nxt)
-            change = max(change, d)
-            vu = max(vu, u)
-            vl = max(vl, l)
+            change, vu, vl = _store(s, a, (u, l), bp.monotone, cur, nxt, (change, vu, vl))
         nxt.v[s, 0] = bp.gamma * vu
         nxt.v[s, 1] = bp.gamma * vl
     return change
@@ -126,31 +132,16 @@ def _bound_sweep(m, bp, nchunks, cur, nxt):
 
 
 @njit(cache=True)
-def _bound_loop(m, bp, stp, trace, cur, nxt):
-    _bound_values(cur, m.terminal, bp.gamma)
-    change = np.inf
-    sweeps = 0
-    while sweeps < stp.max_sweeps:
-        change = _bound_sweep(m, bp, stp.nchunks, cur, nxt)
-        if trace.shape[0] > sweeps:
-            trace[sweeps] = change
-        sweeps += 1
-        cur, nxt = nxt, cur
-        if change <= stp.tol:
-            break
-    return cur, nxt, sweeps, change
-
-
-@njit(cache=True)
 def _bound_alloc_loop(m, bp, stp, trace, ub0, lb0):
     S, A = ub0.shape
     cur = BoundTables(ub0.copy(), lb0.copy(), np.zeros((S, 2)))
-    return _bound_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
+    return sweep_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
 
 
-def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, trace, *,
-                  progress=None):
-    """Iterate the Q-M (``bp.monotone=False``) or M-Q-M (``True``) operators.
+def bound_iterate(m: LiteModel | IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int,
+                  trace, *, progress=None):
+    """Iterate the Q-M (``bp.monotone=False``) or M-Q-M (``True``) operators, or with
+    :class:`IntervalArrays` their interval versions (:func:`qmanip.kernels.intervals.interval_iterate`).
 
     UB backs up ``max_k [R + ub_shift + gamma V_UB(s')]`` and LB
     ``min_k [R + lb_shift + gamma V_LB(s')]`` over reachable slots; M-Q-M also clamps
@@ -166,7 +157,7 @@ def bound_iterate(m: LiteModel, bp: BoundParams, ub0, lb0, tol: float, max_sweep
     cur, nxt = _bound_tables(ub0, lb0)
 
     def run(c, n_, k, tr):
-        return _bound_loop(m, bp, stp._replace(max_sweeps=k), tr, c, n_)
+        return sweep_loop(m, bp, stp._replace(max_sweeps=k), tr, c, n_)
     cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress, trace)
     return cur.ub, cur.lb, sweeps, change
 

@@ -1,4 +1,5 @@
-"""Expectation backups: value iteration (greedy) and policy evaluation (given weights).
+"""Expectation backups: value iteration (greedy) and policy evaluation (given weights); their
+loop is :func:`qmanip.kernels.sweeps.sweep_loop`.
 """
 
 from __future__ import annotations
@@ -9,7 +10,8 @@ from numba import prange
 from qmanip.kernels.jitcache import njit
 from qmanip.kernels.loops import _ahead, _chunked, _small
 from qmanip.kernels.prefetch import prefetch
-from qmanip.kernels.records import SlotModel, ValueTables, stop
+from qmanip.kernels.records import ExpectParams, SlotModel, ValueTables, stop
+from qmanip.kernels.sweeps import sweep_loop
 
 __all__ = ["expect_iterate", "expect_sweep"]
 
@@ -54,6 +56,9 @@ def _expect_rows(lo, hi, m, gamma, policy, cur, nxt):
 
 @njit(cache=True, parallel=True)
 def _expect_par(nchunks, m, gamma, policy, cur, nxt):
+    # Every family splits its rows into chunks like this (bounds, intervals, the sources): a prange
+    # over a row function is the part numba parallelises, and the row function cannot be an
+    # argument of a cached kernel (kernels/__init__.py), so each family has its own five lines.
     S = m.next_state.shape[0]
     changes = np.zeros(nchunks)
     for c in prange(nchunks):
@@ -90,27 +95,14 @@ def _expect_values(m, gamma, policy, t):
 
 
 @njit(cache=True)
-def _expect_loop(m, gamma, policy, stp, cur, nxt):
-    _expect_values(m, gamma, policy, cur)
-    change = np.inf
-    sweeps = 0
-    while sweeps < stp.max_sweeps:
-        change = _expect_sweep(m, gamma, policy, stp.nchunks, cur, nxt)
-        sweeps += 1
-        cur, nxt = nxt, cur
-        if change <= stp.tol:
-            break
-    return cur, nxt, sweeps, change
-
-
-@njit(cache=True)
-def _expect_alloc_loop(m, gamma, policy, stp, q0):
+def _expect_alloc_loop(m, ep, stp, q0):
     S, A = q0.shape
     cur = ValueTables(q0.copy(), np.zeros(S))
-    return _expect_loop(m, gamma, policy, stp, cur, ValueTables(np.empty((S, A)), np.empty(S)))
+    return sweep_loop(m, ep, stp, np.zeros(0), cur, ValueTables(np.empty((S, A)), np.empty(S)))
 
 
 _NO_POLICY = np.zeros((0, 0))
+_NO_TRACE = np.zeros(0)
 
 
 def expect_iterate(m: SlotModel, gamma: float, q0, tol: float, max_sweeps: int, nchunks: int, policy=None,
@@ -122,16 +114,16 @@ def expect_iterate(m: SlotModel, gamma: float, q0, tol: float, max_sweeps: int, 
     Returns ``(q, gamma * v, sweeps, last_change)``.
     """
     S, A = q0.shape
-    policy = _NO_POLICY if policy is None else policy
+    ep = ExpectParams(float(gamma), _NO_POLICY if policy is None else policy)
     stp = stop(tol, max_sweeps, nchunks)
     if progress is None and _small(q0):
-        cur, _, sweeps, change = _expect_alloc_loop(m, gamma, policy, stp, np.asarray(q0, dtype=np.float64))
+        cur, _, sweeps, change = _expect_alloc_loop(m, ep, stp, np.asarray(q0, dtype=np.float64))
         return cur.q, cur.v, sweeps, change
     cur = ValueTables(np.array(q0, dtype=np.float64), np.zeros(S))  # v is recomputed from q at every call
     nxt = ValueTables(np.empty((S, A)), np.empty(S))
 
     def run(c, n_, k, _):
-        return _expect_loop(m, gamma, policy, stp._replace(max_sweeps=k), c, n_)
+        return sweep_loop(m, ep, stp._replace(max_sweeps=k), _NO_TRACE, c, n_)
     cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress)
     return cur.q, cur.v, sweeps, change
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 from numba import prange
 
-from qmanip.kernels.bounds import _bound_tables, _bound_values, _store, _zero_state
+from qmanip.kernels.bounds import _bound_tables, _bound_values, _store, _zero_state, bound_iterate
 from qmanip.kernels.jitcache import njit
-from qmanip.kernels.loops import _ahead, _chunked, _small
+from qmanip.kernels.loops import _ahead
 from qmanip.kernels.prefetch import prefetch
-from qmanip.kernels.records import BoundParams, BoundTables, IntervalArrays, stop
+from qmanip.kernels.records import BoundParams, IntervalArrays
 
 __all__ = ["interval_iterate", "interval_sweep"]
 
@@ -200,10 +200,7 @@ def _interval_rows(lo_s, hi_s, m, bp, unseen, cur, nxt):
                 eu, el = interval_mass((bu, bl, w), n, 1.0 - mass, wsum, (top, bottom), (accu, accl, order))
                 u = base_u + eu
                 l = base_l + el
-            d, u, l = _store(s, a, u, l, bp.monotone, cur, nxt)
-            change = max(change, d)
-            vu = max(vu, u)
-            vl = max(vl, l)
+            change, vu, vl = _store(s, a, (u, l), bp.monotone, cur, nxt, (change, vu, vl))
         nxt.v[s, 0] = bp.gamma * vu
         nxt.v[s, 1] = bp.gamma * vl
     return change
@@ -231,48 +228,18 @@ def _interval_sweep(m, bp, nchunks, cur, nxt):
     return _interval_par(nchunks, m, bp, unseen, cur, nxt)
 
 
-@njit(cache=True)
-def _interval_loop(m, bp, stp, trace, cur, nxt):
-    _bound_values(cur, m.terminal, bp.gamma)
-    change = np.inf
-    sweeps = 0
-    while sweeps < stp.max_sweeps:
-        change = _interval_sweep(m, bp, stp.nchunks, cur, nxt)
-        if trace.shape[0] > sweeps:
-            trace[sweeps] = change
-        sweeps += 1
-        cur, nxt = nxt, cur
-        if change <= stp.tol:
-            break
-    return cur, nxt, sweeps, change
-
-
-@njit(cache=True)
-def _interval_alloc_loop(m, bp, stp, trace, ub0, lb0):
-    S, A = ub0.shape
-    cur = BoundTables(ub0.copy(), lb0.copy(), np.zeros((S, 2)))
-    return _interval_loop(m, bp, stp, trace, cur, BoundTables(np.empty((S, A)), np.empty((S, A)), np.empty((S, 2))))
-
-
 def interval_iterate(m: IntervalArrays, bp: BoundParams, ub0, lb0, tol: float, max_sweeps: int, nchunks: int, *,
                      progress=None, trace=None):
     """Interval Q-M (``bp.monotone=False``) or M-Q-M sweeps until the change is ``<= tol``;
     ``progress(sweeps, change)``, if given, is called every few sweeps; ``trace`` (length
-    ``max_sweeps`` or 0, default 0) receives the change of every sweep, as in :func:`bound_iterate`.
+    ``max_sweeps`` or 0, default 0) receives the change of every sweep. The loop is
+    :func:`qmanip.kernels.bounds.bound_iterate`'s, which runs this family's sweep on
+    :class:`IntervalArrays`.
 
     Returns ``(ub, lb, sweeps, last_change)``.
     """
-    stp = stop(tol, max_sweeps, nchunks)
     trace = np.zeros(0) if trace is None else trace
-    if progress is None and _small(ub0):
-        cur, _, sweeps, change = _interval_alloc_loop(m, bp, stp, trace, ub0, lb0)
-        return cur.ub, cur.lb, sweeps, change
-    cur, nxt = _bound_tables(ub0, lb0)
-
-    def run(c, n_, k, tr):
-        return _interval_loop(m, bp, stp._replace(max_sweeps=k), tr, c, n_)
-    cur, sweeps, change = _chunked(run, cur, nxt, max_sweeps, tol, m.next_state.size, progress, trace)
-    return cur.ub, cur.lb, sweeps, change
+    return bound_iterate(m, bp, ub0, lb0, tol, max_sweeps, nchunks, trace, progress=progress)
 
 
 def interval_sweep(m: IntervalArrays, bp: BoundParams, ub, lb, nchunks: int = 1):

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["BoundParams", "BoundTables", "IntervalArrays", "LiteModel", "SlotModel", "Stop", "ValueTables", "interval_arrays", "lite_model", "read_only", "slot_model", "stop"]
+__all__ = ["BoundParams", "BoundTables", "ExpectParams", "IntervalArrays", "LiteModel", "SlotModel", "Stop", "ValueTables", "interval_arrays", "lite_model", "read_only", "slot_model", "stop"]
 
 
 class SlotModel(NamedTuple):
@@ -57,6 +57,14 @@ class BoundParams(NamedTuple):
     monotone: bool
     r_lo: float = 0.0
     r_hi: float = 0.0
+
+
+class ExpectParams(NamedTuple):
+    """Scalars of an expectation sweep: the discount, and ``policy`` ``(S, A)`` weights (policy
+    evaluation) or ``(0, 0)`` (the greedy backup: value iteration)."""
+
+    gamma: float
+    policy: np.ndarray
 
 
 def _check(name: str, a, dtypes, shape) -> None:

@@ -30,6 +30,15 @@ class Sqb(NamedTuple):
     hi: np.ndarray
 
 
+@njit(inline="always")
+def _visits(counts, s, a):
+    """How often the pair ``(s, a)`` was tried: the sum of its counts, in slot order."""
+    n = 0.0
+    for k in range(counts.shape[2]):
+        n += counts[s, a, k]
+    return n
+
+
 @njit(cache=True)
 def sqb_refresh(mdp, sqb, q, gamma):
     """SQB's bounds (Adamczyk et al. 2024, hard-max case) from the Bellman residual of ``q``
@@ -51,9 +60,7 @@ def sqb_refresh(mdp, sqb, q, gamma):
         if terminal[s]:
             continue
         for a in range(A):
-            n = 0.0
-            for k in range(K):
-                n += counts[s, a, k]
+            n = _visits(counts, s, a)
             if n == 0:
                 continue
             acc = 0.0
@@ -106,9 +113,7 @@ def sqb_reference_bounds(mdp, sqb, q, gamma, beta):
     into = np.zeros(S)
     for s in range(S):
         for a in range(A):
-            n = 0.0
-            for k in range(K):
-                n += counts[s, a, k]
+            n = _visits(counts, s, a)
             if n == 0.0:
                 continue
             w = np.exp(beta * (q[s, a] - base)) / n

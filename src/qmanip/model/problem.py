@@ -149,21 +149,10 @@ class Problem:
         set_("contraction", lipschitz)
 
     # ---- shape -------------------------------------------------------------------------
-    @property
-    def S(self) -> int:
-        return self.next_state.shape[0]
-
-    @property
-    def A(self) -> int:
-        return self.next_state.shape[1]
-
-    @property
-    def K(self) -> int:
-        return self.next_state.shape[2]
-
-    @property
-    def n_sources(self) -> int:
-        return self.source_rewards.shape[0]
+    S = property(lambda self: self.next_state.shape[0], doc="The number of states.")
+    A = property(lambda self: self.next_state.shape[1], doc="The number of actions.")
+    K = property(lambda self: self.next_state.shape[2], doc="The successor slots of each pair.")
+    n_sources = property(lambda self: self.source_rewards.shape[0], doc="The number of source rewards.")
 
     # ---- derived arrays ----------------------------------------------------------------
     @cached_property

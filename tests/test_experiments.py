@@ -226,7 +226,6 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
     import qmanip as qm
     from qmanip.cli import main
     from qmanip.experiments.analysis import area_ratio_ci, settings
-    from qmanip.experiments.tasks import budget
 
     spec = Spec("tinyagree", "Agree", grid=(Row("learn", "dollar-euro", (2,), ("ql", "mqm"), ("",)),))
     SPECS["tinyagree"] = spec
@@ -235,7 +234,7 @@ def test_the_api_the_cli_and_the_report_give_the_same_numbers(tmp_path, capsys):
         reproduce(["tinyagree"], seeds=6, quick=True, workers=1, out=root, progress=False)
         df = Store(root).read("learn")
         t = settings(df).set_index("method")
-        steps = budget("dollar-euro", True)["steps"]
+        steps = qm.learning.hyperparameters("dollar-euro").steps   # --quick runs the whole budget
         api = qm.learn("dollar-euro", "mqm", seeds=6, sbf=2, steps=steps).summary()
         assert main(["learn", "dollar-euro", "--sbf", "2", "--method", "mqm", "--seeds", "6", "--steps", str(steps),
                      "--json"]) == 0

@@ -2,7 +2,10 @@
 functions included), so the library never reaches up into the experiments or the CLI."""
 
 import ast
+import os
 from pathlib import Path
+
+import pytest
 
 import qmanip
 
@@ -87,6 +90,12 @@ def test_the_folders_are_the_layers():
             assert (ROOT / part / "__init__.py").is_file(), part
 
 
+#: mutmut (``mutants/``) rewrites every function of the files it mutates into trampolines: the
+#: tests of the source text's own shape do not apply to that copy.
+UNDER_MUTMUT = pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="mutmut rewrites the sources")
+
+
+@UNDER_MUTMUT
 def test_no_source_file_is_over_about_600_lines():
     long = {str(f.relative_to(ROOT)): n for f in ROOT.rglob("*.py")
             if (n := len(f.read_text().splitlines())) > 650}
@@ -110,6 +119,7 @@ def test_the_check_catches_upward_imports_in_every_form():
     assert "qmanip.learning.loop" in _imports("from .loop import run_batch", "qmanip.learning", is_package=True)
 
 
+@UNDER_MUTMUT
 def test_no_function_takes_more_than_eight_positional_parameters():
     """Records (NamedTuples) group what a kernel reads; Python entry points take options by keyword."""
     wide = []

@@ -6,6 +6,24 @@ DEFAULT_TOL = 1e-10
 #: The bound operators: Q-M, M-Q-M and their interval versions.
 BOUND_METHODS = ("qm", "mqm", "iqm", "imqm")
 
+#: The half-width of the intervals ``imqm`` puts around the true probabilities when none is given.
+DEFAULT_WIDTH = 0.05
+
+#: The failure probability of count-based intervals when none is given (they hold jointly with
+#: probability ``1 - DEFAULT_FAILURE_PROB``).
+DEFAULT_FAILURE_PROB = 0.05
+
+#: Seeds per setting in the paper's evaluation (its 30 runs): the default of ``learn`` and
+#: ``qmanip reproduce``.
+PAPER_SEEDS = 30
+
+#: ``qmanip reproduce --quick``: this many seeds (at the paper's step budgets, on fewer settings).
+QUICK_SEEDS = 10
+
+#: The scalable gridworld's side when none is given, and its reward cells' spacing.
+GRID_SIDE = 100
+GRID_SPACING = 16
+
 #: The environment qmanip sets where it owns the process, the command line and its own worker
 #: processes (a value the user set is kept; the library sets nothing when imported): numba's
 #: OpenMP threads wait passively, so that processes sharing a few cores do not spend their time

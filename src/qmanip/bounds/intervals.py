@@ -24,14 +24,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from qmanip._defaults import DEFAULT_FAILURE_PROB, DEFAULT_WIDTH
 from qmanip._deprecate import renamed
 from qmanip.errors import ProblemError
 from qmanip.model.problem import Problem
 
-__all__ = ["IntervalModel", "count_intervals", "SUM_TOL"]
+__all__ = ["IntervalModel", "count_intervals", "SUM_TOL", "DEFAULT_WIDTH", "DEFAULT_FAILURE_PROB"]
 
 #: Tolerance of ``sum p_lo <= 1 <= sum p_hi`` (float rounding of user-built intervals).
 SUM_TOL = 1e-9
+
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,7 +115,7 @@ class IntervalModel:
 
 
 @renamed(delta="failure_prob")
-def count_intervals(problem: Problem, counts: np.ndarray, failure_prob: float = 0.05, rewards: np.ndarray | None = None,
+def count_intervals(problem: Problem, counts: np.ndarray, failure_prob: float = DEFAULT_FAILURE_PROB, rewards: np.ndarray | None = None,
                     reward_bounds: tuple[float, float] | None = None, known: np.ndarray | None = None,
                     support: np.ndarray | None = None) -> IntervalModel:
     """Intervals from transition counts ``n(s, a, k)`` ``(S, A, K)`` that hold simultaneously

@@ -97,7 +97,9 @@ def cmd_bounds(args) -> int:
         raise UsageError(f"--width: {args.width:g} widens every probability to [0, 1], which leaves only the "
                          f"support (the lite model): that is --method {'qm' if args.method == 'iqm' else 'mqm'}; "
                          f"give a width below 1")
-    width = 0.05 if args.width is None else args.width
+    from qmanip._defaults import DEFAULT_WIDTH
+
+    width = DEFAULT_WIDTH if args.width is None else args.width
 
     def intervals_of(p):  # the interval model the method needs (none for qm, mqm)
         if not interval:
@@ -195,8 +197,10 @@ def cmd_make(args) -> int:
     if "side" in grid:
         kw["n"] = grid["side"]
     if "spacing" in grid:
-        if grid["spacing"] > kw.get("n", 100):
-            raise UsageError(f"--spacing: {grid['spacing']} is larger than the grid's side {kw.get('n', 100)}")
+        from qmanip._defaults import GRID_SIDE
+
+        if grid["spacing"] > kw.get("n", GRID_SIDE):
+            raise UsageError(f"--spacing: {grid['spacing']} is larger than the grid's side {kw.get('n', GRID_SIDE)}")
         kw["spacing"] = grid["spacing"]
     if args.gamma is not None:
         kw["gamma"] = args.gamma
@@ -389,14 +393,15 @@ def _plugins(args) -> list[str]:
 
 
 def cmd_reproduce(args) -> int:
+    from qmanip._defaults import PAPER_SEEDS, QUICK_SEEDS
     from qmanip.experiments.runner import reproduce
-    from qmanip.experiments.specs import FIDELITIES, QUICK_SEEDS, spec_names
+    from qmanip.experiments.specs import FIDELITIES, spec_names
 
     specs = args.specs or spec_names()
     unknown = [s for s in specs if s not in spec_names()]
     if unknown:
         raise UsageError(f"SPEC: unknown spec {unknown[0]!r}; expected any of {', '.join(spec_names())}")
-    seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else 30)
+    seeds = args.seeds if args.seeds is not None else (QUICK_SEEDS if args.quick else PAPER_SEEDS)
     fidelities = FIDELITIES[args.fidelity]
     if args.published is not None:
         if "reference" not in fidelities:

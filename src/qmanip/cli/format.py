@@ -41,7 +41,7 @@ def _zero_shot_text(b, pr) -> str:
     if pr.zero_shot:
         return f"yes, the greedy policy of the bounds is within epsilon of optimal ({eps})"
     if not pr.bounds_meet:
-        return "no"
+        return f"no, the bounds do not meet along their greedy policy ({eps})"
     if not b.sound:
         return f"unproven: the bounds meet, but they are not proven sound ({eps})"
     return (f"unproven: the bounds meet only within {eps}, more than {ZERO_SHOT_RELATIVE:g} of the range "

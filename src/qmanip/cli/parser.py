@@ -6,7 +6,9 @@ from __future__ import annotations
 
 import argparse
 
-from qmanip._defaults import BOUND_METHODS as METHODS, DEFAULT_TOL
+from qmanip._defaults import (
+    BOUND_METHODS as METHODS, DEFAULT_TOL, DEFAULT_WIDTH, GRID_SIDE, GRID_SPACING, PAPER_SEEDS, QUICK_SEEDS
+)
 from qmanip._version import __version__
 from qmanip.cli.commands import (
     cmd_bounds, cmd_demo, cmd_domains, cmd_learn, cmd_make, cmd_methods, cmd_report, cmd_reproduce, cmd_solve
@@ -90,9 +92,9 @@ def _add_bounds(sub) -> None:
     p.add_argument("--method", choices=METHODS, default="mqm",
                    help="bound operators: Q-M, M-Q-M, or their interval versions iqm/imqm (default %(default)s)")
     p.add_argument("--width", type=_nonnegative, default=None,
-                   help="iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default 0.05)")
+                   help=f"iqm/imqm: probability intervals [p - W, p + W] around the true probabilities (default {DEFAULT_WIDTH:g})")
     p.add_argument("--delta", type=_nonnegative, default=0.0,
-                   help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default 0: the margins are proven)")
+                   help="prune a only if some a' has LB(s,a') - UB(s,a) > DELTA (default %(default)g: the margins are proven)")
     p.add_argument("--stop", choices=("auto", "decisions", "tolerance"), default="auto",
                    help="decisions: stop as soon as no prune decision at DELTA can change (same kept set, "
                         "wider margin); tolerance: iterate until a sweep changes <= TOL; auto: decisions from "
@@ -152,8 +154,8 @@ def _add_make(sub) -> None:
     group.add_argument("--n-sources", type=_int_at_least(1), help="number of source rewards")
     _old(group, "--sources", "--n-sources", "n_sources", type=_int_at_least(1))
     group = p.add_argument_group("grid domain only")
-    group.add_argument("--side", type=_int_at_least(2), help="n: an n x n grid (n * n states)")
-    group.add_argument("--spacing", type=_int_at_least(2), help="reward cells every SPACING cells (default 16)")
+    group.add_argument("--side", type=_int_at_least(2), help=f"n: an n x n grid (n * n states; default {GRID_SIDE})")
+    group.add_argument("--spacing", type=_int_at_least(2), help=f"reward cells every SPACING cells (default {GRID_SPACING}, or the side when smaller)")
     p.set_defaults(func=cmd_make)
 
 
@@ -195,11 +197,11 @@ def _add_learn(sub) -> None:
     p.add_argument("--sbf", type=_sbf_or_base,
                    help="stochastic branching factor, or 'base' for the base dynamics (default for a built-in "
                         "domain: each SBF of the paper's evaluation, one table row each; for a file: as it is)")
-    p.add_argument("--seeds", type=_int_at_least(1), default=30, help="number of seeds (default %(default)s)")
+    p.add_argument("--seeds", type=_int_at_least(1), default=PAPER_SEEDS, help="number of seeds (default %(default)s)")
     p.add_argument("--seed", type=_int_at_least(0), default=0, help="first seed (default %(default)s)")
     p.add_argument("--steps", type=_int_at_least(1), help="training steps per seed (default: the domain's)")
     p.add_argument("--eval-every", type=_int_at_least(1), help="steps between evaluations (default: the domain's)")
-    p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default 0)")
+    p.add_argument("--delta", type=_nonnegative, default=0.0, help="pruning threshold (default %(default)g)")
     _fidelity_args(p)
     p.add_argument("--published", metavar="ROOT",
                    help="learn on the authors' stored MDPs read from ROOT, a clone of "
@@ -228,8 +230,9 @@ def _add_reproduce(sub) -> None:
                                    "Finished units are kept, so a killed run resumes where it stopped. "
                                    f"Specs: {', '.join(spec_names())}.")
     p.add_argument("specs", nargs="*", metavar="SPEC", help="specs to run (default: all)")
-    p.add_argument("--seeds", type=_int_at_least(1), help="seeds per setting (default 30, 3 with --quick)")
-    p.add_argument("--quick", action="store_true", help="few seeds and a quarter of each step budget")
+    p.add_argument("--seeds", type=_int_at_least(1), help=f"seeds per setting (default {PAPER_SEEDS}, {QUICK_SEEDS} with --quick)")
+    p.add_argument("--quick", action="store_true", help=f"{QUICK_SEEDS} seeds at the paper's step budgets, on fewer settings (M-Q-M and QL on the paper's "
+                        "grid; the first SBFs of the larger grids)")
     p.add_argument("--workers", type=_int_at_least(1), help="parallel workers (default: one per core)")
     p.add_argument("--backend", choices=BACKENDS, default="loky", help="where units run (default %(default)s)")
     p.add_argument("--ray-address", metavar="ADDR", help="an existing Ray cluster (default: a local Ray)")

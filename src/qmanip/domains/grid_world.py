@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from qmanip._defaults import GRID_SIDE, GRID_SPACING
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
 
@@ -29,13 +30,18 @@ LIVING = -0.0001
 PAYS = np.array([(1.0, 0.0), (0.0, 1.0), (0.6, 0.6)])
 
 
-def build(n: int = 100, spacing: int | None = None, intended: float = 0.8, gamma: float = 0.95,
+#: The grid's side when none is given (10^4 cells), and the reward cells' spacing.
+DEFAULT_SIDE, DEFAULT_SPACING = GRID_SIDE, GRID_SPACING
+
+
+def build(n: int = DEFAULT_SIDE, spacing: int | None = None, intended: float = 0.8, gamma: float = 0.95,
           max_steps: int | None = None) -> Problem:
-    """The ``n x n`` gridworld (module docstring); ``spacing`` defaults to 16, or ``n`` when smaller."""
+    """The ``n x n`` gridworld (module docstring); ``spacing`` defaults to :data:`DEFAULT_SPACING`, or
+    ``n`` when smaller."""
     if not (isinstance(n, (int, np.integer)) and n >= 2):
         raise ValueError(f"n: expected an integer >= 2, got {n!r}")
-    if spacing is None:  # 16, or the whole side of a smaller grid
-        spacing = min(16, n) if isinstance(n, (int, np.integer)) else 16
+    if spacing is None:  # DEFAULT_SPACING, or the whole side of a smaller grid
+        spacing = min(DEFAULT_SPACING, n) if isinstance(n, (int, np.integer)) else DEFAULT_SPACING
     if not (isinstance(spacing, (int, np.integer)) and 2 <= spacing <= n):
         raise ValueError(f"spacing: expected an integer in 2..n={n}, got {spacing!r}")
     if not 0.0 <= intended <= 1.0:

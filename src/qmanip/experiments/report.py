@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from qmanip._defaults import PAPER_SEEDS
 from qmanip.experiments import analysis, plots
 from qmanip.experiments.grid import UnitOptions
 from qmanip.experiments.paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
@@ -282,7 +283,7 @@ _SIDE_BY_SIDE = {"paper": "paper's text", "reference": "authors' code, regenerat
                  "published": "authors' code, their stored MDPs"}
 #: What the published column says when the store holds no published units.
 HOW_TO_PUBLISH = ("run `qmanip reproduce --fidelity reference --published ROOT` with ROOT a clone of "
-                  "kevin-jatin-vora/Reward-Adaptation-Via-QM (DEVELOPERS.md says how to get one)")
+                  "kevin-jatin-vora/Reward-Adaptation-Via-QM (the guide's 'Reproducing the paper' says how to get one)")
 
 
 def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
@@ -408,7 +409,7 @@ def write_report(root: str | Path, progress=None, force: bool = False, plugins=(
     if not force and (out.exists() or any(figs.glob("*.png"))):
         raise FileExistsError(f"{out if out.exists() else figs}: a report is there; pass --force to replace it")
     cfg = man.get("config", {})
-    seeds, quick = int(cfg.get("seeds", 30)), bool(cfg.get("quick", False))
+    seeds, quick = int(cfg.get("seeds", PAPER_SEEDS)), bool(cfg.get("quick", False))
     specs, fids = _stored_runs(man, seeds, quick)
     new = Path(tempfile.mkdtemp(dir=root, prefix=".figures-"))
     try:

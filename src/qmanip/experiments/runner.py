@@ -16,6 +16,7 @@ from collections import defaultdict
 from itertools import islice
 from pathlib import Path
 
+from qmanip._defaults import PAPER_SEEDS
 from qmanip.experiments import plugins as plugin_loader
 from qmanip.experiments.claims import Claims
 from qmanip.experiments.grid import Unit
@@ -208,7 +209,7 @@ def _check_store_kind(store: Store, quick: bool) -> None:
                          f"{'quick' if quick else 'full'} run goes in a store of its own (choose another --out)")
 
 
-def reproduce(specs, *, seeds: int = 30, quick: bool = False, workers: int | None = None, backend: str = "loky",
+def reproduce(specs, *, seeds: int = PAPER_SEEDS, quick: bool = False, workers: int | None = None, backend: str = "loky",
               ray_address: str | None = None, out: str | os.PathLike = "runs", chunk: int = 10,
               progress: bool = True, fidelities=("paper",), published=None, plugins=()) -> dict:
     """Compute every missing unit of ``specs`` at each of ``fidelities`` into the store at ``out``;

@@ -20,18 +20,17 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from qmanip._defaults import PAPER_SEEDS, QUICK_SEEDS
 from qmanip.domains import PAPER_SBF
 from qmanip.experiments.grid import Row, Unit, UnitOptions
 
 __all__ = ["Unit", "Row", "UnitOptions", "Spec", "register_spec", "SPECS", "spec_names", "units_for", "QUICK_SEEDS",
-           "QUICK_STEPS_FRACTION", "SHIFTS"]
+           "PAPER_SEEDS", "SHIFTS"]
 
-#: ``--quick``: this many seeds, at this fraction of each domain's step budget (the whole of it: a
-#: cut budget compares curves that have not settled, and can turn a ratio's direction), on fewer
+#: ``--quick``: :data:`QUICK_SEEDS` seeds (``qmanip._defaults``) at each domain's whole step budget
+#: (a cut budget compares curves that have not settled, and can turn a ratio's direction), on fewer
 #: settings (each spec's ``quick_methods`` and ``quick_sbfs``). Sized so that M-Q-M's area ratio to
 #: QL points the same way as the full run's wherever the full run's interval lies on one side of 1.
-QUICK_SEEDS = 10
-QUICK_STEPS_FRACTION = 1.0
 
 PAPER_METHODS = ("ql", "gpi", "sqb", "qm", "mqm")
 NOISE_WIDTHS = (0.0, 0.002, 0.01, 0.05)

@@ -21,20 +21,10 @@ from qmanip.bounds.front import compute_bounds
 from qmanip.bounds.pruning import prune
 from qmanip.errors import ApproximateBoundsWarning
 from qmanip.experiments.grid import Unit
-from qmanip.experiments.specs import QUICK_STEPS_FRACTION
 from qmanip.fidelity.labels import fidelity
-from qmanip.learning import hyperparameters, learn
+from qmanip.learning import learn
 
-__all__ = ["run_group", "budget", "curves"]
-
-
-def budget(domain: str, quick: bool) -> dict:
-    """Step budget of a learn unit: the domain's, or a quarter of it with ``--quick``."""
-    h = hyperparameters(domain)
-    if not quick:
-        return {}
-    steps = max(h.eval_every, int(h.steps * QUICK_STEPS_FRACTION) // h.eval_every * h.eval_every)
-    return {"steps": steps}
+__all__ = ["run_group", "curves"]
 
 
 def _meta(u: Unit) -> dict:
@@ -54,7 +44,7 @@ def _learn(units: list[Unit], published=None):
     u0 = units[0]
     r = learn(u0.domain, u0.method, seeds=[u.seed for u in units], sbf=u0.sbf, fidelity=fidelity(u0.fidelity),
               domain_options=u0.options.domain_overrides(u0.domain), published=_published(u0, published),
-              target_shift=u0.options.target_shift, **budget(u0.domain, u0.quick))
+              target_shift=u0.options.target_shift)
     out = []
     for i, u in enumerate(units):
         row = {**_meta(u), "steps_to_threshold": int(r.steps_to_threshold[i]), "censored": bool(r.censored[i]),

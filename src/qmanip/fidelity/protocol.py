@@ -2,8 +2,8 @@
 
 A :class:`Protocol` says how the learners are trained and scored, independently of the
 domain (:class:`qmanip.fidelity.DomainFidelity`) and of the method. :data:`PAPER` (the default) is
-the text as DESIGN section 5 reads it; :data:`REFERENCE` is what the authors' code does
-(``kevin-jatin-vora/Reward-Adaptation-Via-QM``, read for facts; ``DEVELOPERS.md``):
+the paper's text (the evaluation protocol of docs/guide/learning.md); :data:`REFERENCE` is what the authors' code does
+(``kevin-jatin-vora/Reward-Adaptation-Via-QM``, read for facts; ``docs/theory/fidelity.md``):
 
 ==============  ======================================  ==============================================
 field           ``paper``                               ``reference``

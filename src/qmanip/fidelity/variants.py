@@ -1,6 +1,6 @@
 """Domain variants: the paper's text, the authors' code, or the text with some of the code's
 departures switched on (each read from the authors' repository, ``kevin-jatin-vora/Reward-Adaptation-Via-QM``;
-``DEVELOPERS.md`` says what was checked against it).
+``docs/developers/index.md`` says what was checked against it).
 
 A :class:`DomainFidelity` is data: one switch per departure. :data:`PAPER` (every switch off) is
 the default everywhere; :data:`REFERENCE` is every switch on. A built domain is a :class:`Task`:

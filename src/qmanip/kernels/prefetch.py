@@ -8,7 +8,7 @@ caches on large problems with scattered successors. Out-of-order execution overl
 few of those misses that fit in its window; a sweep that asks for the successors of a state a
 few dozen slots ahead keeps many more of them in flight. The sources' full sweep on 10^6
 random states (A = K = 9) took 0.21-0.23 s with the hint against 0.56 s without, bit for bit
-the same (benchmarks/README.md).
+the same (benchmarks/RESULTS.md).
 """
 
 from __future__ import annotations

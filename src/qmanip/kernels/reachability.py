@@ -23,7 +23,7 @@ def reachable_states(next_state, reach, terminal, start, policy):
     Breadth first, so that the states to expand next are known a while ahead: the slot rows of
     the state ``REACH_AHEAD`` places down the queue are hinted into the caches, its policy entry
     twice as far (10^6 random states and a policy: 0.14 s a call, against 0.30 s depth first
-    without hints; benchmarks/README.md)."""
+    without hints; benchmarks/RESULTS.md)."""
     S, A, K = next_state.shape
     seen = start.copy()
     queue = np.empty(S, dtype=np.int64)  # each state enters at most once

@@ -174,7 +174,7 @@ def _pm_loop(m, gamma, stp, evals, cur, nxt, work):
     last one's (clipped to ``[0, min(gamma, EXTRAPOLATE_RATE)]``), ``v += rho / (1 - rho) * m``.
     On the random family (a NumPy replica at 10^5 states) that makes an evaluation sweep cut a
     fixed policy's error about 3-fold instead of 1.1-fold; at 10^6 one source's Q* and Q^mu to
-    1e-6 took 8 full sweeps and 10.7 s against 10 and 34.1 s (benchmarks/README.md). The proof of
+    1e-6 took 8 full sweeps and 10.7 s against 10 and 34.1 s (benchmarks/RESULTS.md). The proof of
     the error does not depend on it. A round stops moving once a sweep's largest change grows,
     and the shift is off for good after :data:`EXTRAPOLATE_STALLS` rounds without a new lowest
     residual, which leaves the plain, convergent rounds. Every round ends on a full sweep, and

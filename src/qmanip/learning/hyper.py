@@ -1,10 +1,13 @@
-"""Learning hyperparameters per domain (DESIGN section 5; the paper's reference code)."""
+"""Learning hyperparameters per domain (the paper's appendix and its authors' code; the table in docs/guide/learning.md)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, fields, replace
 
-__all__ = ["Hyper", "hyperparameters"]
+from qmanip._defaults import PAPER_SEEDS
+
+__all__ = ["Hyper", "hyperparameters", "PAPER_SEEDS"]
+
 
 
 @dataclass(frozen=True)

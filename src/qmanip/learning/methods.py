@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from qmanip.bounds.front import compute_bounds
+from qmanip.bounds.intervals import DEFAULT_FAILURE_PROB, DEFAULT_WIDTH
 from qmanip.bounds.practice import estimate, practice_bounds
 from qmanip.bounds.pruning import prune
 from qmanip.errors import ApproximateBoundsWarning
@@ -67,8 +68,8 @@ class Options:
     delta: float = 0.0
     source_steps: int | None = None
     practice_delta: float = 0.01
-    width: float = 0.05
-    failure_prob: float = 0.05
+    width: float = DEFAULT_WIDTH
+    failure_prob: float = DEFAULT_FAILURE_PROB
     shift: object = None
 
 

@@ -1,4 +1,4 @@
-"""Learning metrics (DESIGN section 5): normalised score and steps to threshold."""
+"""Learning metrics (docs/guide/learning.md, "What is measured"): normalised score and steps to threshold."""
 
 from __future__ import annotations
 

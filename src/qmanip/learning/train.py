@@ -14,11 +14,12 @@ from typing import Iterable
 import numpy as np
 
 from qmanip._deprecate import keyword_only, renamed
+from qmanip.bounds.intervals import DEFAULT_FAILURE_PROB, DEFAULT_WIDTH
 from qmanip.fidelity.protocol import protocol as as_protocol
 from qmanip.kernels.records import read_only
 from qmanip.kernels.sampling import cumulative, rng_states
 from qmanip.learning import evaluation, loop, methods
-from qmanip.learning.hyper import Hyper, hyperparameters
+from qmanip.learning.hyper import PAPER_SEEDS, Hyper, hyperparameters
 from qmanip.learning.metrics import THRESHOLD, normalised_score, steps_to_threshold, uniform_return
 from qmanip.model.combine import Noisy
 from qmanip.model.problem import Problem
@@ -29,7 +30,7 @@ __all__ = ["LearnResult", "learn", "true_reward"]
 
 def true_reward(problem: Problem, seed: int) -> np.ndarray:
     """The reward the learner experiences: the target, plus for a noisy combination a noise
-    ``N(s, a, s')`` drawn once per seed uniformly from ``[low, high]`` (DESIGN section 5)."""
+    ``N(s, a, s')`` drawn once per seed uniformly from ``[low, high]`` (the learner meets it; the bounds know only the range)."""
     r = problem.target_reward
     c = problem.combination
     if isinstance(c, Noisy):
@@ -259,10 +260,10 @@ def _seeds(seeds) -> np.ndarray:
 
 @keyword_only(2, ("seeds",))
 @renamed(variant="fidelity", confidence="failure_prob", shifted="target_shift")
-def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Iterable[int] | int = range(30),
+def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Iterable[int] | int = range(PAPER_SEEDS),
           sbf: int | None = None, sbf_mode: str | None = None, fidelity="paper", protocol=None, delta: float = 0.0,
-          source_steps: int | None = None, practice_delta: float = 0.01, width: float = 0.05,
-          failure_prob: float = 0.05, domain_options: dict | None = None, published=None,
+          source_steps: int | None = None, practice_delta: float = 0.01, width: float = DEFAULT_WIDTH,
+          failure_prob: float = DEFAULT_FAILURE_PROB, domain_options: dict | None = None, published=None,
           source_problem: Problem | None = None, shift=None, target_shift: float | None = None,
           **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.

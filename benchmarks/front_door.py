@@ -1,12 +1,14 @@
-"""Command-line latency, each command a fresh process, as a user meets it (medians of repeats).
+"""The front door: command-line latency, each command a fresh process, as a user meets it
+(medians of repeats, warm kernel cache).
 
-Run:  python benchmarks/cli.py [--repeats 5]
+Run:  python benchmarks/front_door.py [--repeats 5]
 
-Targets (issue "the front door"): ``qmanip --help`` <= 0.3 s; ``qmanip bounds`` and ``qmanip
-solve`` on Dollar-Euro (45 states) <= 0.8 s wall; their own ``"seconds"`` <= 50 ms. The
-kernels' one-time loading (numba reading its cache: ``"load_seconds"``) is reported apart.
-Every row also times ``python -c pass`` and ``python -c "import numpy, numba"`` in the same
-run, the floor any command that computes stands on. Takes about half a minute.
+Targets (issue #37): ``qmanip --help`` <= 0.15 s; ``qmanip bounds dollar-euro --sbf 2`` and
+``qmanip bounds FILE`` on a paper-sized file (Dollar-Euro, SBF 2, 45 states) <= 0.8 s wall;
+``qmanip solve FILE`` the same; their own ``"seconds"`` <= 50 ms. The kernels' one-time loading
+(numba reading its cache: ``"load_seconds"``) is reported apart. The same run also times
+``python -c pass`` and ``python -c "import numpy, numba"``, the floor any command that computes
+stands on. Takes about half a minute; the results go to benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -39,7 +41,8 @@ def main():
     for cmd in (["bounds", str(de), "--json"], ["solve", str(de), "--json"]):  # compile once (cache)
         subprocess.run(qmanip + cmd, check=True, capture_output=True)
     rows = [("python -c pass", [py, "-c", "pass"], None), ("import numpy, numba", [py, "-c", "import numpy, numba"], None),
-            ("qmanip --help", qmanip + ["--help"], 0.3),
+            ("qmanip --help", qmanip + ["--help"], 0.15),
+            ("qmanip bounds dollar-euro --sbf 2 --json", qmanip + ["bounds", "dollar-euro", "--sbf", "2", "--json"], 0.8),
             ("qmanip bounds de.npz --json", qmanip + ["bounds", str(de), "--json"], 0.8),
             ("qmanip solve de.npz --json", qmanip + ["solve", str(de), "--json"], 0.8)]
     print(f"{args.repeats} runs each, medians; seconds: wall clock of the whole process\n")

@@ -27,6 +27,7 @@ def _howto_commands():
     return [line.split()[1:] for line in block.splitlines() if line.startswith("qmanip ")]
 
 
+@pytest.mark.slow
 def test_the_howto_runs_on_loky_workers_and_reports_the_plugins_label(tmp_path):
     # run where the docs say, from the checkout's root, into a store of our own
     cmds = _howto_commands()
@@ -52,6 +53,7 @@ def test_the_howto_runs_on_loky_workers_and_reports_the_plugins_label(tmp_path):
     assert "## optimistic (paper)" in text and "| ql-ub |" in text
 
 
+@pytest.mark.slow
 def test_the_plugin_method_works_for_qm_learn_and_the_cli(tmp_path):
     code = (f"import runpy; runpy.run_path({str(EXAMPLE)!r}); import qmanip as qm; "
             "r = qm.learn('dollar-euro', 'ql-ub', seeds=[0, 1], sbf=2, steps=2000); "

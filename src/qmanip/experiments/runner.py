@@ -13,6 +13,7 @@ import os
 import sys
 import time
 from collections import defaultdict
+from contextlib import contextmanager
 from itertools import islice
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from qmanip.experiments.grid import Unit
 from qmanip.experiments.specs import units_for
 from qmanip.experiments.store import Store, StoreError
 from qmanip.experiments.tasks import run_group
+from qmanip.experiments.warmup import warm_kernels
 
 __all__ = ["reproduce", "plan", "run_task", "BACKENDS"]
 
@@ -257,6 +259,8 @@ def reproduce(specs, *, seeds: int = PAPER_SEEDS, quick: bool = False, workers: 
     failed = True
     try:
         if tasks:
+            with bar.stage("kernels: loading them (compiling them first, on a fresh install: a minute or two)"):
+                warm_kernels(todo)
             if backend == "serial" or (backend == "loky" and workers == 1):
                 pool = _Serial(published, loaded)
             elif backend == "loky":
@@ -293,6 +297,10 @@ class _NoBar:
     def stop(self):
         pass
 
+    @contextmanager
+    def stage(self, what: str):
+        yield
+
 
 class _Bar:
     """A live progress bar on stderr (a terminal)."""
@@ -303,7 +311,7 @@ class _Bar:
             BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
         )
 
-        self.p = Progress(TextColumn("units"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        self.p = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                           TextColumn("ETA"), TimeRemainingColumn(), console=Console(stderr=True))
         self.p.start()
         self.task = self.p.add_task("units", total=total, completed=done)
@@ -313,6 +321,17 @@ class _Bar:
 
     def stop(self):
         self.p.stop()
+
+    @contextmanager
+    def stage(self, what: str):
+        """A stage before the units: a line of its own above the units' bar, with its time."""
+        t0 = time.perf_counter()
+        stage = self.p.add_task(what, total=None)
+        try:
+            yield
+        finally:
+            self.p.remove_task(stage)
+            self.p.console.print(f"{what.split(':')[0]}: ready in {time.perf_counter() - t0:.1f} s")
 
 
 class _Lines:
@@ -333,6 +352,14 @@ class _Lines:
     def advance(self, n):
         self.done += n
         self._line()
+
+    @contextmanager
+    def stage(self, what: str):
+        t0 = time.perf_counter()
+        print(f"{what} ...", file=sys.stderr, flush=True)
+        yield
+        print(f"{what.split(':')[0]}: ready in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
+        self.last_t = time.perf_counter()
 
     def stop(self):
         if self.done < self.total or self.last_pct < 100:

@@ -39,6 +39,13 @@ def _ratio(x: float) -> str:
     return "" if not np.isfinite(x) else f"{x:.2f}"
 
 
+def _method(name: str) -> str:
+    """A method as the tables name it: its legend label (the figures' name), with the registry
+    name the command line and the stored tables use when the two differ."""
+    label = plots.label(name)
+    return name if label == name else f"{label} (`{name}`)"
+
+
 def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
     head = ("| domain | SBF | options | method | seeds | steps to threshold, median (95% CI) | censored | "
             "ratio to QL | area ratio to QL" + (" (95% CI)" if with_ci else "") + " | pruned % | zero-shot % |\n"
@@ -51,7 +58,7 @@ def _md_table(t: pd.DataFrame, df: pd.DataFrame, with_ci: bool) -> str:
             if np.isfinite(lo):
                 area += f" ({lo:.2f} to {hi:.2f})"
         zs = f"{r.zero_shot_pct:.0f}" + (f" (+{r.unproven_pct:.0f} unproven)" if r.unproven_pct > 0 else "")
-        lines.append(f"| {r.domain} | {r.sbf} | {r.options or '-'} | {r.method} | {r.seeds} | "
+        lines.append(f"| {r.domain} | {r.sbf} | {r.options or '-'} | {_method(r.method)} | {r.seeds} | "
                      f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {r.censored} | "
                      f"{_ratio(r.ratio_to_ql)} | {area} | {r.pruned_pct:.1f} | {zs} |")
     return head + "\n".join(lines) + "\n"
@@ -159,7 +166,7 @@ def _intervals(x: _Part) -> str:
     """At each domain's largest SBF: pruned fraction and steps of the interval methods vs M-Q-M."""
     head = ("| domain | SBF | method | pruned % | x M-Q-M's pruned | steps to threshold, median (95% CI) | censored "
             "| area ratio to QL |\n|---|---|---|---|---|---|---|---|\n")
-    lines = [f"| {r.domain} | {int(r.sbf)} | {r.method} | {r.pruned_pct:.1f} | {_ratio(r.pruned_vs_mqm)} | "
+    lines = [f"| {r.domain} | {int(r.sbf)} | {_method(r.method)} | {r.pruned_pct:.1f} | {_ratio(r.pruned_vs_mqm)} | "
              f"{fmt_steps(r.median_steps)} ({fmt_range(r.steps_lo, r.steps_hi)}) | {int(r.censored)} "
              f"| {_ratio(r.area_ratio)} |" for r in analysis.interval_table(x.table).itertuples()]
     return (head + "\n".join(lines) + "\n\nInterval M-Q-M with probabilities known to within 0.05 is proven sound "
@@ -241,7 +248,7 @@ def _across(x: _Part) -> str:
         return ""
     s = analysis.across_tasks(scores)
     f = plots.across_tasks(s, x.figure(f"{x.name}_across"), "Across domains")
-    rows = [f"| {plots.label(m)} | {v:.3f} ({lo:.3f} to {hi:.3f}) | "
+    rows = [f"| {_method(m)} | {v:.3f} ({lo:.3f} to {hi:.3f}) | "
             + (f"{s['improvement'][m][0]:.2f} ({s['improvement'][m][1]:.2f} to {s['improvement'][m][2]:.2f})"
                if m in s["improvement"] else "-") + " |"
             for m in plots._ordered(s["iqm"]) for v, lo, hi in [s["iqm"][m]]]
@@ -252,9 +259,7 @@ def _across(x: _Part) -> str:
             "interquartile mean of all runs, the performance profile (the share of runs above each score, "
             "settings weighing alike) and the probability that M-Q-M scores above each other method on a "
             "setting, all with stratified bootstrap 95% intervals (each setting's seeds resampled on their "
-            "own, 1,000 resamples). They are computed with SciPy here, as rliable defines them: rliable 1.2.0, the "
-            "latest, installs, but its bootstrap module fails to import with the arch 7.2 it allows under "
-            "pandas 3, and arch 9 rejects the random state it passes.\n\n"
+            "own, 1,000 resamples), computed as the rliable library defines them.\n\n"
             f"![across domains](figures/{f.name})\n\n"
             "| method | IQM (95% CI) | P(M-Q-M > method) (95% CI) |\n|---|---|---|\n" + "\n".join(rows) + "\n")
 
@@ -323,7 +328,7 @@ def _side_by_side(learn: pd.DataFrame, t: pd.DataFrame, quick: bool) -> str:
 
 
 def _departures_section(t: pd.DataFrame) -> str:
-    """Each departure alone: pruned % and the area ratio to QL, paper -> departed, per SBF."""
+    """Each departure alone: pruned % and the area ratio to QL, on the paper's text and with the departure, per SBF."""
     rows = []
     for name, dep in DEPARTURES.items():
         method = dep.methods[0] if dep.methods else "mqm"
@@ -335,15 +340,15 @@ def _departures_section(t: pd.DataFrame) -> str:
             cells = []
             for r in dep.sort_values("sbf").itertuples():
                 b = base[base.sbf == r.sbf]
-                bp = f"{b.iloc[0].pruned_pct:.0f}" if not b.empty else "-"
-                ba = _ratio(b.iloc[0].area_ratio) if not b.empty else "-"
-                prune = f"pruned {bp}->{r.pruned_pct:.0f}%, " if method == "mqm" else ""
-                cells.append(f"SBF {r.sbf}: {prune}area ratio {ba or '-'}->{_ratio(r.area_ratio) or '-'}")
-            rows.append(f"| {name} | {d} | {method} | " + "; ".join(cells) + " |")
+                bp = f"{b.iloc[0].pruned_pct:.0f}%" if not b.empty else "n/a"
+                ba = (_ratio(b.iloc[0].area_ratio) if not b.empty else "") or "n/a"
+                prune = f"pruned {bp} to {r.pruned_pct:.0f}%, " if method == "mqm" else ""
+                cells.append(f"SBF {r.sbf}: {prune}area ratio {ba} to {_ratio(r.area_ratio) or 'n/a'}")
+            rows.append(f"| {name} | {d} | {_method(method)} | " + "; ".join(cells) + " |")
     return ("## departures: each departure of the authors' code, switched on alone\n\nStarting from the paper's "
             "text, one departure at a time (`paper+NAME`); for the baselines' departures the departed baseline's "
             "own area ratio to QL. What each changes:\n\n" + "\n".join(f"- `{n}`: {d.summary}" for n, d in DEPARTURES.items())
-            + "\n\n| departure | domain | method | paper -> departed |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
+            + "\n\n| departure | domain | method | the paper's text, then with the departure |\n|---|---|---|---|\n" + "\n".join(rows) + "\n")
 
 
 def _stored_runs(man: dict, seeds: int, quick: bool) -> tuple[list[str], list[str]]:

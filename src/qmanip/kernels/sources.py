@@ -326,15 +326,16 @@ def _one_source(m: SourceModel, i: int):
 
 def pm_iterate(m: SourceModel, gamma: float, tol: float, max_sweeps: int, nchunks: int, progress=None, q0=None,
                evals: int | None = None):
-    """Value iteration of every source's reward and of its negation, one source after the other
-    (each until both its sweeps change Q by ``<= tol``, so a source's result does not depend on
-    the others), from 0 or from ``q0`` ``(2n, S, A)`` to continue an earlier run (a float64
-    C-ordered ``q0`` is used as the work table and overwritten). ``progress(sweeps, change)``,
-    if given, is called every few sweeps of each source.
+    """Solve every source's reward and its negation, one source after the other: modified policy
+    iteration by default (:func:`_pm_loop`, ``evals`` evaluation sweeps of the greedy policies per
+    full Bellman sweep, default :func:`mpi_evals`), each source until its last full sweep's residual
+    ``||T V - V||`` is ``<= tol`` for both channels, so a source's result does not depend on the
+    others; ``evals=0`` is plain value iteration, stopped on the change of Q between sweeps (which
+    bounds the residual). Starts from 0, or from ``q0`` ``(2n, S, A)`` to continue an earlier run
+    (a float64 C-ordered ``q0`` is used as the work table and overwritten). ``progress(sweeps,
+    change)``, if given, is called every few sweeps of each source.
     Returns ``(q (2n, S, A), full sweeps of the slowest source, residuals (2n,))``: channel ``2i``
-    is ``Q*_{R_i}``, ``2i + 1`` is ``Q*_{-R_i}``. Modified policy iteration (:func:`_pm_loop`) with
-    ``evals`` evaluation sweeps per full sweep (default :func:`mpi_evals`; 0 is value iteration);
-    the residual is the last full sweep's ``||T V - V||`` either way."""
+    is ``Q*_{R_i}``, ``2i + 1`` is ``Q*_{-R_i}``."""
     S, A, K = m.next_state.shape
     evals = mpi_evals(A) if evals is None else int(evals)
     n = m.rewards.shape[0]

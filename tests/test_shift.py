@@ -380,3 +380,16 @@ def test_a_nonlinear_target_is_refused_by_name():
     with pytest.raises(ValueError, match=r"^shift: a change of dynamics needs a linear combination \(the nonlinear "
                                          r"start is not a proven bound to widen\)$"):
         qm.mqm_bounds(tgt.replace(combination=qm.Monotone(lambda r: r.max(axis=0))), source_problem=src)
+
+
+@pytest.mark.parametrize("domain, sbf", [("dollar-euro", 2), ("race-track", 3)])
+def test_a_zero_target_shift_is_the_unshifted_run_seed_for_seed(domain, sbf):
+    """Issue #38: shifted learning looked its hyperparameters up under the shifted target's name
+    ("dollar-euro (shift 0)") and ran the generic defaults; it must run the domain's own."""
+    for method in ("ql", "mqm"):
+        plain = qm.learn(domain, method, seeds=range(3), sbf=sbf)
+        moved = qm.learn(domain, method, seeds=range(3), sbf=sbf, target_shift=0.0)
+        assert moved.hyper == plain.hyper == qm.learning.hyperparameters(domain)
+        assert moved.domain == domain
+        np.testing.assert_array_equal(moved.returns, plain.returns)
+        np.testing.assert_array_equal(moved.pruned_fraction, plain.pruned_fraction)

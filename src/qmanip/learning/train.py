@@ -306,6 +306,9 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
                               failure_prob=failure_prob, shift=shift)
     tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
     sources = None
+    # the domain's name before any shift: its hyperparameters, ties and SQB schedule are the
+    # unshifted domain's (a shifted target is named "DOMAIN (shift EPS)")
+    domain = tasks[0].learner.name
     if source_problem is not None:
         sources = [source_problem] * len(tasks)
     if target_shift is not None:
@@ -321,7 +324,6 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
         targets = [shifted_target(t.problem, target_shift, s) for t, s in zip(tasks, seeds)]
         tasks = [domains.Task(p, p, t.fidelity) for p, t in zip(targets, tasks)]
     learners = [t.learner for t in tasks]
-    domain = learners[0].name
     stored = authors.hyper_overrides(domain) if published is not None else {}
     hyper = hyperparameters(domain, **{**stored, **hyper_overrides})
     H = int(hyper.horizon or learners[0].max_steps)

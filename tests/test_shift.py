@@ -3,6 +3,7 @@ contain the target's Q*, prune no optimal action and claim zero-shot only when i
 pairs (P_s, P_t) with the awkward cases (support gained and lost, terminal flags switched, one-sign
 rewards, probability-0 terminal rows, gamma near 1); each check fails once the widening is dropped."""
 
+import json
 import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
@@ -393,3 +394,73 @@ def test_a_zero_target_shift_is_the_unshifted_run_seed_for_seed(domain, sbf):
         assert moved.domain == domain
         np.testing.assert_array_equal(moved.returns, plain.returns)
         np.testing.assert_array_equal(moved.pruned_fraction, plain.pruned_fraction)
+
+
+def _moved_to_an_unlisted_state():
+    """Issue #38's reproducer: state 0 leads to terminal state 1 only; a target within 0.2 (L1)
+    moves 0.1 of that mass to state 2, which is worth 10, so its Q*(0, 0) is 0.9."""
+    T = np.zeros((3, 1, 3)); T[0, 0, 1] = 1; T[1, 0, 1] = 1; T[2, 0, 2] = 1
+    R = np.zeros((1, 3, 1, 3)); R[0, 2, 0, 2] = 1.0
+    kw = dict(gamma=0.9, terminal=np.array([False, True, False]), initial=np.array([1.0, 0, 0]),
+              combination={"kind": "linear", "weights": [1]})
+    moved = T.copy(); moved[0, 0, 1] = 0.9; moved[0, 0, 2] = 0.1
+    return qm.Problem.from_dense(T, R, **kw), qm.Problem.from_dense(moved, R, **kw)
+
+
+def test_a_stated_shift_names_its_support_and_any_state_is_sound():
+    p, target = _moved_to_an_unlisted_state()
+    q = qm.value_iteration(target).q
+    assert q[0, 0] == pytest.approx(0.9)
+    listed = qm.mqm_bounds(p, shift=0.2)
+    assert listed.shift_support == "listed" and listed.ub[0, 0] < 0.9   # the target leaves the stated support
+    b = qm.mqm_bounds(p, shift=0.2, support="any")
+    assert b.shift_support == "any" and b.sound
+    assert (b.lb <= q + 1e-12).all() and (q - 1e-12 <= b.ub).all()
+    # listing the possible successor as a slot of probability 0 widens "listed" to it
+    slot = p.replace(next_state=np.concatenate([p.next_state, np.full((3, 1, 1), 2)], axis=2),
+                     prob=np.concatenate([p.prob, np.zeros((3, 1, 1))], axis=2),
+                     source_rewards=np.concatenate([p.source_rewards, np.zeros((1, 3, 1, 1))], axis=3))
+    lite = slot.lite_model.copy()
+    lite[0, 0, 1] = True
+    wide = qm.mqm_bounds(slot, shift=0.2, lite_model=lite)
+    assert wide.shift_support == "listed" and wide.lb[0, 0] <= 0.9 <= wide.ub[0, 0]
+    assert qm.mqm_bounds(target, source_problem=p).shift_support == "measured"
+    with pytest.raises(ValueError, match="support: expected one of"):
+        qm.mqm_bounds(p, shift=0.2, support="everywhere")
+    with pytest.raises(ValueError, match="support: goes with shift= alone"):
+        qm.mqm_bounds(target, source_problem=p, support="any")
+
+
+@settings(max_examples=60, deadline=None)
+@given(p=problems(combination=_linear), eps=st.sampled_from([0.0, 0.01, 0.3, 1.0, 2.0]), seed=st.integers(0, 2**31))
+def test_any_state_support_contains_q_star_of_targets_that_reach_unlisted_states(p, eps, seed):
+    """Every target within eps (L1) of ``p`` that moves eps/2 of each live row's mass to states
+    anywhere, those transitions paying each source within its listed range, has its Q* inside
+    ``mqm_bounds(p, shift=eps, support="any")``."""
+    rng = np.random.default_rng(seed)
+    S, A, n = p.S, p.A, p.n_sources
+    live = ~p.terminal
+    listed = p.read_slots()
+    far = rng.dirichlet(np.ones(S), size=(S, A)) * live[:, None, None]   # the moved mass, anywhere
+    lo = np.array([p.source_rewards[i].min(where=listed, initial=0.0) for i in range(n)])
+    hi = np.array([p.source_rewards[i].max(where=listed, initial=0.0) for i in range(n)])
+    r_far = lo[:, None, None, None] + (hi - lo)[:, None, None, None] * rng.random((n, S, A, S))
+    target = p.replace(next_state=np.concatenate([p.next_state, np.broadcast_to(np.arange(S), (S, A, S))], axis=2),
+                       prob=np.concatenate([(1 - eps / 2) * p.prob, eps / 2 * far], axis=2),
+                       source_rewards=np.concatenate([p.source_rewards, r_far], axis=3))
+    q = brute_vi(target, target.target_reward)
+    b = qm.mqm_bounds(p, shift=eps, support="any", stop="tolerance")
+    _claims(target, b, q)
+
+
+def test_the_cli_names_the_support(tmp_path, capsys):
+    from qmanip.cli import main
+
+    p, _ = _moved_to_an_unlisted_state()
+    p.save(tmp_path / "p.npz")
+    assert main(["bounds", str(tmp_path / "p.npz"), "--shift", "0.2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["shift_support"] == "listed"
+    assert main(["bounds", str(tmp_path / "p.npz"), "--shift", "0.2", "--support", "any"]) == 0
+    assert "to any state" in capsys.readouterr().out
+    assert main(["bounds", str(tmp_path / "p.npz"), "--support", "any"]) == 2
+    assert "--support: goes with --shift alone" in capsys.readouterr().err

@@ -29,8 +29,11 @@ from qmanip.bounds.iteration import (
     Bounds, check_stop, covers, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts, qm_start_tables,
     qm_to_tolerance, reward_range, reward_range_start, user_start, warn_unsound
 )
+from qmanip.bounds.operators import qm_start
 from qmanip.bounds.settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
-from qmanip.bounds.shift import check_pair, dynamics_shift, shift_array, variant_widening
+from qmanip.bounds.shift import (
+    check_pair, check_support, dynamics_shift, shift_array, unlisted_intervals, unlisted_rewards, variant_widening
+)
 from qmanip.errors import ProblemError
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
@@ -81,7 +84,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
                max_sweeps: int = 1_000_000, noise_horizon: str = "infinite",
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
-               delta: float = 0.0, shift=None, source_problem: Problem | None = None) -> Bounds:
+               delta: float = 0.0, shift=None, source_problem: Problem | None = None,
+               support: str | None = None) -> Bounds:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound (a start with
@@ -106,9 +110,14 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
     solved there and the start is widened by the proven effect of a shift ``shift`` (L1, a number
     or ``(S, A)``; default :func:`~qmanip.bounds.shift.dynamics_shift` of the two models) on them; with
     ``shift`` alone, ``problem``'s own dynamics are the sources' and the bounds hold for every
-    target dynamics within ``shift`` of them on ``problem``'s support. M-Q-M then runs on the
-    target's lite model from that start intersected with Q-M's reward-range start. Linear
-    combinations only; ``Bounds.shift`` and ``Bounds.shift_margin`` record it.
+    target whose rows lie within ``shift`` of ``problem``'s *and* whose successors are in
+    ``support``: ``"listed"`` (the default: only the successors ``problem``'s lite model lists,
+    ``lite_model=`` a superset if more are possible) or ``"any"`` (any state; a transition
+    ``problem`` does not list pays within the range of those it lists), with ``problem``'s
+    terminal states. M-Q-M then runs on the target's lite model (with ``"any"``, on the interval
+    model of :func:`~qmanip.bounds.shift.unlisted_intervals`) from that start intersected with
+    Q-M's reward-range start. Linear combinations only; ``Bounds.shift``, ``Bounds.shift_margin``
+    and ``Bounds.shift_support`` record it.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = check_stop(tol, max_sweeps)
@@ -116,13 +125,16 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
         raise ValueError(f"source_problem: expected a qmanip.Problem, got {type(source_problem).__name__}")
     if variants is not None:  # checked against the model they were solved in, before any work
         variants = check_variants(problem if source_problem is None else source_problem, variants)
+    if support is not None and (shift is None or source_problem is not None):
+        raise ValueError("support: goes with shift= alone (with source_problem= the target is given, and its own "
+                         "successors are the support)")
     if shift is not None or source_problem is not None:
         if start is not None or intervals is not None or allow_unknown:
             raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "
                              "it does not take start=, intervals= or allow_unknown=True")
         return finite(_mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
                                    noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
-                                   progress=progress, t0=t0))
+                                   progress=progress, t0=t0, support=check_support(support or "listed")))
     base = noise_free(problem)
     if (settles(problem, stop) and start is None and variants is None and intervals is None
             and isinstance(base, Linear)):
@@ -149,7 +161,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
 
 
 def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, tol, max_sweeps,
-                 noise_horizon, lite, trace, progress, t0):
+                 noise_horizon, lite, trace, progress, t0, support="listed"):
     """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
     base = noise_free(problem)
     if not isinstance(base, Linear):
@@ -164,12 +176,17 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
     model = problem if source is None else source
     if variants is None:
         variants = source_variants(model, tol=tol, progress=progress)
-    widening = variant_widening(problem, variants, eps, model, lite_model=lite, tol=tol)
+    widening = variant_widening(problem, variants, eps, model, lite_model=lite, tol=tol, support=support)
     ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,
                                               progress=progress, widening=widening)
     if not sound:
         warn_unsound(problem, stacklevel=4)
     u, l, _ = qm_start_tables(problem, None, lite)  # never looser than no sources at all
+    if support == "any":  # and than Q-M's start over the rewards unlisted transitions may pay
+        high, low = noise_shifts(problem)
+        _, _, r_lo, r_hi = unlisted_rewards(problem, lite)
+        far_u, far_l = qm_start(r_lo, r_hi, problem.contraction, high, low)
+        u, l = np.maximum(u, far_u), np.minimum(l, far_l)
     np.minimum(ub0, u, out=ub0)
     np.maximum(lb0, l, out=lb0)
     ub0[problem.terminal] = 0.0
@@ -177,10 +194,16 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
     c = np.abs(np.asarray(base.weights, dtype=np.float64))[:, None, None]
     live = ~problem.terminal
     shift_margin = float((c * np.maximum(*widening)).sum(axis=0)[live].max(initial=0.0))
-    out = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                   trace=trace, progress=progress, t0=t0)
+    if support == "any":  # the target may reach states problem does not list: the interval sweeps
+        iv = unlisted_intervals(problem, eps, lite)
+        out = mqm_from(problem, None, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                       trace=trace, intervals=iv, progress=progress, t0=t0)
+    else:
+        out = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                       trace=trace, progress=progress, t0=t0)
     live_eps = eps[live]
-    return replace(out, shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin)
+    return replace(out, method="mqm", shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin,
+                   shift_support="measured" if source is not None else support)
 
 
 def finite(b: Bounds) -> Bounds:

@@ -40,9 +40,12 @@ class Bounds:
     (proven error of the computation plus a float-rounding allowance); ``sound``: whether
     ``lb <= Q* <= ub`` is proven (False for the approximate nonlinear initialisation);
     ``seconds``: wall time including the source value iterations. After a change of dynamics
-    (``mqm_bounds(..., shift=)``), ``shift`` is the largest L1 shift allowed for and
-    ``shift_margin`` the largest widening of the start it caused (per pair, on top of ``margin``);
-    otherwise ``None`` and 0. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
+    (``mqm_bounds(..., shift=)``), ``shift`` is the largest L1 shift allowed for,
+    ``shift_margin`` the largest widening of the start it caused (per pair, on top of ``margin``),
+    and ``shift_support`` the successors the target was allowed: ``"listed"`` (the problem's lite
+    model: the target moves probability only among the successors it lists), ``"any"`` (to any
+    state) or ``"measured"`` (the target itself was given: its own support); otherwise ``None``,
+    0 and ``None``. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
     of every M-Q-M sweep run, float64 ``(iterations,)`` (every stage's, in order, when the sources
     were refined in stages); otherwise ``None``.
     """
@@ -58,6 +61,7 @@ class Bounds:
     shift: float | None = None
     shift_margin: float = 0.0
     trace: np.ndarray | None = None
+    shift_support: str | None = None
 
     @property
     def gap(self) -> np.ndarray:

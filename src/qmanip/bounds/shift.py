@@ -34,10 +34,55 @@ from qmanip.errors import ProblemError
 from qmanip.model.problem import Problem
 from qmanip.solve.solvers import DEFAULT_TOL, QVariants, rounding_allowance
 
-__all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX"]
+__all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX", "SUPPORTS",
+           "check_support", "unlisted_rewards", "unlisted_intervals"]
 
 #: The L1 distance of two distributions is at most 2; a larger shift says nothing more.
 SHIFT_MAX = 2.0
+
+#: The successors a target may use under a stated shift (``mqm_bounds(p, shift=EPS, support=)``):
+#: ``"listed"``, the problem's lite model (``lite_model=`` widens it to any superset of the slots,
+#: listing a possible successor as a slot of probability 0); ``"any"``, every state, a transition
+#: the problem does not list paying each source within the range that source pays on the slots
+#: the problem lists, 0 included (:func:`unlisted_rewards`).
+SUPPORTS = ("listed", "any")
+
+
+def check_support(support) -> str:
+    """``support`` if it is one of :data:`SUPPORTS` (``ValueError`` naming it otherwise)."""
+    if support not in SUPPORTS:
+        raise ValueError(f"support: expected one of {', '.join(map(repr, SUPPORTS))}, got {support!r}")
+    return support
+
+
+def unlisted_rewards(problem: Problem, lite: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """What a transition ``problem`` does not list may pay under ``support="any"``: each source
+    ``i`` within ``[lo_i, hi_i]``, its range over ``lite``'s read slots with 0 included, so the
+    (noise-free) linear target within ``[sum_i min(w_i lo_i, w_i hi_i), sum_i max(w_i lo_i, w_i hi_i)]``.
+    Returns ``(lo (n,), hi (n,), target_lo, target_hi)``."""
+    from qmanip.bounds.iteration import noise_free
+
+    live = problem.read_slots(lite)
+    lo = np.array([float(r.min(where=live, initial=0.0)) for r in problem.source_rewards])
+    hi = np.array([float(r.max(where=live, initial=0.0)) for r in problem.source_rewards])
+    w = np.asarray(noise_free(problem).weights, dtype=np.float64)
+    t_lo = float(np.minimum(w * lo, w * hi).sum())
+    t_hi = float(np.maximum(w * lo, w * hi).sum())
+    return lo, hi, t_lo, t_hi
+
+
+def unlisted_intervals(problem: Problem, eps: np.ndarray, lite: np.ndarray):
+    """The interval model of every target within ``eps`` (L1, ``(S, A)``) of ``problem``'s rows
+    that may move mass to states ``problem`` does not list: each listed slot of ``lite`` anywhere in
+    ``[0, 1]``, and at most ``eps / 2`` of the mass (what an L1 move of ``eps`` takes off the listed
+    successors) on unlisted ones, whose target reward lies in :func:`unlisted_rewards`' range."""
+    from qmanip.bounds.intervals import IntervalModel
+
+    _, _, r_lo, r_hi = unlisted_rewards(problem, lite)
+    miss = np.minimum(0.5 * eps, 1.0)
+    miss[problem.terminal] = 0.0
+    return IntervalModel(np.zeros(lite.shape), lite.astype(np.float64), np.ascontiguousarray(miss), r_lo, r_hi,
+                         name="listed or unlisted").validate(problem)
 
 
 def check_pair(source: Problem, target: Problem) -> None:
@@ -131,7 +176,8 @@ def _least_fixed_point(target: Problem, live_t: np.ndarray, reward: np.ndarray, 
 
 
 def variant_widening(target: Problem, variants: QVariants, shift, source: Problem | None = None, *,
-                     lite_model: np.ndarray | None = None, tol: float = DEFAULT_TOL) -> tuple[np.ndarray, np.ndarray]:
+                     lite_model: np.ndarray | None = None, tol: float = DEFAULT_TOL,
+                     support: str = "listed") -> tuple[np.ndarray, np.ndarray]:
     """``(D_star, D_mu)``, each ``(n, S, A)``: proven bounds of how far each source's ``Q*`` and
     ``Q^mu`` under any target dynamics with the target's support (``lite_model``, default the
     target's ``prob > 0``) and within ``shift`` (L1, a number or ``(S, A)``) of ``source``'s
@@ -139,7 +185,14 @@ def variant_widening(target: Problem, variants: QVariants, shift, source: Proble
     target's file gives the sources' model and its support), the variants' own errors included.
     The sources' values are 0 at the sources' terminal states; where ``variants`` hold something
     else there, ``D`` covers the distance from what they hold.
+
+    ``support="any"``: the target may also move mass to states it does not list, a transition
+    there paying source ``i`` a reward within ``R_i``'s range over the listed slots (and the
+    target's terminal states are ``target``'s): every outcome value then lies within
+    ``[lo_i + gamma min(V, 0), hi_i + gamma max(V, 0)]`` (:func:`unlisted_rewards`), and ``D = e + c max e / (1 - c)``
+    (the fixed point with every state a successor; ``docs/SHIFT.md``).
     """
+    check_support(support)
     source = target if source is None else source
     check_pair(source, target)
     n, S, A = target.n_sources, target.S, target.A
@@ -154,6 +207,8 @@ def variant_widening(target: Problem, variants: QVariants, shift, source: Proble
     live_s = source.read_slots()
     t_only = target.terminal & ~source.terminal
     into_t = target.terminal[target.next_state]  # (S, A, K_t): successor terminal in the target
+    if support == "any":
+        r_lo, r_hi, _, _ = unlisted_rewards(target, lite)
     out = []
     for q_all, err_all, pick in ((variants.q_star, variants.error_star, np.max),
                                  (variants.q_mu, variants.error_mu, np.min)):
@@ -166,6 +221,10 @@ def variant_widening(target: Problem, variants: QVariants, shift, source: Proble
             gs = source.source_rewards[i] + g * v[source.next_state]
             t_hi, t_lo = _masked_extremes(gt, live_t)
             s_hi, s_lo = _masked_extremes(gs, live_s)
+            if support == "any":  # an unlisted successor: any state, a reward in the listed range
+                far_hi = float(r_hi[i]) + g * max(float(v.max(initial=0.0)), 0.0)
+                far_lo = float(r_lo[i]) + g * min(float(v.min(initial=0.0)), 0.0)
+                t_hi, t_lo = np.maximum(t_hi, far_hi), np.minimum(t_lo, far_lo)
             # the variants' error eta moves q and V by at most eta: hence the eta terms
             support_only = np.maximum(t_hi - q, q - t_lo) + (1 + g) * eta
             span = np.maximum(t_hi, s_hi) - np.minimum(t_lo, s_lo)
@@ -177,8 +236,14 @@ def variant_widening(target: Problem, variants: QVariants, shift, source: Proble
                 e += rows * (_abs_extreme(t_hi, t_lo, s_hi, s_lo) + g * eta)
             e[target.terminal] = 0.0
             boundary = np.where(t_only, np.abs(v) + eta, 0.0)
-            reward = e[:, :, None] + g * np.where(into_t, boundary[target.next_state], 0.0)
-            d_all[i] = _least_fixed_point(target, live_t, np.ascontiguousarray(reward), tol)
+            if support == "any":  # every state a successor: D = e + c M, M = max D = max e / (1 - c)
+                c = target.contraction
+                top = float(e.max(initial=0.0))
+                d_all[i] = e + c * top / (1 - c) + rounding_allowance(top / (1 - c), 3, c)
+                d_all[i][target.terminal] = 0.0
+            else:
+                reward = e[:, :, None] + g * np.where(into_t, boundary[target.next_state], 0.0)
+                d_all[i] = _least_fixed_point(target, live_t, np.ascontiguousarray(reward), tol)
             # D is the distance from the variant read as 0 at the sources' terminal rows; where the
             # supplied tables hold something else there, that distance grows by what they hold
             d_all[i] += np.where(source.terminal[:, None] & ~target.terminal[:, None], np.abs(q_all[i]), 0.0)

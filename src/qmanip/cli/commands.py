@@ -62,6 +62,10 @@ def _source_problem(args):
 
 def _shift_kw(args, problem, source=None) -> dict:
     """``--source-problem``/``--shift`` as keywords of :func:`qmanip.mqm_bounds` (checked against ``problem``)."""
+    support = getattr(args, "support", None)
+    if support is not None and (getattr(args, "shift", None) is None or getattr(args, "source_problem", None) is not None):
+        raise UsageError("--support: goes with --shift alone (with --source-problem the target's own successors "
+                         "are the support)")
     if getattr(args, "source_problem", None) is None and getattr(args, "shift", None) is None:
         return {}
     if args.method != "mqm":
@@ -70,6 +74,8 @@ def _shift_kw(args, problem, source=None) -> dict:
     from qmanip.bounds.shift import check_pair
 
     kw = {"shift": args.shift}
+    if support is not None:
+        kw["support"] = support
     if args.source_problem is not None:
         src = _source_problem(args) if source is None else source
         check_pair(src, problem)
@@ -128,8 +134,8 @@ def cmd_bounds(args) -> int:
                    zero_shot_epsilon=np.float64(pr.zero_shot_epsilon),
                    bounds_meet=np.bool_(pr.bounds_meet),
                    method=np.array(b.method), delta=np.float64(pr.delta),
-                   **({"shift": np.float64(b.shift), "shift_margin": np.float64(b.shift_margin)}
-                      if b.shift is not None else {}))
+                   **({"shift": np.float64(b.shift), "shift_margin": np.float64(b.shift_margin),
+                       "shift_support": np.array(b.shift_support)} if b.shift is not None else {}))
     summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
     if args.json:
         print(_json(summary))
@@ -288,8 +294,8 @@ def cmd_learn(args) -> int:
         if isinstance(target, str):
             raise UsageError("--source-problem/--shift: the target is a PROBLEM.npz file here (for a built-in "
                              "domain use --target-shift EPS)")
-        shift_kw = _shift_kw(argparse.Namespace(method="mqm", source_problem=args.source_problem, shift=args.shift),
-                             target)
+        shift_kw = _shift_kw(argparse.Namespace(method="mqm", source_problem=args.source_problem, shift=args.shift,
+                                                support=args.support), target)
     if args.target_shift is not None:
         if not isinstance(target, str):
             raise UsageError("--target-shift: moves a built-in domain's dynamics; for a file give --source-problem "

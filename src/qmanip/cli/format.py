@@ -14,7 +14,7 @@ def _bounds_summary(problem, b, pr) -> dict:
            "bounds_meet": pr.bounds_meet, "iterations": b.iterations, "residual": b.residual,
            "margin": b.margin, "sound": b.sound, "seconds": b.seconds, "delta": pr.delta}
     if b.shift is not None:
-        out.update(shift=b.shift, shift_margin=b.shift_margin)
+        out.update(shift=b.shift, shift_margin=b.shift_margin, shift_support=b.shift_support)
     return out
 
 
@@ -28,8 +28,10 @@ def _format_bounds(problem, b, pr) -> str:
         "  zero-shot: " + _zero_shot_text(b, pr),
     ]
     if b.shift is not None:
-        lines.insert(2, f"  dynamics shift: up to {b.shift:.3g} (L1); the sources' start widened by up to "
-                        f"{b.shift_margin:.3g}")
+        where = {"listed": "among the successors the problem lists", "any": "to any state",
+                 "measured": "as measured between the two models"}[b.shift_support]
+        lines.insert(2, f"  dynamics shift: up to {b.shift:.3g} (L1), {where}; the sources' start widened by up "
+                        f"to {b.shift_margin:.3g}")
     return "\n".join(lines)
 
 

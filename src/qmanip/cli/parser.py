@@ -112,8 +112,12 @@ def _shift_args(p) -> None:
     _old(group, "--sources", "--source-problem", "source_problem", metavar="SOURCE.npz")
     group.add_argument("--shift", type=_nonnegative, metavar="EPS",
                        help="an L1 distance the target's dynamics may lie from the sources' (without --source-problem: "
-                            "PROBLEM's dynamics are the sources', and the bounds hold for every target within EPS on "
-                            "its support)")
+                            "PROBLEM's dynamics are the sources', and the bounds hold for every target within EPS of "
+                            "them whose successors are in --support)")
+    group.add_argument("--support", choices=("listed", "any"), default=None,
+                       help="with --shift alone, where the target may move probability: 'listed' (the default: only "
+                            "among the successors PROBLEM lists) or 'any' (to any state, a transition PROBLEM does not "
+                            "list paying within the range of those it lists)")
 
 
 def _add_domains(sub) -> None:

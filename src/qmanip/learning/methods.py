@@ -63,7 +63,8 @@ class Options:
     per source; default the target's), ``practice_delta``, ``width`` (``imqm``'s interval
     half-width), ``failure_prob`` (``imqm-practice``'s failure probability), ``shift`` (``mqm``: an
     L1 distance, a number or ``(S, A)``, that the target's dynamics may lie from the model the
-    sources were solved in; :func:`qmanip.mqm_bounds`)."""
+    sources were solved in), ``support`` (with ``shift`` alone, where the target may move
+    probability; :func:`qmanip.mqm_bounds`)."""
 
     delta: float = 0.0
     source_steps: int | None = None
@@ -71,6 +72,7 @@ class Options:
     width: float = DEFAULT_WIDTH
     failure_prob: float = DEFAULT_FAILURE_PROB
     shift: object = None
+    support: str | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -186,6 +188,8 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             kw["intervals"] = IntervalModel.widened(p, ctx.options.width)
         if method == "mqm" and (ctx.source_model is not None or ctx.options.shift is not None):
             kw.update(source_problem=ctx.source_model, shift=ctx.options.shift)
+            if ctx.options.support is not None:
+                kw["support"] = ctx.options.support
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             # clipping uses the bounds' values, not only the decisions: full precision there

@@ -9,6 +9,7 @@ constant it describes."""
 from __future__ import annotations
 
 import doctest
+import os
 import re
 import shlex
 import subprocess
@@ -97,6 +98,7 @@ def test_every_doc_page_with_examples_has_some():
     assert len(with_examples) >= 8, [p.name for p in with_examples]
 
 
+@pytest.mark.skipif("MUTANT_UNDER_TEST" in os.environ, reason="mutmut rewrites the docstrings the index reads")
 def test_generated_reference_pages_are_current():
     r = subprocess.run([sys.executable, str(ROOT / "tools" / "reference_pages.py"), "--check"], capture_output=True,
                        text=True)

@@ -32,11 +32,12 @@ def _check_pair(src, tgt, **kw):
     return b
 
 
-@given(pair=pairs())
-def test_bounds_from_another_model_are_sound(pair):
+@given(pair=pairs(), sweep=st.sampled_from(["support", "ball"]))
+def test_bounds_from_another_model_are_sound(pair, sweep):
     src, tgt = pair
-    b = _check_pair(src, tgt, source_problem=src)
+    b = _check_pair(src, tgt, source_problem=src, sweep=sweep)
     assert b.shift == pytest.approx(float(dynamics_shift(src, tgt)[~tgt.terminal].max(initial=0.0)))
+    assert b.shift_sweep == sweep and b.shift_support == "measured"
 
 
 @given(pair=pairs(same_support=True), slack=st.sampled_from([1.0, 1.5]))
@@ -49,6 +50,8 @@ def test_a_stated_shift_bounds_every_target_within_it(pair, slack):
     _claims(tgt, b, brute_vi(tgt, tgt.target_reward))
     per_pair = qm.mqm_bounds(src, shift=eps * slack, stop="tolerance")
     _claims(tgt, per_pair, brute_vi(tgt, tgt.target_reward))
+    for shift in (float(eps.max()) * slack, eps * slack):   # the L1-ball sweep around src's rows
+        _claims(tgt, qm.mqm_bounds(src, shift=shift, stop="tolerance", sweep="ball"), brute_vi(tgt, tgt.target_reward))
     live = ~src.terminal
     slack_of_stop = 1e-7 * (1 + np.abs(b.ub).max())  # both stop at tol: their iterates may differ by that
     assert (per_pair.gap[live] <= b.gap[live] + slack_of_stop).all()  # a per-pair shift is never looser
@@ -432,8 +435,9 @@ def test_a_stated_shift_names_its_support_and_any_state_is_sound():
 
 
 @settings(max_examples=60, deadline=None)
-@given(p=problems(combination=_linear), eps=st.sampled_from([0.0, 0.01, 0.3, 1.0, 2.0]), seed=st.integers(0, 2**31))
-def test_any_state_support_contains_q_star_of_targets_that_reach_unlisted_states(p, eps, seed):
+@given(p=problems(combination=_linear), eps=st.sampled_from([0.0, 0.01, 0.3, 1.0, 2.0]), seed=st.integers(0, 2**31),
+       sweep=st.sampled_from(["support", "ball"]))
+def test_any_state_support_contains_q_star_of_targets_that_reach_unlisted_states(p, eps, seed, sweep):
     """Every target within eps (L1) of ``p`` that moves eps/2 of each live row's mass to states
     anywhere, those transitions paying each source within its listed range, has its Q* inside
     ``mqm_bounds(p, shift=eps, support="any")``."""
@@ -449,7 +453,7 @@ def test_any_state_support_contains_q_star_of_targets_that_reach_unlisted_states
                        prob=np.concatenate([(1 - eps / 2) * p.prob, eps / 2 * far], axis=2),
                        source_rewards=np.concatenate([p.source_rewards, r_far], axis=3))
     q = brute_vi(target, target.target_reward)
-    b = qm.mqm_bounds(p, shift=eps, support="any", stop="tolerance")
+    b = qm.mqm_bounds(p, shift=eps, support="any", stop="tolerance", sweep=sweep)
     _claims(target, b, q)
 
 
@@ -464,3 +468,52 @@ def test_the_cli_names_the_support(tmp_path, capsys):
     assert "to any state" in capsys.readouterr().out
     assert main(["bounds", str(tmp_path / "p.npz"), "--support", "any"]) == 2
     assert "--support: goes with --shift alone" in capsys.readouterr().err
+
+
+@settings(max_examples=80, deadline=None)
+@given(p=problems(combination=_linear), seed=st.integers(0, 2**31), monotone=st.booleans(),
+       radius=st.sampled_from([0.0, 1e-3, 0.2, 1.0, 2.0]), unseen=st.booleans())
+def test_the_ball_sweep_is_its_twin(p, seed, monotone, radius, unseen):
+    """One L1-ball sweep equals the linear program it solves, pair by pair (tests/twins.py: SciPy's
+    HiGHS on the ball intersected with the simplex, not the kernel's closed form)."""
+    import twins
+    from qmanip import kernels
+
+    rng = np.random.default_rng(seed)
+    S, A = p.S, p.A
+    live = ~p.terminal
+    ub = rng.normal(size=(S, A)) + 2.0
+    lb = ub - rng.random((S, A)) * 3.0
+    reach = p.read_slots() | (rng.random(p.next_state.shape) < 0.2) & live[:, None, None]
+    prob = np.where(live[:, None, None], p.prob, 0.0) * reach
+    prob[rng.random((S, A)) < 0.15] = 0.0   # centre rows with no mass (a source terminal where the target is live)
+    rad = np.where(live[:, None], radius * rng.random((S, A)), 0.0)
+    seen = np.where(live[:, None], np.full((S, A), unseen), False)
+    r_lo, r_hi = -1.5, 2.5
+    arrays = kernels.ball_arrays(p.next_state, np.ascontiguousarray(prob), np.ascontiguousarray(reach), rad, seen,
+                                 p.target_reward, p.terminal)
+    params = kernels.BoundParams(p.gamma, 0.0, 0.0, monotone, r_lo, r_hi)
+    u, l = kernels.ball_sweep(arrays, params, ub, lb)
+    tu, tl = twins.ball(p, prob, reach, rad, seen, r_lo, r_hi, p.gamma, ub, lb, monotone=monotone)
+    scale = 1 + np.abs(tu).max() + np.abs(tl).max()
+    np.testing.assert_allclose(u, tu, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(l, tl, rtol=0, atol=1e-9 * scale)
+
+
+def test_the_ball_sweep_proves_on_slippery_maps_what_the_support_sweep_cannot():
+    """Issue #38's target: on FrozenLake's slippery maps with a moved hole the support-only sweep
+    prunes nothing; the L1-ball sweep (around the old map's rows, with the measured shift) prunes at
+    least half of what the oracle (the sources solved in the target) prunes, and stays sound."""
+    import gymnasium
+
+    from qmanip.gym import from_gymnasium
+
+    def lake(desc):
+        return from_gymnasium(gymnasium.make("FrozenLake-v1", desc=desc, is_slippery=True), gamma=0.95)
+    old, new = lake(["SFFF", "FHFH", "FFFH", "HFFG"]), lake(["SFFF", "FHFF", "FFHH", "HFFG"])
+    q = qm.value_iteration(new)
+    oracle = qm.prune(new, qm.mqm_bounds(new)).pruned_fraction
+    support = qm.prune(new, qm.mqm_bounds(new, source_problem=old)).pruned_fraction
+    b = qm.mqm_bounds(new, source_problem=old, sweep="ball")
+    _claims(new, b, q.q)
+    assert support == 0.0 and qm.prune(new, b).pruned_fraction >= 0.5 * oracle > 0

@@ -251,3 +251,65 @@ def policy_values(T, r, gamma, term, policy, v):
     rows = np.arange(S)
     out = gamma * (r[rows, policy] + T[rows, policy] @ v)
     return np.where(term, 0.0, out)
+
+
+def _ball_extreme(values, p, radius, unseen_value, best):
+    """``max`` (``best``) or ``min`` of ``sum_k q_k values_k (+ q_u unseen_value)`` over ``q >= 0``,
+    ``sum q = 1`` and ``sum_k |q_k - p_k| + q_u <= radius`` (``q_u`` only when ``unseen_value`` is
+    not None), solved as a linear program (SciPy's HiGHS), not by the kernel's closed form."""
+    from scipy.optimize import linprog
+
+    n = len(values)
+    free = max(1.0 - float(np.sum(p)), 0.0)   # a centre row's missing mass: anywhere, at no distance
+    if free > 0:
+        p = np.append(p, free)
+        values = np.append(values, (np.max(values) if best else np.min(values)) if n else 0.0)
+        if unseen_value is not None:
+            values[-1] = max(values[-1], unseen_value) if best else min(values[-1], unseen_value)
+        n += 1
+    vals = np.append(values, [] if unseen_value is None else [unseen_value])
+    m = len(vals)
+    # variables: q (m), d (n) with d_k >= |q_k - p_k|
+    c = np.concatenate([-vals if best else vals, np.zeros(n)])
+    a_ub, b_ub = [], []
+    for k in range(n):
+        row = np.zeros(m + n); row[k] = 1; row[m + k] = -1; a_ub.append(row); b_ub.append(p[k])
+        row = np.zeros(m + n); row[k] = -1; row[m + k] = -1; a_ub.append(row); b_ub.append(-p[k])
+    row = np.zeros(m + n); row[m:] = 1
+    if m > n:
+        row[n] = 1   # the unseen mass counts in the distance (its centre is 0)
+    a_ub.append(row); b_ub.append(radius)
+    a_eq = [np.concatenate([np.ones(m), np.zeros(n)])]
+    res = linprog(c, A_ub=np.array(a_ub), b_ub=np.array(b_ub), A_eq=np.array(a_eq), b_eq=[1.0],
+                  bounds=[(0, None)] * (m + n), method="highs")
+    assert res.status == 0, res.message
+    return float(vals @ res.x[:m])
+
+
+def ball(p, prob, reach, radius, unseen, r_lo, r_hi, gamma, UB, LB, high=0.0, low=0.0, monotone=False):
+    """L1-ball Q-M (M-Q-M with ``monotone``) on ``p``'s slots: each pair's bounds are the best and
+    worst expected backups over the rows within L1 ``radius`` of ``prob`` on the slots ``reach``
+    (and, where ``unseen``, mass on a state the slots do not list, worth ``r_hi + high + gamma max
+    V_UB`` or ``r_lo + low + gamma min V_LB``)."""
+    S, A, K = p.next_state.shape
+    term = p.terminal
+    VU, VL = state_values(UB, term), state_values(LB, term)
+    R = p.target_reward
+    up, down = np.array(UB, dtype=float), np.array(LB, dtype=float)
+    far_u, far_l = r_hi + high + gamma * VU.max(), r_lo + low + gamma * VL.min()
+    for s in range(S):
+        for a in range(A):
+            if term[s]:
+                continue
+            on = reach[s, a]
+            if not on.any() and not unseen[s, a]:
+                continue
+            j = p.next_state[s, a][on]
+            xu = R[s, a][on] + high + gamma * VU[j]
+            xl = R[s, a][on] + low + gamma * VL[j]
+            w = prob[s, a][on]
+            up[s, a] = _ball_extreme(xu, w, radius[s, a], far_u if unseen[s, a] else None, True)
+            down[s, a] = _ball_extreme(xl, w, radius[s, a], far_l if unseen[s, a] else None, False)
+    if monotone:
+        up, down = np.minimum(UB, up), np.maximum(LB, down)
+    return np.where(term[:, None], 0.0, up), np.where(term[:, None], 0.0, down)

@@ -32,7 +32,8 @@ from qmanip.bounds.iteration import (
 from qmanip.bounds.operators import qm_start
 from qmanip.bounds.settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
 from qmanip.bounds.shift import (
-    check_pair, check_support, dynamics_shift, shift_array, unlisted_intervals, unlisted_rewards, variant_widening
+    ball_model, check_pair, check_support, check_sweep, dynamics_shift, shift_array, unlisted_intervals,
+    unlisted_rewards, variant_widening
 )
 from qmanip.errors import ProblemError
 from qmanip.model.combine import Linear
@@ -85,7 +86,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
                delta: float = 0.0, shift=None, source_problem: Problem | None = None,
-               support: str | None = None) -> Bounds:
+               support: str | None = None, sweep: str = "support") -> Bounds:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound (a start with
@@ -114,10 +115,14 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
     ``support``: ``"listed"`` (the default: only the successors ``problem``'s lite model lists,
     ``lite_model=`` a superset if more are possible) or ``"any"`` (any state; a transition
     ``problem`` does not list pays within the range of those it lists), with ``problem``'s
-    terminal states. M-Q-M then runs on the target's lite model (with ``"any"``, on the interval
-    model of :func:`~qmanip.bounds.shift.unlisted_intervals`) from that start intersected with
-    Q-M's reward-range start. Linear combinations only; ``Bounds.shift``, ``Bounds.shift_margin``
-    and ``Bounds.shift_support`` record it.
+    terminal states. M-Q-M then runs from that start intersected with Q-M's reward-range start,
+    with ``sweep="support"`` on the target's lite model (with ``"any"``, on the interval model of
+    :func:`~qmanip.bounds.shift.unlisted_intervals`), or with ``sweep="ball"`` on the L1-ball
+    backup (:mod:`qmanip.kernels.ball`): the best and worst rows within the shift of the sources'
+    rows (``problem``'s with ``shift=`` alone, ``source_problem``'s otherwise), on the target's
+    successors and the sources'; it reads the sources' probabilities, never the target's, and
+    proves far more on stochastic maps. Linear combinations only; ``Bounds.shift``, ``Bounds.shift_margin``,
+    ``Bounds.shift_support`` and ``Bounds.shift_sweep`` record it.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = check_stop(tol, max_sweeps)
@@ -134,7 +139,8 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
                              "it does not take start=, intervals= or allow_unknown=True")
         return finite(_mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
                                    noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
-                                   progress=progress, t0=t0, support=check_support(support or "listed")))
+                                   progress=progress, t0=t0, support=check_support(support or "listed"),
+                                   sweep=check_sweep(sweep)))
     base = noise_free(problem)
     if (settles(problem, stop) and start is None and variants is None and intervals is None
             and isinstance(base, Linear)):
@@ -161,7 +167,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
 
 
 def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, tol, max_sweeps,
-                 noise_horizon, lite, trace, progress, t0, support="listed"):
+                 noise_horizon, lite, trace, progress, t0, support="listed", sweep="support"):
     """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
     base = noise_free(problem)
     if not isinstance(base, Linear):
@@ -194,7 +200,13 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
     c = np.abs(np.asarray(base.weights, dtype=np.float64))[:, None, None]
     live = ~problem.terminal
     shift_margin = float((c * np.maximum(*widening)).sum(axis=0)[live].max(initial=0.0))
-    if support == "any":  # the target may reach states problem does not list: the interval sweeps
+    if sweep == "support":  # a lite model given by hand must list every slot the target's rows use
+        sound = sound and covers(problem, lite)
+    if sweep == "ball":  # the L1 ball around the sources' rows, on the target's support (and the sources')
+        ball = ball_model(problem, eps, lite, support, source)
+        out = mqm_from(problem, None, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
+                       trace=trace, intervals=ball, progress=progress, t0=t0)
+    elif support == "any":  # the target may reach states problem does not list: the interval sweeps
         iv = unlisted_intervals(problem, eps, lite)
         out = mqm_from(problem, None, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
                        trace=trace, intervals=iv, progress=progress, t0=t0)
@@ -203,7 +215,7 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
                        trace=trace, progress=progress, t0=t0)
     live_eps = eps[live]
     return replace(out, method="mqm", shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin,
-                   shift_support="measured" if source is not None else support)
+                   shift_support="measured" if source is not None else support, shift_sweep=sweep)
 
 
 def finite(b: Bounds) -> Bounds:

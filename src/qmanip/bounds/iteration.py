@@ -44,8 +44,8 @@ class Bounds:
     ``shift_margin`` the largest widening of the start it caused (per pair, on top of ``margin``),
     and ``shift_support`` the successors the target was allowed: ``"listed"`` (the problem's lite
     model: the target moves probability only among the successors it lists), ``"any"`` (to any
-    state) or ``"measured"`` (the target itself was given: its own support); otherwise ``None``,
-    0 and ``None``. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
+    state) or ``"measured"`` (the target itself was given: its own support), and ``shift_sweep``
+    how M-Q-M swept it (``"support"`` or ``"ball"``); otherwise ``None``, 0, ``None`` and ``None``. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
     of every M-Q-M sweep run, float64 ``(iterations,)`` (every stage's, in order, when the sources
     were refined in stages); otherwise ``None``.
     """
@@ -62,6 +62,7 @@ class Bounds:
     shift_margin: float = 0.0
     trace: np.ndarray | None = None
     shift_support: str | None = None
+    shift_sweep: str | None = None
 
     @property
     def gap(self) -> np.ndarray:
@@ -322,18 +323,20 @@ TARGET_BLOCK_SLOTS = 1 << 20
 def iterate(problem, lite, ub0, lb0, monotone, *, tol, max_sweeps, trace=False, intervals=None, progress=None):
     """``(ub, lb, sweeps, last change, trace)``: Q-M (M-Q-M when ``monotone``) sweeps from
     ``(ub0, lb0)`` until a sweep changes the bounds by at most ``tol``, unwidened."""
-    stage = ("interval " if intervals is not None else "") + ("M-Q-M" if monotone else "Q-M")
+    stage = (f"{getattr(intervals, 'stage', 'interval')} " if intervals is not None else "") + \
+        ("M-Q-M" if monotone else "Q-M")
     high, low = noise_shifts(problem)
     S, A, K = problem.next_state.shape
     nchunks = kernels.chunks_for(S, A, K)
     tr = np.zeros(max_sweeps if trace else 0)
-    if intervals is not None:
-        arrays = kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
-                                          problem.target_reward, problem.terminal)
+    if intervals is not None:  # an IntervalModel, or a model that builds its own kernel arrays (an L1 ball)
+        arrays = intervals.arrays(problem) if hasattr(intervals, "arrays") else \
+            kernels.interval_arrays(problem.next_state, intervals.lo, intervals.hi, intervals.miss_hi,
+                                    problem.target_reward, problem.terminal)
         params = kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone), float(intervals.r_lo),
                                       float(intervals.r_hi))
-        ub, lb, sweeps, change = kernels.interval_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
-                                                           nchunks, progress=_stage(progress, stage), trace=tr)
+        ub, lb, sweeps, change = kernels.bound_iterate(arrays, params, ub0, lb0, float(tol), int(max_sweeps),
+                                                        nchunks, tr, progress=_stage(progress, stage))
         return ub, lb, int(sweeps), float(change), tr[:sweeps]
     model = lite_reward_model(problem, lite)
     params = kernels.BoundParams(problem.gamma, float(high), float(low), bool(monotone))
@@ -347,8 +350,12 @@ def rounding_terms(problem: Problem, intervals) -> int:
     M-Q-M backup (a max or min of two), ``4 K + 10`` for an interval backup: the lower ends'
     sum of ``K + 1`` products, the LP dual's chosen candidate (``kernels.interval_mass``:
     ``K + 3`` roundings of a value at most 3 times the scale) and the final addition, which
-    with the allowance's own 2 make ``4 (K + 3)``."""
-    return 2 if intervals is None else 4 * problem.K + 10
+    with the allowance's own 2 make ``4 (K + 3)``; an L1-ball backup (a model with its own slots,
+    ``intervals.K`` of them: the centre's sum, the moved mass's and the missing mass's) is priced
+    the same over its slots."""
+    if intervals is None:
+        return 2
+    return 4 * int(getattr(intervals, "K", problem.K)) + 10
 
 
 def row_sum_allowance(problem: Problem, intervals=None) -> float:

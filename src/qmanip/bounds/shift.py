@@ -27,6 +27,8 @@ computes ``D`` for every source variant; :func:`qmanip.mqm_bounds` (``shift=``,
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from qmanip import kernels
@@ -35,7 +37,8 @@ from qmanip.model.problem import Problem
 from qmanip.solve.solvers import DEFAULT_TOL, QVariants, rounding_allowance
 
 __all__ = ["dynamics_shift", "check_pair", "shift_array", "variant_widening", "perturbed", "SHIFT_MAX", "SUPPORTS",
-           "check_support", "unlisted_rewards", "unlisted_intervals"]
+           "check_support", "unlisted_rewards", "unlisted_intervals", "BallModel", "ball_model", "SWEEPS",
+           "check_sweep"]
 
 #: The L1 distance of two distributions is at most 2; a larger shift says nothing more.
 SHIFT_MAX = 2.0
@@ -48,11 +51,86 @@ SHIFT_MAX = 2.0
 SUPPORTS = ("listed", "any")
 
 
+#: How M-Q-M sweeps a shifted target: ``"support"``, the lite-model backup (the target's
+#: successors only, no probabilities); ``"ball"``, the L1-ball backup around the sources' rows
+#: (every target row within the shift of them), which reads the sources' probabilities, never the
+#: target's, and proves far more on stochastic maps.
+SWEEPS = ("support", "ball")
+
+
+def check_sweep(sweep) -> str:
+    """``sweep`` if it is one of :data:`SWEEPS` (``ValueError`` naming it otherwise)."""
+    if sweep not in SWEEPS:
+        raise ValueError(f"sweep: expected one of {', '.join(map(repr, SWEEPS))}, got {sweep!r}")
+    return sweep
+
+
 def check_support(support) -> str:
     """``support`` if it is one of :data:`SUPPORTS` (``ValueError`` naming it otherwise)."""
     if support not in SUPPORTS:
         raise ValueError(f"support: expected one of {', '.join(map(repr, SUPPORTS))}, got {support!r}")
     return support
+
+
+@dataclass(frozen=True, eq=False)
+class BallModel:
+    """Every target row within L1 ``radius`` ``(S, A)`` of the centre rows ``prob`` ``(S, A, K)``
+    over the slots ``next_state`` (their target rewards ``reward``), moving mass only among the
+    slots ``reach`` (bool ``(S, A, K)``) or, where ``unseen``, also to states the slots do not list,
+    a transition there paying a target reward in ``[r_lo, r_hi]``. A centre row's missing mass (a
+    row of the sources' model that is terminal where the target's is live) may go anywhere on the
+    support. M-Q-M runs on it with the L1-ball backup (:mod:`qmanip.kernels.ball`)."""
+
+    next_state: np.ndarray
+    prob: np.ndarray
+    reach: np.ndarray
+    radius: np.ndarray
+    unseen: np.ndarray
+    reward: np.ndarray
+    r_lo: float = 0.0
+    r_hi: float = 0.0
+    stage = "L1-ball"
+
+    @property
+    def K(self) -> int:
+        return self.next_state.shape[2]
+
+    def arrays(self, problem: Problem):
+        """The kernel record of this model (``problem`` gives the terminal states)."""
+        return kernels.ball_arrays(self.next_state, self.prob, self.reach, self.radius, self.unseen, self.reward,
+                                   problem.terminal)
+
+
+def ball_model(problem: Problem, eps: np.ndarray, lite: np.ndarray, support: str,
+               source: Problem | None = None) -> BallModel:
+    """The :class:`BallModel` of ``mqm_bounds(problem, shift=eps, support=, sweep="ball")``: the
+    sources' model's live rows as the centres (``problem``'s own with ``shift=`` alone, where
+    ``lite`` is the listed support and ``support="any"`` allows unseen states, their rewards as
+    :func:`unlisted_rewards`), each pair's radius ``eps``. With ``source`` (the target
+    ``problem`` given, ``eps`` measured between the two), the slots are both models' side by side:
+    the target's (its support ``lite``) and the source's, each with its own target reward, the
+    centre the source's row; every target row within ``eps`` of it lies on those slots."""
+    live = ~problem.terminal
+    if source is None:
+        # the centre rows' own slots stay in the support whatever lite says: a target near a row can
+        # keep mass where the row has it
+        reach = problem.read_slots(lite) | problem.read_slots()
+        prob = np.where(live[:, None, None] & reach, problem.prob, 0.0)
+        next_state, reward = problem.next_state, problem.target_reward
+    else:
+        src_live = source.read_slots() & live[:, None, None]
+        reach = np.concatenate([problem.read_slots(lite), src_live], axis=2)
+        prob = np.concatenate([np.zeros(problem.next_state.shape), np.where(src_live, source.prob, 0.0)], axis=2)
+        next_state = np.concatenate([problem.next_state, source.next_state.astype(problem.next_state.dtype)], axis=2)
+        reward = np.concatenate([problem.target_reward, problem.combination(source.source_rewards)], axis=2)
+    radius = np.where(live[:, None], eps, 0.0)
+    unseen = np.zeros((problem.S, problem.A), bool)
+    r_lo = r_hi = 0.0
+    if support == "any":
+        unseen[live] = True
+        _, _, r_lo, r_hi = unlisted_rewards(problem, lite)
+    c = np.ascontiguousarray
+    return BallModel(c(next_state), c(prob), c(reach), c(radius), unseen, c(reward, dtype=np.float64), r_lo, r_hi)
 
 
 def unlisted_rewards(problem: Problem, lite: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:

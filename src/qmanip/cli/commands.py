@@ -67,6 +67,8 @@ def _shift_kw(args, problem, source=None) -> dict:
         raise UsageError("--support: goes with --shift alone (with --source-problem the target's own successors "
                          "are the support)")
     if getattr(args, "source_problem", None) is None and getattr(args, "shift", None) is None:
+        if getattr(args, "sweep", None) is not None:
+            raise UsageError("--sweep: goes with --shift or --source-problem (how M-Q-M sweeps a shifted target)")
         return {}
     if args.method != "mqm":
         raise UsageError(f"--source-problem/--shift: a change of dynamics widens M-Q-M's start; --method "
@@ -76,6 +78,8 @@ def _shift_kw(args, problem, source=None) -> dict:
     kw = {"shift": args.shift}
     if support is not None:
         kw["support"] = support
+    if getattr(args, "sweep", None) is not None:
+        kw["sweep"] = args.sweep
     if args.source_problem is not None:
         src = _source_problem(args) if source is None else source
         check_pair(src, problem)
@@ -295,12 +299,17 @@ def cmd_learn(args) -> int:
             raise UsageError("--source-problem/--shift: the target is a PROBLEM.npz file here (for a built-in "
                              "domain use --target-shift EPS)")
         shift_kw = _shift_kw(argparse.Namespace(method="mqm", source_problem=args.source_problem, shift=args.shift,
-                                                support=args.support), target)
+                                                support=args.support, sweep=args.sweep), target)
     if args.target_shift is not None:
         if not isinstance(target, str):
             raise UsageError("--target-shift: moves a built-in domain's dynamics; for a file give --source-problem "
                              "or --shift")
         kw["target_shift"] = args.target_shift
+        if args.sweep is not None:
+            kw["sweep"] = args.sweep
+    elif args.sweep is not None and not shift_kw:
+        raise UsageError("--sweep: goes with --target-shift, --shift or --source-problem (how M-Q-M sweeps a shifted "
+                         "target)")
     res = learn(target, args.method, seeds=seeds, delta=args.delta, **kw, **shift_kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds=seeds, **kw)
     summary = compare(res, base)

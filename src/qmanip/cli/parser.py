@@ -114,6 +114,10 @@ def _shift_args(p) -> None:
                        help="an L1 distance the target's dynamics may lie from the sources' (without --source-problem: "
                             "PROBLEM's dynamics are the sources', and the bounds hold for every target within EPS of "
                             "them whose successors are in --support)")
+    group.add_argument("--sweep", choices=("support", "ball"), default=None,
+                       help="how M-Q-M sweeps the shifted target: 'support' (the default: its successors only) or "
+                            "'ball' (every row within the shift of the sources' rows, reading the sources' "
+                            "probabilities, never the target's: far more pruning on stochastic maps)")
     group.add_argument("--support", choices=("listed", "any"), default=None,
                        help="with --shift alone, where the target may move probability: 'listed' (the default: only "
                             "among the successors PROBLEM lists) or 'any' (to any state, a transition PROBLEM does not "

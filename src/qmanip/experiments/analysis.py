@@ -216,9 +216,11 @@ def runtime_table(runtime_rows: pd.DataFrame) -> pd.DataFrame:
 
 def shift_table(shift_rows: pd.DataFrame) -> pd.DataFrame:
     """Per ``(domain, sbf, shift)`` of ``shift`` unit rows (means over seeds): the allowed and
-    measured shift, pruned fractions of shifted M-Q-M, the oracle and Q-M, ``tightness`` (the
-    proven widening over the true change of the variants), ``gap_ratio`` (mean gap over the
-    oracle's), and how many seeds' bounds contained Q* (``contains``, of ``seeds``)."""
+    measured shift, pruned fractions of shifted M-Q-M (the support sweep; ``ball_pruned``, the
+    L1-ball sweep with the measured shift; ``stated_ball_pruned``, the L1-ball sweep for every
+    target within the shift), the oracle and Q-M, ``tightness`` (the proven widening over the true change
+    of the variants), ``gap_ratio`` (mean gap over the oracle's), and how many seeds' bounds
+    contained Q* (``contains``, ``ball_contains``, of ``seeds``)."""
     out = []
     for (d, sbf), g in shift_rows.groupby(["domain", "sbf"], sort=False):
         for e, h in sorted(g.groupby("options"), key=lambda kv: _option_value(kv[0], "shift")):
@@ -229,8 +231,16 @@ def shift_table(shift_rows: pd.DataFrame) -> pd.DataFrame:
                         "oracle_pruned": h.oracle_pruned_fraction.mean(), "qm_pruned": h.qm_pruned_fraction.mean(),
                         "tightness": h.widening_max.mean() / true if true > 0 else np.nan,
                         "gap_ratio": h.gap_mean.mean() / oracle_gap if oracle_gap > 0 else np.nan,
-                        "contains": int(h.contains_q_star.sum()), "seeds": len(h)})
+                        "contains": int(h.contains_q_star.sum()), "seeds": len(h),
+                        # the L1-ball sweeps (stores written before them have no such columns)
+                        "ball_pruned": _mean(h, "ball_pruned_fraction"),
+                        "stated_ball_pruned": _mean(h, "stated_ball_pruned_fraction"),
+                        "ball_contains": int(h["ball_contains_q_star"].sum()) if "ball_contains_q_star" in h else -1})
     return pd.DataFrame(out)
+
+
+def _mean(rows: pd.DataFrame, column: str) -> float:
+    return float(rows[column].mean()) if column in rows else float("nan")
 
 
 def pays_up_to(rows: pd.DataFrame, better) -> float | None:

@@ -185,11 +185,17 @@ def _shift_bounds(x: _Part) -> str:
     """The dynamics-shift section's bounds: per (domain, SBF, shift) the measured shift, pruning of
     shifted M-Q-M against Q-M and the oracle, and the widening against the true change."""
     df = x.df
-    head = ("| domain | SBF | shift (max L1, measured) | pruned %: M-Q-M shifted | oracle | Q-M | widening / true "
-            "change of the variants | mean gap / oracle's | bounds contain Q* |\n|---|---|---|---|---|---|---|---|---|\n")
-    lines = [f"| {r.domain} | {r.sbf} | {r.shift:g} ({r.shift_max:.3g}) | {100 * r.pruned:.1f} | "
-             f"{100 * r.oracle_pruned:.1f} | {100 * r.qm_pruned:.1f} | {_ratio(r.tightness)} | {_ratio(r.gap_ratio)} | "
-             f"{r.contains}/{r.seeds} |" for r in analysis.shift_table(df).itertuples()]
+    head = ("| domain | SBF | shift (max L1, measured) | pruned %: M-Q-M shifted, support sweep | L1-ball sweep | "
+            "L1-ball, any target within the shift | oracle | Q-M | widening / true change of the variants | "
+            "mean gap / oracle's | bounds contain Q* |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+
+    def pct(x):
+        return "-" if not np.isfinite(x) else f"{100 * x:.1f}"
+    lines = [f"| {r.domain} | {r.sbf} | {r.shift:g} ({r.shift_max:.3g}) | {pct(r.pruned)} | {pct(r.ball_pruned)} | "
+             f"{pct(r.stated_ball_pruned)} | {pct(r.oracle_pruned)} | {pct(r.qm_pruned)} | {_ratio(r.tightness)} | "
+             f"{_ratio(r.gap_ratio)} | {r.contains}/{r.seeds}"
+             + (f", L1-ball {r.ball_contains}/{r.seeds}" if r.ball_contains >= 0 else "") + " |"
+             for r in analysis.shift_table(df).itertuples()]
     pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}"
             for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False)]
     f = plots.shift_lines(df, x.ratios, x.figure(x.name), x.spec.title) if x.ratios is not None else None
@@ -199,7 +205,11 @@ def _shift_bounds(x: _Part) -> str:
             "the proven bound on how far the sources' Q* and Q^mu move (the largest over pairs and sources) over "
             "the largest true move, computed by solving the sources in the target (1 = exact); 'mean gap / "
             "oracle's' compares the final bounds' width with M-Q-M's from sources solved in the target. Shift 0 is "
-            "M-Q-M itself.\n")
+            "M-Q-M itself. The L1-ball sweep reads the sources' probabilities, never the target's: each target row "
+            "lies within the measured shift of the source's row, and the sweep backs up the best and worst rows "
+            "of that ball on both models' successors; it may prune more than the oracle, whose sweep reads the "
+            "support only. 'any target within the shift' sweeps the ball of the nominal shift on the sources' "
+            "successors: bounds that hold for every such target at once (docs/SHIFT.md).\n")
 
 
 def _shift_learning(x: _Part) -> str:

@@ -122,8 +122,10 @@ def _runtime(units: list[Unit], published=None, repeats: int = 3):
 def _shift(units: list[Unit], published=None):
     """Per unit (``shift=EPS``): the seed's SBF model as the sources' and its shifted target
     (:func:`qmanip.learning.train.shifted_target`); the measured shift, the kept sets of shifted
-    M-Q-M, Q-M and M-Q-M with the sources solved in the target itself (the oracle), the widening
-    against the true change of the sources' Q-variants, and whether the bounds contain Q*."""
+    M-Q-M (the support sweep; the L1-ball sweep around the sources' rows with the measured shift;
+    the L1-ball sweep that holds for every target within EPS of the sources' model), Q-M and M-Q-M with the sources solved in
+    the target itself (the oracle), the widening against the true change of the sources'
+    Q-variants, and whether the bounds contain Q*."""
     from qmanip.bounds.front import mqm_bounds, qm_bounds
     from qmanip.bounds.shift import dynamics_shift, variant_widening
     from qmanip.learning.train import shifted_target
@@ -136,12 +138,15 @@ def _shift(units: list[Unit], published=None):
         eps = dynamics_shift(src, tgt)
         live = ~tgt.terminal
         b = mqm_bounds(tgt, source_problem=src, stop="tolerance")
+        ball = mqm_bounds(tgt, source_problem=src, stop="tolerance", sweep="ball")
+        stated = mqm_bounds(src, shift=u.options.target_shift, stop="tolerance", sweep="ball")
         pr, q, oracle = prune(tgt, b), prune(tgt, qm_bounds(tgt)), mqm_bounds(tgt, stop="tolerance")
         v_s, v_t = source_variants(src), source_variants(tgt)
         d_star, d_mu = variant_widening(tgt, v_s, eps, src)
         true = np.maximum(np.abs(v_t.q_star - v_s.q_star), np.abs(v_t.q_mu - v_s.q_mu))[:, live]
         star = value_iteration(tgt)
-        contains = bool((b.ub[live] >= star.q[live] - star.error).all() and (b.lb[live] <= star.q[live] + star.error).all())
+        def contain(x):
+            return bool((x.ub[live] >= star.q[live] - star.error).all() and (x.lb[live] <= star.q[live] + star.error).all())
         out.append((u, pd.DataFrame({**{k: [v] for k, v in _meta(u).items()},
                                      "shift_max": [float(eps[live].max(initial=0.0))],
                                      "shift_mean": [float(eps[live].mean()) if live.any() else 0.0],
@@ -152,7 +157,10 @@ def _shift(units: list[Unit], published=None):
                                      "variant_change_max": [float(true.max(initial=0.0))],
                                      "gap_mean": [float(b.gap[live].mean())],
                                      "oracle_gap_mean": [float(oracle.gap[live].mean())],
-                                     "contains_q_star": [contains]})))
+                                     "contains_q_star": [contain(b)],
+                                     "ball_pruned_fraction": [prune(tgt, ball).pruned_fraction],
+                                     "stated_ball_pruned_fraction": [prune(src, stated).pruned_fraction],
+                                     "ball_contains_q_star": [contain(ball) and contain(stated)]})))
     return out
 
 

@@ -45,7 +45,7 @@ except ImportError:  # pragma: no cover - not on Linux or macOS
 __all__ = ["njit", "KERNEL_SOURCES", "sources_stamp"]
 
 #: The files, relative to the package, whose text a compiled kernel may depend on.
-KERNEL_SOURCES = ("kernels/bounds.py", "kernels/evaluation.py", "kernels/expectation.py", "kernels/intervals.py",
+KERNEL_SOURCES = ("kernels/ball.py", "kernels/bounds.py", "kernels/evaluation.py", "kernels/expectation.py", "kernels/intervals.py",
                   "kernels/jitcache.py", "kernels/loops.py", "kernels/prefetch.py", "kernels/reachability.py",
                   "kernels/records.py", "kernels/sampling.py", "kernels/sources.py", "kernels/sweeps.py", "bounds/practice.py",
                   "learning/evaluation.py", "learning/greedy.py", "learning/loop.py", "learning/sqb.py")

@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["BoundParams", "BoundTables", "ExpectParams", "IntervalArrays", "LiteModel", "SlotModel", "Stop", "ValueTables", "interval_arrays", "lite_model", "read_only", "slot_model", "stop"]
+__all__ = ["BallArrays", "ball_arrays", "BoundParams", "BoundTables", "ExpectParams", "IntervalArrays", "LiteModel", "SlotModel", "Stop", "ValueTables", "interval_arrays", "lite_model", "read_only", "slot_model", "stop"]
 
 
 class SlotModel(NamedTuple):
@@ -43,6 +43,20 @@ class IntervalArrays(NamedTuple):
     lo: np.ndarray
     hi: np.ndarray
     miss: np.ndarray
+    reward: np.ndarray
+    terminal: np.ndarray
+
+
+class BallArrays(NamedTuple):
+    """What an L1-ball backup reads: the centre rows ``prob`` ``(S, A, K)`` over the slots ``reach``
+    (bool, the support a target may use), the ball's L1 ``radius`` ``(S, A)``, and ``unseen``
+    ``(S, A)`` bool: whether a target may also move mass to states the slots do not list."""
+
+    next_state: np.ndarray
+    prob: np.ndarray
+    reach: np.ndarray
+    radius: np.ndarray
+    unseen: np.ndarray
     reward: np.ndarray
     terminal: np.ndarray
 
@@ -131,6 +145,14 @@ def interval_arrays(next_state, lo, hi, miss, reward, terminal) -> IntervalArray
     _check_slots(next_state, terminal, lo=(lo, _F64), hi=(hi, _F64), reward=(reward, _F64))
     _check("miss", miss, _F64, next_state.shape[:2])
     return IntervalArrays(*read_only(next_state, lo, hi, miss, reward, terminal))
+
+
+def ball_arrays(next_state, prob, reach, radius, unseen, reward, terminal) -> BallArrays:
+    """A :class:`BallArrays` of read-only views, shapes and dtypes checked."""
+    _check_slots(next_state, terminal, prob=(prob, _F64), reach=(reach, _BOOL), reward=(reward, _F64))
+    _check("radius", radius, _F64, next_state.shape[:2])
+    _check("unseen", unseen, _BOOL, next_state.shape[:2])
+    return BallArrays(*read_only(next_state, prob, reach, radius, unseen, reward, terminal))
 
 
 class Stop(NamedTuple):

@@ -1,5 +1,5 @@
-"""The one compiled loop of the synchronous sweeps: Q-M / M-Q-M, their interval versions and the
-expectation backups (value iteration, policy evaluation) all run :func:`sweep_loop`.
+"""The one compiled loop of the synchronous sweeps: Q-M / M-Q-M, their interval and L1-ball versions
+and the expectation backups (value iteration, policy evaluation) all run :func:`sweep_loop`.
 
 numba picks each family's two steps by the records' types when it compiles the loop
 (:func:`family_values`, :func:`family_sweep`): a sweep passed as an argument would make the loop
@@ -13,7 +13,7 @@ import numpy as np
 from numba.extending import overload
 
 from qmanip.kernels.jitcache import njit
-from qmanip.kernels.records import BoundParams, ExpectParams, IntervalArrays
+from qmanip.kernels.records import BallArrays, BoundParams, ExpectParams, IntervalArrays
 
 __all__ = ["sweep_loop", "family_values", "family_sweep"]
 
@@ -47,6 +47,10 @@ def _family_values(m, params, t):
 
 @overload(family_sweep)
 def _family_sweep(m, params, nchunks, cur, nxt):
+    if _is(params, BoundParams) and _is(m, BallArrays):
+        from qmanip.kernels.ball import _ball_sweep
+
+        return lambda m, params, nchunks, cur, nxt: _ball_sweep(m, params, nchunks, cur, nxt)
     if _is(params, BoundParams) and _is(m, IntervalArrays):
         from qmanip.kernels.intervals import _interval_sweep
 

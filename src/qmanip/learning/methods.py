@@ -64,7 +64,8 @@ class Options:
     half-width), ``failure_prob`` (``imqm-practice``'s failure probability), ``shift`` (``mqm``: an
     L1 distance, a number or ``(S, A)``, that the target's dynamics may lie from the model the
     sources were solved in), ``support`` (with ``shift`` alone, where the target may move
-    probability; :func:`qmanip.mqm_bounds`)."""
+    probability) and ``sweep`` (``"support"`` or ``"ball"``: how M-Q-M sweeps the shifted target;
+    :func:`qmanip.mqm_bounds`)."""
 
     delta: float = 0.0
     source_steps: int | None = None
@@ -73,6 +74,7 @@ class Options:
     failure_prob: float = DEFAULT_FAILURE_PROB
     shift: object = None
     support: str | None = None
+    sweep: str = "support"
 
 
 @dataclass(frozen=True, eq=False)
@@ -190,6 +192,7 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             kw.update(source_problem=ctx.source_model, shift=ctx.options.shift)
             if ctx.options.support is not None:
                 kw["support"] = ctx.options.support
+            kw["sweep"] = ctx.options.sweep
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             # clipping uses the bounds' values, not only the decisions: full precision there

@@ -264,7 +264,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
           sbf: int | None = None, sbf_mode: str | None = None, fidelity="paper", protocol=None, delta: float = 0.0,
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = DEFAULT_WIDTH,
           failure_prob: float = DEFAULT_FAILURE_PROB, domain_options: dict | None = None, published=None,
-          source_problem: Problem | None = None, shift=None, support: str | None = None,
+          source_problem: Problem | None = None, shift=None, support: str | None = None, sweep: str = "support",
           target_shift: float | None = None,
           **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
@@ -289,7 +289,8 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
     A change of dynamics (:mod:`qmanip.bounds.shift`; ``mqm`` uses it, the other methods learn as usual):
     ``source_problem`` is the model the sources were solved in (the target is ``problem_or_domain``),
     ``shift`` a stated L1 distance instead of, or beside, it, and ``support`` (with ``shift`` alone) where
-    the target may move probability, ``"listed"`` or ``"any"`` (:func:`qmanip.mqm_bounds`). With
+    the target may move probability, ``"listed"`` or ``"any"``, and ``sweep`` how M-Q-M sweeps the shifted
+    target, ``"support"`` or ``"ball"`` (:func:`qmanip.mqm_bounds`). With
     ``target_shift`` each seed's target is its task moved by at most that L1 distance within each pair's
     successors (:func:`shifted_target`) and the sources are solved in the unmoved task.
     """
@@ -305,7 +306,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
     proto = as_protocol(protocol if protocol is not None else full.protocol if full is not None else
                         "reference" if v.name in ("reference", "published") else "paper")
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
-                              failure_prob=failure_prob, shift=shift, support=support)
+                              failure_prob=failure_prob, shift=shift, support=support, sweep=sweep)
     tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
     sources = None
     # the domain's name before any shift: its hyperparameters, ties and SQB schedule are the

@@ -31,7 +31,7 @@ from qmanip.learning.stats import median_ci
 
 __all__ = ["SETTING", "settings", "curves_of", "area_ratio_ci", "with_ratios", "run_scores", "across_tasks", "TAUS",
            "kept_summary", "pruned_by_option", "interval_table", "runtime_table", "shift_table", "pays_up_to",
-           "learn_overview"]
+           "learn_overview", "with_area_ci"]
 
 #: Thresholds of the performance profile: this many, from the runs' informative low end to 1.
 TAUS = 41
@@ -237,6 +237,16 @@ def shift_table(shift_rows: pd.DataFrame) -> pd.DataFrame:
                         "stated_ball_pruned": _mean(h, "stated_ball_pruned_fraction"),
                         "ball_contains": int(h["ball_contains_q_star"].sum()) if "ball_contains_q_star" in h else -1})
     return pd.DataFrame(out)
+
+
+def with_area_ci(t: pd.DataFrame, df: pd.DataFrame, method: str = "mqm") -> pd.DataFrame:
+    """``method``'s rows of a :func:`settings` table with ``area_lo``, ``area_hi``: the bootstrap 95%
+    interval of each one's area ratio to QL (:func:`area_ratio_ci`, from the learn rows ``df``)."""
+    rows = t[t.method == method].copy()
+    cis = [area_ratio_ci(df, r.fidelity, r.domain, r.sbf, r.options, method) for r in rows.itertuples()]
+    rows["area_lo"] = [c[0] for c in cis]
+    rows["area_hi"] = [c[1] for c in cis]
+    return rows
 
 
 def _mean(rows: pd.DataFrame, column: str) -> float:

@@ -360,6 +360,8 @@ def across_tasks(summary: dict, path: Path, title: str, main: str = "mqm") -> Pa
 
 #: The lines of :func:`shift_lines`' top row: column of the shift rows, legend, colour of the method.
 SHIFT_SERIES = (("pruned_fraction", "M-Q-M, sources from the unshifted model", "mqm"),
+                ("ball_pruned_fraction", "the same, L1-ball sweep", "imqm"),
+                ("stated_ball_pruned_fraction", "L1-ball, any target within the shift", "imqm-practice"),
                 ("oracle_pruned_fraction", "M-Q-M, sources solved in the target (oracle)", "sqb"),
                 ("qm_pruned_fraction", "Q-M (no sources)", "qm"))
 
@@ -367,8 +369,10 @@ SHIFT_SERIES = (("pruned_fraction", "M-Q-M, sources from the unshifted model", "
 def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, title: str) -> Path:
     """Per ``(domain, SBF)`` panel, against the L1 shift (symmetric-log axis): actions pruned (%;
     mean, bootstrap 95% interval) of :data:`SHIFT_SERIES` from the ``shift`` rows, and below it
-    M-Q-M's area ratio to QL from ``ratios`` (a :func:`~qmanip.experiments.analysis.settings`
-    table with ``area_ratio``; 1 = no better than QL)."""
+    M-Q-M's area ratio to QL from ``ratios`` (M-Q-M's rows of a
+    :func:`~qmanip.experiments.analysis.settings` table with ``area_ratio`` and its bootstrap 95%
+    interval ``area_lo``, ``area_hi``: :func:`~qmanip.experiments.analysis.with_area_ci`; 1 = no
+    better than QL)."""
     panels = list(dict.fromkeys(zip(shift_rows.domain, shift_rows.sbf)))
     plt = _pyplot()
     fig, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 5.4), squeeze=False)
@@ -376,6 +380,8 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
         sub = shift_rows[(shift_rows.domain == d) & (shift_rows.sbf == sbf)]
         x = sorted({UnitOptions.parse(o).shift for o in sub.options})
         for col, name, like in SHIFT_SERIES:
+            if col not in sub:   # a store written before the series existed
+                continue
             p = [mean_ci(100 * sub[sub.options == UnitOptions(shift=e).label][col].to_numpy()) for e in x]
             m = np.array([v[0] for v in p])
             st = style(like)
@@ -387,7 +393,11 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
         if not r.empty:
             xs = np.array([UnitOptions.parse(o).shift for o in r.options])
             order = np.argsort(xs)
-            axes[1, c].plot(xs[order], r.area_ratio.to_numpy()[order], color=color("mqm"), marker="o", ms=4, lw=1.2)
+            mid = r.area_ratio.to_numpy()[order]
+            axes[1, c].plot(xs[order], mid, color=color("mqm"), marker="o", ms=4, lw=1.2)
+            lo, hi = r.area_lo.to_numpy()[order], r.area_hi.to_numpy()[order]
+            ok = np.isfinite(lo) & np.isfinite(hi)
+            axes[1, c].fill_between(xs[order][ok], lo[ok], hi[ok], color=color("mqm"), alpha=0.2, lw=0)
         axes[1, c].axhline(1.0, ls=":", color="k", lw=0.6)
         for row in (0, 1):
             axes[row, c].set_xscale("symlog", linthresh=0.005, linscale=0.5)

@@ -118,6 +118,7 @@ class _Part:
     tag: str
     quick: bool
     ratios: pd.DataFrame | None = None  # the section's learn settings (with area ratios), for parts of other kinds
+    learn: pd.DataFrame | None = None   # the section's learn unit rows, for parts of other kinds
 
     @cached_property
     def table(self) -> pd.DataFrame:
@@ -198,7 +199,8 @@ def _shift_bounds(x: _Part) -> str:
              for r in analysis.shift_table(df).itertuples()]
     pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}"
             for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False)]
-    f = plots.shift_lines(df, x.ratios, x.figure(x.name), x.spec.title) if x.ratios is not None else None
+    f = plots.shift_lines(df, analysis.with_area_ci(x.ratios, x.learn), x.figure(x.name), x.spec.title) \
+        if x.ratios is not None else None
     fig = f"![{x.name}](figures/{f.name})\n\n" if f is not None else ""
     return (fig + head + "\n".join(lines) + "\n\nThe sources still pay (shifted M-Q-M prunes more than Q-M, mean "
             "over seeds, at this shift and every smaller one): " + "; ".join(pays) + ". 'widening / true change' is "
@@ -284,6 +286,7 @@ def _section(name: str, fid: str, tables: dict, figs: Path, seeds: int, quick: b
     if "learn" in rows:
         for kind in rows:
             rows[kind].ratios = rows["learn"].table if not rows["learn"].df.empty else None
+            rows[kind].learn = rows["learn"].df
     parts = []
     for part in spec.report:
         kind, draw = PARTS[part]

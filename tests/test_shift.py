@@ -495,6 +495,12 @@ def test_the_ball_sweep_is_its_twin(p, seed, monotone, radius, unseen):
     params = kernels.BoundParams(p.gamma, 0.0, 0.0, monotone, r_lo, r_hi)
     u, l = kernels.ball_sweep(arrays, params, ub, lb)
     tu, tl = twins.ball(p, prob, reach, rad, seen, r_lo, r_hi, p.gamma, ub, lb, monotone=monotone)
+    if monotone:   # the public operator is the same sweep
+        from qmanip.bounds import operators
+
+        ou, ol = operators.ball_mqm_sweep(arrays, params, ub, lb)
+        np.testing.assert_array_equal(ou, u)
+        np.testing.assert_array_equal(ol, l)
     scale = 1 + np.abs(tu).max() + np.abs(tl).max()
     np.testing.assert_allclose(u, tu, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(l, tl, rtol=0, atol=1e-9 * scale)

@@ -20,6 +20,8 @@ that the property tests compare it with. With ``B(s, a, k) = R(s, a, k) + gamma 
 - :func:`interval_qm_sweep`, :func:`interval_mqm_sweep`: the same with the best and worst
   distribution inside per-slot probability intervals in place of ``max_k`` and ``min_k`` (beyond
   the paper; :mod:`qmanip.bounds.intervals`).
+- :func:`ball_mqm_sweep`: M-Q-M with the best and worst rows within an L1 distance of known rows
+  in place of ``max_k`` and ``min_k`` (beyond the paper; a change of dynamics, :mod:`qmanip.bounds.shift`).
 - :func:`qm_start`: Q-M's reward-range start, valid with terminal states for rewards of either sign.
 - :func:`mqm_start`: M-Q-M's start from the sources' Q-variants (paper, "Initializing the Bounds",
   Lemma; signed weights by ``c Q*_R = |c| Q^mu_{-R}``).
@@ -36,12 +38,12 @@ import numpy as np
 
 from qmanip import kernels
 from qmanip.kernels.records import (
-    BoundParams, IntervalArrays, LiteModel, SlotModel, interval_arrays, lite_model, slot_model
+    BallArrays, BoundParams, IntervalArrays, LiteModel, SlotModel, ball_arrays, interval_arrays, lite_model, slot_model
 )
 
 __all__ = ["expectation_sweep", "source_sweep", "qm_sweep", "mqm_sweep", "interval_qm_sweep", "interval_mqm_sweep",
-           "qm_start", "mqm_start", "nonlinear_start", "SlotModel", "LiteModel", "IntervalArrays", "BoundParams",
-           "slot_model", "lite_model", "interval_arrays"]
+           "ball_mqm_sweep", "qm_start", "mqm_start", "nonlinear_start", "SlotModel", "LiteModel", "IntervalArrays",
+           "BallArrays", "BoundParams", "slot_model", "lite_model", "interval_arrays", "ball_arrays"]
 
 
 def _tables(model, ub, lb):
@@ -88,6 +90,13 @@ def interval_qm_sweep(model: IntervalArrays, params: BoundParams, ub, lb) -> tup
 def interval_mqm_sweep(model: IntervalArrays, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
     """One interval M-Q-M sweep: :func:`interval_qm_sweep` clamped by ``ub`` and ``lb``."""
     return kernels.interval_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
+
+
+def ball_mqm_sweep(model: BallArrays, params: BoundParams, ub, lb) -> tuple[np.ndarray, np.ndarray]:
+    """One L1-ball M-Q-M sweep (beyond the paper; :mod:`qmanip.kernels.ball`): each pair's bounds
+    the best and worst expected backups over the rows within ``model.radius`` (L1) of its centre
+    row, clamped by ``ub`` and ``lb``."""
+    return kernels.ball_sweep(model, params._replace(monotone=True), *_tables(model, ub, lb))
 
 
 def qm_start(r_lo: float, r_hi: float, gamma: float, high: float = 0.0, low: float = 0.0) -> tuple[float, float]:

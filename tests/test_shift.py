@@ -523,3 +523,38 @@ def test_the_ball_sweep_proves_on_slippery_maps_what_the_support_sweep_cannot():
     b = qm.mqm_bounds(new, source_problem=old, sweep="ball")
     _claims(new, b, q.q)
     assert support == 0.0 and qm.prune(new, b).pruned_fraction >= 0.5 * oracle > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("domain, sbf", [("dollar-euro", 2), ("random", None)])
+def test_learned_sources_in_a_shifted_target_hold_at_the_stated_rate(domain, sbf):
+    """Practice mode across a change of dynamics (issue #38): the sources learned by interaction
+    in their model, count intervals with failure probability 0.1 widened by the shift; over many
+    seeds, the target's Q* leaves the bounds in at most the stated share of them (with room for
+    the binomial spread of 60 draws)."""
+    from qmanip import domains
+    from qmanip.bounds.practice import estimate, practice_bounds
+    from qmanip.bounds.shift import perturbed
+
+    kw = {"sbf": sbf} if sbf else {"S": 12, "A": 3, "K": 3}
+    failures, n, rate = 0, 60, 0.1
+    for seed in range(n):
+        src = domains.make(domain, seed=seed, **kw)
+        tgt = perturbed(src, 0.1, rng=seed)
+        est = estimate(src, 1500, seed=seed)
+        b, _ = practice_bounds(src, est, intervals=True, failure_prob=rate, shift=0.1)
+        q = qm.value_iteration(tgt)
+        live = ~tgt.terminal
+        ok = (b.ub[live] >= q.q[live] - q.error).all() and (b.lb[live] <= q.q[live] + q.error).all()
+        failures += not ok
+    assert failures <= rate * n + 3 * np.sqrt(n * rate * (1 - rate)), failures
+    with pytest.raises(ValueError, match="shift: practice mode composes a shift with count intervals only"):
+        practice_bounds(src, est, shift=0.1)
+
+
+def test_imqm_practice_learns_a_shifted_target_from_sources_learned_in_their_own_model():
+    plain = qm.learn("race-track", "imqm-practice", seeds=range(2), sbf=3)
+    zero = qm.learn("race-track", "imqm-practice", seeds=range(2), sbf=3, target_shift=0.0)
+    np.testing.assert_array_equal(plain.returns, zero.returns)
+    moved = qm.learn("race-track", "imqm-practice", seeds=range(2), sbf=3, target_shift=0.1)
+    assert (moved.pruned_fraction <= plain.pruned_fraction + 1e-12).all()   # wider intervals prune less

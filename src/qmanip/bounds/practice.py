@@ -27,7 +27,7 @@ from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
 from qmanip.solve.solvers import QVariants
 
-__all__ = ["Estimate", "estimate", "practice_bounds"]
+__all__ = ["Estimate", "estimate", "practice_bounds", "shifted_intervals"]
 
 
 @njit(cache=True)
@@ -135,7 +135,8 @@ def estimate(problem: Problem, steps: int = 20000, *, seed: int = 0, power: floa
 
 @renamed(confidence="failure_prob")
 def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_visits: int = 20,
-                    tol: float = 1e-10, intervals: bool = False, failure_prob: float = 0.05) -> tuple[Bounds, Pruning]:
+                    tol: float = 1e-10, intervals: bool = False, failure_prob: float = 0.05,
+                    shift=None) -> tuple[Bounds, Pruning]:
     """M-Q-M on the estimates and pruning with ``delta``: ``(bounds, pruning)``.
 
     The bounds use only the memorised rewards, the estimated lite model and the estimated
@@ -150,13 +151,24 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     interval M-Q-M runs from the reward-range start (:func:`~qmanip.bounds.operators.qm_start`, over the
     rewards the intervals can reach, unseen transitions' included) without the estimated Q-variants: the bounds then hold with probability
     ``>= 1 - failure_prob``, and pruning uses ``delta = 0``.
+
+    ``shift`` (with ``intervals=True``; an L1 distance, a number or ``(S, A)``): the target acts
+    in dynamics whose rows lie within ``shift`` of the sources' true rows, on the same
+    successors. Each interval then widens by ``shift / 2`` on both sides (an L1 move of ``eps``
+    moves any one probability by at most ``eps / 2``), so the bounds hold for every such target
+    with probability ``>= 1 - failure_prob`` (``docs/SHIFT.md``).
     """
+    if shift is not None and not intervals:
+        raise ValueError("shift: practice mode composes a shift with count intervals only (intervals=True, "
+                         "method 'imqm-practice'); the estimated Q-variants carry no proven error to widen")
     guess = problem.replace(source_rewards=est.rewards)
     if intervals:
         from qmanip.bounds.intervals import count_intervals
 
         # the support (lite model) and the reward functions are given; the probabilities are not
         iv = count_intervals(problem, est.counts.sum(axis=0), failure_prob, support=problem.lite_model)
+        if shift is not None:
+            iv = shifted_intervals(problem, iv, shift)
         b = mqm_bounds(problem, start=_wide_start(problem, iv), intervals=iv, tol=tol)
         b = replace(b, method="imqm-practice", sound=False)
         return b, prune(problem, b, 0.0)
@@ -170,6 +182,19 @@ def practice_bounds(problem: Problem, est: Estimate, delta: float = 0.01, min_vi
     b = mqm_bounds(guess, start=(ub0, lb0), lite_model=est.lite_model, allow_unknown=True, tol=tol)
     b = replace(b, method="mqm-practice", sound=False)
     return b, prune(guess, b, delta, lite_model=est.lite_model)
+
+
+def shifted_intervals(problem: Problem, iv, shift):
+    """``iv`` widened to every row within ``shift`` (L1, a number or ``(S, A)``) of a row inside it,
+    on the same slots: ``[lo - eps/2, hi + eps/2]`` clipped to ``[0, 1]`` where ``hi > 0``."""
+    from qmanip.bounds.intervals import IntervalModel
+    from qmanip.bounds.shift import shift_array
+
+    half = 0.5 * shift_array(shift, problem.S, problem.A)[:, :, None]
+    on = iv.hi > 0
+    lo = np.where(on, np.maximum(iv.lo - half, 0.0), 0.0)
+    hi = np.where(on, np.minimum(iv.hi + half, 1.0), 0.0)
+    return IntervalModel(lo, hi, iv.miss_hi, iv.r_lo, iv.r_hi, name=f"{iv.name}, shifted").validate(problem)
 
 
 def _wide_start(problem: Problem, iv) -> tuple[np.ndarray, np.ndarray]:

@@ -285,8 +285,15 @@ def _practice(intervals: bool):
     def build(ctx: Context) -> Setup:
         p, h, o = ctx.problem, ctx.hyper, ctx.options
         steps = h.steps if o.source_steps is None else int(o.source_steps)
+        shift = o.shift
+        if ctx.source_model is not None:   # the sources act in their own model; the target in p
+            from qmanip.bounds.shift import dynamics_shift
+
+            shift = dynamics_shift(ctx.source_model, p) if shift is None else shift
+            p = ctx.source_model
         est = estimate(p, steps, seed=ctx.seed, horizon=h.horizon or p.max_steps)
-        b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, failure_prob=o.failure_prob)
+        b, pr = practice_bounds(p, est, o.practice_delta, intervals=intervals, failure_prob=o.failure_prob,
+                                shift=shift)
         return Setup(pr.keep, ctx.constant_q(), pruned_fraction=pr.pruned_fraction, sound=False,
                      source_steps=est.steps, zero_shot_unproven=pr.bounds_meet)
     return build

@@ -50,7 +50,7 @@ def test_the_howto_runs_on_loky_workers_and_reports_the_plugins_label(tmp_path):
     r = _qmanip(*report, "--no-progress", cwd=ROOT)
     assert r.returncode == 0, r.stderr
     text = (store / "REPORT.md").read_text()
-    assert "## optimistic (paper)" in text and "| ql-ub |" in text
+    assert "## optimistic (paper)" in text and "| QL from M-Q-M's UB (`ql-ub`) |" in text
 
 
 @pytest.mark.slow

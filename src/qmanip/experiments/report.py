@@ -216,11 +216,18 @@ def _shift_bounds(x: _Part) -> str:
 
 def _shift_learning(x: _Part) -> str:
     t = x.table
-    mqm = t[t.method == "mqm"]
-    pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
-            for (d, sbf), g in mqm.groupby(["domain", "sbf"], sort=False)]
-    return ("M-Q-M learns faster than QL on the shifted target (area ratio below 1) at this shift and every "
-            "smaller one: " + "; ".join(pays) + ".\n")
+    out = []
+    for method, who in (("mqm", "M-Q-M (sources solved in the unshifted model)"),
+                        ("imqm-practice", "interval M-Q-M from sources learned by interaction in the unshifted "
+                                          "model (count intervals widened by the shift)")):
+        rows = t[t.method == method]
+        if rows.empty:
+            continue
+        pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
+                for (d, sbf), g in rows.groupby(["domain", "sbf"], sort=False)]
+        out.append(f"{who} learns faster than QL on the shifted target (area ratio below 1) at this shift and "
+                   "every smaller one: " + "; ".join(pays) + ".")
+    return "\n\n".join(out) + "\n"
 
 
 def _curves(x: _Part) -> str:

@@ -135,7 +135,7 @@ SPECS: dict[str, Spec] = {s.name: s for s in [
          grid=tuple(Row(kind, d, sbfs, methods, tuple(UnitOptions(shift=e) for e in SHIFTS), ("paper",))
                     for d, sbfs in (("dollar-euro", (2, 3, 4)), ("race-track", (3,)), ("frozen-lake", (2, 4)),
                                     ("autogen-linear", (3,)))
-                    for kind, methods in (("learn", ("ql", "mqm")), ("shift", ("mqm",)))),
+                    for kind, methods in (("learn", ("ql", "mqm", "imqm-practice")), ("shift", ("mqm",)))),
          report=("shift_bounds", "shift_learning"), quick_sbfs=1),
     Spec("summary", "Steps to threshold, pruning and zero-shot over the paper's grid", uses=("gridworlds", "autogen"),
          report=("summary_table", "across")),

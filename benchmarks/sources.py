@@ -6,7 +6,7 @@ Run:  python benchmarks/sources.py [--states 1000000]
 Builds ``domains.make("random", S, A=9, K=9, seed=0)``, warms the kernels on a small problem of the
 same family, then times ``mqm_bounds`` twice: with ``evals=0`` (plain value iteration, the solver
 before #23) and with the default (modified policy iteration). Each source stage (one source
-tolerance of the settling schedule) is timed by wrapping :func:`qmanip.bounds.settle._variants`. The two
+tolerance of the settling schedule) is timed by wrapping :func:`qmanip.bounds.front._variants`. The two
 kept sets are compared pair by pair.
 """
 
@@ -22,27 +22,27 @@ import time
 import numpy as np
 
 import qmanip as qm
-import qmanip.bounds.settle as settle
+import qmanip.bounds.front as front
 from qmanip import domains
 from qmanip import kernels
 
 
 def timed_run(p, evals):
     stages = []
-    real = settle._variants
+    real = front._variants
 
     def wrapped(*args, **kw):
         t = time.perf_counter()
         v = real(*args, **kw, evals=evals)
         stages.append((args[2], v.sweeps, time.perf_counter() - t))
         return v
-    settle._variants = wrapped
+    front._variants = wrapped
     try:
         t = time.perf_counter()
         b = qm.mqm_bounds(p)
         return time.perf_counter() - t, b, stages
     finally:
-        settle._variants = real
+        front._variants = real
 
 
 def main():

@@ -62,3 +62,28 @@ def test_mqm_bounds_returns_bounds_and_a_trace_changes_nothing(stop):
         assert len(traced.trace) == traced.iterations
     else:  # every stage's sweeps, the last stage's count in iterations
         assert len(traced.trace) >= traced.iterations
+
+
+def test_the_starts_helpers_keep_their_old_module_for_one_release_with_one_warning(fresh_warnings):
+    """``qmanip.bounds.iteration`` held the start's helpers before 0.2 (#36 moved them to
+    ``qmanip.bounds.start``): the old spelling is the same function, with one warning."""
+    from qmanip.bounds import iteration, start
+
+    with pytest.warns(DeprecationWarning, match=r"iteration\.initial_bounds is now qmanip\.bounds\.start"):
+        assert iteration.initial_bounds is start.initial_bounds
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert iteration.initial_bounds is start.initial_bounds   # once per process
+    with pytest.raises(AttributeError, match="no attribute 'nothing'"):
+        iteration.nothing
+
+
+def test_below_the_front_the_sweeps_read_records_not_problems():
+    """A Problem meets the sweeps at the public front only: the functions that iterate, widen and
+    settle the bounds take a SweepModel (#36)."""
+    from qmanip.bounds import iteration, settle
+
+    for f in (iteration.iterate, iteration.widen, iteration.qm_to_tolerance, iteration.qm_result,
+              iteration.mqm_from, settle.room, settle.settle_qm, settle.settle_mqm):
+        hints = inspect.signature(f).parameters
+        assert "problem" not in hints and list(hints)[0] == "model", f.__name__

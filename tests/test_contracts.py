@@ -11,7 +11,7 @@ import qmanip as qm
 from qmanip.bounds import operators
 from qmanip.solve.solvers import DENSE_STATES, LINEAR_MAX_STATES
 from qmanip.bounds.intervals import IntervalModel
-from qmanip.bounds.iteration import user_start
+from qmanip.bounds.start import user_start
 from brute import dense, expected_reward, linear_solve, make_problem
 import twins
 
@@ -216,7 +216,7 @@ def test_interval_q_m_widens_by_its_own_rounding_allowance():
 
 def test_q_m_starts_from_the_noisy_reward_range():
     """The reward-range start of a noisy target adds the noise bounds to each end."""
-    from qmanip.bounds.iteration import qm_start_tables, reward_range_start
+    from qmanip.bounds.start import qm_start_tables, reward_range_start
 
     base = _p(2)
     p = base.replace(combination=qm.Noisy(qm.Linear([1, 1]), -0.3, 0.2))

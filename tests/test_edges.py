@@ -109,7 +109,7 @@ def test_the_noisy_start_is_shifted_by_each_end_times_its_horizon(low, high):
     (plus the margin): ``infinite`` takes ``1 / (1 - gamma)`` for an end that can only add up
     (``high > 0``, ``low < 0``) and 1 for the other (its first step alone, an episode may end
     there); ``episode`` takes the paper's ``(1 - gamma^T) / (1 - gamma)`` for both."""
-    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.start import initial_bounds
 
     p = _random(2)
     noisy = p.replace(combination=qm.Noisy(p.combination, low, high))
@@ -129,7 +129,7 @@ def test_the_widened_start_takes_each_term_at_its_end():
     (twins.py) of ``Q + sign(c) D`` for UB and of ``Q - sign(c) D`` for LB; a nonlinear target or
     misshapen variants are refused by name."""
     import twins
-    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.start import initial_bounds
 
     p = _random(3).replace(combination=qm.Linear([1.5, -0.5]))
     var = qm.source_variants(p)
@@ -185,7 +185,7 @@ def test_the_shift_path_refuses_what_it_cannot_widen_and_reads_the_given_variant
 
 
 def test_the_nonlinear_start_carries_only_rounding_and_zero_terminal_rows():
-    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.start import initial_bounds
 
     p = _random(5).replace(combination=qm.Power([1.0, 1.0], 3))
     ub, lb, margin, sound = initial_bounds(p, qm.source_variants(p, absolute=True))
@@ -268,7 +268,7 @@ def test_m_q_m_sweeps_over_a_wider_lite_model(stop):
 def test_the_reward_range_and_the_absolute_maximum_at_their_edges():
     """One entry is a range of one value; no entry (or none selected) is the empty range, and an
     absolute maximum of 0; the scale is the larger end by magnitude, over the selected entries."""
-    from qmanip.bounds.iteration import reward_range
+    from qmanip.bounds.start import reward_range
     from qmanip.solve.solvers import _abs_max
 
     assert reward_range(np.array([3.0])) == (3.0, 3.0)
@@ -328,7 +328,7 @@ def test_interval_m_q_m_widens_by_the_rounding_of_its_longer_sums():
     """An interval backup sums K + 1 products and evaluates the LP dual, a Q-M backup takes a
     max of 2: interval M-Q-M's margin is its start's plus the rounding allowance of 4 K + 10
     terms (iteration.rounding_terms)."""
-    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.start import initial_bounds
     from qmanip.solve.solvers import rounding_allowance
 
     from brute import documented_row_sum_allowance

@@ -267,7 +267,7 @@ def test_out_is_created_exclusively_unless_forced(tmp_path, capsys, monkeypatch)
     def meanwhile(*a, **k):  # someone else writes --out while the bounds are computed
         out.write_bytes(b"theirs")
         return real(*a, **k)
-    monkeypatch.setattr(qm.bounds.iteration, "source_variants", meanwhile)
+    monkeypatch.setattr(qm.bounds.start, "source_variants", meanwhile)
     assert main(["bounds", str(f), "--method", "mqm", "--stop", "tolerance", "--out", str(out)]) == 2
     err = capsys.readouterr().err
     assert f"{out}: exists (created while this command ran); pass --force" in err

@@ -171,7 +171,7 @@ def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_b
     if len(w) > 2:  # three sources or more: the sweeps read the materialised target
         with pytest.raises(ValueError, match=r"^weights: expected float64 \(-1,\), got float64 \(3,\)$"):
             kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
-        assert qm.bounds.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
+        assert qm.bounds.start.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == 1
         return
     ub, lb = _iterates(p, seed)
     through = kernels.lite_model(p.next_state, p.lite_model, R, p.terminal, weights=w)
@@ -182,13 +182,13 @@ def test_a_linear_target_read_from_the_sources_is_the_materialised_one_bit_for_b
     qm.compute_bounds(fresh, "mqm", stop="decisions")
     assert qm.prune(fresh, qm.compute_bounds(fresh, "qm", stop="decisions")).keep.shape == (p.S, p.A)
     assert "target_reward" not in fresh.__dict__
-    assert qm.bounds.iteration.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == len(w)
+    assert qm.bounds.start.lite_reward_model(fresh, p.lite_model).rewards.shape[0] == len(w)
 
 
 @pytest.mark.parametrize("where", ["read", "none", "one"])
 @given(p=problems(combination=_noisy))
 def test_the_target_range_in_blocks_is_the_whole_arrays(where, p):
-    from qmanip.bounds import iteration
+    from qmanip.bounds import start as iteration
 
     mask = {"read": p.read_slots().copy(), "none": np.zeros(p.next_state.shape, bool),
             "one": np.zeros(p.next_state.shape, bool)}[where]

@@ -63,7 +63,7 @@ def test_the_claim_states_its_numbers_exactly():
     """``zero_shot_epsilon`` is the largest gap along the greedy policy over ``1 - c`` (``c`` the
     rows' contraction: gamma times the largest row mass); ``value_scale`` is Q-M's noisy
     reward-range start's width over the read slots; ``delta`` is kept."""
-    from qmanip.bounds.iteration import reward_range_start
+    from qmanip.bounds.start import reward_range_start
     from qmanip.bounds.pruning import greedy_gaps
 
     from brute import documented_contraction

@@ -354,7 +354,7 @@ def test_a_wider_lite_model_widens_the_shift_too():
 
 def test_the_start_is_cut_to_q_m_s_after_one_sweep():
     """The widened start is intersected with Q-M's reward-range start: one sweep is already inside it."""
-    from qmanip.bounds.iteration import qm_start_tables
+    from qmanip.bounds.start import qm_start_tables
 
     src, tgt = _pair(2, mix=1.0)
     b = qm.mqm_bounds(tgt, shift=2.0, max_sweeps=1)

@@ -532,8 +532,8 @@ def test_the_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     b = qm.compute_bounds(p, method, stop="decisions", delta=delta, max_sweeps=budget, tol=tol, **extra)
     g, terms = p.gamma, (2 if method == "qm" else 4 * p.K + 10)
     sweeps, step, last, seen = 0, settle.SETTLE_EVERY, None, []
-    for i, (_, kwargs, (ub, lb, n, change, _)) in enumerate(iterates):
-        assert kwargs["max_sweeps"] == min(step, budget - sweeps)
+    for i, (args, _, (ub, lb, n, change, _)) in enumerate(iterates):
+        assert args[4].max_sweeps == min(step, budget - sweeps)   # iterate(model, ub0, lb0, monotone, run)
         sweeps += n
         if change <= tol or sweeps >= budget:
             break
@@ -606,18 +606,27 @@ def test_the_next_q_m_check_waits_for_the_slack_to_reach_the_room(r, slack, last
     assert step == (1000 if want == "never" else want)
 
 
-def test_the_sources_first_tolerance_is_relative_to_the_target_reward():
+def test_the_sources_first_tolerance_is_relative_to_the_target_reward(monkeypatch):
+    # the first stage's source tolerance, as mqm_bounds hands it to the sources' solve
     from dataclasses import replace
-    from qmanip.bounds.settle import FIRST_SOURCE_RELATIVE, _first_source_tol
+    from qmanip.bounds import front
+    from qmanip.bounds.settle import FIRST_SOURCE_RELATIVE
 
     p = domains.make("random", S=50, A=3, K=3, seed=1)
+
+    def first(q, tol):
+        calls = _spy(monkeypatch, front, "_variants")
+        qm.mqm_bounds(q, stop="decisions", tol=tol)
+        monkeypatch.undo()
+        return calls[0][0][2]   # _variants(problem, rewards, tol_s, ...)
+
     for scale in (1e-3, 1.0, 1e3):
         q = replace(p, source_rewards=scale * p.source_rewards)
         want = float(np.abs(q.target_reward[q.read_slots()]).max()) * FIRST_SOURCE_RELATIVE
-        assert _first_source_tol(q, 1e-300) == pytest.approx(want, rel=1e-12, abs=0)
-    assert _first_source_tol(replace(p, source_rewards=1e-3 * p.source_rewards), 1.0) == 1.0  # never below tol
+        assert first(q, 1e-300) == pytest.approx(want, rel=1e-12, abs=0)
+    assert first(replace(p, source_rewards=1e-3 * p.source_rewards), 1.0) == 1.0  # never below tol
     zero = replace(p, source_rewards=0.0 * p.source_rewards)
-    assert _first_source_tol(zero, 1e-12) == 1e-12
+    assert first(zero, 1e-12) == 1e-12
 
 
 _REPLAY_MQM = sorted(c for c in SCHEDULE if c[2] == "mqm") + [("negative", 0.0, "mqm"), ("slow", 0.0, "mqm")]
@@ -629,7 +638,8 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
     # the target reward's scale first; a coarse stage's M-Q-M runs at most STAGE_MQM_SWEEPS sweeps
     # and its room is read with a slack of 4 margins only at its fixed point (a room of 0, full
     # precision next, otherwise); the next tolerance is _next_source_tol's (tested above)
-    from qmanip.bounds import settle
+    from qmanip.bounds import front, settle
+    from qmanip.bounds.start import target_abs_max
 
     name, delta, _ = case
     if name == "slow":  # near-1 discount: a coarse stage's M-Q-M stops short of its fixed point
@@ -638,16 +648,16 @@ def test_the_m_q_m_schedule_is_its_rule_replayed(case, monkeypatch):
         p = make_problem(np.random.default_rng(5), S=40, A=3, K=3, n=2, gamma=0.995, n_term=2)
     else:
         p = _replay_problem(name)
-    variants, stages = _spy(monkeypatch, settle, "_variants"), _spy(monkeypatch, settle, "mqm_from")
+    variants, stages = _spy(monkeypatch, front, "_variants"), _spy(monkeypatch, settle, "mqm_from")
     rooms = _spy(monkeypatch, settle, "room")
     budget, tol = 50_000, 1e-10
     b = qm.mqm_bounds(p, stop="decisions", delta=delta, max_sweeps=budget, tol=tol)
-    tol_s, read, residuals = settle._first_source_tol(p, tol), 0, []
+    tol_s, read, residuals = settle.first_source_tol(target_abs_max(p, p.read_slots()), tol), 0, []
     for i, (args, _, _) in enumerate(variants):
         assert args[2] == tol_s
         _, kw, stage = stages[i]
         final = tol_s <= tol
-        assert kw["max_sweeps"] == (budget if final else min(budget, settle.STAGE_MQM_SWEEPS))
+        assert kw["run"].max_sweeps == (budget if final else min(budget, settle.STAGE_MQM_SWEEPS))
         if final:
             break
         slack = 4 * stage.margin
@@ -673,10 +683,12 @@ def test_the_room_is_the_nearest_undecided_pairs_distance_or_the_meeting_slack()
     # settle.room on hand-made bounds: every live state the same, two actions
     from brute import make_problem
     from qmanip.bounds.pruning import bound_scale, zero_shot_tolerance
+    from qmanip.bounds.iteration import sweep_model
     from qmanip.bounds.settle import room
 
     p = make_problem(np.random.default_rng(9), S=6, A=2, K=2, n=2, gamma=0.9, n_term=1, signed=True)
     live = ~p.terminal
+    m = sweep_model(p, p.lite_model)   # what the settling stop reads of p
 
     def tables(u, lo):
         ub, lb = np.zeros((p.S, p.A)), np.zeros((p.S, p.A))
@@ -686,34 +698,34 @@ def test_the_room_is_the_nearest_undecided_pairs_distance_or_the_meeting_slack()
     # an undecided pair (action 0: gap 0.9 - 1.0) within the slack of the threshold 0, action 1
     # pruned (gap 0.1): the room is action 0's distance to the threshold
     ub, lb = tables([1.0, 0.8], [0.9, 0.5])
-    assert room(p, ub, lb, slack=0.5, delta=0.0, margin=1e-3, residual=0.0) == -(0.9 - 1.0)
-    assert room(p, ub, lb, slack=0.5, delta=0.05, margin=1e-3, residual=0.0) == 0.05 - (0.9 - 1.0)
+    assert room(m, ub, lb, slack=0.5, delta=0.0, margin=1e-3, residual=0.0) == -(0.9 - 1.0)
+    assert room(m, ub, lb, slack=0.5, delta=0.05, margin=1e-3, residual=0.0) == 0.05 - (0.9 - 1.0)
     # the same pair beyond the slack: decided; the greedy action's bounds 0.1 apart, beyond the
     # meeting tolerance plus the slack: settled
-    assert room(p, ub, lb, slack=0.05, delta=0.0, margin=1e-3, residual=0.0) is None
+    assert room(m, ub, lb, slack=0.05, delta=0.0, margin=1e-3, residual=0.0) is None
     # bounds that meet on the greedy states: no early stop, a room of 0
     ub, lb = tables([1.0, 0.2], [1.0, 0.1])
-    assert room(p, ub, lb, slack=0.0, delta=0.0, margin=1e-3, residual=0.0) == 0.0
+    assert room(m, ub, lb, slack=0.0, delta=0.0, margin=1e-3, residual=0.0) == 0.0
     # bounds 1e-3 apart there, within the meeting tolerance: the slack under which they would be
     # told apart, in proportion
     ub, lb = tables([1.0, 0.2], [1.0 - 1e-3, 0.1])
     slack, margin = 1e-4, 1e-3
     meet = zero_shot_tolerance(margin, 0.0, p.gamma, bound_scale(ub, lb)) + slack
-    assert room(p, ub, lb, slack=slack, delta=0.0, margin=margin, residual=0.0) == pytest.approx(
+    assert room(m, ub, lb, slack=slack, delta=0.0, margin=margin, residual=0.0) == pytest.approx(
         1e-3 * slack / meet, rel=1e-12, abs=0)
-    assert room(p, ub, lb, slack=slack, delta=0.0, margin=1e-5, residual=0.0) is None
+    assert room(m, ub, lb, slack=slack, delta=0.0, margin=1e-5, residual=0.0) is None
     # exactly on each comparison (values of at most 1, so the bounds' scale is 1): a pair exactly at
     # the threshold is undecided; one exactly a slack below it is decided; bounds exactly the
     # meeting tolerance apart may still meet
     ub, lb = tables([1.0, 0.25], [0.5, 0.0])
-    assert room(p, ub, lb, slack=0.5, delta=0.25, margin=1e-3, residual=0.0) == 0.0
+    assert room(m, ub, lb, slack=0.5, delta=0.25, margin=1e-3, residual=0.0) == 0.0
     ub, lb = tables([1.0, 0.0], [0.5, 0.0])
-    assert room(p, ub, lb, slack=0.75, delta=0.25, margin=1e-3, residual=0.0) == pytest.approx(
+    assert room(m, ub, lb, slack=0.75, delta=0.25, margin=1e-3, residual=0.0) == pytest.approx(
         0.5 * 0.75 / (zero_shot_tolerance(1e-3, 0.0, p.gamma, 1.0) + 0.75), rel=1e-12, abs=0)
     slack = 0.125
     meet = zero_shot_tolerance(1e-3, 0.0, p.gamma, 1.0) + slack
     ub, lb = tables([meet, -0.4], [0.0, -0.5])
-    assert room(p, ub, lb, slack=slack, delta=0.0, margin=1e-3, residual=0.0) == pytest.approx(slack, rel=1e-12, abs=0)
+    assert room(m, ub, lb, slack=slack, delta=0.0, margin=1e-3, residual=0.0) == pytest.approx(slack, rel=1e-12, abs=0)
 
 
 def test_auto_checks_the_decisions_from_exactly_settle_min_slots():
@@ -750,5 +762,5 @@ def test_a_pair_exactly_on_the_threshold_sends_q_m_to_full_precision(monkeypatch
     iterates = _spy(monkeypatch, settle, "iterate")
     b = qm.qm_bounds(p, start=start, stop="decisions", delta=delta, max_sweeps=5000)
     assert rooms[0][2] == 0.0
-    assert [kw["max_sweeps"] for _, kw, _ in iterates] == [settle.SETTLE_EVERY, 5000 - settle.SETTLE_EVERY]
+    assert [a[4].max_sweeps for a, _, _ in iterates] == [settle.SETTLE_EVERY, 5000 - settle.SETTLE_EVERY]
     assert b.residual <= 1e-10

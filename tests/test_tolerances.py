@@ -249,7 +249,7 @@ def test_user_variants_at_the_sources_terminal_rows_are_read_as_zero():
 def test_the_widening_covers_what_user_variants_hold_at_terminal_rows():
     """The lower-level path, without mqm_bounds' check: variant_widening's D is the distance from
     the tables as supplied, so the start built from them still contains Q*."""
-    from qmanip.bounds.iteration import initial_bounds
+    from qmanip.bounds.start import initial_bounds
     from qmanip.bounds.shift import dynamics_shift, variant_widening
 
     target, source, var = _terminal_switch()
@@ -443,7 +443,9 @@ def test_interval_margins_price_the_rows_at_the_unseen_rewards_bounds(stop):
 def test_the_rounding_allowance_reads_the_largest_magnitude_of_either_bound(extreme):
     """widen's scale is ``max(ub.max, -ub.min, lb.max, -lb.min)``: each of the four, made the
     largest in turn, sets the allowance."""
-    from qmanip.bounds.iteration import widen
+    from dataclasses import replace
+
+    from qmanip.bounds.iteration import sweep_model, widen
     from qmanip.solve.solvers import rounding_allowance
 
     p = _stochastic()
@@ -451,7 +453,7 @@ def test_the_rounding_allowance_reads_the_largest_magnitude_of_either_bound(extr
     which = {"ub max": (ub, 0, 500.0), "ub min": (ub, 1, -600.0), "lb max": (lb, 2, 700.0), "lb min": (lb, 3, -800.0)}
     table, s, value = which[extreme]
     table[s, 0] = value
-    m = widen(p, ub.copy(), lb.copy(), 0.0, None, rows=0.0)
+    m = widen(replace(sweep_model(p, p.lite_model), rows=0.0), ub.copy(), lb.copy(), 0.0)
     assert m == rounding_allowance(abs(value), 2, p.gamma)
 
 
@@ -484,7 +486,7 @@ def test_covers_counts_unseen_mass_and_reads_live_rows_only():
     mass is within the unseen mass: covered, and not covered once that mass exceeds it. Intervals
     at terminal rows, never read, may hold anything."""
     from qmanip.bounds.intervals import IntervalModel
-    from qmanip.bounds.iteration import covers
+    from qmanip.bounds.start import covers
 
     p = _stochastic()
     ex = IntervalModel.exact(p)

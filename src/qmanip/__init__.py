@@ -27,7 +27,7 @@ from qmanip._version import __version__
 
 #: public name -> the module that defines it
 _WHERE = {
-    "Bounds": "bounds.iteration", "compute_bounds": "bounds.front", "initial_bounds": "bounds.iteration",
+    "Bounds": "bounds.iteration", "compute_bounds": "bounds.front", "initial_bounds": "bounds.start",
     "mqm_bounds": "bounds.front", "qm_bounds": "bounds.front",
     "Combination": "model.combine", "Linear": "model.combine", "Monotone": "model.combine", "Noisy": "model.combine",
     "Power": "model.combine", "combination_from_spec": "model.combine",

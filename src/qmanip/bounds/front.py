@@ -25,20 +25,21 @@ from dataclasses import replace
 import numpy as np
 
 from qmanip._defaults import BOUND_METHODS
-from qmanip.bounds.iteration import (
-    Bounds, check_stop, covers, initial_bounds, lite_of, mqm_from, noise_free, noise_shifts, qm_start_tables,
-    qm_to_tolerance, reward_range, reward_range_start, user_start, warn_unsound
-)
+from qmanip.bounds.iteration import Bounds, SweepRun, check_stop, mqm_from, qm_to_tolerance, sweep_model
 from qmanip.bounds.operators import qm_start
-from qmanip.bounds.settle import SETTLE_MIN_SLOTS, settle_mqm, settle_qm, settles
+from qmanip.bounds.settle import SETTLE_MIN_SLOTS, first_source_tol, settle_mqm, settle_qm, settles
 from qmanip.bounds.shift import (
     ball_model, check_pair, check_support, check_sweep, dynamics_shift, shift_array, unlisted_intervals,
     unlisted_rewards, variant_widening
 )
+from qmanip.bounds.start import (
+    covers, initial_bounds, lite_of, noise_free, noise_shifts, qm_start_tables, reward_range, reward_range_start,
+    target_abs_max, user_start, warn_unsound
+)
 from qmanip.errors import ProblemError
 from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
-from qmanip.solve.solvers import DEFAULT_TOL, QVariants, check_variants, source_variants
+from qmanip.solve.solvers import DEFAULT_TOL, QVariants, _stage, _variants, check_variants, source_variants
 
 __all__ = ["Bounds", "qm_bounds", "mqm_bounds", "compute_bounds", "finite", "initial_bounds", "noise_shifts",
            "reward_range", "reward_range_start", "BOUND_METHODS", "SETTLE_MIN_SLOTS"]
@@ -60,7 +61,7 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     ``sound=False``: qmanip cannot check it). A lite model that lacks a slot of positive
     probability, or an interval model that does not contain the problem's own rows, proves
     nothing about this problem: the result is then ``sound=False``
-    (:func:`~qmanip.bounds.iteration.covers`). ``progress(stage, sweeps, change)``, if
+    (:func:`~qmanip.bounds.start.covers`). ``progress(stage, sweeps, change)``, if
     given, is called every few sweeps; the bounds are the same with or without it.
 
     ``stop="decisions"`` stops as soon as no pruning decision at threshold ``delta`` can change
@@ -75,10 +76,10 @@ def qm_bounds(problem: Problem, *, start=None, tol: float = DEFAULT_TOL, max_swe
     lite = lite_of(problem, lite_model, allow_unknown)
     ub0, lb0, sound = qm_start_tables(problem, start, lite)
     sound = sound and covers(problem, lite, intervals)
-    run = settle_qm if settle else qm_to_tolerance
-    kw = {"delta": delta} if settle else {}
-    return finite(run(problem, lite, ub0, lb0, sound=sound, tol=tol, max_sweeps=max_sweeps, intervals=intervals,
-                      progress=progress, t0=t0, **kw))
+    model, run = sweep_model(problem, lite, intervals), SweepRun(tol, max_sweeps, t0, progress=progress)
+    if settle:
+        return finite(settle_qm(model, ub0, lb0, sound=sound, run=run, delta=delta))
+    return finite(qm_to_tolerance(model, ub0, lb0, sound=sound, run=run))
 
 
 def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = None, tol: float = DEFAULT_TOL,
@@ -133,20 +134,23 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
     if support is not None and (shift is None or source_problem is not None):
         raise ValueError("support: goes with shift= alone (with source_problem= the target is given, and its own "
                          "successors are the support)")
+    run = SweepRun(tol, max_sweeps, t0, trace=trace, progress=progress)
     if shift is not None or source_problem is not None:
         if start is not None or intervals is not None or allow_unknown:
             raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "
                              "it does not take start=, intervals= or allow_unknown=True")
-        return finite(_mqm_shifted(problem, source_problem, shift, variants, tol=tol, max_sweeps=max_sweeps,
-                                   noise_horizon=noise_horizon, lite=lite_of(problem, lite_model), trace=trace,
-                                   progress=progress, t0=t0, support=check_support(support or "listed"),
+        return finite(_mqm_shifted(problem, source_problem, shift, variants, run=run, noise_horizon=noise_horizon,
+                                   lite=lite_of(problem, lite_model), support=check_support(support or "listed"),
                                    sweep=check_sweep(sweep)))
     base = noise_free(problem)
     if (settles(problem, stop) and start is None and variants is None and intervals is None
             and isinstance(base, Linear)):
         lite = lite_of(problem, lite_model, allow_unknown)
-        out = settle_mqm(problem, lite, tol=tol, max_sweeps=max_sweeps, noise_horizon=noise_horizon,
-                         progress=progress, delta=delta, t0=t0, trace=trace)
+        first = first_source_tol(target_abs_max(problem, problem.read_slots()), tol)
+        out = settle_mqm(sweep_model(problem, lite), _source_stages(problem, noise_horizon, progress), first,
+                         run=run, delta=delta)
+        if not out.sound:
+            warn_unsound(problem, stacklevel=3)
         return finite(out if covers(problem, lite) else replace(out, sound=False))
     if intervals is not None:
         intervals.validate(problem)
@@ -162,12 +166,26 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
         if not sound:
             warn_unsound(problem, stacklevel=3)
     sound = sound and covers(problem, lite, intervals)
-    return finite(mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                           trace=trace, intervals=intervals, progress=progress, t0=t0))
+    return finite(mqm_from(sweep_model(problem, lite, intervals), ub0, lb0, margin0=margin0, sound=sound, run=run))
 
 
-def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, tol, max_sweeps,
-                 noise_horizon, lite, trace, progress, t0, support="listed", sweep="support"):
+def _source_stages(problem: Problem, noise_horizon: str, progress):
+    """``start_at(tol_s)`` for :func:`~qmanip.bounds.settle.settle_mqm`: M-Q-M's start
+    (:func:`initial_bounds`) from ``problem``'s sources solved to ``tol_s``, each call continuing
+    the last one's solve in its own tables."""
+    var = None
+
+    def start_at(tol_s: float):
+        nonlocal var
+        var = _variants(problem, problem.source_rewards, tol_s, 1_000_000,
+                        _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), var, consume=True)
+        return initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
+
+    return start_at
+
+
+def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, run: SweepRun,
+                 noise_horizon: str, lite: np.ndarray, support: str = "listed", sweep: str = "support"):
     """M-Q-M for a target whose dynamics differ from the sources' (see :func:`mqm_bounds`)."""
     base = noise_free(problem)
     if not isinstance(base, Linear):
@@ -181,10 +199,10 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
         eps = shift_array(shift, problem.S, problem.A)
     model = problem if source is None else source
     if variants is None:
-        variants = source_variants(model, tol=tol, progress=progress)
-    widening = variant_widening(problem, variants, eps, model, lite_model=lite, tol=tol, support=support)
-    ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=tol, noise_horizon=noise_horizon,
-                                              progress=progress, widening=widening)
+        variants = source_variants(model, tol=run.tol, progress=run.progress)
+    widening = variant_widening(problem, variants, eps, model, lite_model=lite, tol=run.tol, support=support)
+    ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=run.tol, noise_horizon=noise_horizon,
+                                              progress=run.progress, widening=widening)
     if not sound:
         warn_unsound(problem, stacklevel=4)
     u, l, _ = qm_start_tables(problem, None, lite)  # never looser than no sources at all
@@ -204,15 +222,12 @@ def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVar
         sound = sound and covers(problem, lite)
     if sweep == "ball":  # the L1 ball around the sources' rows, on the target's support (and the sources')
         ball = ball_model(problem, eps, lite, support, source)
-        out = mqm_from(problem, None, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                       trace=trace, intervals=ball, progress=progress, t0=t0)
+        out = mqm_from(sweep_model(problem, None, ball), ub0, lb0, margin0=margin0, sound=sound, run=run)
     elif support == "any":  # the target may reach states problem does not list: the interval sweeps
         iv = unlisted_intervals(problem, eps, lite)
-        out = mqm_from(problem, None, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                       trace=trace, intervals=iv, progress=progress, t0=t0)
+        out = mqm_from(sweep_model(problem, None, iv), ub0, lb0, margin0=margin0, sound=sound, run=run)
     else:
-        out = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol, max_sweeps=max_sweeps,
-                       trace=trace, progress=progress, t0=t0)
+        out = mqm_from(sweep_model(problem, lite), ub0, lb0, margin0=margin0, sound=sound, run=run)
     live_eps = eps[live]
     return replace(out, method="mqm", shift=float(live_eps.max(initial=0.0)), shift_margin=shift_margin,
                    shift_support="measured" if source is not None else support, shift_sweep=sweep)

@@ -23,11 +23,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from qmanip import kernels
-from qmanip.bounds.iteration import Bounds, target_range_start
+from qmanip.bounds.iteration import Bounds
+from qmanip.bounds.start import target_range_start
 from qmanip.model.problem import Problem
 
 __all__ = ["Pruning", "action_mask", "prune", "prune_gaps", "zero_shot", "zero_shot_tolerance", "greedy_gaps",
-           "greedy_bounds_meet", "bound_scale", "value_scale", "claim_epsilon", "ZERO_SHOT_RELATIVE"]
+           "policy_gaps", "greedy_bounds_meet", "bound_scale", "value_scale", "claim_epsilon", "ZERO_SHOT_RELATIVE"]
 
 #: A zero-shot claim's ``epsilon`` may be at most this fraction of :func:`value_scale`.
 ZERO_SHOT_RELATIVE = 1e-6
@@ -82,14 +83,21 @@ def greedy_gaps(problem: Problem, ub: np.ndarray, lb: np.ndarray, keep: np.ndarr
                 lite_model: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """``(gaps, policy)``: ``policy(s) = argmax_a lb(s, a)`` over kept actions and
     ``max_a ub(s, a) - lb(s, policy(s))`` at every live state reachable from the start under
-    ``policy`` through the lite model (default the problem's)."""
+    ``policy`` through the lite model (default the problem's): :func:`policy_gaps`."""
+    lite = problem.lite_model if lite_model is None else lite_model
+    return policy_gaps(kernels.read_only(problem.next_state, lite, problem.terminal), problem.initial > 0, ub, lb,
+                       keep)
+
+
+def policy_gaps(reach: tuple, start: np.ndarray, ub: np.ndarray, lb: np.ndarray,
+                keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`greedy_gaps` on ``reach`` ``(next_state, lite, terminal)`` (read-only, as
+    :func:`qmanip.kernels.read_only` gives them) from the states ``start`` (bool ``(S,)``)."""
     lbk = lb if keep is None else np.where(keep, lb, -np.inf)
     policy = np.argmax(lbk, axis=1).astype(np.int64)
-    lite = problem.lite_model if lite_model is None else lite_model
-    seen = kernels.reachable_states(*kernels.read_only(problem.next_state, lite, problem.terminal),
-                                     problem.initial > 0, policy)
-    live = seen & ~problem.terminal
-    gap = ub.max(axis=1) - lb[np.arange(problem.S), policy]
+    seen = kernels.reachable_states(*reach, start, policy)
+    live = seen & ~reach[2]
+    gap = ub.max(axis=1) - lb[np.arange(lb.shape[0]), policy]
     return gap[live], policy
 
 

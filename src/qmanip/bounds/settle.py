@@ -24,19 +24,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from typing import Callable
 
 import numpy as np
 
-from qmanip.bounds.iteration import (
-    Bounds, initial_bounds, iterate, mqm_from, qm_result, rounding_terms, row_sum_allowance, target_abs_max,
-    warn_unsound
-)
-from qmanip.bounds.pruning import bound_scale, greedy_gaps, prune_gaps, zero_shot_tolerance
+from qmanip.bounds.iteration import Bounds, SweepModel, SweepRun, iterate, mqm_from, qm_result
+from qmanip.bounds.pruning import bound_scale, policy_gaps, prune_gaps, zero_shot_tolerance
 from qmanip.model.problem import Problem
-from qmanip.solve.solvers import _stage, _variants, rounding_allowance
+from qmanip.solve.solvers import rounding_allowance
 
 __all__ = ["FIRST_SOURCE_RELATIVE", "SETTLE_EVERY", "SETTLE_MIN_SLOTS", "STAGE_MQM_SWEEPS", "STOPS", "settles",
-           "room", "settle_qm", "settle_mqm"]
+           "room", "settle_qm", "settle_mqm", "first_source_tol"]
 
 #: Fewest Q-M sweeps between two checks of whether the pruning decisions have settled.
 SETTLE_EVERY = 8
@@ -69,7 +67,7 @@ def settles(problem: Problem, stop: str) -> bool:
     return stop == "decisions" or (stop == "auto" and problem.next_state.size >= SETTLE_MIN_SLOTS)
 
 
-def room(problem: Problem, ub: np.ndarray, lb: np.ndarray, *, slack: float, delta: float, margin: float,
+def room(model: SweepModel, ub: np.ndarray, lb: np.ndarray, *, slack: float, delta: float, margin: float,
          residual: float) -> float | None:
     """``None`` when no finer computation can change a decision these (widened) bounds make;
     else the slack under which this check could pass (0 when a zero-shot claim is possible).
@@ -78,47 +76,42 @@ def room(problem: Problem, ub: np.ndarray, lb: np.ndarray, *, slack: float, delt
     can exceed this one's; ``margin`` and ``residual`` are these bounds', from which the zero-shot
     tolerance of any finer result is at most :func:`~qmanip.bounds.pruning.zero_shot_tolerance`. Settled
     when every kept pair has ``G + slack <= delta`` and the bounds stay apart by more than that
-    tolerance plus the slack on the greedy policy's states."""
-    live = ~problem.terminal
+    tolerance plus the slack on the greedy policy's states (``model.reach``, from ``model.start``)."""
+    live = ~model.terminal
     if not live.any():
         return None
     gap = prune_gaps(ub, lb)[live]
     open_ = (gap <= delta) & (gap + slack > delta)
     if open_.any():
         return float((delta - gap[open_]).min())
-    meet_tol = zero_shot_tolerance(margin, residual, problem.gamma, bound_scale(ub, lb)) + slack
-    widest = greedy_gaps(problem, ub, lb)[0].max(initial=0.0)
+    meet_tol = zero_shot_tolerance(margin, residual, model.gamma, bound_scale(ub, lb)) + slack
+    widest = policy_gaps(model.reach, model.start, ub, lb)[0].max(initial=0.0)
     if widest > meet_tol:
         return None
     return max(0.0, widest * slack / meet_tol)
 
 
-def settle_qm(problem: Problem, lite, ub0, lb0, *, sound: bool, tol: float, max_sweeps: int, intervals=None,
-              progress=None, delta: float = 0.0, t0: float) -> Bounds:
+def settle_qm(model: SweepModel, ub0, lb0, *, sound: bool, run: SweepRun, delta: float = 0.0) -> Bounds:
     """Q-M from ``(ub0, lb0)``, stopped once no decision at ``delta`` can change (module docstring)."""
-    g = problem.gamma
-    terms = rounding_terms(problem, intervals)
-    rows = row_sum_allowance(problem, intervals)
+    g = model.gamma
     step = SETTLE_EVERY
     sweeps = 0
     last_ratio = None
     while True:
-        ub, lb, n, change, _ = iterate(problem, lite, ub0, lb0, False, tol=tol, max_sweeps=min(step, max_sweeps - sweeps),
-                                       intervals=intervals, progress=progress)
+        ub, lb, n, change, _ = iterate(model, ub0, lb0, False, replace(run, max_sweeps=min(step, run.max_sweeps - sweeps)))
         del ub0, lb0  # the next stage starts from ub, lb: no third and fourth (S, A) table during the check
         sweeps += n
-        if change <= tol or sweeps >= max_sweeps:
+        if change <= run.tol or sweeps >= run.max_sweeps:
             break
         m = g * change / (1 - g)
-        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), terms, g) + rows
+        rnd = rounding_allowance(max(ub.max(), -ub.min(), lb.max(), -lb.min()), model.terms, g) + model.rows
         slack = 4 * (m + rnd)
-        r = room(problem, ub + m + rnd, lb - m - rnd, slack=slack, delta=delta, margin=m + rnd, residual=change)
+        r = room(model, ub + m + rnd, lb - m - rnd, slack=slack, delta=delta, margin=m + rnd, residual=change)
         if r is None:
             break
-        step, last_ratio = _next_check(r, slack, last_ratio, g, max_sweeps)
+        step, last_ratio = _next_check(r, slack, last_ratio, g, run.max_sweeps)
         ub0, lb0 = ub, lb
-    return qm_result(problem, ub, lb, sweeps=sweeps, change=change, sound=sound, intervals=intervals, t0=t0,
-                     rows=rows)
+    return qm_result(model, ub, lb, sweeps=sweeps, change=change, sound=sound, t0=run.t0)
 
 
 def _next_check(r: float, slack: float, last_ratio: float | None, gamma: float,
@@ -134,11 +127,10 @@ def _next_check(r: float, slack: float, last_ratio: float | None, gamma: float,
     return max(SETTLE_EVERY, int(np.ceil(np.log(ratio) / np.log(gamma)))), ratio
 
 
-def _first_source_tol(problem: Problem, tol: float) -> float:
+def first_source_tol(reward_abs: float, tol: float) -> float:
     """The sources' first tolerance: :data:`FIRST_SOURCE_RELATIVE` of the target reward's scale
-    (at least ``tol``)."""
-    scale = max(target_abs_max(problem, problem.read_slots()), 1e-300)
-    return max(scale * FIRST_SOURCE_RELATIVE, tol)
+    ``reward_abs`` (its largest magnitude over the slots the rows read; at least ``tol``)."""
+    return max(max(reward_abs, 1e-300) * FIRST_SOURCE_RELATIVE, tol)
 
 
 def _next_source_tol(tol_s: float, slack: float, r: float, tol: float) -> float:
@@ -150,36 +142,32 @@ def _next_source_tol(tol_s: float, slack: float, r: float, tol: float) -> float:
     return tol if nxt <= 100 * tol else nxt
 
 
-def settle_mqm(problem: Problem, lite, *, tol: float, max_sweeps: int, noise_horizon: str, progress=None,
-               delta: float = 0.0, t0: float, trace: bool = False) -> Bounds:
+def settle_mqm(model: SweepModel, start_at: Callable[[float], tuple], first_tol: float, *, run: SweepRun,
+               delta: float = 0.0) -> Bounds:
     """M-Q-M with the sources refined only while a decision at ``delta`` could change (module
-    docstring); linear combinations, computed start, support lite model. ``trace``: every stage's
-    M-Q-M changes, in order, in the result's ``trace``."""
-    var = None
+    docstring); linear combinations, computed start, support lite model. ``start_at(tol_s)``: the
+    start ``(ub0, lb0, margin0, sound)`` from the sources solved to ``tol_s`` (each call continues
+    the last one's solve; the front builds it from the Problem), from ``first_tol`` on
+    (:func:`first_source_tol`). With ``run.trace``, every stage's M-Q-M changes, in order, are the
+    result's ``trace``."""
     changes = []
-    tol_s = _first_source_tol(problem, tol)
+    tol_s = first_tol
     while True:
-        # continues in the previous stage's table (no second copy of the 2n Q tables)
-        var = _variants(problem, problem.source_rewards, tol_s, 1_000_000,
-                        _stage(progress, f"{problem.n_sources} sources: Q* and Q^mu"), var, consume=True)
-        ub0, lb0, margin0, sound = initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
+        ub0, lb0, margin0, sound = start_at(tol_s)
         # a coarse stage only asks whether the decisions have settled, which needs M-Q-M's exact
         # fixed point: a coarse start can take M-Q-M hundreds of sweeps (10^6-cell grid: 321),
         # so a stage that does not get there within STAGE_MQM_SWEEPS goes to full precision
-        final = tol_s <= tol
-        b = mqm_from(problem, lite, ub0, lb0, margin0=margin0, sound=sound, tol=tol,
-                     max_sweeps=max_sweeps if final else min(max_sweeps, STAGE_MQM_SWEEPS), progress=progress, t0=t0,
-                     trace=trace)
-        if trace:
+        final = tol_s <= run.tol
+        b = mqm_from(model, ub0, lb0, margin0=margin0, sound=sound,
+                     run=run if final else replace(run, max_sweeps=min(run.max_sweeps, STAGE_MQM_SWEEPS)))
+        if run.trace:
             changes.append(b.trace)
         if final:
             break
         slack = 4 * b.margin
-        r = room(problem, b.ub, b.lb, slack=slack, delta=delta, margin=b.margin, residual=b.residual) \
+        r = room(model, b.ub, b.lb, slack=slack, delta=delta, margin=b.margin, residual=b.residual) \
             if b.residual == 0.0 else 0.0
         if r is None:
             break
-        tol_s = _next_source_tol(tol_s, slack, r, tol)
-    if not sound:
-        warn_unsound(problem, stacklevel=4)   # warn_unsound < settle_mqm < mqm_bounds < its caller
-    return replace(b, seconds=time.perf_counter() - t0, trace=np.concatenate(changes) if trace else None)
+        tol_s = _next_source_tol(tol_s, slack, r, run.tol)
+    return replace(b, seconds=time.perf_counter() - run.t0, trace=np.concatenate(changes) if run.trace else None)

@@ -138,7 +138,7 @@ def unlisted_rewards(problem: Problem, lite: np.ndarray) -> tuple[np.ndarray, np
     ``i`` within ``[lo_i, hi_i]``, its range over ``lite``'s read slots with 0 included, so the
     (noise-free) linear target within ``[sum_i min(w_i lo_i, w_i hi_i), sum_i max(w_i lo_i, w_i hi_i)]``.
     Returns ``(lo (n,), hi (n,), target_lo, target_hi)``."""
-    from qmanip.bounds.iteration import noise_free
+    from qmanip.bounds.start import noise_free
 
     live = problem.read_slots(lite)
     lo = np.array([float(r.min(where=live, initial=0.0)) for r in problem.source_rewards])

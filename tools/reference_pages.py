@@ -20,7 +20,7 @@ DOCS = Path(__file__).resolve().parents[1] / "docs" / "api"
 #: The groups of ``qmanip.__all__`` on the index page, in order (every public name in one).
 GROUPS = {
     "Problems and combinations": ["Problem", "ProblemError", "Combination", "Linear", "Power", "Monotone", "Noisy",
-                                  "combination_from_spec"],
+                                  "combination_from_spec", "from_mo_gymnasium"],
     "Exact solutions": ["value_iteration", "q_star", "q_mu", "source_variants", "evaluate_policy", "greedy_policy",
                         "Solution", "QVariants", "TerminalValuesWarning"],
     "Bounds and pruning": ["qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "Bounds",

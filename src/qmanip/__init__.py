@@ -32,7 +32,7 @@ _WHERE = {
     "Combination": "model.combine", "Linear": "model.combine", "Monotone": "model.combine", "Noisy": "model.combine",
     "Power": "model.combine", "combination_from_spec": "model.combine",
     "ApproximateBoundsWarning": "errors", "ProblemError": "errors", "TerminalValuesWarning": "errors",
-    "Problem": "model.problem",
+    "Problem": "model.problem", "from_mo_gymnasium": "model.mo_gymnasium",
     "learn": "learning.train", "LearnResult": "learning.train", "LEARN_METHODS": "learning",
     "Pruning": "bounds.pruning", "action_mask": "bounds.pruning", "prune": "bounds.pruning",
     "zero_shot": "bounds.pruning",

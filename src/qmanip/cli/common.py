@@ -105,6 +105,27 @@ def _positive(text: str) -> float:
     return x
 
 
+def _discount(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (0 < x < 1):
+        raise argparse.ArgumentTypeError(f"expected a discount in (0, 1), got {text!r}")
+    return x
+
+
+def _weights(text: str) -> tuple[float, ...]:
+    """``W1,W2,...``: finite numbers, signed allowed."""
+    try:
+        w = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not all(math.isfinite(x) for x in w):
+        raise argparse.ArgumentTypeError(f"expected finite numbers, got {text!r}")
+    return w
+
+
 def _nonnegative(text: str) -> float:
     try:
         x = float(text)
@@ -178,10 +199,20 @@ def _domain_flags(args) -> list[str]:
 
 def _task(args):
     """The :class:`~qmanip.domains.Task` a solve or bounds command works on: a Problem file as it is,
-    or a built-in domain built from --sbf, --seed and --fidelity (or read with --published)."""
+    a built-in domain built from --sbf, --seed and --fidelity (or read with --published), or an
+    MO-Gymnasium environment's model (--gamma); with --weights, that preference as its combination."""
+    return _weighted(_read_task(args), getattr(args, "weights", None))
+
+
+def _read_task(args):
     from qmanip import domains
     from qmanip.model.problem import Problem
 
+    from qmanip.model.mo_gymnasium import MO_ENVS
+
+    if args.gamma is not None and args.problem not in MO_ENVS:
+        raise UsageError(f"--gamma: only for an MO-Gymnasium environment ({', '.join(MO_ENVS)}); {args.problem} "
+                         f"keeps its own")
     if _is_domain(args.problem):
         if args.published is not None:
             if args.sbf is None:
@@ -193,10 +224,35 @@ def _task(args):
     flags = _domain_flags(args)
     if flags:
         raise UsageError(f"{flags[0]}: only for a built-in domain ('qmanip domains'); {args.problem} is used as it is")
+    if args.problem in MO_ENVS:
+        from qmanip.model.mo_gymnasium import from_mo_gymnasium
+
+        p = from_mo_gymnasium(args.problem, gamma=0.99 if args.gamma is None else args.gamma)
+        return domains.Task(p, p, domains.PAPER)
     if not args.problem.endswith(".npz") and not Path(args.problem).exists():
-        raise UsageError(f"PROBLEM: {args.problem!r} is neither a built-in domain ('qmanip domains') nor a file")
+        raise UsageError(f"PROBLEM: {args.problem!r} is neither a built-in domain ('qmanip domains'), an "
+                         f"MO-Gymnasium environment ({', '.join(MO_ENVS)}) nor a file")
     p = Problem.load(args.problem)
     return domains.Task(p, p, domains.PAPER)
+
+
+def _weighted(task, weights):
+    """``task`` with the preference ``weights`` (--weights) as its combination, checked against
+    its number of sources before any work."""
+    if weights is None:
+        return task
+    from qmanip.errors import ProblemError
+
+    try:
+        task.problem.with_weights(weights)
+    except ProblemError as exc:
+        raise UsageError(f"--weights: {exc}".replace("weights: ", "", 1)) from None
+    from qmanip.model.combine import Linear
+
+    try:
+        return task.with_fields(combination=Linear(list(weights)))
+    except ValueError as exc:
+        raise UsageError(f"--weights: {exc}") from None
 
 
 def _print_task_note(task) -> None:

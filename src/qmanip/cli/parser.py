@@ -13,7 +13,9 @@ from qmanip._version import __version__
 from qmanip.cli.commands import (
     cmd_bounds, cmd_demo, cmd_domains, cmd_learn, cmd_make, cmd_methods, cmd_report, cmd_reproduce, cmd_solve
 )
-from qmanip.cli.common import PROGRESS_SLOTS, _int_at_least, _nonnegative, _positive, _sbf_or_base
+from qmanip.cli.common import (
+    PROGRESS_SLOTS, _discount, _int_at_least, _nonnegative, _positive, _sbf_or_base, _weights
+)
 
 
 class _OldSpelling(argparse.Action):
@@ -65,9 +67,15 @@ def _domain_args(p, seed_help: str) -> None:
 def _problem_args(p, out_help: str) -> None:
     """The arguments every command on a problem takes: a file or a built-in domain, the domain's
     options, --out, --tol, --json, --no-progress."""
-    p.add_argument("problem", metavar="PROBLEM", help="a Problem file (.npz, from Problem.save or 'qmanip make') or a "
-                                                      "built-in domain ('qmanip domains')")
+    p.add_argument("problem", metavar="PROBLEM", help="a Problem file (.npz, from Problem.save or 'qmanip make'), a "
+                                                      "built-in domain ('qmanip domains') or an MO-Gymnasium "
+                                                      "environment (deep-sea-treasure-v0, ...; needs qmanip[mo])")
     _domain_args(p, "a built-in domain's seed, or with --published the authors' run folder (default 0)")
+    p.add_argument("--weights", type=_weights, metavar="W1,W2,...",
+                   help="the preference: the target reward is sum_i W_i R_i over the sources (an MO-Gymnasium "
+                        "environment's objectives), replacing the problem's combination")
+    p.add_argument("--gamma", type=_discount, default=None,
+                   help="an MO-Gymnasium environment's discount (default 0.99)")
     p.add_argument("--out", metavar="FILE.npz", help=out_help)
     p.add_argument("--force", action="store_true", help="replace an existing --out file")
     p.add_argument("--tol", type=_positive, default=DEFAULT_TOL,

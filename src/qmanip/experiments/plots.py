@@ -361,7 +361,7 @@ def across_tasks(summary: dict, path: Path, title: str, main: str = "mqm") -> Pa
 #: The lines of :func:`shift_lines`' top row: column of the shift rows, legend, colour of the method.
 SHIFT_SERIES = (("pruned_fraction", "M-Q-M, sources from the unshifted model", "mqm"),
                 ("ball_pruned_fraction", "the same, L1-ball sweep", "imqm"),
-                ("stated_ball_pruned_fraction", "L1-ball, any target within the shift", "imqm-practice"),
+                ("stated_ball_pruned_fraction", "L1-ball, any target within the shift", "mqm-clip"),
                 ("oracle_pruned_fraction", "M-Q-M, sources solved in the target (oracle)", "sqb"),
                 ("qm_pruned_fraction", "Q-M (no sources)", "qm"))
 
@@ -369,7 +369,7 @@ SHIFT_SERIES = (("pruned_fraction", "M-Q-M, sources from the unshifted model", "
 def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, title: str) -> Path:
     """Per ``(domain, SBF)`` panel, against the L1 shift (symmetric-log axis): actions pruned (%;
     mean, bootstrap 95% interval) of :data:`SHIFT_SERIES` from the ``shift`` rows, and below it
-    M-Q-M's area ratio to QL from ``ratios`` (M-Q-M's rows of a
+    each learner's area ratio to QL from ``ratios`` (its rows of a
     :func:`~qmanip.experiments.analysis.settings` table with ``area_ratio`` and its bootstrap 95%
     interval ``area_lo``, ``area_hi``: :func:`~qmanip.experiments.analysis.with_area_ci`; 1 = no
     better than QL)."""
@@ -389,15 +389,18 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
                                 ls=st["ls"], marker=st["marker"], ms=4, lw=1.2, capsize=2, label=name)
         axes[0, c].set_title(f"{d}, SBF {sbf}", fontsize=9)
         axes[0, c].set_ylim(0, 100)
-        r = ratios[(ratios.domain == d) & (ratios.sbf == sbf) & (ratios.method == "mqm")]
-        if not r.empty:
+        for method in dict.fromkeys(ratios.method):   # each learner's area ratio, with its band
+            r = ratios[(ratios.domain == d) & (ratios.sbf == sbf) & (ratios.method == method)]
+            if r.empty:
+                continue
             xs = np.array([UnitOptions.parse(o).shift for o in r.options])
             order = np.argsort(xs)
-            mid = r.area_ratio.to_numpy()[order]
-            axes[1, c].plot(xs[order], mid, color=color("mqm"), marker="o", ms=4, lw=1.2)
+            st = style(method)
+            axes[1, c].plot(xs[order], r.area_ratio.to_numpy()[order], color=st["color"], ls=st["ls"],
+                            marker=st["marker"], ms=4, lw=1.2, label=label(method))
             lo, hi = r.area_lo.to_numpy()[order], r.area_hi.to_numpy()[order]
             ok = np.isfinite(lo) & np.isfinite(hi)
-            axes[1, c].fill_between(xs[order][ok], lo[ok], hi[ok], color=color("mqm"), alpha=0.2, lw=0)
+            axes[1, c].fill_between(xs[order][ok], lo[ok], hi[ok], color=st["color"], alpha=0.15, lw=0)
         axes[1, c].axhline(1.0, ls=":", color="k", lw=0.6)
         for row in (0, 1):
             axes[row, c].set_xscale("symlog", linthresh=0.005, linscale=0.5)
@@ -407,9 +410,11 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
             axes[row, c].tick_params(labelsize=7)
         axes[1, c].set_xlabel("L1 shift of the dynamics", fontsize=8)
     axes[0, 0].set_ylabel("actions pruned (%)", fontsize=8)
-    axes[1, 0].set_ylabel("M-Q-M area ratio to QL", fontsize=8)
+    axes[1, 0].set_ylabel("area ratio to QL", fontsize=8)
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=8, frameon=False)
+    more, names = axes[1, 0].get_legend_handles_labels()
+    handles, labels = handles + more, labels + [f"{n}: area ratio to QL" for n in names]
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=8, frameon=False)
     fig.suptitle(title, fontsize=10, wrap=True)
     fig.tight_layout(rect=(0, 0.06, 1, 0.94))
     fig.savefig(path, dpi=110)

@@ -199,7 +199,7 @@ def _shift_bounds(x: _Part) -> str:
              for r in analysis.shift_table(df).itertuples()]
     pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: h.pruned_fraction.mean() > h.qm_pruned_fraction.mean() + 1e-12)}"
             for (d, sbf), g in df.groupby(["domain", "sbf"], sort=False)]
-    f = plots.shift_lines(df, analysis.with_area_ci(x.ratios, x.learn), x.figure(x.name), x.spec.title) \
+    f = plots.shift_lines(df, _shift_ratios(x.ratios, x.learn), x.figure(x.name), x.spec.title) \
         if x.ratios is not None else None
     fig = f"![{x.name}](figures/{f.name})\n\n" if f is not None else ""
     return (fig + head + "\n".join(lines) + "\n\nThe sources still pay (shifted M-Q-M prunes more than Q-M, mean "
@@ -214,19 +214,31 @@ def _shift_bounds(x: _Part) -> str:
             "successors: bounds that hold for every such target at once (docs/SHIFT.md).\n")
 
 
+#: The learners of the shift spec's learning runs, and how the report names them.
+_SHIFT_LEARNERS = (("mqm", "M-Q-M (sources solved in the unshifted model)"),
+                   ("imqm-practice", "Interval M-Q-M from sources learned by interaction in the unshifted model "
+                                     "(count intervals widened by the shift)"))
+
+
+def _shift_ratios(t: pd.DataFrame, learn: pd.DataFrame) -> pd.DataFrame:
+    """The shift learners' rows of a settings table with their area ratios' bootstrap intervals."""
+    parts = [analysis.with_area_ci(t, learn, m) for m, _ in _SHIFT_LEARNERS if (t.method == m).any()]
+    return pd.concat(parts) if parts else t.iloc[:0]
+
+
 def _shift_learning(x: _Part) -> str:
-    t = x.table
+    ratios = _shift_ratios(x.table, x.df)
     out = []
-    for method, who in (("mqm", "M-Q-M (sources solved in the unshifted model)"),
-                        ("imqm-practice", "interval M-Q-M from sources learned by interaction in the unshifted "
-                                          "model (count intervals widened by the shift)")):
-        rows = t[t.method == method]
+    for method, who in _SHIFT_LEARNERS:
+        rows = ratios[ratios.method == method]
         if rows.empty:
             continue
-        pays = [f"{d} SBF {sbf}: {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}"
+        pays = [f"{d} SBF {sbf}: mean {_pays_up_to(g, lambda h: (h.area_ratio < 1).all())}, interval "
+                f"{_pays_up_to(g, lambda h: (h.area_hi < 1).all())}"
                 for (d, sbf), g in rows.groupby(["domain", "sbf"], sort=False)]
-        out.append(f"{who} learns faster than QL on the shifted target (area ratio below 1) at this shift and "
-                   "every smaller one: " + "; ".join(pays) + ".")
+        out.append(f"{who} learns faster than QL on the shifted target, at this shift and every smaller one, "
+                   "by its mean area ratio (below 1) and by the whole bootstrap 95% interval of it: "
+                   + "; ".join(pays) + ".")
     return "\n\n".join(out) + "\n"
 
 

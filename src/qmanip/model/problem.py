@@ -183,6 +183,15 @@ class Problem:
         """A new, re-validated Problem with some fields changed."""
         return dataclasses.replace(self, **changes)
 
+    def with_weights(self, weights) -> "Problem":
+        """This problem with the preference ``weights`` (``n_sources`` numbers, signed allowed) as
+        its combination, ``Linear(weights)``: the target reward ``sum_i w_i R_i`` (a
+        multi-objective problem's scalarisation, :func:`qmanip.from_mo_gymnasium`)."""
+        w = np.asarray(weights, dtype=np.float64)
+        if w.ndim != 1 or w.shape[0] != self.n_sources:
+            raise ProblemError(f"weights: expected {self.n_sources} numbers (one per source), got shape {w.shape}")
+        return self.replace(combination=Linear(w.tolist()))
+
     def __repr__(self):
         return (f"Problem(name={self.name!r}, S={self.S}, A={self.A}, K={self.K}, "
                 f"sources={self.n_sources}, gamma={self.gamma}, combination={self.combination!r})")

@@ -221,3 +221,20 @@ def test_the_cli_bounds_a_preference_of_an_mo_environment(capsys):
     assert "--weights: expected 2 numbers (one per source), got shape (3,)" in capsys.readouterr().err
     assert main(["bounds", "dollar-euro", "--gamma", "0.9"]) == 2
     assert "--gamma: only for an MO-Gymnasium environment" in capsys.readouterr().err
+
+
+def test_the_cli_bounds_a_preference_from_solved_ones(capsys):
+    import json
+
+    from qmanip.cli import main
+
+    args = ["bounds", "resource-gathering-v0", "--weights", "0.15,0.35,0.5", "--gamma", "0.95", "--json"]
+    assert main(args) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert main(args + ["--solved", "0.2,0.5,0.3;0.1,0.2,0.7"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert both["solved"] == [[0.2, 0.5, 0.3], [0.1, 0.2, 0.7]] and both["zero_shot"] and not alone["zero_shot"]
+    assert both["pruned_fraction"] > alone["pruned_fraction"]
+    assert 0 < both["start_lb_from_solved"] <= 1 and 0 < both["start_ub_from_solved"] <= 1
+    assert main(args[:-1] + ["--solved", "1,2"]) == 2
+    assert "--solved: weights: expected finite preferences of 3 numbers each" in capsys.readouterr().err

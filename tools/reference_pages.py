@@ -23,7 +23,8 @@ GROUPS = {
                                   "combination_from_spec", "from_mo_gymnasium"],
     "Exact solutions": ["value_iteration", "q_star", "q_mu", "source_variants", "evaluate_policy", "greedy_policy",
                         "Solution", "QVariants", "TerminalValuesWarning"],
-    "Bounds and pruning": ["qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "Bounds",
+    "Bounds and pruning": ["qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "Bounds", "solve_preferences",
+                           "Solved",
                            "ApproximateBoundsWarning", "prune", "Pruning", "action_mask", "zero_shot"],
     "Learning": ["learn", "LearnResult", "LEARN_METHODS"],
 }

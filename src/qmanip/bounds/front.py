@@ -27,6 +27,7 @@ import numpy as np
 from qmanip._defaults import BOUND_METHODS
 from qmanip.bounds.iteration import Bounds, SweepRun, check_stop, mqm_from, qm_to_tolerance, sweep_model
 from qmanip.bounds.operators import qm_start
+from qmanip.bounds.preferences import check_solved, preference_start
 from qmanip.bounds.settle import SETTLE_MIN_SLOTS, first_source_tol, settle_mqm, settle_qm, settles
 from qmanip.bounds.shift import (
     ball_model, check_pair, check_support, check_sweep, dynamics_shift, shift_array, unlisted_intervals,
@@ -87,7 +88,7 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
                lite_model: np.ndarray | None = None, allow_unknown: bool = False,
                trace: bool = False, intervals=None, progress=None, stop: str = "auto",
                delta: float = 0.0, shift=None, source_problem: Problem | None = None,
-               support: str | None = None, sweep: str = "support") -> Bounds:
+               support: str | None = None, sweep: str = "support", solved=None) -> Bounds:
     """M-Q-M bounds from a valid start (default: :func:`initial_bounds`).
 
     A user ``start`` ``(ub0, lb0)`` must itself bound Q*; it is taken as sound (a start with
@@ -124,6 +125,14 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
     successors and the sources'; it reads the sources' probabilities, never the target's, and
     proves far more on stochastic maps. Linear combinations only; ``Bounds.shift``, ``Bounds.shift_margin``,
     ``Bounds.shift_support`` and ``Bounds.shift_sweep`` record it.
+
+    **Solved preferences** (multi-objective problems, :mod:`qmanip.bounds.preferences`): with
+    ``solved`` (a :class:`~qmanip.bounds.preferences.Solved`, from
+    :func:`~qmanip.bounds.preferences.solve_preferences`) of preferences already solved on these
+    dynamics, the start is also bounded above by every conic decomposition of the target's weights
+    over the solved preferences and the objectives (``Q*_w`` is sublinear in ``w``) and below by
+    every solved policy's value ``w . psi`` (generalised policy improvement); ``Bounds.provenance``
+    says which gave each bound. A linear combination without noise, and the tolerance stop.
     """
     t0 = time.perf_counter()
     tol, max_sweeps = check_stop(tol, max_sweeps)
@@ -135,6 +144,12 @@ def mqm_bounds(problem: Problem, *, start=None, variants: QVariants | None = Non
         raise ValueError("support: goes with shift= alone (with source_problem= the target is given, and its own "
                          "successors are the support)")
     run = SweepRun(tol, max_sweeps, t0, trace=trace, progress=progress)
+    if solved is not None:
+        if shift is not None or source_problem is not None or start is not None or intervals is not None:
+            raise ValueError("solved: preferences solved on these dynamics start M-Q-M themselves; they do not take "
+                             "shift=, source_problem=, start= or intervals=")
+        return finite(_mqm_solved(problem, check_solved(problem, solved), variants, run=run,
+                                  lite=lite_of(problem, lite_model, allow_unknown)))
     if shift is not None or source_problem is not None:
         if start is not None or intervals is not None or allow_unknown:
             raise ValueError("shift: a change of dynamics works from the sources' variants on a known support; "
@@ -182,6 +197,29 @@ def _source_stages(problem: Problem, noise_horizon: str, progress):
         return initial_bounds(problem, var, tol=tol_s, noise_horizon=noise_horizon)
 
     return start_at
+
+
+def _mqm_solved(problem: Problem, solved, variants: QVariants | None, *, run: SweepRun, lite: np.ndarray) -> Bounds:
+    """M-Q-M from the sources' start intersected with the solved preferences' (see :func:`mqm_bounds`)."""
+    base = noise_free(problem)
+    if not isinstance(base, Linear) or base is not problem.combination:
+        raise ValueError("solved: preferences bound a linear combination without noise (the target w . r)")
+    if variants is None:
+        variants = source_variants(problem, tol=run.tol, progress=run.progress)
+    ub0, lb0, margin0, sound = initial_bounds(problem, variants, tol=run.tol)
+    pu, pl, pm, prov = preference_start(problem, variants, solved)
+    ub_pref, lb_pref = pu < ub0, pl > lb0
+    np.minimum(ub0, pu, out=ub0)
+    np.maximum(lb0, pl, out=lb0)
+    start_ub, start_lb = ub0.copy(), lb0.copy()
+    sound = sound and covers(problem, lite)
+    out = mqm_from(sweep_model(problem, lite), ub0, lb0, margin0=max(margin0, pm), sound=sound, run=run)
+    # where the start came from, and where the sweeps tightened it (before widening by the rounding)
+    live = ~problem.terminal[:, None]
+    swept = live & ((out.ub < start_ub) | (out.lb > start_lb))
+    provenance = {"ub_from": np.where(ub_pref, prov["ub_from"], -1), "decompositions": prov["decompositions"],
+                  "lb_from": np.where(lb_pref, prov["lb_from"], -1), "swept": swept}
+    return replace(out, provenance=provenance)
 
 
 def _mqm_shifted(problem: Problem, source: Problem | None, shift, variants: QVariants | None, *, run: SweepRun,

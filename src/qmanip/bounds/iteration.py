@@ -49,7 +49,11 @@ class Bounds:
     state) or ``"measured"`` (the target itself was given: its own support), and ``shift_sweep``
     how M-Q-M swept it (``"support"`` or ``"ball"``); otherwise ``None``, 0, ``None`` and ``None``. ``trace``: with ``mqm_bounds(..., trace=True)``, the sup-norm change
     of every M-Q-M sweep run, float64 ``(iterations,)`` (every stage's, in order, when the sources
-    were refined in stages); otherwise ``None``.
+    were refined in stages); otherwise ``None``. ``provenance``: with ``mqm_bounds(..., solved=)``,
+    where each start bound came from (:func:`~qmanip.bounds.preferences.preference_start`:
+    ``ub_from``/``decompositions`` and ``lb_from``, -1 where M-Q-M's start from the sources was
+    tighter, and ``swept``, bool ``(S, A)``, where the sweeps tightened a bound beyond its start);
+    otherwise ``None``.
     """
 
     ub: np.ndarray
@@ -65,6 +69,7 @@ class Bounds:
     trace: np.ndarray | None = None
     shift_support: str | None = None
     shift_sweep: str | None = None
+    provenance: dict | None = None
 
     @property
     def gap(self) -> np.ndarray:

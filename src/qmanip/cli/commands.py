@@ -120,6 +120,16 @@ def cmd_bounds(args) -> int:
     kw = intervals_of(problem)
     shift_kw = _shift_kw(args, problem, source)
     kw.update(shift_kw)
+    if args.solved is not None:
+        if args.method != "mqm" or shift_kw:
+            raise UsageError("--solved: solved preferences start M-Q-M on these dynamics: --method mqm, without a "
+                             "shift")
+        from qmanip.bounds.preferences import solve_preferences
+
+        try:
+            kw["solved"] = solve_preferences(problem, args.solved, tol=args.tol)
+        except ValueError as exc:
+            raise UsageError(f"--solved: {exc}") from None
     load = _load_kernels(lambda p: prune(p, compute_bounds(p, args.method, tol=args.tol, stop=args.stop,
                                                            delta=args.delta, **intervals_of(p),
                                                            **({"shift": 0.0} if shift_kw else {}))), problem)
@@ -141,10 +151,19 @@ def cmd_bounds(args) -> int:
                    **({"shift": np.float64(b.shift), "shift_margin": np.float64(b.shift_margin),
                        "shift_support": np.array(b.shift_support)} if b.shift is not None else {}))
     summary = {**_bounds_summary(problem, b, pr), "load_seconds": load}
+    if args.solved is not None:
+        live = ~problem.terminal
+        ub_share = float((b.provenance["ub_from"][live] >= 0).mean()) if live.any() else 0.0
+        lb_share = float((b.provenance["lb_from"][live] >= 0).mean()) if live.any() else 0.0
+        summary.update(solved=[list(w) for w in args.solved], start_ub_from_solved=ub_share,
+                       start_lb_from_solved=lb_share)
     if args.json:
         print(_json(summary))
     else:
         print(_format_bounds(problem, b, pr))
+        if args.solved is not None:
+            print(f"  start from {len(args.solved)} solved preferences: their decompositions gave "
+                  f"{100 * ub_share:.0f}% of the upper bounds, their policies {100 * lb_share:.0f}% of the lower")
         if args.out:
             print(f"wrote ub, lb, keep, iterations, margin, sound to {args.out}")
     return 0

@@ -126,6 +126,11 @@ def _weights(text: str) -> tuple[float, ...]:
     return w
 
 
+def _preference_list(text: str) -> list[tuple[float, ...]]:
+    """``W;W;...``: preferences, each as :func:`_weights` reads it."""
+    return [_weights(part) for part in text.split(";")]
+
+
 def _nonnegative(text: str) -> float:
     try:
         x = float(text)

@@ -14,7 +14,7 @@ from qmanip.cli.commands import (
     cmd_bounds, cmd_demo, cmd_domains, cmd_learn, cmd_make, cmd_methods, cmd_report, cmd_reproduce, cmd_solve
 )
 from qmanip.cli.common import (
-    PROGRESS_SLOTS, _discount, _int_at_least, _nonnegative, _positive, _sbf_or_base, _weights
+    PROGRESS_SLOTS, _discount, _int_at_least, _nonnegative, _positive, _preference_list, _sbf_or_base, _weights
 )
 
 
@@ -107,6 +107,10 @@ def _add_bounds(sub) -> None:
                    help="decisions: stop as soon as no prune decision at DELTA can change (same kept set, "
                         "wider margin); tolerance: iterate until a sweep changes <= TOL; auto: decisions from "
                         "2^16 slots up, tolerance below (default %(default)s)")
+    p.add_argument("--solved", type=_preference_list, metavar="W;W;...",
+                   help="preferences to solve first (each W1,W2,... like --weights, separated by ';'): M-Q-M's "
+                        "start is then also bounded by their values (convexity in the weights) and their policies' "
+                        "(generalised policy improvement)")
     _shift_args(p)
     p.set_defaults(func=cmd_bounds)
 

@@ -59,11 +59,13 @@ nav:
       - Learning on what is left: guide/learning.md
       - Gymnasium and MaskablePPO: guide/gymnasium.md
       - Beyond the paper (intervals, shift): guide/beyond.md
+      - Multi-objective (MO-Gymnasium): guide/multi-objective.md
       - Reproducing the paper: guide/reproduce.md
       - Compare your own method: PLUGINS.md
   - Theory:
       - Soundness: theory/soundness.md
       - Transfer across a change of dynamics: SHIFT.md
+      - Solved preferences as sources: theory/preferences.md
       - Every tolerance: TOLERANCES.md
       - The paper, in the code: theory/paper-map.md
       - The paper's text and the authors' code: theory/fidelity.md

@@ -14,7 +14,9 @@ from qmanip.model import mo_gymnasium as mog  # noqa: E402
 
 #: the environments small enough for the default run (four-room's 593,921 states are slow)
 SMALL = ("deep-sea-treasure-v0", "deep-sea-treasure-concave-v0", "deep-sea-treasure-mirrored-v0",
-         "resource-gathering-v0", "fruit-tree-v0")
+         "resource-gathering-v0", "fruit-tree-v0", "breakable-bottles-v0", "fishwood-v0")
+#: the environments whose step draws at random (an enemy, a dropped bottle, a catch)
+RANDOM = {"resource-gathering-v0", "breakable-bottles-v0", "fishwood-v0"}
 
 
 def _env(env_id):
@@ -58,10 +60,12 @@ def _exact_ci(k: int, n: int, level: float = 1 - 1e-6) -> tuple[float, float]:
 
 
 def _frequency_check(env_id, p, n: int = 400, pairs: int = 40, seed: int = 0):
-    """Step the real environment (its own np_random) ``n`` times from ``pairs`` random live
-    state-actions (every pair with a stochastic row among them) and check each successor's
-    frequency against the model's probability (exact binomial interval at 1 - 1e-6), and that
-    every outcome the step gave is one of the model's slots with its reward."""
+    """Step the real environment (its own np_random) ``n`` times from each of ``pairs`` random
+    live state-actions and from every pair with several successors, and check each successor's
+    frequency against the model's probability (exact binomial interval at 1 - 1e-6), each
+    successor's mean reward against the model's (exact where every draw paid the same, else
+    within Hoeffding's interval at 1e-6), and that every outcome is one of the model's slots.
+    Returns the failures and the number of pairs with several successors."""
     keys, index, ad, base = _keys(env_id, p)
     assert len(keys) == p.S - 1
     sink = p.S - 1
@@ -73,21 +77,28 @@ def _frequency_check(env_id, p, n: int = 400, pairs: int = 40, seed: int = 0):
     bad = []
     for s, a in chosen:
         slots = {int(j): k for k, j in enumerate(p.next_state[s, a]) if p.prob[s, a, k] > 0}
-        counts = dict.fromkeys(slots, 0)
-        for _ in range(n if (s, a) in stochastic else 3):
+        paid = {j: [] for j in slots}
+        for _ in range(n):
             ad.set(base, keys[s])
             _, r, terminated, _, _ = base.step(a)
             j = sink if terminated else index.get(ad.get(base))
             if j not in slots:   # an outcome the model does not list
                 bad.append((s, a, j, "unlisted"))
                 continue
-            assert np.allclose(r, p.source_rewards[:, s, a, slots[j]], rtol=0, atol=1e-12), (s, a, r)
-            counts[j] += 1
-        total = sum(counts.values())
-        for j, k in counts.items():
-            lo, hi = _exact_ci(k, total)
+            paid[j].append(np.asarray(r, dtype=np.float64))
+        total = sum(len(v) for v in paid.values())
+        for j, rs in paid.items():
+            lo, hi = _exact_ci(len(rs), total)
             if not lo <= p.prob[s, a, slots[j]] <= hi:
-                bad.append((s, a, j, k, total, float(p.prob[s, a, slots[j]])))
+                bad.append((s, a, j, len(rs), total, float(p.prob[s, a, slots[j]])))
+            if not rs:
+                continue
+            rs = np.stack(rs)
+            want = p.source_rewards[:, s, a, slots[j]]
+            span = rs.max(axis=0) - rs.min(axis=0)
+            slack = span * np.sqrt(np.log(2 / 1e-6) / (2 * len(rs)))
+            if (np.abs(rs.mean(axis=0) - want) > slack + 1e-12).any():
+                bad.append((s, a, j, "reward", rs.mean(axis=0).tolist(), want.tolist()))
     return bad, len(stochastic)
 
 
@@ -96,7 +107,8 @@ def test_each_model_is_the_environments_own_step(env_id):
     p = _problem(env_id)
     bad, n_stochastic = _frequency_check(env_id, p)
     assert bad == []
-    assert (n_stochastic > 0) == (env_id == "resource-gathering-v0")   # the enemy's 0.1, and nothing else
+    # several successors where the step's draw moves the agent (fishwood's draw only pays)
+    assert (n_stochastic > 0) == (env_id in RANDOM - {"fishwood-v0"})
     assert p.n_sources == _env(env_id).unwrapped.reward_dim and p.terminal.sum() == 1
 
 
@@ -195,8 +207,10 @@ def test_with_weights_is_the_linear_preference_and_checks_its_length():
 
 
 def test_an_environment_qmanip_cannot_enumerate_is_refused_by_name(monkeypatch):
-    with pytest.raises(ProblemError, match=r"no adapter for FishWood \(fishwood-v0\)"):
-        qm.from_mo_gymnasium("fishwood-v0")
+    with pytest.raises(ProblemError, match=r"no adapter for MOContinuousMountainCar \(mo-mountaincarcontinuous-v0\)"):
+        qm.from_mo_gymnasium("mo-mountaincarcontinuous-v0")
+    with pytest.raises(ProblemError, match="breakable-bottles-v0 cannot be enumerated: unbreakable_bottles=True"):
+        qm.from_mo_gymnasium("breakable-bottles-v0", unbreakable_bottles=True)
     from dataclasses import replace
 
     monkeypatch.setitem(mog.ADAPTERS, "ResourceGathering",

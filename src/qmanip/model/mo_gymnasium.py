@@ -42,13 +42,15 @@ class Adapter:
     it; ``starts(env)`` lists the start distribution as ``[(key, prob), ...]`` (default: the state
     ``reset(seed=0)`` leaves); ``cuts(env)`` the cut points in ``(0, 1)`` that ``step`` compares
     its ``np_random.random()`` draws with (none: a deterministic step); ``horizon``: the episode
-    cap when the environment's spec has none."""
+    cap when the environment's spec has none; ``refuse(env)``: why a configuration of the
+    environment cannot be enumerated, or None."""
 
     get: Callable[[object], Hashable]
     set: Callable[[object, Hashable], None]
     starts: Callable[[object], list] | None = None
     cuts: Callable[[object], tuple] = lambda env: ()
     horizon: int | None = None
+    refuse: Callable[[object], str | None] = lambda env: None
 
 
 def _set_array(name: str, dtype=np.int32):
@@ -71,6 +73,16 @@ def _four_room_set(env, key):
     env.state = key
 
 
+def _bottles_set(env, key):
+    env.location, env.bottles_carrying, env.bottles_delivered, dropped = key
+    env.bottles_dropped = [dropped] + [0] * (len(env.bottles_dropped) - 1)
+
+
+def _fishwood_set(env, key):
+    where, env._timestep = key
+    env._state = np.array([where], dtype=np.int32)
+
+
 #: Adapters by the unwrapped environment's class name.
 ADAPTERS: dict[str, Adapter] = {
     "DeepSeaTreasure": Adapter(get=lambda env: tuple(int(x) for x in env.current_state),
@@ -86,11 +98,28 @@ ADAPTERS: dict[str, Adapter] = {
                         # FourRoom.reset: random.choice over the maze's start cells
                         starts=lambda env: [((tuple(cell), tuple(0 for _ in env.shape_ids)), 1.0 / len(env.initial))
                                             for cell in env.initial]),
+    # Breakable bottles: the broken bottles on the tiles grow without bound, but with breakable
+    # bottles (the default) nothing reads them except the impact objective's potential, which asks
+    # only whether any lies anywhere: that flag is the state, exactly (a bisimulation)
+    "BreakableBottles": Adapter(
+        get=lambda env: (int(env.location), int(env.bottles_carrying), int(env.bottles_delivered),
+                         int(sum(env.bottles_dropped) > 0)),
+        set=_bottles_set,
+        # BreakableBottles.step: a carried bottle drops when random() < prob_drop (a parameter)
+        cuts=lambda env: (float(env.prob_drop),),
+        refuse=lambda env: ("unbreakable_bottles=True lets the dropped bottles on each tile be picked up again, so "
+                            "their counts are state, and they grow without bound") if env.unbreakable_bottles else None),
+    # FishWood ends after MAX_TS = 200 steps: the step count is part of its state
+    "FishWood": Adapter(get=lambda env: (int(env._state[0]), int(env._timestep)), set=_fishwood_set, horizon=200,
+                        # FishWood.step: a fish when random() < fishproba, wood when < woodproba
+                        cuts=lambda env: tuple(sorted({float(env._fishproba), float(env._woodproba)}))),
 }
 
 #: The MO-Gymnasium ids qmanip converts (``qmanip bounds ID`` and ``qm.from_mo_gymnasium(ID)``).
 MO_ENVS = ("deep-sea-treasure-v0", "deep-sea-treasure-concave-v0", "deep-sea-treasure-mirrored-v0",
-           "resource-gathering-v0", "fruit-tree-v0", "four-room-v0")
+           "resource-gathering-v0", "fruit-tree-v0", "four-room-v0", "breakable-bottles-v0", "fishwood-v0")
+#: Outcomes that reach the same next state are one slot, their rewards averaged by probability
+#: (fishwood's catch is a reward drawn at random on a fixed move): Q* reads only the expectation.
 
 
 class _Unscripted(Exception):
@@ -175,6 +204,9 @@ def from_mo_gymnasium(env_or_id, *, gamma: float = 0.99, weights=None, max_state
     if ad is None:
         raise ProblemError(f"env: no adapter for {type(base).__name__} ({env_id}): qmanip cannot enumerate its "
                            f"state; it converts {', '.join(MO_ENVS)}")
+    why = ad.refuse(base)
+    if why is not None:
+        raise ProblemError(f"env: {env_id} cannot be enumerated: {why}")
     if not hasattr(base, "reward_dim"):
         raise ProblemError(f"env: {env_id} has no reward_dim: not a multi-objective environment")
     d = int(base.reward_dim)

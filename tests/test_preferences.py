@@ -141,3 +141,21 @@ def test_solved_is_checked_before_any_work_and_refused_where_it_proves_nothing()
         qm.mqm_bounds(noisy, solved=S)
     with pytest.raises(ValueError, match="weights: expected finite preferences of 3 numbers each"):
         solve_preferences(p, [[1.0, 2.0]])
+
+
+@given(p=_momdps(), data=st.data())
+def test_past_the_subset_budget_the_nearest_directions_still_bound_q_star(p, data):
+    """With room for only a few subsets (:data:`MAX_SUBSETS`), the objectives' own decomposition
+    and the solved preferences nearest to ``w`` are tried: still a proven bound."""
+    from unittest import mock
+
+    from qmanip.bounds import preferences
+
+    W, w, _ = _preferences(data.draw, p.n_sources)
+    t, q = _exact(p, w)
+    with mock.patch.object(preferences, "MAX_SUBSETS", p.n_sources + 1):
+        ub, lb, _, prov = preference_start(t, qm.source_variants(p), solve_preferences(p, W))
+    live = ~p.terminal
+    tol = 1e-9 * _scale(q)
+    assert (q[live] <= ub[live] + tol).all() and (lb[live] <= q[live] + tol).all()
+    assert prov["decompositions"]

@@ -24,7 +24,7 @@ GROUPS = {
     "Exact solutions": ["value_iteration", "q_star", "q_mu", "source_variants", "evaluate_policy", "greedy_policy",
                         "Solution", "QVariants", "TerminalValuesWarning"],
     "Bounds and pruning": ["qm_bounds", "mqm_bounds", "compute_bounds", "initial_bounds", "Bounds", "solve_preferences",
-                           "Solved",
+                           "Solved", "ccs", "CCS",
                            "ApproximateBoundsWarning", "prune", "Pruning", "action_mask", "zero_shot"],
     "Learning": ["learn", "LearnResult", "LEARN_METHODS"],
 }

@@ -29,7 +29,7 @@ from qmanip._version import __version__
 _WHERE = {
     "Bounds": "bounds.iteration", "compute_bounds": "bounds.front", "initial_bounds": "bounds.start",
     "mqm_bounds": "bounds.front", "qm_bounds": "bounds.front", "solve_preferences": "bounds.preferences",
-    "Solved": "bounds.preferences",
+    "Solved": "bounds.preferences", "ccs": "bounds.ccs", "CCS": "bounds.ccs",
     "Combination": "model.combine", "Linear": "model.combine", "Monotone": "model.combine", "Noisy": "model.combine",
     "Power": "model.combine", "combination_from_spec": "model.combine",
     "ApproximateBoundsWarning": "errors", "ProblemError": "errors", "TerminalValuesWarning": "errors",

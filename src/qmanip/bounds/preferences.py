@@ -32,10 +32,12 @@ from qmanip.model.combine import Linear, Noisy
 from qmanip.model.problem import Problem
 from qmanip.solve.solvers import DEFAULT_TOL, QVariants, evaluate_policy, greedy_policy, value_iteration
 
-__all__ = ["Solved", "solve_preferences", "preference_start", "check_solved", "MAX_SUBSET_ENTRIES"]
+__all__ = ["Solved", "solve_preferences", "preference_start", "check_solved", "MAX_SUBSETS", "MAX_SUBSET_ENTRIES"]
 
-#: :func:`preference_start` enumerates at most this many ``S * A`` entries of decompositions
-#: (subsets times pairs); past it, it keeps the subsets nearest to ``w`` (still sound, less tight).
+#: :func:`preference_start` tries at most this many ``d``-subsets of the directions, and at most
+#: :data:`MAX_SUBSET_ENTRIES` ``S * A`` entries of them; past either, the subsets of the directions
+#: nearest to ``w`` (still sound, less tight).
+MAX_SUBSETS = 2_000
 MAX_SUBSET_ENTRIES = 50_000_000
 
 _EPS = float(np.finfo(np.float64).eps)
@@ -196,19 +198,21 @@ def preference_start(problem: Problem, variants: QVariants, solved: Solved):
 
 
 def _subsets(u: np.ndarray, w: np.ndarray, pairs: int) -> list[tuple[int, ...]]:
-    """The ``d``-subsets of the directions to try: all of them while their tables fit in
-    :data:`MAX_SUBSET_ENTRIES`, else those of the directions nearest to ``w`` (by angle; the
+    """The ``d``-subsets of the directions to try: all of them while they fit in :data:`MAX_SUBSETS`
+    and :data:`MAX_SUBSET_ENTRIES`, else those of the directions nearest to ``w`` (by angle; the
     objectives' corners always among them, so M-Q-M's own decomposition is tried)."""
     D, d = u.shape
-    budget = max(1, MAX_SUBSET_ENTRIES // max(pairs, 1))
+    budget = max(1, min(MAX_SUBSETS, MAX_SUBSET_ENTRIES // max(pairs, 1)))
     if comb(D, d) <= budget:
         return list(combinations(range(D), d))
     norm = np.linalg.norm(u, axis=1) * max(np.linalg.norm(w), 1e-300)
     cos = (u @ w) / np.maximum(norm, 1e-300)
-    solved = [i for i in np.argsort(-cos) if i >= 2 * d]
-    keep = list(range(2 * d))
-    for i in solved:
+    # the objectives' own decomposition first (+e_i where w_i >= 0, -e_i where w_i < 0), then the
+    # solved preferences nearest to w, then the other corners
+    keep = [i if w[i] >= 0 else d + i for i in range(d)]
+    rest = [int(i) for i in np.argsort(-cos) if i >= 2 * d] + [i for i in range(2 * d) if i not in keep]
+    for i in rest:
         if comb(len(keep) + 1, d) > budget:
             break
-        keep.append(int(i))
+        keep.append(i)
     return list(combinations(sorted(keep), d))

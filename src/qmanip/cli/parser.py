@@ -284,14 +284,34 @@ def _add_demo(sub) -> None:
     p.set_defaults(func=cmd_demo)
 
 
-_COMMANDS = {"solve": _add_solve, "bounds": _add_bounds, "domains": _add_domains, "methods": _add_methods,
-             "make": _add_make, "learn": _add_learn, "reproduce": _add_reproduce, "report": _add_report,
-             "demo": _add_demo}
+def _add_ccs(sub) -> None:
+    from qmanip.cli.ccs import cmd_ccs
+
+    p = sub.add_parser("ccs", help=_SUMMARIES["ccs"],
+                       description="The convex coverage set of a multi-objective problem (its sources are the "
+                                   "objectives): optimistic linear support whose corners are first tried with "
+                                   "M-Q-M's bounds from the objectives and every preference solved so far (a corner "
+                                   "they prove cannot improve is skipped, one they prove solved is only evaluated), "
+                                   "and plain OLS with the same solver and EPS for comparison.")
+    _problem_args(p, "write vectors (k, d), weights (k, d), policies (k, S)")
+    p.add_argument("--eps", type=_nonnegative, default=1e-6,
+                   help="stop when no corner can improve the set by more than EPS (default %(default)g)")
+    p.add_argument("--max-corners", type=_int_at_least(1), default=10_000,
+                   help="examine at most this many corner preferences (default %(default)s)")
+    p.add_argument("--no-compare", dest="compare", action="store_false",
+                   help="skip plain OLS (run by default, for its work counts)")
+    p.set_defaults(func=cmd_ccs)
+
+
+_COMMANDS = {"solve": _add_solve, "bounds": _add_bounds, "ccs": _add_ccs, "domains": _add_domains,
+             "methods": _add_methods, "make": _add_make, "learn": _add_learn, "reproduce": _add_reproduce,
+             "report": _add_report, "demo": _add_demo}
 
 #: One line per command for 'qmanip --help' (the commands' own parsers add the rest).
 _SUMMARIES = {
     "solve": "exact Q* of the target and Q*, Q^mu of every source",
     "bounds": "Q-M or M-Q-M bounds of the target Q* and the pruned actions",
+    "ccs": "the convex coverage set of a multi-objective problem, with fewer solves than OLS",
     "domains": "list the built-in domains",
     "methods": "list the learners",
     "make": "write a built-in domain as a Problem file",

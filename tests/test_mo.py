@@ -252,3 +252,19 @@ def test_the_cli_bounds_a_preference_from_solved_ones(capsys):
     assert 0 < both["start_lb_from_solved"] <= 1 and 0 < both["start_ub_from_solved"] <= 1
     assert main(args[:-1] + ["--solved", "1,2"]) == 2
     assert "--solved: weights: expected finite preferences of 3 numbers each" in capsys.readouterr().err
+
+
+def test_the_cli_learns_a_preference_of_an_mo_environment(capsys):
+    import json
+
+    from qmanip.cli import main
+
+    args = ["learn", "resource-gathering-v0", "--weights", "0.15,0.35,0.5", "--gamma", "0.95", "--seeds", "2",
+            "--steps", "400", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["domain"] == "resource-gathering-v0" and out["method"] == "mqm" and out["pruned_fraction"] > 0.4
+    assert main(["learn", "dollar-euro", "--weights", "1,1"]) == 2
+    assert "--weights: for a Problem file or an MO-Gymnasium environment" in capsys.readouterr().err
+    assert main(["learn", "deep-sea-treasure-v0", "--weights", "1,1,1"]) == 2
+    assert "--weights: expected 2 numbers (one per source)" in capsys.readouterr().err

@@ -266,12 +266,31 @@ def cmd_learn(args) -> int:
     from qmanip.learning.stats import fmt_range, fmt_steps
     from qmanip.model.problem import Problem
 
+    from qmanip.model.mo_gymnasium import MO_ENVS
+
+    if args.gamma is not None and args.target not in MO_ENVS:
+        raise UsageError(f"--gamma: only for an MO-Gymnasium environment ({', '.join(MO_ENVS)})")
     if args.target.endswith(".npz"):
         target = Problem.load(args.target)
     elif args.target in domains.names():
         target = args.target
+    elif args.target in MO_ENVS:
+        from qmanip.model.mo_gymnasium import from_mo_gymnasium
+
+        target = from_mo_gymnasium(args.target, gamma=0.99 if args.gamma is None else args.gamma)
     else:
-        raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains') nor a .npz Problem file")
+        raise UsageError(f"DOMAIN: {args.target!r} is neither a domain ('qmanip domains'), an MO-Gymnasium "
+                         f"environment ({', '.join(MO_ENVS)}) nor a .npz Problem file")
+    if args.weights is not None:
+        if isinstance(target, str):
+            raise UsageError("--weights: for a Problem file or an MO-Gymnasium environment (a built-in domain "
+                             "keeps its paper's target)")
+        from qmanip.errors import ProblemError
+
+        try:
+            target = target.with_weights(args.weights)
+        except ProblemError as exc:
+            raise UsageError(f"--weights: {exc}".replace("weights: ", "", 1)) from None
     fidelity = _fidelity_args(args)
     if args.published is not None:
         from qmanip.fidelity.variants import SWITCHES

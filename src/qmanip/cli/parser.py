@@ -211,7 +211,13 @@ def _add_learn(sub) -> None:
                        description="Run a learner over seeds (a new MDP per seed for built-in domains) and "
                                    "report steps to threshold against a baseline (default ql). "
                                    "'qmanip methods' lists the learners.")
-    p.add_argument("target", metavar="DOMAIN", help="a built-in domain, or a PROBLEM.npz file")
+    p.add_argument("target", metavar="DOMAIN", help="a built-in domain, a PROBLEM.npz file or an MO-Gymnasium "
+                                                   "environment (deep-sea-treasure-v0, ...; needs qmanip[mo])")
+    p.add_argument("--weights", type=_weights, metavar="W1,W2,...",
+                   help="a Problem file's or an MO-Gymnasium environment's preference: the target reward is "
+                        "sum_i W_i R_i over its sources (objectives)")
+    p.add_argument("--gamma", type=_discount, default=None,
+                   help="an MO-Gymnasium environment's discount (default 0.99)")
     p.add_argument("--method", choices=LEARN, default="mqm", help="learner (default %(default)s)")
     p.add_argument("--baseline", choices=LEARN, default="ql", help="compare with (default %(default)s)")
     p.add_argument("--sbf", type=_sbf_or_base,

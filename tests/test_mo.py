@@ -264,6 +264,9 @@ def test_the_cli_learns_a_preference_of_an_mo_environment(capsys):
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["domain"] == "resource-gathering-v0" and out["method"] == "mqm" and out["pruned_fraction"] > 0.4
+    assert main(args + ["--solved", "0.2,0.5,0.3;0.1,0.2,0.7"]) == 0
+    both = json.loads(capsys.readouterr().out)
+    assert both["pruned_fraction"] > out["pruned_fraction"] + 0.1 and both["zero_shot"] == 1.0
     assert main(["learn", "dollar-euro", "--weights", "1,1"]) == 2
     assert "--weights: for a Problem file or an MO-Gymnasium environment" in capsys.readouterr().err
     assert main(["learn", "deep-sea-treasure-v0", "--weights", "1,1,1"]) == 2

@@ -324,6 +324,8 @@ def cmd_learn(args) -> int:
                              f"({', '.join(map(str, domains.authors.DOMAINS[target][1]))}); give one")
         if args.curves:
             raise UsageError("--curves: for one setting; give --sbf N (or --sbf base)")
+        if args.solved is not None:
+            raise UsageError("--solved: for one setting; give --sbf N (or --sbf base)")
         if args.source_problem is not None or args.shift is not None:
             raise UsageError("--source-problem/--shift: the target is a PROBLEM.npz file here (for a built-in "
                              "domain use --target-shift EPS)")
@@ -348,7 +350,13 @@ def cmd_learn(args) -> int:
     elif args.sweep is not None and not shift_kw:
         raise UsageError("--sweep: goes with --target-shift, --shift or --source-problem (how M-Q-M sweeps a shifted "
                          "target)")
-    res = learn(target, args.method, seeds=seeds, delta=args.delta, **kw, **shift_kw)
+    solved_kw = {}
+    if args.solved is not None:
+        if args.method != "mqm" or shift_kw or "target_shift" in kw:
+            raise UsageError("--solved: solved preferences start mqm's bounds on these dynamics: --method mqm, "
+                             "without a shift")
+        solved_kw["solved"] = args.solved
+    res = learn(target, args.method, seeds=seeds, delta=args.delta, **kw, **shift_kw, **solved_kw)
     base = res if args.method == args.baseline else learn(target, args.baseline, seeds=seeds, **kw)
     summary = compare(res, base)
     if args.curves:

@@ -218,6 +218,9 @@ def _add_learn(sub) -> None:
                         "sum_i W_i R_i over its sources (objectives)")
     p.add_argument("--gamma", type=_discount, default=None,
                    help="an MO-Gymnasium environment's discount (default 0.99)")
+    p.add_argument("--solved", type=_preference_list, metavar="W;W;...",
+                   help="mqm: preferences solved first on each seed's problem (as 'qmanip bounds --solved'); "
+                        "their values and policies tighten the bounds the learner prunes with")
     p.add_argument("--method", choices=LEARN, default="mqm", help="learner (default %(default)s)")
     p.add_argument("--baseline", choices=LEARN, default="ql", help="compare with (default %(default)s)")
     p.add_argument("--sbf", type=_sbf_or_base,

@@ -65,7 +65,9 @@ class Options:
     L1 distance, a number or ``(S, A)``, that the target's dynamics may lie from the model the
     sources were solved in), ``support`` (with ``shift`` alone, where the target may move
     probability) and ``sweep`` (``"support"`` or ``"ball"``: how M-Q-M sweeps the shifted target;
-    :func:`qmanip.mqm_bounds`)."""
+    :func:`qmanip.mqm_bounds`); ``solved`` (``mqm``: preferences solved on the same dynamics, a
+    :class:`~qmanip.bounds.preferences.Solved` or their weights ``(m, d)``, solved per seed's
+    problem: :func:`~qmanip.bounds.preferences.solve_preferences`)."""
 
     delta: float = 0.0
     source_steps: int | None = None
@@ -75,6 +77,7 @@ class Options:
     shift: object = None
     support: str | None = None
     sweep: str = "support"
+    solved: object = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,6 +196,11 @@ def _pruned(method: str, clip: bool = False, intervals: bool = False):
             if ctx.options.support is not None:
                 kw["support"] = ctx.options.support
             kw["sweep"] = ctx.options.sweep
+        if method == "mqm" and ctx.options.solved is not None:
+            from qmanip.bounds.preferences import Solved, solve_preferences
+
+            given = ctx.options.solved
+            kw["solved"] = given if isinstance(given, Solved) else solve_preferences(p, given)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ApproximateBoundsWarning)
             # clipping uses the bounds' values, not only the decisions: full precision there

@@ -265,7 +265,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
           source_steps: int | None = None, practice_delta: float = 0.01, width: float = DEFAULT_WIDTH,
           failure_prob: float = DEFAULT_FAILURE_PROB, domain_options: dict | None = None, published=None,
           source_problem: Problem | None = None, shift=None, support: str | None = None, sweep: str = "support",
-          target_shift: float | None = None,
+          target_shift: float | None = None, solved=None,
           **hyper_overrides) -> LearnResult:
     """Run ``method`` on every seed and return curves and metrics.
 
@@ -293,6 +293,11 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
     target, ``"support"`` or ``"ball"`` (:func:`qmanip.mqm_bounds`). With
     ``target_shift`` each seed's target is its task moved by at most that L1 distance within each pair's
     successors (:func:`shifted_target`) and the sources are solved in the unmoved task.
+
+    ``solved`` (``mqm``; a multi-objective problem, :mod:`qmanip.bounds.preferences`): preferences
+    already solved on the same dynamics, their weights ``(m, d)`` (solved on each seed's problem) or
+    a :class:`~qmanip.bounds.preferences.Solved` of ``problem_or_domain`` itself; the bounds then
+    also start from them.
     """
     from qmanip.fidelity import Fidelity, domain_fidelity, fidelity as parse_fidelity
 
@@ -306,7 +311,7 @@ def learn(problem_or_domain: Problem | str, method: str = "mqm", *, seeds: Itera
     proto = as_protocol(protocol if protocol is not None else full.protocol if full is not None else
                         "reference" if v.name in ("reference", "published") else "paper")
     options = methods.Options(delta=delta, source_steps=source_steps, practice_delta=practice_delta, width=width,
-                              failure_prob=failure_prob, shift=shift, support=support, sweep=sweep)
+                              failure_prob=failure_prob, shift=shift, support=support, sweep=sweep, solved=solved)
     tasks = _tasks(problem_or_domain, seeds, sbf, sbf_mode, v, domain_options or {}, published)
     sources = None
     # the domain's name before any shift: its hyperparameters, ties and SQB schedule are the

@@ -94,6 +94,11 @@ def test_the_cli_gives_the_set_and_both_methods_work(capsys, tmp_path):
     assert got["work"]["solves"] < got["ols"]["work"]["solves"] and got["ols"]["vectors"] == len(got["vectors"])
     with np.load(out) as f:
         assert f["vectors"].shape == (len(got["vectors"]), 2) and f["policies"].shape[0] == len(got["vectors"])
+    png = tmp_path / "ccs.png"
+    assert main(["ccs", "deep-sea-treasure-v0", "--gamma", "0.95", "--no-compare", "--plot", str(png)]) == 0
+    assert png.read_bytes()[:4] == b"\x89PNG" and "plain OLS" not in capsys.readouterr().out
+    assert main(["ccs", "resource-gathering-v0", "--no-compare", "--plot", str(tmp_path / "rg.png")]) == 2
+    assert "--plot: ccs figure: draws two objectives, got 3" in capsys.readouterr().err
     assert main(["ccs", "deep-sea-treasure-v0", "--weights", "0.5,0.5"]) == 2
     assert "--weights: the coverage set spans every preference" in capsys.readouterr().err
     from brute import make_problem

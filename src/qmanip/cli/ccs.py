@@ -15,6 +15,8 @@ def cmd_ccs(args) -> int:
 
     if args.out:
         _check_out(args.out, args.force, ".npz")
+    if args.plot:
+        _check_out(args.plot, args.force, ".png", flag="--plot")
     if args.weights is not None:
         raise UsageError("--weights: the coverage set spans every preference; give none")
     task = _task(args)
@@ -32,9 +34,16 @@ def cmd_ccs(args) -> int:
     if args.out:
         _write_npz(args.out, args.force, vectors=ours.vectors, weights=ours.weights, policies=ours.policies,
                    eps=np.float64(ours.eps), complete=np.bool_(ours.complete))
+    if args.plot:
+        from qmanip.experiments.plots import ccs_figure
+
+        try:
+            ccs_figure(problem, ours, args.plot)
+        except ValueError as exc:
+            raise UsageError(f"--plot: {exc}") from None
     summary = {"problem": problem.name, "objectives": problem.n_sources, "eps": ours.eps, "complete": ours.complete,
                "vectors": ours.vectors.tolist(), "weights": ours.weights.tolist(),
-               "work": {k: ours.work[k] for k in WORK}, "load_seconds": load, "out": args.out}
+               "work": {k: ours.work[k] for k in WORK}, "load_seconds": load, "out": args.out, "plot": args.plot}
     if plain is not None:
         summary["ols"] = {"vectors": len(plain.vectors), "complete": plain.complete,
                           "work": {k: plain.work[k] for k in WORK}}
@@ -53,4 +62,6 @@ def cmd_ccs(args) -> int:
         print(f"  {name:22s} " + " ".join(f"{work[k]:16.2f}" if k == "seconds" else f"{work[k]:16d}" for k in WORK))
     if args.out:
         print(f"wrote vectors, weights, policies to {args.out}")
+    if args.plot:
+        print(f"wrote the figure to {args.plot}")
     return 0

@@ -307,6 +307,9 @@ def _add_ccs(sub) -> None:
                    help="stop when no corner can improve the set by more than EPS (default %(default)g)")
     p.add_argument("--max-corners", type=_int_at_least(1), default=10_000,
                    help="examine at most this many corner preferences (default %(default)s)")
+    p.add_argument("--plot", metavar="FILE.png",
+                   help="two objectives: draw the set in objective space and, against the preference, its value "
+                        "beside the bounds' proven envelope")
     p.add_argument("--no-compare", dest="compare", action="store_false",
                    help="skip plain OLS (run by default, for its work counts)")
     p.set_defaults(func=cmd_ccs)

@@ -22,7 +22,7 @@ from qmanip.learning.methods import REGISTRY
 from qmanip.learning.metrics import THRESHOLD, normalised_score
 from qmanip.learning.stats import mean_ci, median_ci
 
-__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lines", "across_tasks", "color", "style",
+__all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lines", "across_tasks", "ccs_figure", "color", "style",
            "label", "ORDER"]
 
 #: The order of the built-in methods in every legend (other registered methods follow).
@@ -420,3 +420,42 @@ def shift_lines(shift_rows: pd.DataFrame, ratios: pd.DataFrame, path: Path, titl
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def ccs_figure(problem, c, path: Path, points: int = 101) -> Path:
+    """A two-objective coverage set ``c`` (:func:`qmanip.ccs`) of ``problem``: left, its value
+    vectors in objective space with the upper surface's segments; right, against the preference
+    ``w = (1 - t, t)``, the set's value ``max_k w . v_k`` and the bounds' envelope, M-Q-M's proven
+    upper bound of ``V*_w`` at the start from the objectives and the set's own preferences
+    (solved again here), which it touches wherever the set is optimal."""
+    from qmanip.bounds.front import mqm_bounds
+    from qmanip.bounds.preferences import solve_preferences
+
+    if problem.n_sources != 2 or c.vectors.shape[1] != 2:
+        raise ValueError(f"ccs figure: draws two objectives, got {problem.n_sources}")
+    plt = _pyplot()
+    solved = solve_preferences(problem, c.weights)
+    t = np.linspace(0.0, 1.0, points)
+    W = np.stack([1 - t, t], axis=1)
+    value = (c.vectors @ W.T).max(axis=0)
+    live = ~problem.terminal
+    upper = np.array([float(problem.initial @ np.where(live, mqm_bounds(problem.with_weights(w), solved=solved)
+                                                       .ub.max(axis=1), 0.0)) for w in W])
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(9.6, 3.8))
+    order = np.argsort(c.vectors[:, 0])
+    ax.plot(c.vectors[order, 0], c.vectors[order, 1], color="#7f7f7f", lw=0.8, ls=":")
+    ax.scatter(c.vectors[:, 0], c.vectors[:, 1], color=color("mqm"), zorder=3, s=18)
+    ax.set_xlabel("objective 1 (value at the start)", fontsize=8)
+    ax.set_ylabel("objective 2", fontsize=8)
+    ax.set_title(f"{len(c.vectors)} value vectors", fontsize=9)
+    bx.plot(t, value, color=color("mqm"), lw=1.2, label="the set's value, max_k w . v_k")
+    bx.plot(t, upper, color=color("qm"), ls="--", lw=1.2, label="proven upper bound of V*_w (M-Q-M)")
+    bx.set_xlabel("preference weight of objective 2, t (w = (1 - t, t))", fontsize=8)
+    bx.legend(fontsize=7, frameon=False)
+    for a in (ax, bx):
+        a.tick_params(labelsize=7)
+    fig.suptitle(f"Convex coverage set of {problem.name} (eps = {c.eps:g})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return Path(path)

@@ -138,10 +138,6 @@ class SweepModel:
             return kernels.BoundParams(self.gamma, self.high, self.low, bool(monotone), self.r_lo, self.r_hi)
         return kernels.BoundParams(self.gamma, self.high, self.low, bool(monotone))
 
-    def allowance(self, scale: float) -> float:
-        """The float-rounding allowance of bounds of magnitude ``scale``, plus :attr:`rows`."""
-        return rounding_allowance(scale, self.terms, self.gamma) + self.rows
-
 
 def sweep_model(problem: Problem, lite: np.ndarray | None, intervals=None) -> SweepModel:
     """``problem``'s :class:`SweepModel` over the lite model ``lite`` (bool ``(S, A, K)``), or over
@@ -161,7 +157,8 @@ def sweep_model(problem: Problem, lite: np.ndarray | None, intervals=None) -> Sw
     return SweepModel(
         arrays=arrays, gamma=problem.gamma, high=float(high), low=float(low), r_lo=r_lo, r_hi=r_hi,
         terminal=problem.terminal, shape=problem.next_state.shape, interval=intervals is not None, stage=stage,
-        terms=rounding_terms(problem, intervals), rows=row_sum_allowance(problem, intervals), reach=kernels.read_only(problem.next_state, problem.lite_model, problem.terminal),
+        terms=rounding_terms(problem, intervals), rows=row_sum_allowance(problem, intervals),
+        reach=kernels.read_only(problem.next_state, problem.lite_model, problem.terminal),
         start=problem.initial > 0)
 
 
@@ -213,7 +210,7 @@ def row_sum_allowance(problem: Problem, intervals=None) -> float:
 
 def widen(model: SweepModel, ub: np.ndarray, lb: np.ndarray, error: float) -> float:
     """Widen ``ub``/``lb`` in place by ``error`` plus ``model``'s float-rounding allowance of the
-    backups and its row-sum allowance (:meth:`SweepModel.allowance`); terminal rows stay exactly 0.
+    backups (its ``terms``) and its row-sum allowance (``rows``); terminal rows stay exactly 0.
     Returns the total widening."""
     scale = max(ub.max(), -ub.min(), lb.max(), -lb.min())
     margin = error + rounding_allowance(scale, model.terms, model.gamma) + model.rows

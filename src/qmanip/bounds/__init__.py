@@ -1,6 +1,6 @@
 """Sound bounds of the target Q*: the paper's operators (:mod:`.operators`), their start read from
-the Problem (:mod:`.start`), iterated on the sweeps' records to a tolerance with proven margins (:mod:`.iteration`) or until no pruning decision can change
-(:mod:`.settle`), action pruning and zero-shot claims (:mod:`.pruning`), interval lite models
+the Problem (:mod:`.start`), iterated on the sweeps' records to a tolerance with proven margins
+(:mod:`.iteration`) or until no pruning decision can change (:mod:`.settle`), action pruning and zero-shot claims (:mod:`.pruning`), interval lite models
 (:mod:`.intervals`), transfer across a change of dynamics (:mod:`.shift`), learned sources
 (:mod:`.practice`), and the public front, :func:`qm_bounds` and :func:`mqm_bounds`
 (:mod:`.front`)."""

@@ -209,7 +209,9 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
         target = problem.with_weights(w)
         pi = None
         if method == "qmanip":
-            solved = Solved(weights=np.array(s_w).reshape(-1, d), q_star=np.array(s_q).reshape(-1, problem.S, problem.A), error=np.array(s_e, dtype=np.float64),
+            solved = Solved(weights=np.array(s_w).reshape(-1, d),
+                            q_star=np.array(s_q).reshape(-1, problem.S, problem.A),
+                            error=np.array(s_e, dtype=np.float64),
                             policy=np.array(s_pi, dtype=np.int64).reshape(-1, problem.S),
                             psi=np.array(s_psi).reshape(-1, d, problem.S, problem.A),
                             psi_error=np.array(s_pe, dtype=np.float64).reshape(-1, d))

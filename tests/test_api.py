@@ -87,3 +87,14 @@ def test_below_the_front_the_sweeps_read_records_not_problems():
               iteration.mqm_from, settle.room, settle.settle_qm, settle.settle_mqm):
         hints = inspect.signature(f).parameters
         assert "problem" not in hints and list(hints)[0] == "model", f.__name__
+
+
+def test_a_staged_trace_holds_every_stages_sweeps_in_order():
+    """With the sources refined in stages (stop="decisions"), the trace is every stage's M-Q-M
+    changes in order: longer than the last stage's sweeps, and ending with them."""
+    from brute import make_problem
+
+    p = make_problem(np.random.default_rng(5), S=40, A=3, K=3, n=2, gamma=0.995, n_term=2)
+    traced = qm.mqm_bounds(p, stop="decisions", trace=True)
+    assert len(traced.trace) > traced.iterations >= 1
+    assert traced.trace[-1] == traced.residual

@@ -108,3 +108,21 @@ def test_the_cli_gives_the_set_and_both_methods_work(capsys, tmp_path):
         ccs(one)
     with pytest.raises(ValueError, match="eps: expected a finite number >= 0"):
         ccs(qm.from_mo_gymnasium("fishwood-v0"), eps=-1.0)
+
+
+@pytest.mark.slow
+def test_the_mo_spec_runs_and_reports_the_work_side_by_side(tmp_path):
+    """``qmanip reproduce mo`` (the ``mo`` extra installed) stores one coverage set per
+    environment and method, and the report puts their solves side by side."""
+    from qmanip.cli import main
+    from qmanip.experiments import Store
+
+    store = tmp_path / "mo"
+    assert main(["reproduce", "mo", "--quick", "--out", str(store), "--workers", "1", "--no-progress"]) == 0
+    df = Store(store).read("ccs")
+    assert set(df.method) == {"qmanip", "ols"} and df.domain.nunique() == 7
+    both = df.pivot(index="domain", columns="method", values="solves")
+    assert (both.qmanip <= both.ols).all() and (both.qmanip < both.ols).sum() >= 6
+    assert main(["report", str(store), "--no-progress"]) == 0
+    text = (store / "REPORT.md").read_text()
+    assert "## mo (paper)" in text and "| deep-sea-treasure-v0 | 0.99 | 63 | 2 | 10 (complete) | 2 + 10 | 19 |" in text

@@ -132,8 +132,14 @@ def test_specs_name_registered_methods_and_domains():
     from qmanip import domains
     from qmanip.learning.methods import REGISTRY
 
+    from qmanip.bounds.ccs import CCS_METHODS
+    from qmanip.model.mo_gymnasium import MO_ENVS
+
     for spec in SPECS.values():
         for row in spec.grid:
+            if row.kind == "ccs":   # an MO-Gymnasium environment, by qmanip or plain OLS
+                assert row.domain in MO_ENVS and set(row.methods) <= set(CCS_METHODS), (spec.name, row)
+                continue
             assert row.domain in domains.names(), (spec.name, row.domain)
             if row.kind == "learn":
                 assert set(row.methods) <= set(REGISTRY), (spec.name, set(row.methods) - set(REGISTRY))

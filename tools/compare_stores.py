@@ -19,7 +19,7 @@ TIMING = {"seconds"}
 def tables(root):
     s = Store(root)
     out = {}
-    for kind in ("learn", "bounds", "runtime", "shift"):
+    for kind in ("learn", "bounds", "runtime", "shift", "ccs"):
         df = s.read(kind)
         if df.empty:
             continue

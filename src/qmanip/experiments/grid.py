@@ -14,8 +14,10 @@ from functools import total_ordering
 __all__ = ["UnitOptions", "Row", "Unit", "KINDS"]
 
 #: What a unit computes: a learning curve and its metrics, per-state kept actions, the wall time
-#: of the bound computation, or the bounds of a target whose dynamics moved from the sources'.
-KINDS = ("learn", "bounds", "runtime", "shift")
+#: of the bound computation, the bounds of a target whose dynamics moved from the sources', or the
+#: convex coverage set of a multi-objective environment and the work it took (its domain an
+#: MO-Gymnasium id, its method ``qmanip`` or ``ols``).
+KINDS = ("learn", "bounds", "runtime", "shift", "ccs")
 
 
 @total_ordering

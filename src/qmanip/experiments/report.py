@@ -269,7 +269,32 @@ PARTS = {
     "across": ("learn", lambda x: _across(x)),
     "shift_bounds": ("shift", _shift_bounds),
     "shift_learning": ("learn", _shift_learning),
+    "ccs_work": ("ccs", lambda x: _ccs_work(x.df)),
 }
+
+
+def _ccs_work(df: pd.DataFrame) -> str:
+    """The coverage sets' work, qmanip's optimistic linear support beside plain OLS."""
+    rows = []
+    for d, g in df.groupby("domain", sort=True):
+        by = {r.method: r for r in g.itertuples()}
+        if "qmanip" not in by or "ols" not in by:
+            continue
+        a, b = by["qmanip"], by["ols"]
+        done = "complete" if a.complete else f"first {a.corners} corners"
+        rows.append(f"| {d} | {a.gamma:g} | {a.states} | {a.objectives} | {a.vectors} ({done}) | {a.solves} + "
+                    f"{a.evaluations} | {b.solves} | {a.skipped_by_bound} | {a.zero_shot} | {a.sweeps} | {b.sweeps} |")
+    head = ("| environment | gamma | states | objectives | vectors | qmanip: solves + evaluations | OLS: solves | "
+            "corners skipped by proof | zero-shot corners | qmanip sweeps | OLS sweeps |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+    return (head + "\n".join(rows) + "\n\nThe convex coverage set of each environment by optimistic linear support "
+            "(eps = 1e-6): qmanip tries each corner with M-Q-M's bounds from the objectives and every preference "
+            "handled so far, skips the corners they prove cannot improve the set, and only evaluates the policy "
+            "at those they prove solved; plain OLS solves every corner its own optimistic bound does not rule out "
+            "(docs/theory/preferences.md). Solves are value iterations of a scalarised target, qmanip's solves "
+            "of the objectives' Q* included (OLS solves the same corners first). Where both complete, they find "
+            "the same set within eps (tests/test_ccs.py). Wall times are in the stored rows ('seconds'); on these small models a solve costs well under a "
+            "millisecond, so the counts, not the times, are what carries to large ones.\n")
 
 
 def _across(x: _Part) -> str:
@@ -399,6 +424,16 @@ def _stored_runs(man: dict, seeds: int, quick: bool) -> tuple[list[str], list[st
     return specs, fids
 
 
+def _earlier_runs(man: dict) -> str:
+    """The store's earlier runs, when it holds several (each run adds the units it computed)."""
+    runs = man.get("runs", [])
+    if len(runs) < 2:
+        return ""
+    said = [f"{r.get('computed', 0):,} units at {r.get('at', '?')}"
+            + (f" (commit `{str(r['git_commit'])[:12]}`)" if r.get("git_commit") else "") for r in runs[:-1]]
+    return " Earlier runs into this store computed " + "; ".join(said) + "."
+
+
 def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> str:
     v = man["versions"]
     commit = man.get("git_commit") or "not a git checkout"
@@ -412,7 +447,7 @@ def _header(man: dict, cfg: dict, seeds: int, quick: bool, fids: list[str]) -> s
             f"{kind} Fidelities: {', '.join(fids)}. qmanip {v.get('qmanip')}, git commit `{commit}`, numpy "
             f"{v.get('numpy')}, numba {v.get('numba')}. Last run: {cfg.get('units')} units, {cfg.get('computed')} "
             f"computed, {cfg.get('skipped')} already stored, {cfg.get('seconds', 0):.1f} s on {cfg.get('workers')} "
-            f"{cfg.get('backend')} workers.\n\n"
+            f"{cfg.get('backend')} workers.{_earlier_runs(man)}\n\n"
             "Curves show the normalised return `(V - V_rand) / (V_opt - V_rand)` of the greedy policy: exact "
             "evaluation in the paper's protocol, the mean of 30 sampled episodes in the authors'. Steps to "
             f"threshold is the first evaluation from which the score stays >= {THRESHOLD:g}; a seed that never "
@@ -451,7 +486,7 @@ def write_report(root: str | Path, progress=None, force: bool = False, plugins=(
     new = Path(tempfile.mkdtemp(dir=root, prefix=".figures-"))
     try:
         keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
-        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime", "shift")}
+        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime", "shift", "ccs")}
         plain = [s for s in specs if s != "departures"]
         # a spec whose units carry their own fidelity is drawn once, at that fidelity
         jobs = [(n, f) for f in fids for n in plain if SPECS[n].own_fidelities is None]

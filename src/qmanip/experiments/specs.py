@@ -18,6 +18,7 @@ run asks for, except ``departures``, whose units carry their own.
 
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 
 from qmanip._defaults import PAPER_SEEDS, QUICK_SEEDS
@@ -156,6 +157,26 @@ def _departures_grid() -> tuple:
                 rows.append(Row("learn", d, PAPER_SBF[d], ("ql",), fidelities=("paper",)))
     return tuple(rows)
 
+
+#: The discount of each MO-Gymnasium environment of the ``mo`` spec (deep-sea-treasure: that of
+#: its published front's usual use), and the corners a coverage set may examine (fruit-tree's six
+#: objectives give its upper surface far more than that).
+MO_GAMMA = {"deep-sea-treasure-v0": 0.99, "deep-sea-treasure-concave-v0": 0.99,
+            "deep-sea-treasure-mirrored-v0": 0.99, "resource-gathering-v0": 0.95, "breakable-bottles-v0": 0.95,
+            "fishwood-v0": 0.95, "fruit-tree-v0": 0.95}
+MO_MAX_CORNERS = 60
+
+def _mo_grid() -> tuple:
+    """The ``mo`` spec's rows: the coverage set of every MO-Gymnasium environment of
+    :data:`MO_GAMMA`, by qmanip and by plain OLS."""
+    return tuple(Row("ccs", env, (1,), ("qmanip", "ols"), fidelities=("paper",)) for env in MO_GAMMA)
+
+
+#: The ``mo`` spec needs MO-Gymnasium (the ``mo`` extra): registered only where it is installed,
+#: so that a plain install's ``qmanip reproduce`` runs every spec it lists.
+if importlib.util.find_spec("mo_gymnasium") is not None:
+    SPECS["mo"] = Spec("mo", "Beyond the paper: multi-objective reward adaptation, the convex coverage set "
+                             "(MO-Gymnasium)", grid=_mo_grid(), report=("ccs_work",), seeds_cap=1)
 
 SPECS["departures"] = Spec(
     "departures", "Each departure of the authors' code from the text, switched on alone", grid=_departures_grid(),

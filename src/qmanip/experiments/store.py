@@ -226,7 +226,8 @@ class Store:
         m.setdefault("created", time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()))
         m["versions"] = versions()
         m["git_commit"] = git_commit()
-        m.setdefault("runs", []).append({**config, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())})
+        m.setdefault("runs", []).append({**config, "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                                         "git_commit": m["git_commit"]})
         m["config"] = config
         text = json.dumps(m, indent=2, sort_keys=True)
         _atomic_write(self.root / "manifest.json", lambda tmp: Path(tmp).write_text(text))

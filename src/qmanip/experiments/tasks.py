@@ -164,7 +164,27 @@ def _shift(units: list[Unit], published=None):
     return out
 
 
-_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime, "shift": _shift}
+#: The work counts a ``ccs`` unit stores (:attr:`qmanip.bounds.ccs.CCS.work`).
+CCS_WORK = ("solves", "evaluations", "sweeps", "corners", "skipped_by_bound", "zero_shot")
+
+
+def _ccs(units: list[Unit], published=None):
+    from qmanip.bounds.ccs import ccs
+    from qmanip.experiments.specs import MO_GAMMA, MO_MAX_CORNERS
+    from qmanip.model.mo_gymnasium import from_mo_gymnasium
+
+    out = []
+    for u in units:
+        p = from_mo_gymnasium(u.domain, gamma=MO_GAMMA.get(u.domain, 0.99))
+        ccs(p, method=u.method, max_corners=2)   # the kernels loaded before the clock starts
+        c = ccs(p, method=u.method, max_corners=MO_MAX_CORNERS)
+        row = {**_meta(u), "gamma": p.gamma, "states": p.S, "objectives": p.n_sources, "vectors": len(c.vectors),
+               "complete": c.complete, **{k: int(c.work[k]) for k in CCS_WORK}, "seconds": float(c.work["seconds"])}
+        out.append((u, pd.DataFrame({k: [v] for k, v in row.items()})))
+    return out
+
+
+_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime, "shift": _shift, "ccs": _ccs}
 
 
 def run_group(units: list[Unit], published=None):

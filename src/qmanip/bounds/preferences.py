@@ -129,8 +129,13 @@ def _directions(problem: Problem, variants: QVariants, solved: Solved):
 
 def _objective_range(problem: Problem) -> np.ndarray:
     """``B_i``: ``|Q*_{+-e_i}| <= B_i`` at every pair, ``max |R_i| / (1 - c)`` over the rows' slots."""
+    from qmanip.bounds.start import reward_range
+
     read = problem.read_slots()
-    r = np.abs(np.where(read[None], problem.source_rewards, 0.0)).reshape(problem.n_sources, -1).max(axis=1)
+    r = np.zeros(problem.n_sources)
+    for i in range(problem.n_sources):   # read in place: no (n, S, A, K) copy of the rewards
+        lo, hi = reward_range(problem.source_rewards[i], read)
+        r[i] = 0.0 if lo > hi else max(abs(lo), abs(hi))
     return r / (1.0 - problem.contraction)
 
 

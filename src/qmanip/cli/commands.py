@@ -10,7 +10,9 @@ import warnings
 from pathlib import Path
 
 from qmanip._version import __version__
-from qmanip.cli.common import UsageError, _bar, _check_out, _load_kernels, _print_task_note, _task, _write_npz
+from qmanip.cli.common import (
+    UsageError, _bar, _check_out, _check_weights, _load_kernels, _print_task_note, _task, _write_npz
+)
 from qmanip.cli.format import _bounds_summary, _format_bounds, _json
 
 
@@ -285,12 +287,8 @@ def cmd_learn(args) -> int:
         if isinstance(target, str):
             raise UsageError("--weights: for a Problem file or an MO-Gymnasium environment (a built-in domain "
                              "keeps its paper's target)")
-        from qmanip.errors import ProblemError
-
-        try:
-            target = target.with_weights(args.weights)
-        except ProblemError as exc:
-            raise UsageError(f"--weights: {exc}".replace("weights: ", "", 1)) from None
+        _check_weights(target, args.weights)
+        target = target.with_weights(args.weights)
     fidelity = _fidelity_args(args)
     if args.published is not None:
         from qmanip.fidelity.variants import SWITCHES

@@ -241,17 +241,19 @@ def _read_task(args):
     return domains.Task(p, p, domains.PAPER)
 
 
+def _check_weights(problem, weights) -> None:
+    """--weights (finite numbers, as the parser reads them) checked against ``problem``'s sources."""
+    if len(weights) != problem.n_sources:
+        raise UsageError(f"--weights: expected {problem.n_sources} numbers (one per source), got shape "
+                         f"({len(weights)},)")
+
+
 def _weighted(task, weights):
     """``task`` with the preference ``weights`` (--weights) as its combination, checked against
     its number of sources before any work."""
     if weights is None:
         return task
-    from qmanip.errors import ProblemError
-
-    try:
-        task.problem.with_weights(weights)
-    except ProblemError as exc:
-        raise UsageError(f"--weights: {exc}".replace("weights: ", "", 1)) from None
+    _check_weights(task.problem, weights)
     from qmanip.model.combine import Linear
 
     try:

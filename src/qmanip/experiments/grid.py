@@ -16,8 +16,9 @@ __all__ = ["UnitOptions", "Row", "Unit", "KINDS"]
 #: What a unit computes: a learning curve and its metrics, per-state kept actions, the wall time
 #: of the bound computation, the bounds of a target whose dynamics moved from the sources', or the
 #: convex coverage set of a multi-objective environment and the work it took (its domain an
-#: MO-Gymnasium id, its method ``qmanip`` or ``ols``).
-KINDS = ("learn", "bounds", "runtime", "shift", "ccs")
+#: MO-Gymnasium id, its method ``qmanip``, ``ols`` or ``morl-ols``), or learning a new preference
+#: of one (``prefs``: its method ``ql``, ``mqm``, ``mqm-solved`` or ``moql-gpi``).
+KINDS = ("learn", "bounds", "runtime", "shift", "ccs", "prefs")
 
 
 @total_ordering
@@ -114,7 +115,8 @@ class Row:
     """One row of a spec's grid: every combination of its ``sbfs``, ``methods`` and ``options``
     (labels are parsed: ``("", "noise=0.01")`` works) on ``domain``, as units of ``kind``. Its
     units run at the fidelity the run asks for, or at each of ``fidelities`` when given (the
-    departures, and the signed weights that exist in the paper's text only)."""
+    departures, and the signed weights that exist in the paper's text only); ``seeds`` caps the
+    run's seeds for this row (a coverage set has no seed)."""
 
     kind: str
     domain: str
@@ -122,6 +124,7 @@ class Row:
     methods: tuple[str, ...]
     options: tuple[UnitOptions, ...] = (UnitOptions(),)
     fidelities: tuple[str, ...] | None = None
+    seeds: int | None = None
 
     def __post_init__(self):
         if self.kind not in KINDS:

@@ -29,10 +29,17 @@ __all__ = ["convergence_grid", "heatmaps", "noise_bars", "sbf_lines", "shift_lin
 ORDER = ("mqm", "qm", "ql", "gpi", "sqb", "sfql", "mqm-clip", "mqm-practice", "imqm", "imqm-practice")
 
 
+#: The learners of the ``prefs`` units that are not registry methods: their legend and colour.
+PREFS_LEARNERS = {"mqm-solved": ("M-Q-M from objectives + solved", "#7b3294"),
+                  "moql-gpi": ("morl-baselines MOQL + GPI", "#e66101")}
+
+
 def label(method: str) -> str:
     """The method's name in figures (its registry record's :attr:`~qmanip.learning.methods.Method.legend`;
     the name itself for a method not registered)."""
     m = REGISTRY.get(method)
+    if m is None and method in PREFS_LEARNERS:
+        return PREFS_LEARNERS[method][0]
     return m.legend if m is not None else method
 
 
@@ -70,12 +77,16 @@ _MARKERS = ["o", "s", "^", "v", "D", "x", "P", "*", "<", ">"]
 def color(method: str) -> str:
     """The method's colour (from the method registry)."""
     m = REGISTRY.get(method)
+    if m is None and method in PREFS_LEARNERS:
+        return PREFS_LEARNERS[method][1]
     return m.color if m is not None else "#000000"
 
 
 def style(method: str) -> dict:
     """The method's line style and marker (by its place in the registry)."""
-    i = list(REGISTRY).index(method) if method in REGISTRY else len(REGISTRY)
+    extra = list(PREFS_LEARNERS)
+    i = (list(REGISTRY).index(method) if method in REGISTRY else
+         len(REGISTRY) + 1 + extra.index(method) if method in extra else len(REGISTRY))
     return {"color": color(method), "ls": _DASHES[i % len(_DASHES)], "marker": _MARKERS[i % len(_MARKERS)]}
 
 
@@ -121,24 +132,26 @@ def _note_below(means: list, floor: float) -> str:
     return f"\n(points below the axis, down to {low:.2g})" if low < floor else ""
 
 
-def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4) -> Path:
+def convergence_grid(df: pd.DataFrame, path: Path, title: str, panels=None, ncols: int = 4, sbf: bool = True) -> Path:
     """One panel per (domain[, options], SBF), wrapped into rows of ``ncols``: normalised score of
-    every method, mean and bootstrap 95% band over seeds, on the informative y-range."""
+    every method, mean and bootstrap 95% band over seeds, on the informative y-range (``sbf``:
+    whether the panels' titles name the SBF)."""
     cells = _panels(df, panels)
     ncol = min(ncols, len(cells))
     nrow = int(np.ceil(len(cells) / ncol))
     plt = _pyplot()
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.4 * ncol, 2.7 * nrow + 0.9), squeeze=False)
-    for i, (d, v, sbf) in enumerate(cells):
+    for i, (d, v, b) in enumerate(cells):
         ax = axes.flat[i]
-        sub = df[(df.domain == d) & (df.options == v) & (df.sbf == sbf)]
+        sub = df[(df.domain == d) & (df.options == v) & (df.sbf == b)]
         means = []
         for method in _ordered(sub.method):
             steps, scores = _scores(sub[sub.method == method])
             means.append(_curve(ax, steps, scores, method))
         floor = _informative_floor(means)
         ax.set_ylim(floor, 1.06)
-        ax.set_title(f"{d}{' ' + v if v else ''}, SBF {sbf}{_note_below(means, floor)}", fontsize=8.5)
+        ax.set_title(f"{d}{' ' + v if v else ''}{f', SBF {b}' if sbf else ''}{_note_below(means, floor)}",
+                     fontsize=8.5)
         ax.axhline(THRESHOLD, color="k", lw=0.6, ls=":", label=f"threshold {THRESHOLD:g}")
         ax.xaxis.set_major_locator(_ticks(4))
         ax.tick_params(labelsize=7)

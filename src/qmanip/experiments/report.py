@@ -18,7 +18,7 @@ import pandas as pd
 
 from qmanip._defaults import PAPER_SEEDS
 from qmanip.experiments import analysis, plots
-from qmanip.experiments.grid import UnitOptions
+from qmanip.experiments.grid import KINDS, UnitOptions
 from qmanip.experiments.paper import AUTHORS_AREA_RATIO, RUNTIME_SECONDS
 from qmanip.experiments.specs import PAPER_METHODS, SPECS, units_for
 from qmanip.experiments.store import Store, StoreError
@@ -270,7 +270,59 @@ PARTS = {
     "shift_bounds": ("shift", _shift_bounds),
     "shift_learning": ("learn", _shift_learning),
     "ccs_work": ("ccs", lambda x: _ccs_work(x.df)),
+    "prefs_learning": ("prefs", lambda x: _prefs_learning(x)),
 }
+
+
+def _prefs_learning(x: _Part) -> str:
+    """The learning study of new preferences: per environment and learner the median steps to
+    threshold, the zero-shot and pruned shares, and the area under the normalised curve with its
+    paired difference to scalarised Q-learning (same seeds: same preferences, same draws)."""
+    from qmanip.learning.stats import bootstrap_ci, median_ci
+
+    df = x.df
+    if df.empty:
+        return ""
+    scores = analysis.run_scores(df)
+    f = plots.convergence_grid(df, x.figure("prefs_curves"), "Learning a new preference from solved ones", sbf=False)
+    rows, claims = [], []
+    for d, g in df.groupby("domain", sort=True):
+        sc = scores[scores.domain == d]
+        base = sc[sc.method == "ql"].sort_values("seed")
+        for m in plots._ordered(g.method):
+            u = g[g.method == m]
+            med, lo, hi = median_ci(u.steps_to_threshold.to_numpy(), u.censored.to_numpy())
+            mine = sc[sc.method == m].sort_values("seed")
+            auc = float(mine.score.mean())
+            diff = "-"
+            if m != "ql" and not base.empty and mine.seed.tolist() == base.seed.tolist():
+                v, a, b = bootstrap_ci(lambda p, q: (p - q).mean(axis=-1), mine.score.to_numpy(),
+                                       base.score.to_numpy(), paired=True)
+                diff = f"{v:+.3f} ({a:+.3f} to {b:+.3f})"
+                if a > 0:
+                    claims.append(f"{_method(m)} on {d}")
+            rows.append(f"| {d} | {_method(m)} | {len(u)} | {fmt_steps(med)} ({fmt_range(lo, hi)}) | "
+                        f"{int(u.censored.sum())} | {100 * u.zero_shot.mean():.0f}% | {100 * u.pruned_fraction.mean():.0f}% "
+                        f"| {auc:.3f} | {diff} |")
+    from qmanip.experiments.specs import PREFS_HYPER
+
+    head = ("| environment | learner | seeds | steps to threshold: median (95% CI) | not reached | zero-shot | "
+            "pruned | area under the normalised curve | paired difference to QL (95% CI) |\n"
+            "|---|---|---|---|---|---|---|---|---|\n")
+    said = ("The paired interval lies above 0 for " + "; ".join(claims) + "." if claims else
+            "No learner's paired interval lies above 0.")
+    return (f"### Learning a new preference\n\n![prefs curves](figures/{f.name})\n\n" + head + "\n".join(rows)
+            + f"\n\nEach seed draws a new preference and two solved ones uniformly on the simplex "
+            f"(`qmanip.experiments.tasks.preference_draws`); every learner of a seed meets the same preference and "
+            f"the same draws. Budget {PREFS_HYPER['steps']:,} steps, evaluated every {PREFS_HYPER['eval_every']} "
+            f"steps by the greedy policy's exact undiscounted return over the episode cap. The area is the mean "
+            f"normalised score over the budget (1: optimal from the first step); its difference to scalarised "
+            f"Q-learning is paired by seed, with a bootstrap 95% interval. {said} M-Q-M from the objectives "
+            f"starts from the objectives' Q* alone; from objectives + solved it also starts from the solved "
+            f"preferences' Q* and their policies' successor features (docs/theory/preferences.md). morl-baselines' "
+            f"MO Q-learning acts by generalised policy improvement over the solved policies (their exact successor "
+            f"features as fixed tables) and its own, epsilon falling linearly from 1 to 0.01 over half the budget "
+            f"(`qmanip.experiments.morl.moql_gpi_learn`; present where the `morl` extra is installed).\n")
 
 
 def _ccs_work(df: pd.DataFrame) -> str:
@@ -486,7 +538,7 @@ def write_report(root: str | Path, progress=None, force: bool = False, plugins=(
     new = Path(tempfile.mkdtemp(dir=root, prefix=".figures-"))
     try:
         keys = {u.key for u in units_for(specs, seeds, quick, tuple(fids))} & store.done()
-        tables = {kind: store.read(kind, keys) for kind in ("learn", "bounds", "runtime", "shift", "ccs")}
+        tables = {kind: store.read(kind, keys) for kind in KINDS}
         plain = [s for s in specs if s != "departures"]
         # a spec whose units carry their own fidelity is drawn once, at that fidelity
         jobs = [(n, f) for f in fids for n in plain if SPECS[n].own_fidelities is None]

@@ -79,7 +79,7 @@ def plan(units: list[Unit], chunk: int) -> list[list[Unit]]:
         while batch := list(islice(it, chunk)):
             tasks.append(batch)
     # the longest tasks first keeps the workers busy to the end
-    weight = {"learn": 3, "runtime": 2, "shift": 2, "ccs": 2, "bounds": 1}
+    weight = {"learn": 3, "runtime": 2, "shift": 2, "ccs": 2, "prefs": 3, "bounds": 1}
     sampled = lambda u: 3 if ("reference" in u.fidelity or "evaluation" in u.fidelity) else 1  # noqa: E731
     return sorted(tasks, key=lambda t: (-weight[t[0].kind] * sampled(t[0]) * len(t), t[0].key))
 

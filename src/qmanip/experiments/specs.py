@@ -70,11 +70,12 @@ class Spec:
                 methods = tuple(m for m in methods if m in self.quick_methods)
             if quick and self.quick_sbfs is not None:
                 sbfs = sbfs[:self.quick_sbfs]
+            k = min(n, row.seeds) if row.seeds else n
             for fid in row.fidelities or (fidelity,):
                 for sbf in sbfs:
                     for method in methods:
                         for options in row.options:
-                            out += [Unit(row.kind, row.domain, sbf, method, options, s, quick, fid) for s in range(n)]
+                            out += [Unit(row.kind, row.domain, sbf, method, options, s, quick, fid) for s in range(k)]
         for other in self.uses:
             out += SPECS[other].units(seeds, quick, fidelity)
         return sorted(set(out))
@@ -165,18 +166,36 @@ MO_GAMMA = {"deep-sea-treasure-v0": 0.99, "deep-sea-treasure-concave-v0": 0.99,
             "deep-sea-treasure-mirrored-v0": 0.99, "resource-gathering-v0": 0.95, "breakable-bottles-v0": 0.95,
             "fishwood-v0": 0.95, "fruit-tree-v0": 0.95}
 MO_MAX_CORNERS = 60
+#: The environments of the ``mo`` spec's learning study (``prefs`` units): those whose state is
+#: small enough to learn on by table (four-room has 10^5-odd states) with at most four objectives
+#: (fruit-tree's six give the preference start thousands of decompositions per bound).
+PREFS_ENVS = ("deep-sea-treasure-v0", "resource-gathering-v0", "breakable-bottles-v0", "fishwood-v0")
+#: The ``prefs`` units' budget: Q-learning steps and the steps between evaluations (the other
+#: hyperparameters are :func:`qmanip.learning.hyperparameters`' generic defaults).
+PREFS_HYPER = {"steps": 30_000, "eval_every": 100}
+PREFS_METHODS = ("ql", "mqm", "mqm-solved")
+
 
 def _mo_grid() -> tuple:
     """The ``mo`` spec's rows: the coverage set of every MO-Gymnasium environment of
-    :data:`MO_GAMMA`, by qmanip and by plain OLS."""
-    return tuple(Row("ccs", env, (1,), ("qmanip", "ols"), fidelities=("paper",)) for env in MO_GAMMA)
+    :data:`MO_GAMMA`, by qmanip, by plain OLS and (the ``morl`` extra installed) by morl-baselines'
+    OLS; and the learning study of :data:`PREFS_ENVS` (``prefs`` units), its MO Q-learning with
+    GPI included where morl-baselines is installed."""
+    from qmanip.experiments.morl import available
+
+    morl = available()
+    ccs_methods = ("qmanip", "ols") + (("morl-ols",) if morl else ())
+    learners = PREFS_METHODS + (("moql-gpi",) if morl else ())
+    return (tuple(Row("ccs", env, (1,), ccs_methods, fidelities=("paper",), seeds=1) for env in MO_GAMMA)
+            + tuple(Row("prefs", env, (1,), learners, fidelities=("paper",)) for env in PREFS_ENVS))
 
 
 #: The ``mo`` spec needs MO-Gymnasium (the ``mo`` extra): registered only where it is installed,
 #: so that a plain install's ``qmanip reproduce`` runs every spec it lists.
 if importlib.util.find_spec("mo_gymnasium") is not None:
     SPECS["mo"] = Spec("mo", "Beyond the paper: multi-objective reward adaptation, the convex coverage set "
-                             "(MO-Gymnasium)", grid=_mo_grid(), report=("ccs_work",), seeds_cap=1)
+                             "(MO-Gymnasium)", grid=_mo_grid(), report=("ccs_work", "prefs_learning"),
+                        quick_methods=("qmanip", "ols", "ql", "mqm-solved"))
 
 SPECS["departures"] = Spec(
     "departures", "Each departure of the authors' code from the text, switched on alone", grid=_departures_grid(),

@@ -176,15 +176,75 @@ def _ccs(units: list[Unit], published=None):
     out = []
     for u in units:
         p = from_mo_gymnasium(u.domain, gamma=MO_GAMMA.get(u.domain, 0.99))
-        ccs(p, method=u.method, max_corners=2)   # the kernels loaded before the clock starts
-        c = ccs(p, method=u.method, max_corners=MO_MAX_CORNERS)
-        row = {**_meta(u), "gamma": p.gamma, "states": p.S, "objectives": p.n_sources, "vectors": len(c.vectors),
-               "complete": c.complete, **{k: int(c.work[k]) for k in CCS_WORK}, "seconds": float(c.work["seconds"])}
+        if u.method == "morl-ols":   # morl-baselines' OLS, each weight solved exactly (the morl extra)
+            from qmanip.experiments.morl import morl_ols
+
+            morl_ols(p, max_corners=2)
+            r = morl_ols(p, max_corners=MO_MAX_CORNERS)
+            vectors, complete, work = r["vectors"], r["complete"], r["work"]
+        else:
+            ccs(p, method=u.method, max_corners=2)   # the kernels loaded before the clock starts
+            c = ccs(p, method=u.method, max_corners=MO_MAX_CORNERS)
+            vectors, complete, work = c.vectors, c.complete, c.work
+        row = {**_meta(u), "gamma": p.gamma, "states": p.S, "objectives": p.n_sources, "vectors": len(vectors),
+               "complete": complete, **{k: int(work[k]) for k in CCS_WORK}, "seconds": float(work["seconds"])}
         out.append((u, pd.DataFrame({k: [v] for k, v in row.items()})))
     return out
 
 
-_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime, "shift": _shift, "ccs": _ccs}
+def preference_draws(d: int, seed: int, solved: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """A ``prefs`` unit's new preference ``(d,)`` and the ``solved`` preferences ``(m, d)`` it
+    starts from, uniform on the simplex (Dirichlet(1)), drawn from the seed alone (paired across
+    methods)."""
+    w = np.random.default_rng(np.random.SeedSequence([int(seed), 7])).dirichlet(np.ones(d))
+    ws = np.random.default_rng(np.random.SeedSequence([int(seed), 8])).dirichlet(np.ones(d), size=solved)
+    return w, ws
+
+
+def _prefs(units: list[Unit], published=None):
+    """Learning a new preference (drawn per seed, :func:`preference_draws`) of an MO-Gymnasium
+    environment: ``ql`` (scalarised Q-learning), ``mqm`` (M-Q-M-pruned from the objectives),
+    ``mqm-solved`` (M-Q-M-pruned from the objectives and the solved preferences) and ``moql-gpi``
+    (morl-baselines' MO Q-learning with GPI over the solved preferences' policies,
+    :func:`qmanip.experiments.morl.moql_gpi_learn`). Rows as a ``learn`` unit's, plus the
+    preferences."""
+    from qmanip.bounds.preferences import solve_preferences
+    from qmanip.experiments.specs import MO_GAMMA, PREFS_HYPER
+    from qmanip.learning.metrics import THRESHOLD, normalised_score, steps_to_threshold
+    from qmanip.model.mo_gymnasium import from_mo_gymnasium
+
+    u0 = units[0]
+    base = from_mo_gymnasium(u0.domain, gamma=MO_GAMMA.get(u0.domain, 0.99))
+    steps, every = PREFS_HYPER["steps"], PREFS_HYPER["eval_every"]
+    out = []
+    for u in units:
+        w, ws = preference_draws(base.n_sources, u.seed)
+        p = base.with_weights(w)
+        row = {**_meta(u), "weights": [w.tolist()], "solved_weights": [ws.tolist()]}
+        if u.method == "moql-gpi":
+            from qmanip.experiments.morl import moql_gpi_learn
+
+            r = moql_gpi_learn(p, solve_preferences(p, ws), seed=u.seed, steps=steps, eval_every=every)
+            ret = r["returns"]
+            v_opt, v_rand = r["v_opt"], r["v_rand"]
+            extra = {"pruned_fraction": 0.0, "zero_shot": False, "sound": True}
+        else:
+            kw = {"solved": ws} if u.method == "mqm-solved" else {}
+            r = learn(p, "mqm" if u.method == "mqm-solved" else u.method, seeds=[u.seed], steps=steps,
+                      eval_every=every, **kw)
+            ret, v_opt, v_rand = r.returns[0], float(r.v_opt[0]), float(r.v_rand[0])
+            extra = {"pruned_fraction": float(r.pruned_fraction[0]), "zero_shot": bool(r.zero_shot[0]),
+                     "sound": bool(r.sound[0])}
+        score = normalised_score(np.asarray(ret)[None], np.array([v_opt]), np.array([v_rand]))
+        stt, cens = steps_to_threshold(score, np.arange(score.shape[1]) * every, steps, THRESHOLD)
+        row.update({"steps_to_threshold": int(stt[0]), "censored": bool(cens[0]), **extra, "v_opt": v_opt,
+                    "v_rand": v_rand, "budget": steps, "eval_every": every, "final_score": float(score[0, -1]),
+                    "returns": [np.asarray(ret, dtype=np.float64)]})
+        out.append((u, pd.DataFrame({k: (v if isinstance(v, list) else [v]) for k, v in row.items()})))
+    return out
+
+
+_KINDS = {"learn": _learn, "bounds": _bounds, "runtime": _runtime, "shift": _shift, "ccs": _ccs, "prefs": _prefs}
 
 
 def run_group(units: list[Unit], published=None):

@@ -26,7 +26,9 @@ class ProblemEnv(gymnasium.Env):
     Observations and actions are ``Discrete(S)`` and ``Discrete(A)``. ``reset`` draws the
     start from ``problem.initial``; ``step`` draws a successor slot by ``prob`` and pays
     ``reward``: ``"target"`` (the target reward; for a noisy combination the noise-free
-    part), an integer ``i`` (source ``i``), or an ``(S, A, K)`` array. An episode
+    part), an integer ``i`` (source ``i``), an ``(S, A, K)`` array, or ``"vector"``: every
+    source's reward as a float array ``(d,)``, MO-Gymnasium's convention (with its
+    ``reward_space``, a ``Box`` of the sources' reward ranges, and ``reward_dim``). An episode
     terminates on entering a terminal state and is truncated after ``problem.max_steps``.
     ``info`` carries ``"prob"`` of the sampled transition.
     """
@@ -37,10 +39,17 @@ class ProblemEnv(gymnasium.Env):
         if not isinstance(problem, Problem):
             raise TypeError(f"problem: expected a qmanip.Problem, got {type(problem).__name__}")
         self.problem = problem
+        self.reward_dim = None
         if isinstance(reward, str):
-            if reward != "target":
-                raise ValueError(f"reward: expected 'target', a source index or an array, got {reward!r}")
-            table = problem.target_reward
+            if reward not in ("target", "vector"):
+                raise ValueError(f"reward: expected 'target', 'vector', a source index or an array, got {reward!r}")
+            if reward == "vector":
+                table = np.moveaxis(problem.source_rewards, 0, -1)   # (S, A, K, d)
+                self.reward_dim = problem.n_sources
+                self.reward_space = spaces.Box(low=table.min(axis=(0, 1, 2)), high=table.max(axis=(0, 1, 2)),
+                                               dtype=np.float64)
+            else:
+                table = problem.target_reward
         elif isinstance(reward, (int, np.integer)):
             if not 0 <= reward < problem.n_sources:
                 raise ValueError(f"reward: source index {reward} out of range 0..{problem.n_sources - 1}")
@@ -74,7 +83,7 @@ class ProblemEnv(gymnasium.Env):
         s = self._state
         k = draw_slot(self._cum[s, a], self.np_random.random())
         s2 = int(self.problem.next_state[s, a, k])
-        reward = float(self._reward[s, a, k])
+        reward = self._reward[s, a, k].copy() if self.reward_dim else float(self._reward[s, a, k])
         self._state = s2
         self._t += 1
         terminated = bool(self.problem.terminal[s2])

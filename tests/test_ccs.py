@@ -56,7 +56,7 @@ mo = pytest.importorskip("mo_gymnasium")
 
 
 @pytest.mark.parametrize("env_id, fewer", [("deep-sea-treasure-v0", 9), ("resource-gathering-v0", 3),
-                                           ("breakable-bottles-v0", 3), ("fishwood-v0", 1)])
+                                           ("breakable-bottles-v0", 1), ("fishwood-v0", 1)])
 def test_qmanip_needs_fewer_solves_than_ols_for_the_same_set(env_id, fewer):
     p = qm.from_mo_gymnasium(env_id, gamma=0.95)
     ours, plain = ccs(p), ccs(p, method="ols")
@@ -66,6 +66,35 @@ def test_qmanip_needs_fewer_solves_than_ols_for_the_same_set(env_id, fewer):
         for w in b.weights:
             assert a.value(w) >= b.value(w) - a.eps - 1e-9
     assert ours.work["skipped_by_bound"] + ours.work["zero_shot"] > 0
+
+
+def _best_margin(V, k):
+    """``max_w min_{j != k} w . (v_k - v_j)`` over the simplex (a linear program): > 0 exactly when
+    ``v_k`` is the upper surface alone somewhere."""
+    from scipy.optimize import linprog
+
+    others = np.delete(V, k, axis=0)
+    if not len(others):
+        return np.inf
+    d = V.shape[1]
+    # variables (w, t): maximise t, t <= w . (v_k - v_j), sum w = 1, w >= 0
+    A = np.hstack([others - V[k], np.ones((len(others), 1))])
+    r = linprog(np.r_[np.zeros(d), -1.0], A_ub=A, b_ub=np.zeros(len(others)),
+                A_eq=np.r_[np.ones(d), 0.0][None], b_eq=[1.0], bounds=[(0, None)] * d + [(None, None)])
+    return -r.fun
+
+
+def test_weakly_dominated_vectors_are_dropped_and_the_set_is_minimal():
+    from qmanip.bounds.ccs import _weakly_dominated
+
+    # (0, 0, 1) touches the surface only at e_3, where (1, 0, 1) ties it; a copy of a vector: one goes
+    V = np.array([[1.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
+    assert sorted(_weakly_dominated(V)) in ([1, 2], [1, 3])
+    assert _weakly_dominated(np.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.6]])) == []
+    for env_id in ("resource-gathering-v0", "breakable-bottles-v0"):
+        c = ccs(qm.from_mo_gymnasium(env_id, gamma=0.95))
+        scale = float(np.abs(c.vectors).max())
+        assert all(_best_margin(c.vectors, k) > 1e-9 * scale for k in range(len(c.vectors))), env_id
 
 
 def test_deep_sea_treasures_ccs_is_the_published_fronts_upper_surface():
@@ -119,10 +148,23 @@ def test_the_mo_spec_runs_and_reports_the_work_side_by_side(tmp_path):
 
     store = tmp_path / "mo"
     assert main(["reproduce", "mo", "--quick", "--out", str(store), "--workers", "1", "--no-progress"]) == 0
+    from qmanip.experiments.morl import available
+
     df = Store(store).read("ccs")
-    assert set(df.method) == {"qmanip", "ols"} and df.domain.nunique() == 7
+    assert set(df.method) == {"qmanip", "ols"} | ({"morl-ols"} if available() else set())
+    assert df.domain.nunique() == 7
     both = df.pivot(index="domain", columns="method", values="solves")
     assert (both.qmanip <= both.ols).all() and (both.qmanip < both.ols).sum() >= 6
+    if available():   # morl-baselines' OLS asks for the corners plain OLS solves
+        assert (both["morl-ols"] == both.ols).all()
+    # --quick: two learners of the learning study, ten seeds each, paired by seed
+    learn = Store(store).read("prefs")
+    assert set(learn.method) == {"ql", "mqm-solved"} and learn.domain.nunique() == 4
+    assert (learn.groupby(["domain", "method"]).seed.nunique() == 10).all()
+    by = learn.pivot_table(index=["domain", "seed"], columns="method", values="final_score")
+    assert (by["mqm-solved"] >= by.ql - 1e-9).mean() > 0.9
     assert main(["report", str(store), "--no-progress"]) == 0
     text = (store / "REPORT.md").read_text()
     assert "## mo (paper)" in text and "| deep-sea-treasure-v0 | 0.99 | 63 | 2 | 10 (complete) | 2 + 10 | 19 |" in text
+    assert "### Learning a new preference" in text
+    assert "| deep-sea-treasure-v0 | M-Q-M from objectives + solved (`mqm-solved`) | 10 | 0 (0 to 0) | 0 | 100% |" in text

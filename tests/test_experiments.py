@@ -135,10 +135,15 @@ def test_specs_name_registered_methods_and_domains():
     from qmanip.bounds.ccs import CCS_METHODS
     from qmanip.model.mo_gymnasium import MO_ENVS
 
+    from qmanip.experiments.tasks import PREFS_LEARNERS
+
     for spec in SPECS.values():
         for row in spec.grid:
-            if row.kind == "ccs":   # an MO-Gymnasium environment, by qmanip or plain OLS
-                assert row.domain in MO_ENVS and set(row.methods) <= set(CCS_METHODS), (spec.name, row)
+            if row.kind == "ccs":   # an MO-Gymnasium environment, by qmanip, plain OLS or morl-baselines' OLS
+                assert row.domain in MO_ENVS and set(row.methods) <= set(CCS_METHODS) | {"morl-ols"}, (spec.name, row)
+                continue
+            if row.kind == "prefs":   # learning a new preference of one
+                assert row.domain in MO_ENVS and set(row.methods) <= set(PREFS_LEARNERS), (spec.name, row)
                 continue
             assert row.domain in domains.names(), (spec.name, row.domain)
             if row.kind == "learn":

@@ -228,3 +228,25 @@ def test_from_gymnasium_source_rewards_callable_or_slot_ordered():
     np.testing.assert_array_equal(a.source_rewards, c.source_rewards)
     with pytest.raises(qm.ProblemError, match="callable returned shape"):
         from_gymnasium(env, source_rewards=lambda s, act, s2: np.zeros(3), gamma=0.9)
+
+
+def test_problem_env_vector_reward_pays_every_source_on_the_drawn_slot():
+    """``reward="vector"``: MO-Gymnasium's convention: the d sources' rewards of the slot drawn
+    (so ``w . r`` is the target's reward there), inside ``reward_space``, with ``reward_dim``."""
+    p = domains.make("dollar-euro", sbf=2, seed=3)
+    env = ProblemEnv(p, reward="vector", seed=0)
+    twin = ProblemEnv(p, seed=0)
+    assert env.reward_dim == p.n_sources and env.reward_space.shape == (p.n_sources,)
+    w = np.asarray(p.combination.weights)
+    rng = np.random.default_rng(1)
+    for _ in range(300):
+        a = int(rng.integers(p.A))
+        s2, r, term, trunc, info = env.step(a)
+        t2, rt, *_ = twin.step(a)
+        assert s2 == t2 and r.shape == (p.n_sources,) and r.dtype == np.float64
+        assert env.reward_space.contains(r) and np.isclose(w @ r, rt)
+        if term or trunc:
+            env.reset()
+            twin.reset()
+    with pytest.raises(ValueError, match="'target', 'vector'"):
+        ProblemEnv(p, reward="vectors")

@@ -96,6 +96,34 @@ def corner_weights(vectors: np.ndarray) -> np.ndarray:
     return np.unique(np.round(w, 12), axis=0)
 
 
+def _weakly_dominated(V: np.ndarray) -> list[int]:
+    """The vectors ``(k, d)`` whose region of the simplex (where they attain ``max_j w . v_j``) has
+    no interior: those are the upper surface nowhere alone, so dropping them leaves it unchanged
+    (and with them the spurious corners their touching points make). A region is a polytope
+    whose vertices are corners of the surface; it has an interior exactly when ``d`` of those
+    are affinely independent. Of equal vectors the first stays; then one is dropped at a time
+    and the rest checked again."""
+    V = np.asarray(V, dtype=np.float64)
+    keep = list(range(V.shape[0]))
+    d = V.shape[1]
+    tol = 1e-9 * max(1.0, float(np.abs(V).max(initial=0.0)))
+    dropped = [j for j in range(len(V)) if any(np.abs(V[j] - V[i]).max() <= tol for i in range(j))]
+    keep = [k for k in keep if k not in dropped]
+    while len(keep) > 1:
+        C = corner_weights(V[keep])
+        vals = C @ V[keep].T
+        at = vals >= vals.max(axis=1, keepdims=True) - tol
+        for i, k in enumerate(keep):
+            P = C[at[:, i]]
+            if len(P) < d or np.linalg.matrix_rank(P[1:] - P[0], tol=1e-9) < d - 1:
+                dropped.append(k)
+                keep.remove(k)
+                break
+        else:
+            break
+    return dropped
+
+
 def _corners_by_subsets(V: np.ndarray, tol: float = 1e-12) -> np.ndarray:
     """:func:`corner_weights` by solving every choice of ``d`` of the constraints ``y = w . v_k``
     and ``w_i = 0`` with ``sum w = 1`` (``C(k + d, d)`` small systems)."""
@@ -187,10 +215,9 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
     policies: list[np.ndarray] = []
     solved_w, solved_v = [], []   # every preference solved or evaluated, and its proven value at mu
     s_w, s_q, s_e, s_pi, s_psi, s_pe = [], [], [], [], [], []
-    queue = [(-np.inf, i, tuple(np.eye(d)[i])) for i in range(d)]   # the simplex's corners first
+    queue = [(-np.inf, False, i, tuple(np.eye(d)[i])) for i in range(d)]   # the simplex's corners first
     heapq.heapify(queue)
-    seen = {tuple(np.round(np.eye(d)[i], 12)) for i in range(d)}
-    counter = d
+    visited: set = set()   # corners examined (never examined again)
 
     def psi_of(pi):
         evals = [evaluate_policy(problem, pi, problem.source_rewards[i], tol=tol) for i in range(d)]
@@ -199,8 +226,9 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
         return np.stack([e.q for e in evals]), np.array([e.error for e in evals])
 
     while queue and work["corners"] < max_corners:
-        _, _, key = heapq.heappop(queue)
+        key = heapq.heappop(queue)[-1]
         w = np.array(key)
+        visited.add(tuple(np.round(w, 12)))
         work["corners"] += 1
         current = max((float(w @ v) for v in vectors), default=-np.inf)
         if solved_w:   # OLS's own test: the optimistic value cannot improve by more than eps
@@ -249,15 +277,19 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
             vectors.append(v)
             found_at.append(w)
             policies.append(pi)
-            for c in corner_weights(np.array(vectors)):
-                ck = tuple(np.round(c, 12))
-                if ck in seen:
+            for k in sorted(_weakly_dominated(np.array(vectors)), reverse=True):
+                del vectors[k], found_at[k], policies[k]
+            # the queue is the new upper surface's corners not examined yet: a corner the new
+            # vector has cut off is no corner any more (Roijers' OLS drops it); among equal
+            # priorities (infinite: outside the solved preferences' cone) the simplex's own first
+            queue = []
+            for i, c in enumerate(corner_weights(np.array(vectors))):
+                if tuple(np.round(c, 12)) in visited:
                     continue
-                seen.add(ck)
-                counter += 1
                 top = max(float(c @ u) for u in vectors)
                 prio = _optimistic(c, np.array(solved_w), np.array(solved_v)) - top
-                heapq.heappush(queue, (-prio, counter, tuple(c)))
+                queue.append((-prio, float(c.max()) < 1.0 - 1e-12, i, tuple(c)))
+            heapq.heapify(queue)
     work["seconds"] = time.perf_counter() - t0
     return CCS(vectors=np.array(vectors), weights=np.array(found_at), policies=np.array(policies), work=work,
                method=method, eps=eps, complete=not queue)

@@ -326,27 +326,37 @@ def _prefs_learning(x: _Part) -> str:
 
 
 def _ccs_work(df: pd.DataFrame) -> str:
-    """The coverage sets' work, qmanip's optimistic linear support beside plain OLS."""
+    """The coverage sets' work, qmanip's optimistic linear support beside plain OLS and (where
+    stored) morl-baselines' OLS, all with the same exact solver."""
     rows = []
     for d, g in df.groupby("domain", sort=True):
         by = {r.method: r for r in g.itertuples()}
         if "qmanip" not in by or "ols" not in by:
             continue
-        a, b = by["qmanip"], by["ols"]
+        a, b, c = by["qmanip"], by["ols"], by.get("morl-ols")
         done = "complete" if a.complete else f"first {a.corners} corners"
+        morl = "-" if c is None else f"{c.solves}" + ("" if c.complete else " (capped)")
+        secs = f"{a.seconds:.2f} / {b.seconds:.2f} / " + ("-" if c is None else f"{c.seconds:.2f}")
         rows.append(f"| {d} | {a.gamma:g} | {a.states} | {a.objectives} | {a.vectors} ({done}) | {a.solves} + "
-                    f"{a.evaluations} | {b.solves} | {a.skipped_by_bound} | {a.zero_shot} | {a.sweeps} | {b.sweeps} |")
+                    f"{a.evaluations} | {b.solves} | {morl} | {a.skipped_by_bound} | {a.zero_shot} | {a.sweeps} | "
+                    f"{b.sweeps} | {secs} |")
     head = ("| environment | gamma | states | objectives | vectors | qmanip: solves + evaluations | OLS: solves | "
-            "corners skipped by proof | zero-shot corners | qmanip sweeps | OLS sweeps |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "morl-baselines OLS: solves | corners skipped by proof | zero-shot corners | qmanip sweeps | OLS sweeps | "
+            "seconds: qmanip / OLS / morl-baselines |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     return (head + "\n".join(rows) + "\n\nThe convex coverage set of each environment by optimistic linear support "
             "(eps = 1e-6): qmanip tries each corner with M-Q-M's bounds from the objectives and every preference "
             "handled so far, skips the corners they prove cannot improve the set, and only evaluates the policy "
             "at those they prove solved; plain OLS solves every corner its own optimistic bound does not rule out "
-            "(docs/theory/preferences.md). Solves are value iterations of a scalarised target, qmanip's solves "
-            "of the objectives' Q* included (OLS solves the same corners first). Where both complete, they find "
-            "the same set within eps (tests/test_ccs.py). Wall times are in the stored rows ('seconds'); on these small models a solve costs well under a "
-            "millisecond, so the counts, not the times, are what carries to large ones.\n")
+            "(docs/theory/preferences.md). morl-baselines' OLS is its `LinearSupport` (the weight selection of its "
+            "tabular `MPMOQLearning`) with each weight it asks for solved by the same value iteration "
+            "(`qmanip.experiments.morl.morl_ols`; '-' where the `morl` extra is not installed). Solves are value "
+            "iterations of a scalarised target, qmanip's solves of the objectives' Q* included (OLS solves the "
+            "same corners first). Where they complete, they find the same set within eps (tests/test_ccs.py, "
+            "tests/test_morl.py). Seconds are the wall time of one run after a warm-up (the machine's load "
+            "included): on these small models a solve costs well under a millisecond, so the counts, not the "
+            "times, are what carries to large ones; morl-baselines' time is mostly its linear programs (cvxpy) "
+            "and vertex enumeration (pycddlib).\n")
 
 
 def _across(x: _Part) -> str:

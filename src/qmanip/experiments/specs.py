@@ -186,7 +186,10 @@ def _mo_grid() -> tuple:
     morl = available()
     ccs_methods = ("qmanip", "ols") + (("morl-ols",) if morl else ())
     learners = PREFS_METHODS + (("moql-gpi",) if morl else ())
-    return (tuple(Row("ccs", env, (1,), ccs_methods, fidelities=("paper",), seeds=1) for env in MO_GAMMA)
+    # fruit-tree's six objectives: morl-baselines' OLS solves a linear program (cvxpy) for every
+    # corner of the surface at every step, and ran past 8 minutes without reaching 60 corners
+    return (tuple(Row("ccs", env, (1,), ccs_methods if env != "fruit-tree-v0" else ("qmanip", "ols"),
+                      fidelities=("paper",), seeds=1) for env in MO_GAMMA)
             + tuple(Row("prefs", env, (1,), learners, fidelities=("paper",)) for env in PREFS_ENVS))
 
 

@@ -201,6 +201,10 @@ def preference_draws(d: int, seed: int, solved: int = 2) -> tuple[np.ndarray, np
     return w, ws
 
 
+#: The learners of a ``prefs`` unit (:func:`_prefs`).
+PREFS_LEARNERS = ("ql", "mqm", "mqm-solved", "moql-gpi")
+
+
 def _prefs(units: list[Unit], published=None):
     """Learning a new preference (drawn per seed, :func:`preference_draws`) of an MO-Gymnasium
     environment: ``ql`` (scalarised Q-learning), ``mqm`` (M-Q-M-pruned from the objectives),
@@ -214,6 +218,8 @@ def _prefs(units: list[Unit], published=None):
     from qmanip.model.mo_gymnasium import from_mo_gymnasium
 
     u0 = units[0]
+    if u0.method not in PREFS_LEARNERS:
+        raise ValueError(f"method: a prefs unit's learner is one of {', '.join(PREFS_LEARNERS)}, got {u0.method!r}")
     base = from_mo_gymnasium(u0.domain, gamma=MO_GAMMA.get(u0.domain, 0.99))
     steps, every = PREFS_HYPER["steps"], PREFS_HYPER["eval_every"]
     out = []

@@ -1,0 +1,86 @@
+"""morl-baselines beside qmanip (#39; the ``morl`` extra): its OLS driven by the exact solver finds
+the coverage set qmanip finds, with no fewer solves than plain OLS; its MO Q-learning with GPI is
+seeded and scored like qmanip's learners; a ``prefs`` unit's preferences come from its seed alone."""
+
+import numpy as np
+import pytest
+
+import qmanip as qm
+from brute import make_problem
+from qmanip.experiments.tasks import preference_draws
+
+pytest.importorskip("mo_gymnasium")
+
+
+def test_preference_draws_are_the_seeds_alone_and_on_the_simplex():
+    w, ws = preference_draws(3, 4)
+    w2, ws2 = preference_draws(3, 4)
+    assert np.array_equal(w, w2) and np.array_equal(ws, ws2)
+    assert ws.shape == (2, 3) and np.isclose(w.sum(), 1) and np.allclose(ws.sum(axis=1), 1)
+    assert (w > 0).all() and (ws > 0).all() and not np.array_equal(preference_draws(3, 5)[0], w)
+
+
+def _morl():
+    pytest.importorskip("morl_baselines")
+    pytest.importorskip("cdd")
+    from qmanip.experiments import morl
+
+    return morl
+
+
+@pytest.mark.parametrize("env_id,gamma", [("deep-sea-treasure-v0", 0.99), ("resource-gathering-v0", 0.95)])
+def test_morl_baselines_ols_with_the_exact_solver_finds_qmanips_coverage_set(env_id, gamma):
+    morl = _morl()
+    p = qm.from_mo_gymnasium(env_id, gamma=gamma)
+    r = morl.morl_ols(p, eps=1e-6)
+    ours = qm.ccs(p, eps=1e-6)
+    ols = qm.ccs(p, eps=1e-6, method="ols")
+    assert r["complete"] and ours.complete
+    W = np.random.default_rng(0).dirichlet(np.ones(p.n_sources), size=500)
+    theirs = (W @ r["vectors"].T).max(axis=1)
+    assert np.allclose(theirs, (W @ ours.vectors.T).max(axis=1), rtol=0, atol=1e-6)
+    # the same corners to solve as plain OLS; qmanip's proofs solve fewer
+    assert r["work"]["solves"] == ols.work["solves"] > ours.work["solves"]
+    assert r["work"]["corners"] == r["work"]["solves"] == r["work"]["evaluations"]
+
+
+def test_morl_ols_leaves_the_global_random_state_and_prints_nothing(capsys):
+    import random
+
+    morl = _morl()
+    p = make_problem(np.random.default_rng(2), S=5, A=2, K=2, n=2, gamma=0.9, n_term=1)
+    random.seed(11)
+    before = random.random()
+    random.seed(11)
+    morl.morl_ols(p)
+    assert random.random() == before
+    assert capsys.readouterr().out == ""
+
+
+def test_moql_gpi_is_seeded_and_scored_from_the_gpi_policy():
+    """Same seed, same curve; the step-0 score is the return of GPI over the solved policies
+    (its own table is empty: all zeros), and every return lies between the random and the
+    optimal policy's up to the exact return's rounding."""
+    morl = _morl()
+    p = qm.from_mo_gymnasium("breakable-bottles-v0", gamma=0.95)
+    w, ws = preference_draws(p.n_sources, 0)
+    pw = p.with_weights(w)
+    solved = qm.solve_preferences(pw, ws)
+    a = morl.moql_gpi_learn(pw, solved, seed=3, steps=600, eval_every=100)
+    b = morl.moql_gpi_learn(pw, solved, seed=3, steps=600, eval_every=100)
+    c = morl.moql_gpi_learn(pw, solved, seed=4, steps=600, eval_every=100)
+    assert a["returns"].shape == (7,) and np.array_equal(a["returns"], b["returns"])
+    assert a["returns"][0] == c["returns"][0]
+    # GPI over the solved policies and an all-zero table, by hand
+    q = np.stack([solved.psi[j].transpose(1, 2, 0) @ w for j in range(solved.m)] + [np.zeros((p.S, p.A))], axis=1)
+    gpi = q.reshape(p.S, -1).argmax(axis=1) % p.A
+    live = ~pw.terminal
+    H = pw.max_steps
+    v = np.zeros(p.S)
+    R = (pw.prob * pw.target_reward).sum(axis=2)
+    for _ in range(H):   # the undiscounted finite-horizon return of the GPI policy
+        cont = np.where(pw.terminal[pw.next_state], 0.0, v[pw.next_state])
+        v = np.where(live, R[np.arange(p.S), gpi] + (pw.prob * cont)[np.arange(p.S), gpi].sum(axis=1), 0.0)
+    assert np.isclose(a["returns"][0], pw.initial @ v, rtol=0, atol=1e-9)
+    scale = abs(a["v_opt"]) + abs(a["v_rand"]) + 1
+    assert (a["returns"] <= a["v_opt"] + 1e-9 * scale).all()

@@ -89,8 +89,8 @@ def test_weakly_dominated_vectors_are_dropped_and_the_set_is_minimal():
 
     # (0, 0, 1) touches the surface only at e_3, where (1, 0, 1) ties it; a copy of a vector: one goes
     V = np.array([[1.0, 0.0, 1.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [0.0, 1.0, 0.0]])
-    assert sorted(_weakly_dominated(V)) in ([1, 2], [1, 3])
-    assert _weakly_dominated(np.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.6]])) == []
+    assert sorted(_weakly_dominated(V)[0]) in ([1, 2], [1, 3])
+    assert _weakly_dominated(np.array([[1.0, 0.0], [0.0, 1.0], [0.6, 0.6]]))[0] == []
     for env_id in ("resource-gathering-v0", "breakable-bottles-v0"):
         c = ccs(qm.from_mo_gymnasium(env_id, gamma=0.95))
         scale = float(np.abs(c.vectors).max())

@@ -96,21 +96,21 @@ def corner_weights(vectors: np.ndarray) -> np.ndarray:
     return np.unique(np.round(w, 12), axis=0)
 
 
-def _weakly_dominated(V: np.ndarray) -> list[int]:
+def _weakly_dominated(V: np.ndarray) -> tuple[list[int], np.ndarray]:
     """The vectors ``(k, d)`` whose region of the simplex (where they attain ``max_j w . v_j``) has
     no interior: those are the upper surface nowhere alone, so dropping them leaves it unchanged
     (and with them the spurious corners their touching points make). A region is a polytope
     whose vertices are corners of the surface; it has an interior exactly when ``d`` of those
     are affinely independent. Of equal vectors the first stays; then one is dropped at a time
-    and the rest checked again."""
+    and the rest checked again. Returns the indices dropped and the corners of the rest."""
     V = np.asarray(V, dtype=np.float64)
     keep = list(range(V.shape[0]))
     d = V.shape[1]
     tol = 1e-9 * max(1.0, float(np.abs(V).max(initial=0.0)))
     dropped = [j for j in range(len(V)) if any(np.abs(V[j] - V[i]).max() <= tol for i in range(j))]
     keep = [k for k in keep if k not in dropped]
+    C = corner_weights(V[keep])
     while len(keep) > 1:
-        C = corner_weights(V[keep])
         vals = C @ V[keep].T
         at = vals >= vals.max(axis=1, keepdims=True) - tol
         for i, k in enumerate(keep):
@@ -118,10 +118,11 @@ def _weakly_dominated(V: np.ndarray) -> list[int]:
             if len(P) < d or np.linalg.matrix_rank(P[1:] - P[0], tol=1e-9) < d - 1:
                 dropped.append(k)
                 keep.remove(k)
+                C = corner_weights(V[keep])
                 break
         else:
             break
-    return dropped
+    return dropped, C
 
 
 def _corners_by_subsets(V: np.ndarray, tol: float = 1e-12) -> np.ndarray:
@@ -218,6 +219,7 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
     queue = [(-np.inf, False, i, tuple(np.eye(d)[i])) for i in range(d)]   # the simplex's corners first
     heapq.heapify(queue)
     visited: set = set()   # corners examined (never examined again)
+    prio_of: dict = {}     # each corner's last computed priority
 
     def psi_of(pi):
         evals = [evaluate_policy(problem, pi, problem.source_rewards[i], tol=tol) for i in range(d)]
@@ -226,14 +228,24 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
         return np.stack([e.q for e in evals]), np.array([e.error for e in evals])
 
     while queue and work["corners"] < max_corners:
-        key = heapq.heappop(queue)[-1]
+        entry = heapq.heappop(queue)
+        key = entry[-1]
         w = np.array(key)
-        visited.add(tuple(np.round(w, 12)))
-        work["corners"] += 1
         current = max((float(w @ v) for v in vectors), default=-np.inf)
         if solved_w:   # OLS's own test: the optimistic value cannot improve by more than eps
-            if _optimistic(w, np.array(solved_w), np.array(solved_v)) - current <= eps:
+            fresh = _optimistic(w, np.array(solved_w), np.array(solved_v)) - current
+            if fresh > eps and queue and fresh < -queue[0][0]:
+                # a queued priority is an upper bound of the corner's present one (the optimistic
+                # values only fall, the surface only rises): another may now be the most promising
+                prio_of[tuple(np.round(w, 12))] = fresh
+                heapq.heappush(queue, (-fresh,) + entry[1:])
                 continue
+            if fresh <= eps:
+                visited.add(tuple(np.round(w, 12)))
+                work["corners"] += 1
+                continue
+        visited.add(tuple(np.round(w, 12)))
+        work["corners"] += 1
         target = problem.with_weights(w)
         pi = None
         if method == "qmanip":
@@ -277,18 +289,21 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
             vectors.append(v)
             found_at.append(w)
             policies.append(pi)
-            for k in sorted(_weakly_dominated(np.array(vectors)), reverse=True):
+            dropped, corners = _weakly_dominated(np.array(vectors))
+            for k in sorted(dropped, reverse=True):
                 del vectors[k], found_at[k], policies[k]
             # the queue is the new upper surface's corners not examined yet: a corner the new
             # vector has cut off is no corner any more (Roijers' OLS drops it); among equal
             # priorities (infinite: outside the solved preferences' cone) the simplex's own first
             queue = []
-            for i, c in enumerate(corner_weights(np.array(vectors))):
-                if tuple(np.round(c, 12)) in visited:
+            for i, c in enumerate(corners):
+                ck = tuple(np.round(c, 12))
+                if ck in visited:
                     continue
-                top = max(float(c @ u) for u in vectors)
-                prio = _optimistic(c, np.array(solved_w), np.array(solved_v)) - top
-                queue.append((-prio, float(c.max()) < 1.0 - 1e-12, i, tuple(c)))
+                if ck not in prio_of:   # a corner queued before keeps its priority until popped
+                    top = max(float(c @ u) for u in vectors)
+                    prio_of[ck] = _optimistic(c, np.array(solved_w), np.array(solved_v)) - top
+                queue.append((-prio_of[ck], float(c.max()) < 1.0 - 1e-12, i, tuple(c)))
             heapq.heapify(queue)
     work["seconds"] = time.perf_counter() - t0
     return CCS(vectors=np.array(vectors), weights=np.array(found_at), policies=np.array(policies), work=work,

@@ -30,7 +30,7 @@ ORDER = ("mqm", "qm", "ql", "gpi", "sqb", "sfql", "mqm-clip", "mqm-practice", "i
 
 
 #: The learners of the ``prefs`` units that are not registry methods: their legend and colour.
-PREFS_LEARNERS = {"mqm-solved": ("M-Q-M from objectives + solved", "#7b3294"),
+PREFS_LEGENDS = {"mqm-solved": ("M-Q-M from objectives + solved", "#7b3294"),
                   "moql-gpi": ("morl-baselines MOQL + GPI", "#e66101")}
 
 
@@ -38,8 +38,8 @@ def label(method: str) -> str:
     """The method's name in figures (its registry record's :attr:`~qmanip.learning.methods.Method.legend`;
     the name itself for a method not registered)."""
     m = REGISTRY.get(method)
-    if m is None and method in PREFS_LEARNERS:
-        return PREFS_LEARNERS[method][0]
+    if m is None and method in PREFS_LEGENDS:
+        return PREFS_LEGENDS[method][0]
     return m.legend if m is not None else method
 
 
@@ -77,14 +77,14 @@ _MARKERS = ["o", "s", "^", "v", "D", "x", "P", "*", "<", ">"]
 def color(method: str) -> str:
     """The method's colour (from the method registry)."""
     m = REGISTRY.get(method)
-    if m is None and method in PREFS_LEARNERS:
-        return PREFS_LEARNERS[method][1]
+    if m is None and method in PREFS_LEGENDS:
+        return PREFS_LEGENDS[method][1]
     return m.color if m is not None else "#000000"
 
 
 def style(method: str) -> dict:
     """The method's line style and marker (by its place in the registry)."""
-    extra = list(PREFS_LEARNERS)
+    extra = list(PREFS_LEGENDS)
     i = (list(REGISTRY).index(method) if method in REGISTRY else
          len(REGISTRY) + 1 + extra.index(method) if method in extra else len(REGISTRY))
     return {"color": color(method), "ls": _DASHES[i % len(_DASHES)], "marker": _MARKERS[i % len(_MARKERS)]}

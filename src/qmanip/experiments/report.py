@@ -285,10 +285,15 @@ def _prefs_learning(x: _Part) -> str:
         return ""
     scores = analysis.run_scores(df)
     f = plots.convergence_grid(df, x.figure("prefs_curves"), "Learning a new preference from solved ones", sbf=False)
-    rows, claims = [], []
+    rows, claims, versus = [], {}, []
     for d, g in df.groupby("domain", sort=True):
         sc = scores[scores.domain == d]
         base = sc[sc.method == "ql"].sort_values("seed")
+        ours, theirs = (sc[sc.method == m].sort_values("seed") for m in ("mqm-solved", "moql-gpi"))
+        if len(ours) and len(theirs) and ours.seed.tolist() == theirs.seed.tolist():
+            v, a, b = bootstrap_ci(lambda p, q: (p - q).mean(axis=-1), ours.score.to_numpy(), theirs.score.to_numpy(),
+                                   paired=True)
+            versus.append(f"{d} {v:+.3f} ({a:+.3f} to {b:+.3f})")
         for m in plots._ordered(g.method):
             u = g[g.method == m]
             med, lo, hi = median_ci(u.steps_to_threshold.to_numpy(), u.censored.to_numpy())
@@ -300,7 +305,7 @@ def _prefs_learning(x: _Part) -> str:
                                        base.score.to_numpy(), paired=True)
                 diff = f"{v:+.3f} ({a:+.3f} to {b:+.3f})"
                 if a > 0:
-                    claims.append(f"{_method(m)} on {d}")
+                    claims.setdefault(d, []).append(f"`{m}`")
             rows.append(f"| {d} | {_method(m)} | {len(u)} | {fmt_steps(med)} ({fmt_range(lo, hi)}) | "
                         f"{int(u.censored.sum())} | {100 * u.zero_shot.mean():.0f}% | {100 * u.pruned_fraction.mean():.0f}% "
                         f"| {auc:.3f} | {diff} |")
@@ -309,8 +314,11 @@ def _prefs_learning(x: _Part) -> str:
     head = ("| environment | learner | seeds | steps to threshold: median (95% CI) | not reached | zero-shot | "
             "pruned | area under the normalised curve | paired difference to QL (95% CI) |\n"
             "|---|---|---|---|---|---|---|---|---|\n")
-    said = ("The paired interval lies above 0 for " + "; ".join(claims) + "." if claims else
-            "No learner's paired interval lies above 0.")
+    said = ("The paired interval to QL lies above 0 for " + "; ".join(f"{d} ({', '.join(m)})" for d, m in claims.items())
+            + "." if claims else "No learner's paired interval to QL lies above 0.")
+    if versus:
+        said += (" M-Q-M from objectives + solved against morl-baselines' MO Q-learning with GPI, the paired "
+                 "difference of their areas (95% CI): " + "; ".join(versus) + ".")
     return (f"### Learning a new preference\n\n![prefs curves](figures/{f.name})\n\n" + head + "\n".join(rows)
             + f"\n\nEach seed draws a new preference and two solved ones uniformly on the simplex "
             f"(`qmanip.experiments.tasks.preference_draws`); every learner of a seed meets the same preference and "

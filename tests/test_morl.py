@@ -84,3 +84,22 @@ def test_moql_gpi_is_seeded_and_scored_from_the_gpi_policy():
     assert np.isclose(a["returns"][0], pw.initial @ v, rtol=0, atol=1e-9)
     scale = abs(a["v_opt"]) + abs(a["v_rand"]) + 1
     assert (a["returns"] <= a["v_opt"] + 1e-9 * scale).all()
+
+
+def test_a_prefs_unit_names_its_learner_and_pairs_the_seeds():
+    """Every learner of a seed meets the same preference and solved ones; an unknown learner is
+    refused before any work."""
+    from qmanip.experiments.grid import Unit, UnitOptions
+    from qmanip.experiments.tasks import run_group
+
+    def unit(method, seed):
+        return Unit("prefs", "deep-sea-treasure-v0", 1, method, UnitOptions(), seed, True, "paper")
+
+    with pytest.raises(ValueError, match="a prefs unit's learner is one of"):
+        run_group([unit("sfql", 0)])
+    (_, a), = run_group([unit("ql", 2)])
+    (_, b), = run_group([unit("mqm-solved", 2)])
+    assert a.weights[0] == b.weights[0] == preference_draws(2, 2)[0].tolist()
+    assert a.solved_weights[0] == b.solved_weights[0]
+    # deterministic dynamics: M-Q-M from the objectives and two solved preferences is zero-shot
+    assert bool(b.zero_shot[0]) and b.steps_to_threshold[0] == 0 and a.v_opt[0] == b.v_opt[0]

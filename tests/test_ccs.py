@@ -168,3 +168,21 @@ def test_the_mo_spec_runs_and_reports_the_work_side_by_side(tmp_path):
     assert "## mo (paper)" in text and "| deep-sea-treasure-v0 | 0.99 | 63 | 2 | 10 (complete) | 2 + 10 | 19 |" in text
     assert "### Learning a new preference" in text
     assert "| deep-sea-treasure-v0 | M-Q-M from objectives + solved (`mqm-solved`) | 10 | 0 (0 to 0) | 0 | 100% |" in text
+
+
+@pytest.mark.slow
+def test_fruit_trees_coverage_set_reaches_the_published_front():
+    """Fruit-tree's six objectives give its upper surface more corners than OLS can examine in
+    minutes, so the set never completes; by 150 corners qmanip's has found every one of the 64
+    published points (within the float32 rounding of the rewards), with 6 solves, and its upper
+    surface is the front's."""
+    g = 0.95
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        front = np.array(mo.make("fruit-tree-v0").unwrapped.pareto_front(g))
+    c = ccs(qm.from_mo_gymnasium("fruit-tree-v0", gamma=g), max_corners=150)
+    assert not c.complete and c.work["solves"] == 6 and len(c.vectors) == len(front) == 64
+    gap = np.abs(c.vectors[:, None, :] - front[None]).max(axis=-1)
+    assert gap.min(axis=1).max() < 1e-6 and len(set(gap.argmin(axis=1))) == 64
+    W = np.random.default_rng(0).dirichlet(np.ones(6), size=2000)
+    assert np.abs((W @ c.vectors.T).max(axis=1) - (W @ front.T).max(axis=1)).max() < 1e-6

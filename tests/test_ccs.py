@@ -148,15 +148,11 @@ def test_the_mo_spec_runs_and_reports_the_work_side_by_side(tmp_path):
 
     store = tmp_path / "mo"
     assert main(["reproduce", "mo", "--quick", "--out", str(store), "--workers", "1", "--no-progress"]) == 0
-    from qmanip.experiments.morl import available
-
     df = Store(store).read("ccs")
-    assert set(df.method) == {"qmanip", "ols"} | ({"morl-ols"} if available() else set())
-    assert df.domain.nunique() == 7
+    # --quick leaves morl-baselines' OLS out (tests/test_morl.py compares it)
+    assert set(df.method) == {"qmanip", "ols"} and df.domain.nunique() == 7
     both = df.pivot(index="domain", columns="method", values="solves")
     assert (both.qmanip <= both.ols).all() and (both.qmanip < both.ols).sum() >= 6
-    if available():   # morl-baselines' OLS asks for the corners plain OLS solves
-        assert (both["morl-ols"] == both.ols).all()
     # --quick: two learners of the learning study, ten seeds each, paired by seed
     learn = Store(store).read("prefs")
     assert set(learn.method) == {"ql", "mqm-solved"} and learn.domain.nunique() == 4

@@ -28,7 +28,10 @@ def _morl():
     return morl
 
 
-@pytest.mark.parametrize("env_id,gamma", [("deep-sea-treasure-v0", 0.99), ("resource-gathering-v0", 0.95)])
+# breakable-bottles: before qm.ccs's queue held only the present surface's corners and its set only
+# vectors alone on it somewhere, plain OLS solved 14 corners there and morl-baselines' 11
+@pytest.mark.parametrize("env_id,gamma", [("deep-sea-treasure-v0", 0.99), ("resource-gathering-v0", 0.95),
+                                          ("breakable-bottles-v0", 0.95)])
 def test_morl_baselines_ols_with_the_exact_solver_finds_qmanips_coverage_set(env_id, gamma):
     morl = _morl()
     p = qm.from_mo_gymnasium(env_id, gamma=gamma)
@@ -39,8 +42,9 @@ def test_morl_baselines_ols_with_the_exact_solver_finds_qmanips_coverage_set(env
     W = np.random.default_rng(0).dirichlet(np.ones(p.n_sources), size=500)
     theirs = (W @ r["vectors"].T).max(axis=1)
     assert np.allclose(theirs, (W @ ours.vectors.T).max(axis=1), rtol=0, atol=1e-6)
-    # the same corners to solve as plain OLS; qmanip's proofs solve fewer
+    # the same corners to solve as plain OLS, the same minimal set; qmanip's proofs solve fewer
     assert r["work"]["solves"] == ols.work["solves"] > ours.work["solves"]
+    assert len(r["vectors"]) == len(ols.vectors) == len(ours.vectors)
     assert r["work"]["corners"] == r["work"]["solves"] == r["work"]["evaluations"]
 
 

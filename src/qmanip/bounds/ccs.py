@@ -30,7 +30,7 @@ from itertools import combinations
 import numpy as np
 
 from qmanip.model.problem import Problem
-from qmanip.solve.solvers import DEFAULT_TOL, evaluate_policy, greedy_policy, value_iteration
+from qmanip.solve.solvers import DEFAULT_TOL, greedy_policy, value_iteration
 
 __all__ = ["CCS", "ccs", "corner_weights", "CCS_METHODS"]
 
@@ -40,7 +40,11 @@ CCS_METHODS = ("qmanip", "ols")
 
 @dataclass(frozen=True, eq=False)
 class CCS:
-    """A convex coverage set within ``eps``.
+    """A convex coverage set within ``eps``: ``max_k w . v_k >= V*_w(mu) - eps - e`` at every
+    preference ``w`` of the simplex, ``e`` the largest ``sum_i |w_i| psi_error_i`` of the policy
+    evaluations that give the vectors (:func:`~qmanip.solve.evaluate_policy`'s proven errors: a
+    linear solve's round-off on small problems). The value iterations' errors enter OLS's
+    optimistic values, so they cost no coverage.
 
     ``vectors`` ``(k, d)``: the value vectors ``mu . psi^pi`` at the start of the CCS's policies;
     ``weights`` ``(k, d)``: a preference where each is optimal (the corner it was found at);
@@ -104,11 +108,10 @@ def _weakly_dominated(V: np.ndarray) -> tuple[list[int], np.ndarray]:
     are affinely independent. Of equal vectors the first stays; then one is dropped at a time
     and the rest checked again. Returns the indices dropped and the corners of the rest."""
     V = np.asarray(V, dtype=np.float64)
-    keep = list(range(V.shape[0]))
     d = V.shape[1]
     tol = 1e-9 * max(1.0, float(np.abs(V).max(initial=0.0)))
     dropped = [j for j in range(len(V)) if any(np.abs(V[j] - V[i]).max() <= tol for i in range(j))]
-    keep = [k for k in keep if k not in dropped]
+    keep = [k for k in range(len(V)) if k not in dropped]
     C = corner_weights(V[keep])
     while len(keep) > 1:
         vals = C @ V[keep].T
@@ -192,7 +195,7 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
     """The CCS of ``problem``'s objectives (its sources) within ``eps``, by optimistic linear
     support (module docstring); ``method`` one of :data:`CCS_METHODS`."""
     from qmanip.bounds.front import mqm_bounds
-    from qmanip.bounds.preferences import Solved
+    from qmanip.bounds.preferences import Solved, policy_features, start_vector
     from qmanip.bounds.pruning import prune
 
     if method not in CCS_METHODS:
@@ -216,45 +219,40 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
     policies: list[np.ndarray] = []
     solved_w, solved_v = [], []   # every preference solved or evaluated, and its proven value at mu
     s_w, s_q, s_e, s_pi, s_psi, s_pe = [], [], [], [], [], []
+    solved = None   # the Solved record of the lists above, rebuilt only after they grow
     queue = [(-np.inf, False, i, tuple(np.eye(d)[i])) for i in range(d)]   # the simplex's corners first
     heapq.heapify(queue)
     visited: set = set()   # corners examined (never examined again)
     prio_of: dict = {}     # each corner's last computed priority
 
-    def psi_of(pi):
-        evals = [evaluate_policy(problem, pi, problem.source_rewards[i], tol=tol) for i in range(d)]
-        work["evaluations"] += 1
-        work["sweeps"] += sum(int(getattr(e, "sweeps", 0)) for e in evals)
-        return np.stack([e.q for e in evals]), np.array([e.error for e in evals])
-
     while queue and work["corners"] < max_corners:
         entry = heapq.heappop(queue)
         key = entry[-1]
         w = np.array(key)
+        wk = tuple(np.round(w, 12))
         current = max((float(w @ v) for v in vectors), default=-np.inf)
         if solved_w:   # OLS's own test: the optimistic value cannot improve by more than eps
             fresh = _optimistic(w, np.array(solved_w), np.array(solved_v)) - current
             if fresh > eps and queue and fresh < -queue[0][0]:
                 # a queued priority is an upper bound of the corner's present one (the optimistic
                 # values only fall, the surface only rises): another may now be the most promising
-                prio_of[tuple(np.round(w, 12))] = fresh
+                prio_of[wk] = fresh
                 heapq.heappush(queue, (-fresh,) + entry[1:])
                 continue
-            if fresh <= eps:
-                visited.add(tuple(np.round(w, 12)))
-                work["corners"] += 1
-                continue
-        visited.add(tuple(np.round(w, 12)))
+        visited.add(wk)
         work["corners"] += 1
+        if solved_w and fresh <= eps:
+            continue
         target = problem.with_weights(w)
         pi = None
         if method == "qmanip":
-            solved = Solved(weights=np.array(s_w).reshape(-1, d),
-                            q_star=np.array(s_q).reshape(-1, problem.S, problem.A),
-                            error=np.array(s_e, dtype=np.float64),
-                            policy=np.array(s_pi, dtype=np.int64).reshape(-1, problem.S),
-                            psi=np.array(s_psi).reshape(-1, d, problem.S, problem.A),
-                            psi_error=np.array(s_pe, dtype=np.float64).reshape(-1, d))
+            if solved is None:
+                solved = Solved(weights=np.array(s_w).reshape(-1, d),
+                                q_star=np.array(s_q).reshape(-1, problem.S, problem.A),
+                                error=np.array(s_e, dtype=np.float64),
+                                policy=np.array(s_pi, dtype=np.int64).reshape(-1, problem.S),
+                                psi=np.array(s_psi).reshape(-1, d, problem.S, problem.A),
+                                psi_error=np.array(s_pe, dtype=np.float64).reshape(-1, d))
             b = mqm_bounds(target, variants=variants, solved=solved, tol=tol)
             work["sweeps"] += int(b.iterations)
             upper = float(mu @ np.where(problem.terminal, 0.0, b.ub.max(axis=1)))
@@ -274,9 +272,11 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
             work["sweeps"] += int(sol.sweeps)
             pi = greedy_policy(sol.q)
             q_w, e_w = sol.q, float(sol.error)
-        psi, psi_err = psi_of(pi)
-        at = np.take_along_axis(psi, pi[None, :, None], axis=2)[..., 0]   # (d, S): psi(s, pi(s))
-        v = np.where(problem.terminal, 0.0, at) @ mu
+        psi, psi_err, sweeps = policy_features(problem, pi, tol=tol)
+        work["evaluations"] += 1
+        work["sweeps"] += sweeps
+        v = start_vector(problem, psi, pi)
+        solved = None
         s_w.append(w)
         s_q.append(q_w)
         s_e.append(e_w)
@@ -296,13 +296,14 @@ def ccs(problem: Problem, *, eps: float = 1e-6, method: str = "qmanip", tol: flo
             # vector has cut off is no corner any more (Roijers' OLS drops it); among equal
             # priorities (infinite: outside the solved preferences' cone) the simplex's own first
             queue = []
+            W, U = np.array(solved_w), np.array(solved_v)
             for i, c in enumerate(corners):
                 ck = tuple(np.round(c, 12))
                 if ck in visited:
                     continue
                 if ck not in prio_of:   # a corner queued before keeps its priority until popped
                     top = max(float(c @ u) for u in vectors)
-                    prio_of[ck] = _optimistic(c, np.array(solved_w), np.array(solved_v)) - top
+                    prio_of[ck] = _optimistic(c, W, U) - top
                 queue.append((-prio_of[ck], float(c.max()) < 1.0 - 1e-12, i, tuple(c)))
             heapq.heapify(queue)
     work["seconds"] = time.perf_counter() - t0

@@ -28,11 +28,12 @@ from math import comb
 
 import numpy as np
 
-from qmanip.model.combine import Linear, Noisy
+from qmanip.model.combine import Linear
 from qmanip.model.problem import Problem
 from qmanip.solve.solvers import DEFAULT_TOL, QVariants, evaluate_policy, greedy_policy, value_iteration
 
-__all__ = ["Solved", "solve_preferences", "preference_start", "check_solved", "MAX_SUBSETS", "MAX_SUBSET_ENTRIES"]
+__all__ = ["Solved", "solve_preferences", "policy_features", "start_vector", "preference_start", "check_solved",
+           "MAX_SUBSETS", "MAX_SUBSET_ENTRIES"]
 
 #: :func:`preference_start` tries at most this many ``d``-subsets of the directions, and at most
 #: :data:`MAX_SUBSET_ENTRIES` ``S * A`` entries of them; past either, the subsets of the directions
@@ -79,14 +80,30 @@ def solve_preferences(problem: Problem, weights, *, tol: float = DEFAULT_TOL) ->
     for wj in w:
         sol = value_iteration(problem, np.tensordot(wj, problem.source_rewards, axes=1), tol=tol)
         pi = greedy_policy(sol.q)
-        evals = [evaluate_policy(problem, pi, problem.source_rewards[i], tol=tol) for i in range(problem.n_sources)]
+        f, f_err, _ = policy_features(problem, pi, tol=tol)
         q.append(sol.q)
         err.append(sol.error)
         pol.append(pi)
-        psi.append(np.stack([e.q for e in evals]))
-        psi_err.append([e.error for e in evals])
+        psi.append(f)
+        psi_err.append(f_err)
     return Solved(weights=w, q_star=np.stack(q), error=np.asarray(err, dtype=np.float64), policy=np.stack(pol),
                   psi=np.stack(psi), psi_error=np.asarray(psi_err, dtype=np.float64))
+
+
+def policy_features(problem: Problem, policy: np.ndarray, *, tol: float = DEFAULT_TOL):
+    """``(psi (d, S, A), psi_error (d,), sweeps)``: the successor features of ``policy`` ``(S,)``,
+    ``psi[i] = Q^pi`` of source ``i``'s reward, each by :func:`~qmanip.solve.evaluate_policy` with its
+    proven error, and the sweeps the evaluations took (0 for a linear solve)."""
+    evals = [evaluate_policy(problem, policy, r, tol=tol) for r in problem.source_rewards]
+    return (np.stack([e.q for e in evals]), np.array([e.error for e in evals], dtype=np.float64),
+            sum(int(getattr(e, "sweeps", 0)) for e in evals))
+
+
+def start_vector(problem: Problem, psi: np.ndarray, policy: np.ndarray) -> np.ndarray:
+    """``sum_s mu(s) psi(s, pi(s))`` ``(d,)``: a policy's value vector at the start distribution
+    from its successor features ``psi`` ``(d, S, A)`` (terminal states count 0)."""
+    at = np.take_along_axis(psi, policy[None, :, None], axis=2)[..., 0]   # (d, S)
+    return np.where(problem.terminal, 0.0, at) @ problem.initial
 
 
 def check_solved(problem: Problem, solved: Solved) -> Solved:
@@ -147,9 +164,8 @@ def preference_start(problem: Problem, variants: QVariants, solved: Solved):
     each upper bound), ``decompositions`` (each a tuple of ``(direction name, lambda)``),
     ``lb_from`` int ``(S, A)`` (``-1``: none of the solved policies; ``j``: solved policy ``j``'s
     GPI bound ``w . psi^{pi_j}``) and the lower bounds' own table ``lb_gpi``."""
-    comb_ = problem.combination
-    base = comb_.base if isinstance(comb_, Noisy) else comb_
-    if not isinstance(base, Linear) or isinstance(comb_, Noisy):
+    base = problem.combination
+    if not isinstance(base, Linear):
         raise ValueError("solved: preferences bound a linear combination without noise (the target w . r)")
     w = np.asarray(base.weights, dtype=np.float64)
     u, q, err, names = _directions(problem, variants, solved)
@@ -157,12 +173,14 @@ def preference_start(problem: Problem, variants: QVariants, solved: Solved):
     S, A = problem.S, problem.A
     B = _objective_range(problem)
     subsets = _subsets(u, w, S * A)
+    q_abs_max = np.abs(q).reshape(len(u), -1).max(axis=1)   # (D,): each direction's largest |Q*_u|
     ub = np.full((S, A), np.inf)
     ub_from = np.full((S, A), -1, dtype=np.int64)
     decompositions = []
     widest = 0.0
     for idx in subsets:
-        M = u[list(idx)].T   # (d, d): the subset's directions as columns
+        idx = list(idx)
+        M = u[idx].T   # (d, d): the subset's directions as columns
         try:
             lam = np.linalg.solve(M, w)
         except np.linalg.LinAlgError:
@@ -174,9 +192,9 @@ def preference_start(problem: Problem, variants: QVariants, solved: Solved):
         # Q*_w <= Q*_{M lam} + Q*_r, |Q*_r| <= sum_i |r_i| B_i), with its own rounding
         r = w - M @ lam
         r_abs = np.abs(r) + 2 * d * _EPS * (np.abs(M) @ lam + np.abs(w))
-        table = np.tensordot(lam, q[list(idx)], axes=1)
-        scale = float(np.abs(table).max(initial=0.0)) + float(lam @ np.abs(q[list(idx)]).reshape(d, -1).max(axis=1))
-        widen = float(lam @ err[list(idx)]) + float(r_abs @ B) + 2 * (d + 2) * _EPS * max(scale, 1.0)
+        table = np.tensordot(lam, q[idx], axes=1)
+        scale = float(np.abs(table).max(initial=0.0)) + float(lam @ q_abs_max[idx])
+        widen = float(lam @ err[idx]) + float(r_abs @ B) + 2 * (d + 2) * _EPS * max(scale, 1.0)
         table += widen
         better = table < ub
         if better.any():

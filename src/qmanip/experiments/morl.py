@@ -25,8 +25,9 @@ import time
 
 import numpy as np
 
+from qmanip.bounds.preferences import policy_features, start_vector
 from qmanip.model.problem import Problem
-from qmanip.solve.solvers import DEFAULT_TOL, evaluate_policy, greedy_policy, value_iteration
+from qmanip.solve.solvers import DEFAULT_TOL, greedy_policy, value_iteration
 
 __all__ = ["available", "morl_ols", "moql_gpi_learn"]
 
@@ -52,17 +53,6 @@ def _quiet_and_seeded(seed: int):
         random.setstate(state)
 
 
-def _value_vector(problem: Problem, pi: np.ndarray, tol: float) -> tuple[np.ndarray, int]:
-    """``mu . psi^pi(s, pi(s))`` ``(d,)`` and the sweeps it took (one evaluation per objective)."""
-    mu, live = problem.initial, ~problem.terminal
-    v, sweeps = [], 0
-    for r in problem.source_rewards:
-        e = evaluate_policy(problem, pi, r, tol=tol)
-        sweeps += int(getattr(e, "sweeps", 0))
-        v.append(float(mu @ np.where(live, e.q[np.arange(problem.S), pi], 0.0)))
-    return np.array(v), sweeps
-
-
 def morl_ols(problem: Problem, *, eps: float = 1e-6, tol: float = DEFAULT_TOL, max_corners: int = 10_000,
              seed: int = 0) -> dict:
     """morl-baselines' OLS (``LinearSupport(epsilon=eps)``, ``next_weight(algo="ols")``) over
@@ -82,7 +72,9 @@ def morl_ols(problem: Problem, *, eps: float = 1e-6, tol: float = DEFAULT_TOL, m
             work["corners"] += 1
             target = problem.with_weights(np.asarray(w, dtype=np.float64))
             sol = value_iteration(target, tol=tol)
-            v, sweeps = _value_vector(problem, greedy_policy(sol.q), tol)
+            pi = greedy_policy(sol.q)
+            psi, _, sweeps = policy_features(problem, pi, tol=tol)
+            v = start_vector(problem, psi, pi)
             work["solves"] += 1
             work["evaluations"] += 1
             work["sweeps"] += int(sol.sweeps) + sweeps

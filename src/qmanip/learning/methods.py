@@ -172,8 +172,11 @@ def _base(problem: Problem):
 
 
 def successor_features(problem: Problem, policy: np.ndarray) -> np.ndarray:
-    """Exact successor features ``psi^pi`` ``(n, S, A)`` with ``phi = (R_1..R_n)(s, a, s')``."""
-    return np.stack([evaluate_policy(problem, policy, R).q for R in problem.source_rewards])
+    """Exact successor features ``psi^pi`` ``(n, S, A)`` with ``phi = (R_1..R_n)(s, a, s')``
+    (:func:`qmanip.bounds.preferences.policy_features` without the errors)."""
+    from qmanip.bounds.preferences import policy_features
+
+    return policy_features(problem, policy)[0]
 
 
 # ---- builders --------------------------------------------------------------------------
